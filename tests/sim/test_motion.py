@@ -1,0 +1,135 @@
+"""Whole-body IK and the stepping gait (no World needed)."""
+
+import numpy as np
+import pytest
+
+from omega0.sim.motion.gait import GaitConfig, GaitGenerator
+from omega0.sim.motion.ik import NOMINAL_POSTURE, IKTargets, WholeBodyIK, get_ik_config
+from omega0.sim.motion.planner import MotionPlanner, ReferenceStream
+from omega0.sim.motion.robot_model import foot_site_height
+from omega0.sim.types import WholeBodyTarget
+
+
+@pytest.fixture(scope="module")
+def ik():
+    return WholeBodyIK()
+
+
+def _feet(z=None):
+    z = foot_site_height() if z is None else z
+    return np.array([0.0, 0.119, z, 0.0]), np.array([0.0, -0.119, z, 0.0])
+
+
+def test_ik_reaches_palm_targets_with_feet_fixed(ik):
+    lf, rf = _feet()
+    cases = [
+        (0.75, 0.0, [0.32, 0.18, 0.95], [0.35, -0.15, 0.85]),  # table height, both hands
+        (0.62, 0.45, [0.40, 0.10, 0.55], None),  # squat + bend to a low drawer
+        (0.75, 0.0, None, [0.30, -0.20, 1.15]),  # up to a high shelf
+    ]
+    for height, pitch, lp, rp in cases:
+        t = IKTargets(height, lf, rf, left_palm=None if lp is None else np.array(lp),
+                      right_palm=None if rp is None else np.array(rp), torso_pitch=pitch)
+        res = ik.solve(t)
+        assert res.foot_error < 3e-3, (height, res.foot_error)
+        for side, err in res.palm_error.items():
+            assert err < 0.01, (height, side, err)
+        assert np.all(res.joints >= ik.lower - 1e-9) and np.all(res.joints <= ik.upper + 1e-9)
+        # Forward kinematics of the answer really puts the palm there.
+        pos = ik.forward(res.joints, height)
+        if lp is not None:
+            np.testing.assert_allclose(pos["left_palm"], lp, atol=0.01)
+
+
+def test_ik_lower_pelvis_bends_knees(ik):
+    lf, rf = _feet()
+    from omega0.embodiment import G1_BODY_JOINTS
+
+    knee = G1_BODY_JOINTS.index("left_knee_joint")
+    high = ik.solve(IKTargets(0.76, lf, rf)).joints[knee]
+    low = ik.solve(IKTargets(0.60, lf, rf)).joints[knee]
+    assert low > high + 0.5
+
+
+def test_ik_unreachable_target_reports_error(ik):
+    lf, rf = _feet()
+    res = ik.solve(IKTargets(0.75, lf, rf, left_palm=np.array([1.5, 0.2, 1.0])))
+    assert res.palm_error["left"] > 0.5  # the arm is ~0.45 m long: the error is reported, not hidden
+
+
+def test_ik_preset_lookup():
+    assert get_ik_config("sim").iterations > 0
+    with pytest.raises(KeyError, match="did you mean"):
+        get_ik_config("smi")
+
+
+def test_gait_alternates_feet_and_keeps_stance_fixed():
+    gait = GaitGenerator(np.zeros(3), GaitConfig())
+    pose = np.zeros(3)
+    v = np.array([0.3, 0.0])
+    lifts, stance_moves = [], []
+    prev = None
+    for _ in range(120):
+        pose = pose + np.array([v[0] / 30.0, 0.0, 0.0])
+        feet = gait.tick(pose, v, 0.0)
+        lifts.append((feet["left"][2], feet["right"][2]))
+        if prev is not None:
+            for side in ("left", "right"):
+                if feet[side][2] == 0.0 and prev[side][2] == 0.0:  # in stance at both frames
+                    stance_moves.append(np.linalg.norm(feet[side][:2] - prev[side][:2]))
+        prev = feet
+    lifts = np.array(lifts)
+    up = lifts > 1e-3
+    assert not np.any(up[:, 0] & up[:, 1]), "both feet in the air"
+    # Swing phases alternate left/right.
+    order = []
+    for t in range(1, len(up)):
+        for k, side in enumerate(("left", "right")):
+            if up[t, k] and not up[t - 1, k]:
+                order.append(side)
+    assert len(order) >= 8
+    assert all(a != b for a, b in zip(order[:-1], order[1:])), order
+    assert max(stance_moves) < 1e-9  # a stance foot never slides
+    # The feet keep up with the base: 0.3 m/s for 4 s -> ~1.2 m travelled.
+    assert feet["left"][0] > 0.9 and feet["right"][0] > 0.9
+
+
+def test_gait_stands_when_still():
+    gait = GaitGenerator(np.zeros(3))
+    for _ in range(30):
+        feet = gait.tick(np.zeros(3), np.zeros(2), 0.0)
+        assert feet["left"][2] == 0.0 and feet["right"][2] == 0.0
+    assert gait.steps_taken == 0
+
+
+def test_planner_walk_and_turn_reach_goal_smoothly():
+    planner = MotionPlanner([0.0, 0.0, 0.0])
+    frames = list(planner.walk_to([0.8, -0.3, 0.0])) + list(planner.walk_to([0.8, -0.3, np.pi / 2]))
+    assert np.hypot(planner.pose[0] - 0.8, planner.pose[1] + 0.3) < 0.03
+    assert abs(planner.pose[2] - np.pi / 2) < 0.05
+    assert planner.gait.steps_taken >= 6  # walking and turning in place both step
+    joints = np.array([f.target.joints for f in frames])  # (T, 29)
+    assert np.isfinite(joints).all()
+    assert np.abs(np.diff(joints, axis=0)).max() * 30 < 8.0  # rad/s, below the World's limits
+    # Integrating the frames' base commands (as the World does) reproduces the planned pose.
+    pose = np.zeros(3)
+    for f in frames:
+        t = f.target
+        pose[2] += t.yaw_rate / 30
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        pose[:2] += np.array([c * t.base_velocity[0] - s * t.base_velocity[1],
+                              s * t.base_velocity[0] + c * t.base_velocity[1]]) / 30
+    np.testing.assert_allclose(pose, planner.pose, atol=1e-6)
+
+
+def test_reference_stream_windows():
+    planner = MotionPlanner([0.0, 0.0, 0.0])
+    stream = ReferenceStream(planner, planner.move(palms={"right": [0.35, -0.15, 0.9]}))
+    first = stream.window(10)
+    assert len(first) == 10 and all(isinstance(f, WholeBodyTarget) for f in first)
+    second = stream.window(10)
+    np.testing.assert_array_equal(second[0].joints, first[1].joints)  # consumed one frame
+    for _ in range(200):
+        stream.window(10)
+    assert stream.done
+    np.testing.assert_allclose(planner.palm_world("right"), [0.35, -0.15, 0.9], atol=0.01)
