@@ -1,0 +1,107 @@
+"""`omega0 sim ...`: fit the latent controller, record demonstrations, merge datasets."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+from omega0.cli_support import add_group
+
+logger = logging.getLogger(__name__)
+
+
+def register(subparsers, name: str, help_text: str) -> None:
+    _, sub = add_group(subparsers, name, help_text)
+
+    p = sub.add_parser(
+        "fit-controller",
+        help="train the motion codec (the simulator's SONIC-shaped latent controller)",
+        description="Train the motion codec on synthetic whole-body motions and/or expert motions, "
+        "report reconstruction (and, with experts, closed-loop tracking) errors, and save the checkpoint.",
+    )
+    p.add_argument("--out", type=Path, default=None, help="checkpoint directory (default: the shipped asset dir)")
+    p.add_argument("--steps", type=int, default=4000, help="optimizer steps")
+    p.add_argument("--preset", default="sim", help="codec size preset (tiny, sim)")
+    p.add_argument(
+        "--source", choices=("synthetic", "experts", "mixed"), default="mixed",
+        help="training motions: synthetic, the task experts' references, or both (experts need omega0.sim.experts)",
+    )
+    p.add_argument("--motions", type=int, default=400, help="number of synthetic motions (8 s each)")
+    p.add_argument("--expert-episodes", type=int, default=4, help="expert episodes per task for expert motions")
+    p.add_argument("--tasks", default="", help="comma-separated tasks for expert motions (default: all)")
+    p.add_argument("--track-episodes", type=int, default=1, help="expert episodes per task for the tracking report")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true", help="print the report as one JSON line at the end")
+    p.set_defaults(func=_fit_controller)
+
+    p = sub.add_parser(
+        "collect",
+        help="record expert demonstrations through the latent controller into an ω-HOME dataset",
+        description="The expert's reference goes encoder -> latent -> decoder -> robot; the recorded action is "
+        "[latent 64, hand 2] and states/images are those of the motion the decoder produced.",
+    )
+    p.add_argument("--task", required=True, help="task name (see omega0.sim.tasks.TASKS)")
+    p.add_argument("--episodes", type=int, required=True)
+    p.add_argument("--out", type=Path, required=True, help="dataset directory (created; must not exist)")
+    p.add_argument("--workers", type=int, default=1, help="parallel workers (one renderer each)")
+    p.add_argument("--seed", type=int, default=0, help="episode i uses seed SEED+i")
+    p.add_argument("--keep-failed", action="store_true", help="also keep episodes where the expert failed")
+    p.add_argument("--max-steps", type=int, default=None, help="cap on control steps per episode (default: the task's time limit)")
+    p.add_argument("--controller", type=Path, default=None, help="motion codec checkpoint dir (default: shipped)")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON line at the end")
+    p.set_defaults(func=_collect)
+
+    p = sub.add_parser("merge", help="merge ω-HOME datasets into a new one", description="omega0 sim merge OUT IN1 IN2 ...")
+    p.add_argument("out", type=Path, help="output dataset directory (created; must not exist)")
+    p.add_argument("inputs", type=Path, nargs="+", help="input dataset directories")
+    p.set_defaults(func=_merge)
+
+
+def _setup_logging() -> None:
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+
+
+def _fit_controller(args: argparse.Namespace) -> int:
+    _setup_logging()
+    from omega0.sim.codec_train import fit_controller_main
+
+    report = fit_controller_main(args)
+    if args.json:
+        print(json.dumps(report))
+    return 0
+
+
+def _collect(args: argparse.Namespace) -> int:
+    _setup_logging()
+    from omega0.sim.collect import CollectConfig, collect
+
+    cfg = CollectConfig(
+        task=args.task, episodes=args.episodes, workers=args.workers, seed=args.seed,
+        keep_failed=args.keep_failed, max_steps=args.max_steps,
+        controller_dir=str(args.controller) if args.controller else None,
+    )
+    summary = collect(args.out, cfg)
+    print(
+        f"{summary['task']}: {summary['kept']} episodes kept of {summary['attempted']} "
+        f"({summary['succeeded']} expert successes, {summary['dropped']} dropped) -> {args.out}  "
+        f"[{summary['seconds_per_episode']:.2f} s/episode]"
+    )
+    if args.json:
+        print(json.dumps(summary))
+    return 0 if summary["kept"] > 0 else 1
+
+
+def _merge(args: argparse.Namespace) -> int:
+    _setup_logging()
+    from omega0.sim.collect import merge_datasets
+
+    try:
+        n = merge_datasets(args.out, args.inputs)
+    except (FileExistsError, FileNotFoundError, ValueError) as exc:
+        print(f"omega0 sim merge: {exc}", file=sys.stderr)
+        return 2
+    print(f"merged {n} episodes from {len(args.inputs)} datasets -> {args.out}")
+    return 0

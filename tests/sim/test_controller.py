@@ -1,0 +1,100 @@
+"""The motion codec (the simulator's SONIC-shaped latent controller): shapes, FSQ, checkpoint, accuracy."""
+
+import numpy as np
+import pytest
+import torch
+
+from omega0.embodiment import LATENT_DIM, LATENT_TOKEN_DIM, LATENT_TOKENS
+from omega0.sim.controller import (
+    FRAME_DIM,
+    FSQ,
+    PROPRIO_DIM,
+    MotionCodec,
+    MotionCodecConfig,
+    get_codec_config,
+    proprio_to_frame,
+)
+
+
+def test_codec_shapes_and_latent_layout():
+    codec = MotionCodec(get_codec_config("tiny"))
+    ref, pro = torch.randn(5, 10, FRAME_DIM), torch.randn(5, PROPRIO_DIM)
+    z = codec.encode(ref, pro)
+    assert z.shape == (5, LATENT_DIM) == (5, LATENT_TOKENS * LATENT_TOKEN_DIM)
+    assert codec.decode(z, pro).shape == (5, FRAME_DIM)
+    assert codec.decode_window(z, pro).shape == (5, 10, FRAME_DIM)
+    with pytest.raises(ValueError, match="reference window"):
+        codec.encode(torch.randn(5, 9, FRAME_DIM), pro)
+    with pytest.raises(ValueError, match="latent"):
+        codec.decode(torch.randn(5, 63), pro)
+
+
+def test_fsq_levels_bounds_and_straight_through():
+    fsq = FSQ(32)
+    h = torch.randn(4096) * 5
+    h.requires_grad_(True)
+    q = fsq(h)
+    values = torch.unique(q.detach())
+    assert len(values) <= 32
+    assert torch.allclose(fsq.grid(), torch.linspace(-1, 1, 32))
+    # every value lies on the grid
+    assert torch.min(torch.abs(q.detach()[:, None] - fsq.grid()[None]), dim=1).values.max() < 1e-6
+    assert set(fsq.codes(q.detach()).tolist()) <= set(range(32))
+    q.sum().backward()
+    assert torch.allclose(h.grad, 1 - torch.tanh(h.detach()) ** 2, atol=1e-5)  # straight-through: d tanh
+
+
+def test_latent_bounds_cover_what_the_encoder_emits():
+    codec = MotionCodec(get_codec_config("tiny"))
+    low, high = codec.latent_bounds()
+    assert low.shape == high.shape == (LATENT_DIM,)
+    z = codec.encode(torch.randn(64, 10, FRAME_DIM) * 100, torch.randn(64, PROPRIO_DIM) * 100).detach().numpy()
+    assert np.all(z >= low) and np.all(z <= high)
+    assert len(np.unique(z)) <= 32
+
+
+def test_config_validation_and_presets():
+    with pytest.raises(ValueError):
+        MotionCodecConfig(token_dim=16)
+    with pytest.raises(KeyError, match="did you mean"):
+        get_codec_config("sym")
+
+
+def test_save_load_roundtrip_and_loud_failures(tmp_path):
+    codec = MotionCodec(get_codec_config("tiny"))
+    codec.set_normalization(np.full((10, FRAME_DIM), 0.1), np.full((10, FRAME_DIM), 2.0), np.zeros(33), np.ones(33))
+    codec.save(tmp_path / "c", {"note": "x"})
+    back = MotionCodec.load(tmp_path / "c")
+    ref, pro = torch.randn(3, 10, FRAME_DIM), torch.randn(3, PROPRIO_DIM)
+    assert torch.equal(codec.encode(ref, pro), back.encode(ref, pro))
+    assert back.training_report == {"note": "x"}
+    (tmp_path / "c" / "model.safetensors").unlink()
+    with pytest.raises(FileNotFoundError, match="model.safetensors"):
+        MotionCodec.load(tmp_path / "c")
+
+
+def test_proprio_reorder():
+    p = torch.arange(33.0)
+    f = proprio_to_frame(p)
+    assert f[:29].tolist() == list(range(29))
+    assert f[29:].tolist() == [30.0, 31.0, 32.0, 29.0]  # vx, vy, yaw rate, height
+
+
+def test_shipped_checkpoint_reconstructs_held_out_motions():
+    """Encode -> decode with the shipped codec on synthetic motions it was not trained on."""
+    from omega0.sim.codec_train import reconstruction_error, synthetic_samples
+
+    codec = MotionCodec.load_default()
+    ref, pro = synthetic_samples(4, 120, codec.config.window, seed=424242)
+    err = reconstruction_error(codec, ref, pro)
+    assert err["joint_mae_rad"] < 0.01
+    assert err["base_velocity_mae_mps"] < 0.01
+    assert err["height_mae_m"] < 0.005
+    # the decoder must actually use the latent: a zero latent is far worse
+    with torch.no_grad():
+        r, p = torch.as_tensor(ref), torch.as_tensor(pro)
+        blind = (codec.decode(torch.zeros(len(r), LATENT_DIM), p) - r[:, 0]).abs()[:, :29].mean()
+    assert blind > 3 * err["joint_mae_rad"]
+    z = codec.encode_numpy(ref[0], pro[0])
+    assert z.shape == (LATENT_DIM,) and z.dtype == np.float32
+    assert np.allclose(z, np.round((z + 1) * 15.5) / 15.5 - 1, atol=1e-6)  # on the FSQ grid
