@@ -1,0 +1,211 @@
+"""Training checkpoints: one directory per step, written under a temporary name and renamed.
+
+    RUN/step-00001000/
+        model.safetensors, config.json, norm_stats.json   the policy (save_pretrained; EMA
+                                                          weights when EMA is on) -> from_pretrained
+        train_model.safetensors    the raw (non-EMA) trained parameters, for resuming
+        ema.safetensors            the EMA shadow weights (when EMA is on)
+        optimizer.safetensors      AdamW state tensors;  optimizer.json: the rest of its state
+        rng.safetensors            torch CPU (and CUDA) generator states
+        trainer_state.json         step, scheduler, data position, python/numpy RNG, metrics,
+                                   and the full training config (train_config)
+
+Nothing is pickled: tensors go to safetensors, everything else to JSON. A SIGKILL during a
+write leaves only a `.tmp-*` directory beside the previous complete checkpoints, which
+`latest_checkpoint` ignores (and the next save sweeps away).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import random
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+
+log = logging.getLogger(__name__)
+
+STEP_RE = re.compile(r"^step-(\d{8})$")
+STATE_FILE = "trainer_state.json"
+
+
+class CheckpointError(RuntimeError):
+    pass
+
+
+def step_dir_name(step: int) -> str:
+    return f"step-{step:08d}"
+
+
+def list_checkpoints(run_dir: str | Path) -> list[Path]:
+    """Complete checkpoints of a run, oldest first."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        return []
+    out = [p for p in run_dir.iterdir() if p.is_dir() and STEP_RE.match(p.name) and (p / STATE_FILE).is_file()]
+    return sorted(out, key=lambda p: int(STEP_RE.match(p.name).group(1)))
+
+
+def latest_checkpoint(path: str | Path) -> Path:
+    """`path` itself if it is a checkpoint, else the newest complete checkpoint of the run `path`."""
+    path = Path(path)
+    if (path / STATE_FILE).is_file():
+        return path
+    found = list_checkpoints(path)
+    if not found:
+        raise CheckpointError(f"no complete checkpoint (a step-XXXXXXXX dir with {STATE_FILE}) in {path}")
+    return found[-1]
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def write_json(path: Path, obj) -> None:
+    with open(path, "w") as f:
+        json.dump(obj, f, indent=2, sort_keys=True)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def save_tensors(path: Path, tensors: dict[str, torch.Tensor]) -> None:
+    """safetensors.save_file on contiguous CPU copies (shared storage is not allowed there)."""
+    save_file({k: v.detach().cpu().contiguous().clone() for k, v in tensors.items()}, str(path))
+
+
+# --------------------------------------------------------------------------- optimizer state
+
+
+def optimizer_to_flat(sd: dict) -> tuple[dict[str, torch.Tensor], dict]:
+    """Split an optimizer state_dict into tensors (safetensors) and JSON-able metadata."""
+    tensors, meta_state = {}, {}
+    for pid, st in sd["state"].items():
+        entry = {}
+        for k, v in st.items():
+            if torch.is_tensor(v):
+                tensors[f"{pid}.{k}"] = v
+                entry[k] = {"tensor": f"{pid}.{k}"}
+            else:
+                entry[k] = {"value": v}
+        meta_state[str(pid)] = entry
+    return tensors, {"state": meta_state, "param_groups": sd["param_groups"]}
+
+
+def optimizer_from_flat(tensors: dict[str, torch.Tensor], meta: dict) -> dict:
+    state = {}
+    for pid, entry in meta["state"].items():
+        state[int(pid)] = {k: tensors[v["tensor"]] if "tensor" in v else v["value"] for k, v in entry.items()}
+    return {"state": state, "param_groups": meta["param_groups"]}
+
+
+# --------------------------------------------------------------------------- RNG state
+
+
+def rng_state() -> tuple[dict, dict[str, torch.Tensor]]:
+    py = random.getstate()
+    name, keys, pos, has_gauss, gauss = np.random.get_state()
+    np_state = [name, [int(k) for k in keys], int(pos), int(has_gauss), float(gauss)]
+    meta = {"python": [py[0], list(py[1]), py[2]], "numpy": np_state}
+    tensors = {"torch": torch.get_rng_state()}
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        tensors["cuda"] = torch.cuda.get_rng_state()
+    return meta, tensors
+
+
+def set_rng_state(meta: dict, tensors: dict[str, torch.Tensor]) -> None:
+    v, internal, gauss = meta["python"]
+    random.setstate((v, tuple(internal), gauss))
+    name, keys, pos, has_gauss, gauss = meta["numpy"]
+    np.random.set_state((name, np.asarray(keys, dtype=np.uint32), pos, has_gauss, gauss))
+    torch.set_rng_state(tensors["torch"])
+    if "cuda" in tensors and torch.cuda.is_available():
+        torch.cuda.set_rng_state(tensors["cuda"])
+
+
+# --------------------------------------------------------------------------- save / load
+
+
+def save_checkpoint(
+    run_dir: str | Path,
+    step: int,
+    *,
+    save_model,
+    trained: dict[str, torch.Tensor],
+    ema: dict[str, torch.Tensor] | None,
+    optimizer_state: dict,
+    trainer_state: dict,
+    keep_last: int,
+) -> Path:
+    """Write RUN/step-XXXXXXXX atomically and prune to the newest `keep_last` checkpoints.
+
+    `save_model(dir)` writes the policy files (model.safetensors, config.json, norm_stats.json).
+    """
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    for stale in run_dir.glob(".tmp-step-*"):  # leftovers of a killed write
+        shutil.rmtree(stale, ignore_errors=True)
+    final = run_dir / step_dir_name(step)
+    tmp = run_dir / f".tmp-{final.name}-{os.getpid()}"
+    tmp.mkdir()
+    save_model(tmp)
+    save_tensors(tmp / "train_model.safetensors", trained)
+    if ema is not None:
+        save_tensors(tmp / "ema.safetensors", ema)
+    opt_tensors, opt_meta = optimizer_to_flat(optimizer_state)
+    save_tensors(tmp / "optimizer.safetensors", opt_tensors)
+    write_json(tmp / "optimizer.json", opt_meta)
+    rng_meta, rng_tensors = rng_state()
+    save_tensors(tmp / "rng.safetensors", rng_tensors)
+    write_json(tmp / STATE_FILE, {**trainer_state, "rng": rng_meta, "step": step})  # last: marks complete
+    _fsync_dir(tmp)
+    if final.exists():  # re-saving a step (e.g. a signal right after a periodic save)
+        old = run_dir / f".tmp-old-{final.name}-{os.getpid()}"
+        os.replace(final, old)
+        os.replace(tmp, final)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, final)
+    _fsync_dir(run_dir)
+    for old in list_checkpoints(run_dir)[:-keep_last]:
+        shutil.rmtree(old, ignore_errors=True)
+    log.info("saved checkpoint %s", final)
+    return final
+
+
+def load_trainer_state(ckpt: Path) -> dict:
+    try:
+        with open(ckpt / STATE_FILE) as f:
+            return json.load(f)
+    except (OSError, json.JSONDecodeError) as exc:
+        raise CheckpointError(f"cannot read {ckpt / STATE_FILE}: {exc}") from exc
+
+
+def load_tensors(path: Path) -> dict[str, torch.Tensor]:
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint file missing: {path}")
+    return load_file(str(path))
+
+
+def load_optimizer_state(ckpt: Path) -> dict:
+    with open(ckpt / "optimizer.json") as f:
+        meta = json.load(f)
+    return optimizer_from_flat(load_tensors(ckpt / "optimizer.safetensors"), meta)
+
+
+def restore_rng(ckpt: Path, state: dict) -> None:
+    set_rng_state(state["rng"], load_tensors(ckpt / "rng.safetensors"))

@@ -1,0 +1,88 @@
+"""Optimization: AdamW, linear warm-up + cosine decay, and an EMA of the trained weights."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+
+import torch
+from torch import nn
+
+from omega0.training.config import TrainConfig
+
+
+def build_optimizer(params: list[tuple[str, nn.Parameter]], cfg: TrainConfig) -> torch.optim.AdamW:
+    """AdamW over the trainable parameters; no weight decay on biases, norms and embeddings-like 1-D tensors."""
+    decay = [p for n, p in params if p.ndim >= 2]
+    no_decay = [p for n, p in params if p.ndim < 2]
+    groups = [{"params": decay, "weight_decay": cfg.weight_decay}]
+    if no_decay:
+        groups.append({"params": no_decay, "weight_decay": 0.0})
+    return torch.optim.AdamW(groups, lr=cfg.lr, betas=tuple(cfg.betas), eps=1e-8)
+
+
+class WarmupCosine:
+    """lr multiplier: linear from 1/(warmup+1) to 1 over `warmup` steps, then cosine to `min_ratio`.
+
+    A plain callable class (not a lambda) so that the scheduler it drives stays picklable-free:
+    LambdaLR.state_dict() stores only the step count, and the schedule is rebuilt from the config.
+    """
+
+    def __init__(self, warmup: int, total: int, min_ratio: float) -> None:
+        self.warmup, self.total, self.min_ratio = warmup, max(total, 1), min_ratio
+
+    def __call__(self, step: int) -> float:
+        if step < self.warmup:
+            return (step + 1) / (self.warmup + 1)
+        span = max(self.total - self.warmup, 1)
+        progress = min((step - self.warmup) / span, 1.0)
+        return self.min_ratio + (1.0 - self.min_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
+def build_scheduler(optimizer: torch.optim.Optimizer, cfg: TrainConfig) -> torch.optim.lr_scheduler.LambdaLR:
+    return torch.optim.lr_scheduler.LambdaLR(optimizer, WarmupCosine(cfg.warmup_steps, cfg.steps, cfg.min_lr_ratio))
+
+
+class EMA:
+    """Exponential moving average of named parameters (the trained ones: predictor, fusion, DiT ...).
+
+    decay_t = min(decay, (1 + t) / (10 + t)) so that early averages are not dominated by the
+    random initialization. Frozen weights never change and are not tracked.
+    """
+
+    def __init__(self, named_params: list[tuple[str, nn.Parameter]], decay: float) -> None:
+        self.decay = decay
+        self.num_updates = 0
+        self.shadow = {n: p.detach().clone().float() for n, p in named_params}
+
+    @torch.no_grad()
+    def update(self, named_params: list[tuple[str, nn.Parameter]]) -> None:
+        self.num_updates += 1
+        d = min(self.decay, (1 + self.num_updates) / (10 + self.num_updates))
+        for n, p in named_params:
+            self.shadow[n].mul_(d).add_(p.detach().float(), alpha=1 - d)
+
+    @contextlib.contextmanager
+    def applied(self, named_params: list[tuple[str, nn.Parameter]]):
+        """Temporarily load the averaged weights into the model (for validation and saving)."""
+        backup = {n: p.detach().clone() for n, p in named_params}
+        with torch.no_grad():
+            for n, p in named_params:
+                p.copy_(self.shadow[n].to(p.dtype))
+        try:
+            yield
+        finally:
+            with torch.no_grad():
+                for n, p in named_params:
+                    p.copy_(backup[n])
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        return dict(self.shadow)
+
+    def load_state_dict(self, tensors: dict[str, torch.Tensor], num_updates: int) -> None:
+        missing = sorted(set(self.shadow) - set(tensors))
+        if missing:
+            raise KeyError(f"EMA state lacks {len(missing)} parameters, e.g. {missing[:3]}")
+        for n in self.shadow:
+            self.shadow[n] = tensors[n].clone().float()
+        self.num_updates = int(num_updates)
