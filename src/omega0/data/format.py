@@ -1,0 +1,418 @@
+"""The ω-HOME on-disk layout (LeRobot v3.0) and its metadata: `DatasetMeta`.
+
+    root/
+      meta/info.json                                 schema, fps, totals, path templates,
+                                                     + omega0's "embodiment" and "views"
+      meta/stats.json                                per-feature min/max/mean/std/count/q01..q99
+      meta/tasks.parquet                             task string (pandas index) -> task_index
+      meta/episodes/chunk-XXX/file-XXX.parquet       one row per episode: length, tasks, data and
+                                                     video locations (videos/<key>/from_timestamp,
+                                                     to_timestamp), stage marks, per-episode stats
+      data/chunk-XXX/file-XXX.parquet                frames of many episodes, concatenated
+      videos/<key>/chunk-XXX/file-XXX.mp4            frames of many episodes, concatenated
+
+A file index runs 0..chunks_size-1 inside a chunk, then the chunk index steps (as LeRobot).
+A new data (video) file is started once the current one passes data_files_size_in_mb
+(video_files_size_in_mb).
+
+Crash safety: the writer records `meta/.pending_episode.json` before touching any file for
+a new episode and removes it after info.json (the commit point) is replaced. `DatasetMeta`
+trusts info.json's totals, so a partial episode is invisible to readers; `DatasetWriter.open`
+discards its leftovers (see writer.py).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from omega0.data.keys import ACTION, DEPTH_EXO, IMAGE_EGO, IMAGE_EXO, SMPL, SMPL_DIM, STATE, VIEW_KEYS
+from omega0.embodiment import Embodiment, get_embodiment
+
+log = logging.getLogger(__name__)
+
+CODEBASE_VERSION = "v3.0"
+OMEGA0_FORMAT_VERSION = 1
+DEFAULT_CHUNK_SIZE = 1000
+DEFAULT_DATA_FILE_SIZE_IN_MB = 100
+DEFAULT_VIDEO_FILE_SIZE_IN_MB = 200
+
+INFO_PATH = "meta/info.json"
+STATS_PATH = "meta/stats.json"
+TASKS_PATH = "meta/tasks.parquet"
+EPISODES_DIR = "meta/episodes"
+PENDING_PATH = "meta/.pending_episode.json"
+STAGING_DIR = "meta/.staging"
+CHUNK_FILE_PATTERN = "chunk-{chunk_index:03d}/file-{file_index:03d}"
+DATA_PATH = "data/" + CHUNK_FILE_PATTERN + ".parquet"
+VIDEO_PATH = "videos/{video_key}/" + CHUNK_FILE_PATTERN + ".mp4"
+EPISODES_PATH = EPISODES_DIR + "/" + CHUNK_FILE_PATTERN + ".parquet"
+
+# Columns LeRobot adds to every frame.
+INDEX_FEATURES = {
+    "timestamp": {"dtype": "float32", "shape": [1], "names": None},
+    "frame_index": {"dtype": "int64", "shape": [1], "names": None},
+    "episode_index": {"dtype": "int64", "shape": [1], "names": None},
+    "index": {"dtype": "int64", "shape": [1], "names": None},
+    "task_index": {"dtype": "int64", "shape": [1], "names": None},
+}
+QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
+
+
+def smpl_names() -> list[str]:
+    return [f"joint{j}_aa_{c}" for j in range(24) for c in "xyz"] + [f"trans_{c}" for c in "xyz"]
+
+
+def next_chunk_file(chunk_index: int, file_index: int, chunks_size: int) -> tuple[int, int]:
+    if file_index >= chunks_size - 1:
+        return chunk_index + 1, 0
+    return chunk_index, file_index + 1
+
+
+# ---------------------------------------------------------------------------------------------
+# atomic file helpers
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_json(path: Path, obj: Any) -> None:
+    atomic_write_bytes(path, (json.dumps(obj, indent=4, ensure_ascii=False) + "\n").encode())
+
+
+def atomic_write_parquet(path: Path, table: pa.Table) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        pq.write_table(table, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def read_parquet(path: Path) -> pa.Table:
+    """Read a parquet file; a damaged one raises DatasetError naming the file."""
+    try:
+        return pq.read_table(path)
+    except (pa.ArrowException, OSError) as exc:
+        raise DatasetError(f"{path}: unreadable parquet file ({exc})") from exc
+
+
+class DatasetError(ValueError):
+    """A dataset on disk is missing something or does not match its metadata."""
+
+
+# ---------------------------------------------------------------------------------------------
+# features
+
+
+def build_features(
+    embodiment: Embodiment, views: tuple[str, ...], image_size: tuple[int, int], has_smpl: bool, video_info: dict
+) -> dict[str, dict]:
+    h, w = image_size
+    features: dict[str, dict] = {}
+    for key in views:
+        depth = key == DEPTH_EXO
+        features[key] = {
+            "dtype": "video",
+            "shape": [h, w, 1 if depth else 3],
+            "names": ["height", "width", "channels"],
+            "info": video_info[key],
+        }
+    features[STATE] = {"dtype": "float32", "shape": [embodiment.state_dim], "names": embodiment.state_names()}
+    features[ACTION] = {"dtype": "float32", "shape": [embodiment.action_dim], "names": embodiment.action_names()}
+    if has_smpl:
+        features[SMPL] = {"dtype": "float32", "shape": [SMPL_DIM], "names": smpl_names()}
+    features.update(json.loads(json.dumps(INDEX_FEATURES)))
+    return features
+
+
+def arrow_type(ft: dict) -> pa.DataType:
+    base = pa.from_numpy_dtype(np.dtype(ft["dtype"]))
+    shape = list(ft["shape"])
+    if shape == [1]:
+        return base
+    if len(shape) == 1:
+        return pa.list_(base, shape[0])  # fixed_size_list, as LeRobot (HF datasets List(length=N)) writes
+    raise DatasetError(f"feature with shape {shape} is not supported in the frame table")
+
+
+def hf_features_metadata(features: dict[str, dict]) -> bytes:
+    """The `huggingface` schema metadata HF datasets writes, so its loaders know the types."""
+    out = {}
+    for key, ft in features.items():
+        if ft["dtype"] in ("video", "image"):
+            continue
+        value = {"dtype": ft["dtype"], "_type": "Value"}
+        out[key] = value if list(ft["shape"]) == [1] else {"feature": value, "length": int(ft["shape"][0]), "_type": "List"}
+    return json.dumps({"info": {"features": out}}).encode()
+
+
+def column_to_numpy(table: pa.Table, key: str, ft: dict) -> np.ndarray:
+    """A frame-table column as a numpy array (N,) or (N, D) of the feature's dtype."""
+    col = table.column(key).combine_chunks()
+    dtype = np.dtype(ft["dtype"])
+    shape = list(ft["shape"])
+    if shape == [1]:
+        if pa.types.is_list(col.type) or pa.types.is_fixed_size_list(col.type):
+            col = col.flatten()
+        return col.to_numpy(zero_copy_only=False).astype(dtype, copy=False)
+    if pa.types.is_fixed_size_list(col.type) or pa.types.is_list(col.type) or pa.types.is_large_list(col.type):
+        if col.null_count:
+            raise DatasetError(f"column {key!r} has {col.null_count} null rows")
+        flat = col.flatten().to_numpy(zero_copy_only=False)
+        n = len(col)
+        if flat.size != n * shape[0]:
+            raise DatasetError(f"column {key!r}: expected {shape[0]} values per row, found {flat.size / max(n, 1):g}")
+        return flat.reshape(n, shape[0]).astype(dtype, copy=False)  # (N, D)
+    raise DatasetError(f"column {key!r} has type {col.type}, expected a list of {ft['dtype']}")
+
+
+# ---------------------------------------------------------------------------------------------
+# tasks
+
+
+def tasks_table(tasks: list[str]) -> pa.Table:
+    """tasks.parquet as pandas writes it (task strings are the index), so LeRobot reads it."""
+    table = pa.table({"task_index": pa.array(range(len(tasks)), pa.int64()), "__index_level_0__": pa.array(tasks, pa.string())})
+    pandas_meta = {
+        "index_columns": ["__index_level_0__"],
+        "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode", "numpy_type": "object", "metadata": {"encoding": "UTF-8"}}],
+        "columns": [
+            {"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64", "metadata": None},
+            {"name": None, "field_name": "__index_level_0__", "pandas_type": "unicode", "numpy_type": "object", "metadata": None},
+        ],
+        "attributes": {},
+        "creator": {"library": "pyarrow", "version": pa.__version__},
+        "pandas_version": "2.2.3",
+    }
+    return table.replace_schema_metadata({b"pandas": json.dumps(pandas_meta).encode()})
+
+
+def read_tasks(path: Path) -> list[str]:
+    table = read_parquet(path)
+    names = table.column_names
+    text_col = next((c for c in ("task", "__index_level_0__") if c in names), None)
+    if text_col is None or "task_index" not in names:
+        raise DatasetError(f"{path}: expected columns task_index and task (or a pandas index), found {names}")
+    idx = table.column("task_index").to_pylist()
+    text = table.column(text_col).to_pylist()
+    out = [""] * len(idx)
+    for i, t in zip(idx, text):
+        if not 0 <= i < len(idx):
+            raise DatasetError(f"{path}: task_index {i} out of range")
+        out[i] = t
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# metadata
+
+
+@dataclass
+class DatasetMeta:
+    """What a dataset holds, from meta/ only (no frame data is read)."""
+
+    root: Path
+    info: dict
+    episodes: list[dict]
+    tasks: list[str]
+    embodiment: Embodiment
+    stats: dict | None = None
+    partial_episode: int | None = None  # an uncommitted episode found on disk (ignored)
+    warnings: list[str] = field(default_factory=list)
+
+    @classmethod
+    def load(cls, root: str | Path, embodiment: str | Embodiment | None = None) -> "DatasetMeta":
+        """Load meta/ of a dataset. `embodiment` names the robot when info.json lacks it (a dataset
+        another tool wrote); its state and action dimensions must match the dataset's."""
+        root = Path(root)
+        info_path = root / INFO_PATH
+        if not info_path.exists():
+            raise FileNotFoundError(f"{info_path}: not a LeRobot v3.0 dataset (no meta/info.json)")
+        try:
+            info = json.loads(info_path.read_text())
+        except json.JSONDecodeError as exc:
+            raise DatasetError(f"{info_path}: invalid JSON ({exc})") from exc
+        version = str(info.get("codebase_version", ""))
+        if not version.startswith("v3."):
+            raise DatasetError(f"{info_path}: codebase_version {version!r} is not v3.x (convert it with LeRobot first)")
+        for req in ("fps", "features", "data_path", "total_episodes", "total_frames"):
+            if req not in info:
+                raise DatasetError(f"{info_path}: missing {req!r}")
+        emb = _resolve_embodiment(info, embodiment, info_path)
+        tasks = read_tasks(root / TASKS_PATH) if (root / TASKS_PATH).exists() else []
+        episodes = _read_episodes(root, info)
+        meta = cls(root=root, info=info, episodes=episodes, tasks=tasks, embodiment=emb)
+        pending = root / PENDING_PATH
+        if pending.exists():
+            try:
+                p = json.loads(pending.read_text())
+                ep = int(p["episode_index"])
+            except (json.JSONDecodeError, KeyError, ValueError):
+                ep = info["total_episodes"]
+            if ep >= info["total_episodes"]:
+                meta.partial_episode = ep
+                msg = f"{root}: episode {ep} was not finished (a writer stopped mid-episode); it is ignored, and DatasetWriter.open discards it"
+                meta.warnings.append(msg)
+                log.warning(msg)
+        if (root / STATS_PATH).exists():
+            try:
+                meta.stats = json.loads((root / STATS_PATH).read_text())
+            except json.JSONDecodeError as exc:
+                meta.warnings.append(f"{root / STATS_PATH}: invalid JSON ({exc}); stats ignored")
+        return meta
+
+    # --- summary properties (the contract)
+    @property
+    def fps(self) -> int:
+        return int(self.info["fps"])
+
+    @property
+    def features(self) -> dict[str, dict]:
+        return self.info["features"]
+
+    @property
+    def views(self) -> tuple[str, ...]:
+        """Video features present, in omega0's order first (ego, exo, exo depth), then any others."""
+        vids = [k for k, ft in self.features.items() if ft.get("dtype") == "video"]
+        ordered = [k for k in VIEW_KEYS if k in vids] + [k for k in vids if k not in VIEW_KEYS]
+        return tuple(ordered)
+
+    @property
+    def video_keys(self) -> tuple[str, ...]:
+        return self.views
+
+    @property
+    def num_episodes(self) -> int:
+        return len(self.episodes)
+
+    @property
+    def num_frames(self) -> int:
+        return int(sum(ep["length"] for ep in self.episodes))
+
+    @property
+    def has_smpl(self) -> bool:
+        return SMPL in self.features
+
+    @property
+    def image_size(self) -> tuple[int, int] | None:
+        for key in self.views:
+            h, w = self.features[key]["shape"][:2]
+            return int(h), int(w)
+        return None
+
+    def is_depth(self, key: str) -> bool:
+        ft = self.features[key]
+        return bool(ft.get("info", {}).get("video.is_depth_map", False)) or key == DEPTH_EXO
+
+    def data_file(self, chunk_index: int, file_index: int) -> Path:
+        return self.root / self.info["data_path"].format(chunk_index=chunk_index, file_index=file_index)
+
+    def video_file(self, key: str, chunk_index: int, file_index: int) -> Path:
+        template = self.info.get("video_path") or VIDEO_PATH
+        return self.root / template.format(video_key=key, chunk_index=chunk_index, file_index=file_index)
+
+    def episode_video(self, episode_index: int, key: str) -> tuple[Path, float]:
+        """(file, from_timestamp) of an episode's frames of video `key`."""
+        ep = self.episodes[episode_index]
+        try:
+            path = self.video_file(key, int(ep[f"videos/{key}/chunk_index"]), int(ep[f"videos/{key}/file_index"]))
+            return path, float(ep[f"videos/{key}/from_timestamp"])
+        except KeyError as exc:
+            raise DatasetError(f"{self.root}: episode {episode_index} has no location for video {key!r} ({exc})") from None
+
+    def summary(self) -> str:
+        lines = [
+            f"dataset      {self.root}",
+            f"format       LeRobot {self.info.get('codebase_version')} (omega0 format {self.info.get('omega0_format_version', '-')})",
+            f"embodiment   {self.embodiment.name} (state {self.embodiment.state_dim}, action {self.embodiment.action_dim})"
+            + ("" if self.info.get("embodiment") else "  [given; not in info.json]"),
+            f"robot_type   {self.info.get('robot_type')}",
+            f"fps          {self.fps}",
+            f"episodes     {self.num_episodes}",
+            f"frames       {self.num_frames} ({self.num_frames / max(self.fps, 1):.1f} s)",
+            f"tasks        {len(self.tasks)}",
+        ]
+        for key in self.views:
+            ft = self.features[key]
+            vi = ft.get("info", {})
+            lines.append(f"view         {key}: {ft['shape']} {vi.get('video.codec')} {vi.get('video.pix_fmt')}" + (" (depth)" if self.is_depth(key) else ""))
+        lines.append(f"smpl         {'yes' if self.has_smpl else 'no'}")
+        lines.append(f"stats        {'meta/stats.json' if self.stats else 'none (run `omega0 data stats`)'}")
+        for t in self.tasks[:10]:
+            lines.append(f"  task: {t}")
+        if len(self.tasks) > 10:
+            lines.append(f"  ... and {len(self.tasks) - 10} more tasks")
+        lines.extend(f"warning      {w}" for w in self.warnings)
+        return "\n".join(lines)
+
+
+def _resolve_embodiment(info: dict, embodiment: str | Embodiment | None, info_path: Path) -> Embodiment:
+    name = info.get("embodiment")
+    if embodiment is not None:
+        emb = embodiment if isinstance(embodiment, Embodiment) else get_embodiment(embodiment)
+        if name and name != emb.name:
+            raise DatasetError(f"{info_path}: dataset embodiment is {name!r}, but {emb.name!r} was given")
+    elif name:
+        emb = get_embodiment(name)
+    else:
+        raise DatasetError(
+            f"{info_path}: info.json names no embodiment (a dataset written by another tool); "
+            "give one, e.g. embodiment='g1_inspire' (or --embodiment on the command line)"
+        )
+    feats = info["features"]
+    for key, want in ((STATE, emb.state_dim), (ACTION, emb.action_dim)):
+        if key not in feats:
+            raise DatasetError(f"{info_path}: feature {key!r} is missing")
+        got = int(np.prod(feats[key]["shape"]))
+        if got != want:
+            raise DatasetError(
+                f"{info_path}: feature {key!r} has {got} dimensions but embodiment {emb.name!r} needs {want}"
+            )
+    return emb
+
+
+def _read_episodes(root: Path, info: dict) -> list[dict]:
+    files = sorted((root / EPISODES_DIR).glob("chunk-*/file-*.parquet"))
+    rows: list[dict] = []
+    for path in files:
+        table = read_parquet(path)
+        keep = [c for c in table.column_names if not c.startswith("stats/")]
+        rows.extend(table.select(keep).to_pylist())
+    total = int(info["total_episodes"])
+    rows = [r for r in rows if int(r["episode_index"]) < total]  # rows past the commit point: partial
+    rows.sort(key=lambda r: int(r["episode_index"]))
+    if [int(r["episode_index"]) for r in rows] != list(range(total)):
+        found = [int(r["episode_index"]) for r in rows]
+        raise DatasetError(f"{root / EPISODES_DIR}: info.json lists {total} episodes but the episode table has {found[:20]}")
+    for r in rows:
+        tasks = r.get("tasks") or []
+        r["task"] = tasks[0] if tasks else ""
+        names, done = r.get("stages/names"), r.get("stages/completed")
+        r["stages"] = {"names": list(names), "completed": [int(x) for x in done]} if names is not None else None
+    return rows

@@ -1,0 +1,193 @@
+"""Feature statistics: streamed moments that merge exactly, and meta/stats.json.
+
+`RunningStats` keeps count, mean, M2 (sum of squared deviations), min and max per dimension
+and merges two of them exactly (Chan et al.'s parallel update), so statistics of a dataset
+are those of its episodes combined, and statistics of several datasets those of the union.
+Quantiles (q01, q10, q50, q90, q99) are exact below `reservoir` rows and are estimated from a
+uniform reservoir sample of rows above that (a documented approximation).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from omega0.data.format import QUANTILES, STATS_PATH, atomic_write_json
+
+log = logging.getLogger(__name__)
+
+QUANTILE_NAMES = tuple(f"q{int(round(q * 100)):02d}" for q in QUANTILES)
+
+
+@dataclass
+class RunningStats:
+    """Exact streaming per-dimension count/mean/std/min/max (float64)."""
+
+    dim: int
+    count: int = 0
+    mean: np.ndarray = field(default=None)  # type: ignore[assignment]
+    m2: np.ndarray = field(default=None)  # type: ignore[assignment]
+    min: np.ndarray = field(default=None)  # type: ignore[assignment]
+    max: np.ndarray = field(default=None)  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        if self.mean is None:
+            self.mean = np.zeros(self.dim)
+            self.m2 = np.zeros(self.dim)
+            self.min = np.full(self.dim, np.inf)
+            self.max = np.full(self.dim, -np.inf)
+
+    def update(self, x: np.ndarray) -> None:
+        x = np.asarray(x, dtype=np.float64).reshape(-1, self.dim)  # (N, D)
+        if len(x) == 0:
+            return
+        other = RunningStats(self.dim, len(x), x.mean(0), ((x - x.mean(0)) ** 2).sum(0), x.min(0), x.max(0))
+        self.merge_(other)
+
+    def merge_(self, o: "RunningStats") -> None:
+        if o.dim != self.dim:
+            raise ValueError(f"cannot merge statistics of {self.dim} and {o.dim} dimensions")
+        if o.count == 0:
+            return
+        n = self.count + o.count
+        delta = o.mean - self.mean
+        self.m2 = self.m2 + o.m2 + delta**2 * self.count * o.count / n
+        self.mean = self.mean + delta * o.count / n
+        self.count = n
+        self.min = np.minimum(self.min, o.min)
+        self.max = np.maximum(self.max, o.max)
+
+    @property
+    def std(self) -> np.ndarray:
+        """Population standard deviation (ddof=0), as LeRobot's stats."""
+        return np.sqrt(np.maximum(self.m2 / max(self.count, 1), 0.0))
+
+    @classmethod
+    def from_moments(cls, count: int, mean, std, min, max) -> "RunningStats":
+        mean = np.asarray(mean, dtype=np.float64).reshape(-1)
+        std = np.asarray(std, dtype=np.float64).reshape(-1)
+        return cls(len(mean), int(count), mean, std**2 * int(count), np.asarray(min, np.float64).reshape(-1), np.asarray(max, np.float64).reshape(-1))
+
+
+class Reservoir:
+    """Uniform sample of at most `size` rows from a stream (Vitter's algorithm R, vectorized per batch)."""
+
+    def __init__(self, dim: int, size: int = 100_000, seed: int = 0):
+        self.dim, self.size, self.seen = dim, size, 0
+        self.rows = np.empty((0, dim))
+        self.rng = np.random.default_rng(seed)
+
+    def update(self, x: np.ndarray) -> None:
+        x = np.asarray(x, dtype=np.float64).reshape(-1, self.dim)
+        room = self.size - len(self.rows)
+        if room > 0:
+            self.rows = np.concatenate([self.rows, x[:room]])
+            self.seen += min(room, len(x))
+            x = x[room:]
+        for row in x:  # only runs once the reservoir is full
+            self.seen += 1
+            j = self.rng.integers(self.seen)
+            if j < self.size:
+                self.rows[j] = row
+
+    def quantiles(self) -> dict[str, np.ndarray]:
+        if len(self.rows) == 0:
+            return {name: np.zeros(self.dim) for name in QUANTILE_NAMES}
+        qs = np.quantile(self.rows, QUANTILES, axis=0)  # (Q, D)
+        return dict(zip(QUANTILE_NAMES, qs))
+
+
+def stats_dict(x: np.ndarray) -> dict[str, list]:
+    """min/max/mean/std/count/q.. of an array (N, D), as lists (LeRobot's stats.json layout)."""
+    x = np.asarray(x, dtype=np.float64)
+    x = x.reshape(len(x), -1)
+    out = {
+        "min": x.min(0).tolist(),
+        "max": x.max(0).tolist(),
+        "mean": x.mean(0).tolist(),
+        "std": x.std(0).tolist(),
+        "count": [int(len(x))],
+    }
+    for name, q in zip(QUANTILE_NAMES, np.quantile(x, QUANTILES, axis=0)):
+        out[name] = q.tolist()
+    return out
+
+
+def episode_stats_columns(arrays: dict[str, np.ndarray]) -> dict[str, list]:
+    """Per-episode stats as the episode table's `stats/<key>/<stat>` columns."""
+    cols = {}
+    for key, a in arrays.items():
+        for stat, v in stats_dict(a).items():
+            cols[f"stats/{key}/{stat}"] = v
+    return cols
+
+
+def compute_stats(root: str | Path, reservoir: int = 100_000, image_frames_per_episode: int = 4, embodiment=None) -> dict:
+    """Stream a dataset's frame tables (and a few decoded frames per episode for the views) into
+    LeRobot-style statistics: {feature: {min, max, mean, std, count, q01, ..., q99}}.
+
+    Image statistics are per channel on [0, 1] pixel values (shape (C, 1, 1), as LeRobot's);
+    depth statistics are in millimetres. They use `image_frames_per_episode` evenly spaced frames.
+    """
+    from omega0.data.dataset import iter_frame_tables  # local: dataset imports this module's users
+    from omega0.data.format import DatasetMeta
+
+    meta = DatasetMeta.load(root, embodiment=embodiment)
+    numeric = [k for k, ft in meta.features.items() if ft["dtype"] not in ("video", "image", "string")]
+    run: dict[str, RunningStats] = {}
+    res: dict[str, Reservoir] = {}
+    for key, arr in iter_frame_tables(meta, numeric):
+        arr = arr.reshape(len(arr), -1).astype(np.float64)
+        if key not in run:
+            run[key] = RunningStats(arr.shape[1])
+            res[key] = Reservoir(arr.shape[1], reservoir, seed=len(run))
+        run[key].update(arr)
+        res[key].update(arr)
+    out: dict[str, dict] = {}
+    for key, r in run.items():
+        out[key] = {"min": r.min.tolist(), "max": r.max.tolist(), "mean": r.mean.tolist(), "std": r.std.tolist(), "count": [int(r.count)]}
+        out[key].update({k: v.tolist() for k, v in res[key].quantiles().items()})
+    if image_frames_per_episode > 0 and meta.views:
+        out.update(_view_stats(meta, image_frames_per_episode))
+    return out
+
+
+def _view_stats(meta, per_episode: int) -> dict:
+    from omega0.data.video import VideoReader
+
+    out = {}
+    for key in meta.views:
+        depth = meta.is_depth(key)
+        run = RunningStats(1 if depth else 3)
+        sample = Reservoir(1 if depth else 3, 100_000)
+        readers: dict[Path, VideoReader] = {}
+        for ep in meta.episodes:
+            path, from_ts = meta.episode_video(ep["episode_index"], key)
+            if path not in readers:
+                readers[path] = VideoReader(path, meta.fps, depth=depth, cache_frames=8)
+            n = int(ep["length"])
+            picks = np.unique(np.linspace(0, n - 1, min(per_episode, n)).round().astype(int))
+            first = int(round(from_ts * meta.fps))
+            frames = readers[path].get(first + picks)
+            px = frames.reshape(-1, 1) if depth else frames.reshape(-1, 3) / 255.0  # (pixels, C)
+            run.update(px)
+            sample.update(px[:: max(1, len(px) // 2000)])
+        for r in readers.values():
+            r.close()
+        c = run.dim
+        shape = lambda v: np.asarray(v).reshape(c, 1, 1).tolist()  # noqa: E731  (C, 1, 1) as LeRobot
+        out[key] = {"min": shape(run.min), "max": shape(run.max), "mean": shape(run.mean), "std": shape(run.std), "count": [int(run.count)]}
+        out[key].update({k: shape(v) for k, v in sample.quantiles().items()})
+    return out
+
+
+def write_stats(root: str | Path, embodiment=None, **kwargs) -> Path:
+    """Compute statistics and write meta/stats.json atomically; returns its path."""
+    stats = compute_stats(root, embodiment=embodiment, **kwargs)
+    path = Path(root) / STATS_PATH
+    atomic_write_json(path, stats)
+    log.info("wrote %s", path)
+    return path
