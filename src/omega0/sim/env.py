@@ -1,0 +1,269 @@
+"""``HouseholdEnv``: the gymnasium-style closed-loop environment of the household benchmark.
+
+```
+ reset(seed) ─► rng ─► task.build(new_scene(), rng) ─► World ─► obs
+ step(action66 = [latent 64, hand 2], unnormalized)
+      └─► controller.step(latent, hand)   (the latent decoder: latent + proprio -> WholeBodyTarget)
+             └─► World.apply_target       (kinematic whole-body execution + object physics)
+      ─► obs, reward, terminated, truncated, info
+```
+
+Observations are keyed like the dataset: IMAGE_EGO, IMAGE_EXO (uint8 (H,W,3)), DEPTH_EXO
+(uint16 (H,W) mm), STATE (float32 (49,)) and "task" (the instruction). ``info["stages"]`` holds the
+latched 0/1 stage marks: a stage latches the first step its condition holds while every earlier
+stage is latched (stages are ordered), and stays latched. ``reward`` is the number of stages newly
+latched this step; ``terminated`` when all are latched; ``truncated`` at the time limit.
+The same seed gives the same layout, whatever the policy.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from omega0.data.keys import DEPTH_EXO, STATE, TASK, VIEW_KEYS
+from omega0.embodiment import ACTION_DIM, HAND_COMMAND_DIM, LATENT_DIM
+from omega0.sim.scene import SceneConfig, new_scene
+from omega0.sim.types import WholeBodyTarget
+from omega0.sim.world import World, WorldConfig
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Scene, world and observation settings of the env."""
+
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    world: WorldConfig = field(default_factory=WorldConfig)
+    fps: int = 30
+
+    def __post_init__(self) -> None:
+        if abs(self.world.control_hz - self.fps) > 1e-9:
+            raise ValueError(f"EnvConfig: fps {self.fps} must equal world.control_hz {self.world.control_hz}")
+
+
+class HouseholdEnv:
+    """One household task as a gymnasium-style env (see the module docstring).
+
+    task_name: a registered task (``omega0.sim.tasks.make_task``) — or pass ``task=`` an object with
+    the Task interface (``build``, ``instruction``, ``check``, ``stages``, ``time_limit_s``, ``name``).
+    controller: anything with ``step(latent (64,), hand (2,))`` that drives ``env.world`` (e.g.
+    ``omega0.sim.controller.SimLatentController``); or give ``codec=`` (a MotionCodec) and the env
+    wraps it. Without either, the shipped default codec is loaded on the first ``step``.
+    views: which images observations carry; ``render=False`` gives state-only observations.
+    """
+
+    metadata = {"render_fps": 30}
+
+    def __init__(self, task_name: str | None = None, seed: int | None = None, controller=None, views=VIEW_KEYS,
+                 config: EnvConfig | None = None, task=None, codec=None, max_steps: int | None = None,
+                 render: bool = True):
+        if task is None:
+            if task_name is None:
+                raise ValueError("HouseholdEnv needs a task_name or a task object")
+            from omega0.sim.tasks import make_task
+
+            task = make_task(task_name)
+        self.task = task
+        self.config = config or EnvConfig()
+        self.fps = self.config.fps
+        unknown = [v for v in views if v not in VIEW_KEYS]
+        if unknown:
+            raise KeyError(f"HouseholdEnv: unknown view(s) {unknown}; known: {list(VIEW_KEYS)}")
+        self.views = tuple(views) if render else ()
+        self._controller = controller
+        self._codec = codec
+        self._max_steps_override = max_steps
+        self._default_seed = seed
+        self.world: World | None = None
+        self.layout = None
+        self.instruction = ""
+        self.seed: int | None = None
+        self.stages: list[int] = []
+        self.steps = 0
+        self.last_target: WholeBodyTarget | None = None
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def stage_names(self) -> list[str]:
+        return list(self.task.stages)
+
+    @property
+    def max_steps(self) -> int:
+        if self._max_steps_override is not None:
+            return int(self._max_steps_override)
+        return int(round(self.task.time_limit_s * self.fps))
+
+    @property
+    def controller(self):
+        if self._controller is None:
+            try:
+                from omega0.sim.controller import MotionCodec, SimLatentController
+            except ImportError as err:
+                raise RuntimeError("HouseholdEnv.step(action66) needs the latent controller "
+                                   "(omega0.sim.controller); pass controller= or use step_target()") from err
+            codec = self._codec if self._codec is not None else MotionCodec.load_default()
+            self._controller = SimLatentController(self, codec)
+        return self._controller
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, seed: int | None = None) -> dict:
+        """Build the task's layout for ``seed`` (None: the constructor's seed, else a fresh one) -> obs."""
+        if seed is None:
+            seed = self._default_seed
+        if seed is None:
+            seed = int(np.random.SeedSequence().entropy % (2**31))
+        self.seed = int(seed)
+        rng = np.random.default_rng(self.seed)
+        if self.world is not None:
+            self.world.close()
+        spec = new_scene(self.config.scene)
+        self.layout = self.task.build(spec, rng)
+        self.world = World(spec, self.config.world)
+        start = getattr(self.layout, "robot_start", (0.0, 0.0, 0.0))
+        joints = getattr(self.layout, "robot_joints", None)
+        self.world.reset(base=tuple(start), joints=joints)
+        on_reset = getattr(self.task, "on_reset", None)
+        if on_reset is not None:  # tasks may set joint states (an open drawer) after compile
+            on_reset(self.world, self.layout)
+        self.instruction = str(self.task.instruction(self.layout))
+        self.stages = [0] * len(self.task.stages)
+        self.steps = 0
+        self.last_target = None
+        if self._controller is not None and hasattr(self._controller, "reset"):
+            if getattr(self._controller, "world", self.world) is not self.world and hasattr(self._controller, "world"):
+                self._controller.world = self.world  # the controller follows the env's rebuilt world
+            self._controller.reset()
+        self._update_stages()  # conditions true at the start (rare) latch too
+        return self._observation()
+
+    def step(self, action: np.ndarray):
+        """One 30 Hz step with an UNNORMALIZED action [latent 64, hand 2]."""
+        self._check_ready()
+        a = np.asarray(action, dtype=np.float32).reshape(-1)
+        if a.shape != (ACTION_DIM,):
+            raise ValueError(f"HouseholdEnv.step: action must have shape ({ACTION_DIM},), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"HouseholdEnv.step: action is not finite at indices {np.flatnonzero(~np.isfinite(a)).tolist()}")
+        ctrl = self.controller
+        if getattr(ctrl, "world", self.world) is not self.world:
+            ctrl.world = self.world
+        ctrl.step(a[:LATENT_DIM], a[LATENT_DIM : LATENT_DIM + HAND_COMMAND_DIM])
+        self.last_target = getattr(ctrl, "last_target", None)
+        return self._after_step()
+
+    def step_target(self, target: WholeBodyTarget):
+        """One step that bypasses the codec: the world tracks ``target`` directly."""
+        self._check_ready()
+        self.world.apply_target(target)
+        self.last_target = target
+        return self._after_step()
+
+    def close(self) -> None:
+        if self.world is not None:
+            self.world.close()
+            self.world = None
+
+    def __enter__(self) -> "HouseholdEnv":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ internals
+    def _check_ready(self) -> None:
+        if self.world is None:
+            raise RuntimeError("HouseholdEnv: call reset() before step()")
+
+    def _after_step(self):
+        self.steps += 1
+        newly = self._update_stages()
+        terminated = bool(self.stages) and all(self.stages)
+        truncated = (not terminated) and self.steps >= self.max_steps
+        return self._observation(), float(newly), terminated, truncated, self.info()
+
+    def _update_stages(self) -> int:
+        cond = list(self.task.check(self.world, self.layout))
+        if len(cond) != len(self.stages):
+            raise ValueError(f"task {self.task.name!r}: check() returned {len(cond)} conditions for {len(self.stages)} stages")
+        newly = 0
+        for i, ok in enumerate(cond):
+            if self.stages[i]:
+                continue
+            if ok and all(self.stages[:i]):
+                self.stages[i] = 1
+                newly += 1
+            else:
+                break
+        return newly
+
+    def info(self) -> dict:
+        return {
+            "stages": list(self.stages),
+            "stage_names": self.stage_names,
+            "success": bool(self.stages) and all(self.stages),
+            "steps": self.steps,
+            "seed": self.seed,
+            "time_s": self.steps / self.fps,
+        }
+
+    def _observation(self) -> dict:
+        obs = self.world.render(self.views) if self.views else {}
+        obs[STATE] = self.world.robot_state()
+        obs[TASK] = self.instruction
+        return obs
+
+
+def video_frame(obs: dict, views=VIEW_KEYS) -> np.ndarray:
+    """One video frame from an observation: its views side by side (depth as grey)."""
+    from omega0.sim.render import contact_sheet
+
+    present = [obs[k] for k in views if k in obs]
+    if not present:
+        raise KeyError(f"video_frame: the observation has none of the views {list(views)}")
+    return contact_sheet(present, pad=0)
+
+
+def render_video(path: str | Path, frames, fps: int = 30, scale: int = 2) -> Path:
+    """Write an MP4 (H.264 via PyAV, atomically) of ``frames``: (H,W,3) uint8 arrays or observations."""
+    import os
+    import tempfile
+
+    import av
+
+    imgs = [video_frame(f) if isinstance(f, dict) else np.asarray(f, dtype=np.uint8) for f in frames]
+    if not imgs:
+        raise ValueError(f"render_video {path}: no frames")
+    if scale > 1:
+        imgs = [np.repeat(np.repeat(im, scale, axis=0), scale, axis=1) for im in imgs]
+    h, w = imgs[0].shape[:2]
+    h2, w2 = h - h % 2, w - w % 2  # yuv420p needs even sizes
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".mp4")
+    os.close(fd)
+    try:
+        with av.open(tmp, "w", format="mp4") as container:
+            stream = container.add_stream("libx264" if "libx264" in av.codecs_available else "mpeg4", rate=fps)
+            stream.width, stream.height, stream.pix_fmt = w2, h2, "yuv420p"
+            for im in imgs:
+                if im.shape[:2] != (h, w):
+                    raise ValueError(f"render_video {path}: frame size {im.shape[:2]} differs from {(h, w)}")
+                frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(im[:h2, :w2, :3]), format="rgb24")
+                for packet in stream.encode(frame):
+                    container.mux(packet)
+            for packet in stream.encode():
+                container.mux(packet)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+__all__ = ["EnvConfig", "HouseholdEnv", "render_video", "video_frame", "DEPTH_EXO"]

@@ -1,0 +1,132 @@
+"""HouseholdEnv: reset determinism, observation keys, latched stages, truncation, controller path, video."""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+
+from omega0.data.keys import DEPTH_EXO, IMAGE_EGO, IMAGE_EXO, STATE, TASK
+from omega0.sim import robot as R
+from omega0.sim import scene as S
+from omega0.sim.env import HouseholdEnv, render_video
+from omega0.sim.types import WholeBodyTarget
+
+
+@dataclass
+class _Layout:
+    robot_start: tuple
+    apple: tuple
+    params: dict = field(default_factory=dict)
+
+
+class AppleTask:
+    """A small task of the tests' own: lift the apple, then put it in the basket."""
+
+    name = "test_apple"
+    stages = ["lift the apple", "apple in the basket"]
+    time_limit_s = 0.5
+
+    def build(self, spec, rng):
+        S.add_table(spec, "table", (0.75, 0.0))
+        self.basket = S.add_basket(spec, "basket", (0.45, -0.6))
+        apple = (0.6 + rng.uniform(-0.05, 0.05), 0.15 + rng.uniform(-0.05, 0.05), 0.79)
+        S.add_item(spec, "apple", "apple", apple)
+        return _Layout(robot_start=(rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(-0.2, 0.2)), apple=apple)
+
+    def instruction(self, layout):
+        return "put the apple in the basket"
+
+    def check(self, world, layout):
+        z = world.body_pos("apple")[2]
+        return [bool(z > 0.85), world.in_region(self.basket.regions["inside"], world.body_pos("apple"))]
+
+
+def test_reset_determinism_and_obs():
+    env = HouseholdEnv(task=AppleTask())
+    try:
+        a = env.reset(seed=3)
+        lay_a, pose_a = env.layout, env.world.base_pose()
+        b = env.reset(seed=3)
+        assert env.layout == lay_a and env.world.base_pose() == pose_a
+        for k in (IMAGE_EGO, IMAGE_EXO, DEPTH_EXO, STATE):
+            np.testing.assert_array_equal(a[k], b[k])
+        assert a[IMAGE_EGO].shape == (96, 96, 3) and a[IMAGE_EGO].dtype == np.uint8
+        assert a[DEPTH_EXO].shape == (96, 96) and a[DEPTH_EXO].dtype == np.uint16
+        assert a[STATE].shape == (49,) and a[STATE].dtype == np.float32
+        assert a[TASK] == "put the apple in the basket"
+        env.reset(seed=4)
+        assert env.layout != lay_a
+    finally:
+        env.close()
+
+
+def test_stages_latch_in_order_and_truncation():
+    env = HouseholdEnv(task=AppleTask(), render=False)
+    try:
+        obs = env.reset(seed=0)
+        assert set(obs) == {STATE, TASK}
+        w = env.world
+        # lift the apple by hand: put it in the palm, close, raise the arm a little
+        j = R.STAND_JOINTS.copy()
+        j[R.BODY_JOINTS.index("right_shoulder_pitch_joint")] = -0.6
+        j[R.BODY_JOINTS.index("right_elbow_joint")] = 0.4
+        tgt = WholeBodyTarget(j, np.zeros(2), 0.0, 0.79, np.array([0.0, 1.0]))
+        for _ in range(6):
+            env.step_target(tgt.replace(hand=np.zeros(2)))
+        w.set_body_pose("apple", w.palm_pos("right") - [0, 0, 0.03])
+        _, reward, term, trunc, info = env.step_target(tgt)
+        assert w.held_object("right") == "apple" and w.body_pos("apple")[2] > 0.85
+        assert info["stages"] == [1, 0] and reward == 1.0 and not term
+        # drop it on the floor: stage 1 stays latched (latched, not current)
+        w.set_body_pose("apple", (2.0, 2.0, 0.05))
+        _, reward, term, trunc, info = env.step_target(tgt.replace(hand=np.zeros(2)))
+        assert info["stages"] == [1, 0] and reward == 0.0
+        steps = info["steps"]
+        while not trunc:
+            _, _, term, trunc, info = env.step_target(tgt.replace(hand=np.zeros(2)))
+            steps += 1
+        assert steps == env.max_steps == 15 and not term
+    finally:
+        env.close()
+
+
+class _FakeController:
+    """Controller contract stand-in: decodes 'latent' as a joint offset on the standing pose."""
+
+    def __init__(self):
+        self.world = None
+        self.calls = 0
+
+    def reset(self, initial_state=None):
+        return self.world.robot_state()
+
+    def step(self, latent, hand):
+        self.calls += 1
+        j = R.STAND_JOINTS + 0.01 * latent[:29]
+        self.world.apply_target(WholeBodyTarget(j, latent[29:31] * 0.1, 0.0, 0.79, hand))
+        return self.world.robot_state()
+
+
+def test_step_action66_through_controller(tmp_path):
+    ctrl = _FakeController()
+    env = HouseholdEnv(task=AppleTask(), controller=ctrl, views=(IMAGE_EGO,))
+    try:
+        obs = env.reset(seed=1)
+        frames = [obs]
+        for _ in range(4):
+            obs, *_ = env.step(np.ones(66, np.float32))
+            frames.append(obs)
+        assert ctrl.calls == 4 and ctrl.world is env.world
+        assert set(obs) == {IMAGE_EGO, STATE, TASK}
+        assert np.all(np.isfinite(obs[STATE]))
+        with pytest.raises(ValueError, match="shape"):
+            env.step(np.zeros(65))
+        with pytest.raises(ValueError, match="not finite"):
+            env.step(np.full(66, np.nan))
+        path = render_video(tmp_path / "trial.mp4", frames)
+        import av
+
+        with av.open(str(path)) as c:
+            assert sum(1 for _ in c.decode(video=0)) == len(frames)
+    finally:
+        env.close()

@@ -1,0 +1,136 @@
+"""World: kinematic execution within limits, feet on the floor, weld grasp and release, physics."""
+
+import numpy as np
+import pytest
+
+from omega0.sim import robot as R
+from omega0.sim import scene as S
+from omega0.sim.types import WholeBodyTarget
+from omega0.sim.world import World
+
+J = R.BODY_JOINTS
+
+
+@pytest.fixture(scope="module")
+def world():
+    spec = S.new_scene()
+    S.add_table(spec, "table", (0.75, 0.0), height=0.75)
+    S.add_basket(spec, "basket", (0.45, -0.6))
+    S.add_item(spec, "apple", "apple", (0.6, 0.15, 0.79))
+    S.add_drawer(spec, "drawer", (0.0, 1.5), yaw=-np.pi / 2)
+    S.add_stain(spec, "spot", (0.8, 0.1, 0.75))
+    w = World(spec)
+    yield w
+    w.close()
+
+
+def reach_pose() -> np.ndarray:
+    j = R.STAND_JOINTS.copy()
+    j[J.index("right_shoulder_pitch_joint")] = -0.6
+    j[J.index("right_elbow_joint")] = 0.4
+    return j
+
+
+def test_build_and_stand(world):
+    world.reset()
+    assert world.model.nq >= 50 and world.robot_state().shape == (49,)
+    assert world.proprio().shape == (33,)
+    np.testing.assert_allclose(world.feet_height(), 0.0, atol=1e-9)
+    x, y, yaw, z = world.base_pose()
+    assert (x, y, yaw) == (0.0, 0.0, 0.0)
+    assert z == pytest.approx(R.STAND_HEIGHT, abs=0.01)
+    assert np.all(np.isfinite(world.robot_state()))
+    # the 6-D pelvis rotation of a level, zero-yaw pelvis: first two columns of the identity
+    np.testing.assert_allclose(world.robot_state()[-6:], [1, 0, 0, 0, 1, 0], atol=1e-6)
+    # the apple settled on the table
+    assert world.body_pos("apple")[2] == pytest.approx(0.79, abs=0.01)
+
+
+def test_joint_position_and_speed_limits(world):
+    world.reset()
+    lo, hi = world.idx.body_range[:, 0], world.idx.body_range[:, 1]
+    wild = np.where(np.arange(29) % 2 == 0, hi + 1.0, lo - 1.0)
+    target = WholeBodyTarget(wild, np.zeros(2), 0.0, 0.8, np.zeros(2))
+    prev = world.joint_positions()
+    for _ in range(40):
+        world.apply_target(target)
+        q = world.joint_positions()
+        assert np.all(np.abs(q - prev) <= R.BODY_VELOCITY_LIMITS * world.dt + 1e-9)
+        assert np.all(q >= lo - 1e-9) and np.all(q <= hi + 1e-9)
+        np.testing.assert_allclose(world.feet_height().min(), 0.0, atol=1e-9)
+        prev = q
+    np.testing.assert_allclose(world.joint_positions(), np.clip(wild, lo, hi), atol=1e-9)
+
+
+def test_base_integration_and_feet_on_floor(world, rng):
+    world.reset()
+    tgt = WholeBodyTarget(R.STAND_JOINTS, np.array([0.3, 0.0]), 0.5, 0.79, np.zeros(2))
+    for _ in range(30):
+        world.apply_target(tgt)
+    x, y, yaw, z = world.base_pose()
+    assert yaw == pytest.approx(0.5, abs=1e-9)  # 1 s at 0.5 rad/s
+    assert np.hypot(x, y) == pytest.approx(0.3 * 2 * np.sin(0.25) / 0.5, abs=1e-4)  # chord of the arc (midpoint rule)
+    # a squat: bent knees lower the pelvis, the feet stay on the floor
+    j = R.STAND_JOINTS.copy()
+    for side in ("left", "right"):
+        j[J.index(f"{side}_hip_pitch_joint")] = -0.6
+        j[J.index(f"{side}_knee_joint")] = 1.2
+        j[J.index(f"{side}_ankle_pitch_joint")] = -0.6
+    for _ in range(30):
+        world.apply_target(tgt.replace(joints=j, base_velocity=np.zeros(2), yaw_rate=0.0))
+    np.testing.assert_allclose(world.feet_height(), 0.0, atol=1e-6)
+    assert world.base_pose()[3] < z - 0.05
+    # random leg poses: the lowest foot always rests on the floor
+    for _ in range(5):
+        jr = j + rng.uniform(-0.3, 0.3, size=29)
+        world.apply_target(tgt.replace(joints=jr))
+        assert world.feet_height().min() == pytest.approx(0.0, abs=1e-9)
+
+
+def test_grasp_weld_carry_release_into_basket(world):
+    world.reset(joints=reach_pose())
+    palm = world.palm_pos("right")
+    world.set_body_pose("apple", palm + np.array([0.0, 0.0, -0.03]))
+    hold = world.current_target(np.array([0.0, 1.0]))
+    world.apply_target(hold)
+    assert world.held_object("right") == "apple"
+    assert world.held_object("left") is None
+    # carry: walk 0.3 m to the right (-y) and 0.3 m back; the apple rides with the palm
+    offset = world.body_pos("apple") - world.palm_pos("right")
+    walk = hold.replace(base_velocity=np.array([0.0, -0.3]))
+    for _ in range(30):
+        world.apply_target(walk)
+    np.testing.assert_allclose(world.body_pos("apple") - world.palm_pos("right"), offset, atol=0.01)
+    basket = S.Region("basket_inside", (0.0, 0.0, 0.13), (0.17, 0.13, 0.13), body="basket")
+    # place the palm over the basket (move the base so the palm is above its center)
+    c, _ = world.region_pose(basket)
+    delta = c[:2] - world.palm_pos("right")[:2]
+    for _ in range(30):
+        world.apply_target(hold.replace(base_velocity=delta / 1.0))
+    assert np.linalg.norm(world.palm_pos("right")[:2] - c[:2]) < 0.02
+    world.apply_target(hold.replace(hand=np.zeros(2)))
+    assert world.held_object("right") is None
+    world.hold(45, hand=np.zeros(2))
+    assert world.in_region(basket, world.body_pos("apple")), world.body_pos("apple")
+
+
+def test_closed_hand_far_from_objects_grasps_nothing(world):
+    world.reset()
+    world.apply_target(world.current_target(np.array([1.0, 1.0])))
+    assert world.held_object("left") is None and world.held_object("right") is None
+
+
+def test_snapshot_restore_and_determinism(world):
+    world.reset(joints=reach_pose())
+    tgt = WholeBodyTarget(reach_pose(), np.array([0.4, 0.1]), 0.2, 0.79, np.array([0.0, 1.0]))
+    snap = world.snapshot()
+    for _ in range(10):
+        world.apply_target(tgt)
+    a = (world.robot_state(), world.body_pos("apple"), world.base_pose())
+    world.restore(snap)
+    for _ in range(10):
+        world.apply_target(tgt)
+    b = (world.robot_state(), world.body_pos("apple"), world.base_pose())
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[1], b[1])
+    assert a[2] == b[2]
