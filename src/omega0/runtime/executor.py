@@ -1,0 +1,385 @@
+"""Receding-horizon execution of action chunks (paper §Real-World Deployment, App. B).
+
+Timing contract (H = horizon 25, K = execute 8, M = prefix, O = overlap, d = delay),
+one column per control step at `fps`; update i observes at step s_i = i*K:
+
+    step          s_i                  s_i+K                       s_i+H-1
+                   |                     |                            |
+    observe        o_i                   o_i+1
+    chunk i        [a0 a1 ... a7 | a8 ... a8+M-1 | ...               a24]
+    executed        ^^^^^^^^^^^^    (first K, sync: from s_i)
+    next prefix                    [a8 ... a8+M-1]  = clean prefix of chunk i+1
+    chunk i+1                      [p0 ... pM-1 | b_M ... b_M+O-1 | ... ]
+    blended                                       (1-α_j)·a_{K+M+j} + α_j·b_{M+j}
+                                                  α_j = (j+1)/(O+1), j = 0..O-1
+
+Asynchronous (`AsyncExecutor`): inference of chunk i+1 starts at s_i+K and takes d steps
+while chunk i keeps executing; the new chunk is time-aligned with its observation, so
+its first d actions lie in the past and are skipped, never replayed:
+
+    step           s            s+d                    s+K
+    chunk i      ..a_K ... a_K+d-1 | a_K+d ...
+    chunk i+1      [p0 ... pd-1    | b_d b_d+1 ... ]     (M = d: the prefix is exactly
+                    skipped (passed)  executed from s+d    what runs during inference)
+
+This needs d <= K (a result before the next update) and K <= H - d (the chunk lasts
+until the next result arrives); other configurations are refused.
+
+Everything is done in NORMALIZED action space (the policy's output); each command is
+denormalized exactly once, in `CommandGuard.filter`, with `policy.norm_stats`. With a
+fixed `prefix` the executor is deterministic given its seed (the noise of every update
+comes from one seeded generator); the automatic prefix follows measured wall-clock delay.
+"""
+
+from __future__ import annotations
+
+import collections
+import concurrent.futures
+import difflib
+import logging
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from omega0.data.keys import FPS, STATE, TASK
+from omega0.embodiment import ACTION_DIM
+from omega0.runtime.safety import CommandGuard, SafetyConfig
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ExecutorConfig:
+    horizon: int = 25  # H: actions predicted per update
+    execute: int = 8  # K: actions executed before the next update
+    prefix: int | None = None  # M: clean RTC prefix; None = measured delay in steps, in [1, max_prefix]
+    max_prefix: int = 8
+    overlap: int = 3  # O: actions blended at each boundary (the paper does not state O)
+    fps: float = float(FPS)
+    expected_delay: int | None = None  # d in steps before any measurement (async validation uses it)
+    delay_window: int = 10  # the delay estimate is the max over this many recent updates
+    deadline_s: float | None = None  # an inference slower than this is dropped; the chunk continues
+    steps: int | None = None  # denoising steps passed to sample_actions (None: the policy's default)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+
+    def __post_init__(self) -> None:
+        H, K = self.horizon, self.execute
+        if H < 1:
+            raise ValueError(f"ExecutorConfig.horizon must be >= 1, got {H}")
+        if not 1 <= K <= H:
+            raise ValueError(f"ExecutorConfig.execute must be in [1, horizon={H}], got {K}")
+        if not 0 <= self.max_prefix <= H - K:
+            raise ValueError(f"ExecutorConfig.max_prefix must be in [0, horizon - execute = {H - K}], got {self.max_prefix}")
+        if self.prefix is not None and not 0 <= self.prefix <= self.max_prefix:
+            raise ValueError(f"ExecutorConfig.prefix must be None or in [0, max_prefix={self.max_prefix}], got {self.prefix}")
+        if not 0 <= self.overlap <= H - K:
+            raise ValueError(f"ExecutorConfig.overlap must be in [0, horizon - execute = {H - K}], got {self.overlap}")
+        if self.fps <= 0:
+            raise ValueError(f"ExecutorConfig.fps must be positive, got {self.fps}")
+        if self.expected_delay is not None and self.expected_delay < 0:
+            raise ValueError(f"ExecutorConfig.expected_delay must be >= 0, got {self.expected_delay}")
+        if self.delay_window < 1:
+            raise ValueError(f"ExecutorConfig.delay_window must be >= 1, got {self.delay_window}")
+        if self.deadline_s is not None and not self.deadline_s > 0:
+            raise ValueError(f"ExecutorConfig.deadline_s must be positive or None, got {self.deadline_s}")
+
+
+# Named presets; the last four are the boundary-smoothness ablation of benchmarks/runtime.py.
+EXECUTOR_PRESETS: dict[str, ExecutorConfig] = {
+    "paper": ExecutorConfig(),
+    "no_rtc_no_blend": ExecutorConfig(prefix=0, overlap=0),
+    "blend_only": ExecutorConfig(prefix=0, overlap=3),
+    "rtc_only": ExecutorConfig(prefix=None, overlap=0),
+    "rtc_blend": ExecutorConfig(prefix=None, overlap=3),
+}
+
+
+def get_executor_config(name: str, **overrides: Any) -> ExecutorConfig:
+    """A named preset, optionally with fields replaced."""
+    if name not in EXECUTOR_PRESETS:
+        close = difflib.get_close_matches(name, EXECUTOR_PRESETS, n=1)
+        hint = f" Did you mean {close[0]!r}?" if close else ""
+        raise KeyError(f"unknown executor preset {name!r}; known: {sorted(EXECUTOR_PRESETS)}.{hint}")
+    return replace(EXECUTOR_PRESETS[name], **overrides)
+
+
+def check_async_timing(horizon: int, execute: int, delay: int) -> None:
+    """Refuse asynchronous configurations that break d <= K <= H - d."""
+    if not (delay <= execute <= horizon - delay):
+        raise ValueError(
+            f"asynchronous execution needs d <= K <= H - d (inference must finish before the next "
+            f"update, and a chunk must last until the next one arrives); got d={delay} "
+            f"(delay in control steps), K={execute} (execute), H={horizon} (horizon)"
+        )
+
+
+@dataclass
+class UpdateRecord:
+    """What happened at one policy update (for logs, tests and benchmarks)."""
+
+    obs_step: int
+    prefix_len: int
+    latency_s: float = float("nan")
+    arrival_step: int | None = None
+    skipped: int = 0  # actions of the new chunk whose time had passed
+    dropped: bool = False  # missed its deadline; the current chunk continued
+
+
+@dataclass
+class _Pending:
+    obs_step: int
+    prefix: np.ndarray | None
+    launched: float
+    future: concurrent.futures.Future | None = None
+    result: tuple[np.ndarray, float] | None = None  # (chunk, finish time) when run inline
+    record: UpdateRecord | None = None
+    blocking: bool = False  # the caller waited for it (no chunk was running)
+
+
+class RecedingHorizonExecutor:
+    """Turns a chunked policy into one (66,) unnormalized command per control step.
+
+    Synchronous: at every K-th step the call blocks on inference (at most `deadline_s`
+    once a chunk is running; a late result is dropped and the current chunk continues).
+    Any object with `sample_actions(observation, prefix=None, noise=None, steps=None)` and
+    `norm_stats` works as policy (a local `Omega0Policy`, or `RemotePolicy` for a server).
+    """
+
+    asynchronous = False
+
+    def __init__(self, policy, config: ExecutorConfig | None = None, seed: int = 0) -> None:
+        self.policy = policy
+        self.config = config or ExecutorConfig()
+        self.seed = int(seed)
+        self.guard = CommandGuard(self.config.safety, policy.norm_stats)
+        self._pool: concurrent.futures.ThreadPoolExecutor | None = None
+        self._episode = -1
+        self.task: str | None = None
+        self._reset_state()
+
+    # ------------------------------------------------------------------ public API
+    def reset(self, task: str) -> None:
+        """Start an episode: the instruction is fixed for its whole length."""
+        self._drain()
+        self._episode += 1
+        self.task = task
+        if hasattr(self.policy, "reset"):
+            self.policy.reset()
+        self._reset_state()
+
+    def act(self, observation: dict[str, Any]) -> np.ndarray:
+        """The unnormalized (66,) command for this control step."""
+        if self.task is None:
+            raise RuntimeError("call reset(task) before act()")
+        t = self.step
+        self._poll(t)
+        if self._pending is None and t >= self._next_update:
+            self._launch(observation, t)
+            self._wait(t)
+        action = self._emit(t)
+        self.step += 1
+        return action
+
+    @property
+    def delay_estimate(self) -> int:
+        """Control steps that pass during inference (max over recent updates)."""
+        if self._delays:
+            return max(self._delays)
+        return self.config.expected_delay if self.config.expected_delay is not None else 0
+
+    def prefix_length(self) -> int:
+        cfg = self.config
+        if cfg.prefix is not None:
+            return cfg.prefix
+        return min(cfg.max_prefix, max(1, self.delay_estimate)) if cfg.max_prefix else 0
+
+    @property
+    def plan(self) -> tuple[int, np.ndarray] | None:
+        """(start step, normalized (H, 66) chunk after blending) currently executing."""
+        return None if self._plan is None else (self._plan_start, self._plan.copy())
+
+    def close(self) -> None:
+        self._drain()
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ internals
+    def _reset_state(self) -> None:
+        self.step = 0
+        self.rng = np.random.default_rng([self.seed, max(self._episode, 0)])
+        self.guard.reset()
+        self.updates: list[UpdateRecord] = []
+        self._plan: np.ndarray | None = None
+        self._plan_start = 0
+        self._next_update = 0
+        self._pending: _Pending | None = None
+        self._delays: collections.deque[int] = collections.deque(maxlen=self.config.delay_window)
+
+    def _needs_worker(self) -> bool:
+        return self.asynchronous or self.config.deadline_s is not None
+
+    def _launch(self, observation: dict[str, Any], t: int) -> None:
+        H = self.config.horizon
+        M = self.prefix_length()
+        prefix = None
+        if M > 0 and self._plan is not None:
+            k = t - self._plan_start
+            M = max(0, min(M, H - k))  # only what the current plan still covers
+            prefix = self._plan[k : k + M].copy() if M else None  # (M, 66) unexecuted, normalized
+        noise = self.rng.standard_normal((1, H, ACTION_DIM)).astype(np.float32)  # (B=1, H, 66)
+        record = UpdateRecord(obs_step=t, prefix_len=0 if prefix is None else len(prefix))
+        self.updates.append(record)
+        pending = _Pending(obs_step=t, prefix=prefix, launched=time.perf_counter(), record=record)
+        obs = self._policy_observation(observation)
+        if self._needs_worker():
+            if self._pool is None:
+                self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="omega0-infer")
+            pending.future = self._pool.submit(self._infer, obs, prefix, noise)
+        else:
+            pending.result = self._infer(obs, prefix, noise)
+        self._pending = pending
+        self._next_update = t + self.config.execute
+
+    def _wait(self, t: int) -> None:
+        p = self._pending
+        if p is None or p.future is None:
+            self._poll(t)
+            return
+        covered = self._plan is not None and t - self._plan_start < self.config.horizon
+        if self.asynchronous and covered:
+            return  # the current chunk keeps running; the result is picked up when ready
+        timeout = None
+        p.blocking = not covered
+        if covered and self.config.deadline_s is not None:
+            timeout = max(0.0, self.config.deadline_s - (time.perf_counter() - p.launched))
+        concurrent.futures.wait([p.future], timeout=timeout)
+        self._poll(t)
+
+    def _poll(self, t: int) -> None:
+        p = self._pending
+        if p is None:
+            return
+        if p.future is not None:
+            if not p.future.done():
+                return
+            result = p.future.result()  # re-raises an inference error here, with its traceback
+        else:
+            result = p.result
+        self._pending = None
+        chunk, finished = result
+        rec = p.record
+        rec.latency_s = finished - p.launched
+        rec.arrival_step = t
+        d = t - p.obs_step  # control steps that passed during inference
+        if not self.asynchronous:  # the robot waited: the steps that WOULD pass during inference
+            self._delays.append(math.ceil(rec.latency_s * self.config.fps - 1e-9))
+        elif not p.blocking:  # a start-up wait says nothing about the delay while running
+            self._delays.append(d)
+        if self.asynchronous and d > self.config.execute:
+            logger.warning("update at step %d: delay of %d steps exceeds execute K=%d; updates fall behind",
+                           p.obs_step, d, self.config.execute)
+        late = self.config.deadline_s is not None and rec.latency_s > self.config.deadline_s
+        if late or d >= self.config.horizon:
+            rec.dropped = True
+            logger.warning(
+                "update at step %d: inference took %.1f ms (%d steps), past its deadline; "
+                "the current chunk continues", p.obs_step, 1e3 * rec.latency_s, d,
+            )
+            self._next_update = min(self._next_update, t)  # replan from a fresh observation now
+            return
+        self._integrate(chunk, p, d)
+
+    def _integrate(self, chunk: np.ndarray, p: _Pending, d: int) -> None:
+        cfg = self.config
+        new = chunk.copy()
+        M = 0 if p.prefix is None else len(p.prefix)
+        if M:
+            new[:M] = p.prefix  # the clean prefix is kept exactly, whatever the policy returned
+        if self._plan is not None and cfg.overlap:
+            b0 = max(d, M)  # first action of the new chunk that is executed and not pinned by the prefix
+            for j in range(cfg.overlap):
+                idx = b0 + j
+                k = p.obs_step + idx - self._plan_start  # same control step in the old plan
+                if idx >= cfg.horizon or not 0 <= k < cfg.horizon:
+                    break
+                alpha = (j + 1) / (cfg.overlap + 1)
+                new[idx] = (1.0 - alpha) * self._plan[k] + alpha * new[idx]
+        p.record.skipped = d
+        self._plan = new
+        self._plan_start = p.obs_step
+
+    def _emit(self, t: int) -> np.ndarray:
+        if self._plan is None or not 0 <= t - self._plan_start < self.config.horizon:
+            return self.guard.hold(t, "no chunk covers this step (inference late)", invalid=False)
+        return self.guard.filter(self._plan[t - self._plan_start], t)
+
+    def _infer(self, obs: dict[str, Any], prefix: np.ndarray | None, noise: np.ndarray) -> tuple[np.ndarray, float]:
+        import torch
+
+        kwargs: dict[str, Any] = {"noise": torch.from_numpy(noise)}
+        if prefix is not None:
+            kwargs["prefix"] = torch.from_numpy(prefix[None])  # (B=1, M, 66)
+        if self.config.steps is not None:
+            kwargs["steps"] = self.config.steps
+        with torch.inference_mode():
+            out = self.policy.sample_actions(obs, **kwargs)
+        if hasattr(out, "detach"):
+            out = out.detach().to("cpu", torch.float32).numpy()
+        out = np.asarray(out, dtype=np.float32)
+        H = self.config.horizon
+        if out.shape == (H, ACTION_DIM):
+            out = out[None]
+        if out.shape != (1, H, ACTION_DIM):
+            raise ValueError(f"policy.sample_actions returned shape {out.shape}, expected (1, {H}, {ACTION_DIM})")
+        return out[0], time.perf_counter()
+
+    def _policy_observation(self, observation: dict[str, Any]) -> dict[str, Any]:
+        """Raw observation with a batch dim of 1 (images uint8, state unnormalized)."""
+        import torch
+
+        if STATE not in observation:
+            raise KeyError(f"observation has no {STATE!r} (keys: {sorted(observation)})")
+        out: dict[str, Any] = {}
+        for key, value in observation.items():
+            if key == TASK:
+                continue
+            if isinstance(value, np.ndarray):
+                out[key] = torch.from_numpy(np.ascontiguousarray(value)[None])  # (1, ...)
+            elif hasattr(value, "unsqueeze"):
+                out[key] = value.unsqueeze(0)
+        out[TASK] = [self.task]
+        return out
+
+    def _drain(self) -> None:
+        p, self._pending = getattr(self, "_pending", None), None
+        if p is not None and p.future is not None:
+            concurrent.futures.wait([p.future])
+
+
+class AsyncExecutor(RecedingHorizonExecutor):
+    """Inference runs in a background thread while the current chunk executes.
+
+    The delay d is measured in control steps (steps between an update's observation and
+    the step its result is first used) and tracked over recent updates; it sets the
+    automatic prefix. Actions of a new chunk whose time has passed are skipped. The
+    configuration is checked against d <= K <= H - d with d = `expected_delay` (or
+    `max_prefix` when unset) and refused with a clear error otherwise.
+    """
+
+    asynchronous = True
+
+    def __init__(self, policy, config: ExecutorConfig | None = None, seed: int = 0) -> None:
+        config = config or ExecutorConfig()
+        d = config.expected_delay if config.expected_delay is not None else config.max_prefix
+        check_async_timing(config.horizon, config.execute, d)
+        super().__init__(policy, config, seed)

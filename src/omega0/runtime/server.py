@@ -1,0 +1,439 @@
+"""Policy server: a policy behind a WebSocket, for robots and for several clients at once.
+
+Protocol (msgpack maps, arrays as raw bytes, see `omega0.runtime.protocol`):
+
+    server -> client on connect   {"type": "metadata", "embodiment", "action_dim", "state_dim",
+                                   "horizon", "fps", "views", "image_size", "norm_stats_hash",
+                                   "norm_stats", "max_message_bytes", "max_batch", "protocol"}
+    {"type": "infer", "id", "observation", "prefix"?, "noise"?, "steps"?}
+                               -> {"type": "actions", "id", "actions": (B, H, 66) normalized, "timing"}
+    {"type": "reset", "id", "task", "seed"?, "executor"?: {ExecutorConfig fields}}
+                               -> {"type": "reset", "id", "timing"}
+    {"type": "act", "id", "observation"} -> {"type": "action", "id", "action": (66,), "step", "timing"}
+    {"type": "ping", "id"}     -> {"type": "pong", "id"}
+    anything wrong             -> {"type": "error", "id", "error": "<what and where>"}
+
+Episode state. "infer" is stateless: the robot-side `RecedingHorizonExecutor` over a
+`RemotePolicy` keeps the episode (prefix, blending, safety live beside the robot's clock;
+this is the deployment path). "reset"/"act" give each connection its own server-side
+executor instead, for clients that cannot run one. Either way clients never share state.
+
+Inference runs on one worker thread (the policy is not assumed thread-safe); the event
+loop keeps serving other clients, health checks and error replies meanwhile. `timing` in
+every reply: decode_ms (parse + validate), queue_ms (waiting for the worker), infer_ms,
+server_ms (receipt to reply). GET /healthz answers "ok". With an API key, connections must
+send `Authorization: Bearer <key>` (or `X-API-Key: <key>`); /healthz stays open.
+Messages above `max_message_bytes` get an error reply; above twice that the WebSocket
+layer closes the connection with code 1009 (message too big) before reading it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import dataclasses
+import hmac
+import http
+import itertools
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from omega0.data.keys import DEPTH_EXO, FPS, IMAGE_EGO, STATE, TASK, VIEW_KEYS
+from omega0.embodiment import ACTION_DIM, get_embodiment
+from omega0.runtime.executor import ExecutorConfig, RecedingHorizonExecutor
+from omega0.runtime.protocol import PROTOCOL_VERSION, ProtocolError, pack, unpack
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ServerConfig:
+    host: str = "127.0.0.1"
+    port: int = 8765  # 0 picks a free port
+    api_key: str | None = None
+    max_message_bytes: int = 16 * 2**20
+    max_batch: int = 8
+    max_clients: int = 64
+    max_steps: int = 1000  # largest denoising `steps` a client may ask for
+    executor: ExecutorConfig = dataclasses.field(default_factory=ExecutorConfig)  # for "act" sessions
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.port < 65536:
+            raise ValueError(f"ServerConfig.port must be in [0, 65535], got {self.port}")
+        if self.max_message_bytes < 1024:
+            raise ValueError(f"ServerConfig.max_message_bytes must be >= 1024, got {self.max_message_bytes}")
+        if self.max_batch < 1 or self.max_clients < 1:
+            raise ValueError("ServerConfig.max_batch and max_clients must be >= 1")
+        if self.api_key is not None and not self.api_key:
+            raise ValueError("ServerConfig.api_key must be a non-empty string or None")
+
+
+def policy_metadata(policy) -> dict[str, Any]:
+    """What a client needs to know about `policy` (read from its config and norm stats)."""
+    cfg = getattr(policy, "config", None)
+    ns = policy.norm_stats
+    emb = getattr(ns, "embodiment", None) or getattr(cfg, "embodiment", None)
+    emb = get_embodiment(emb if isinstance(emb, str) else emb.name)
+    views = getattr(cfg, "views", None) or (IMAGE_EGO,)
+    image_size = getattr(cfg, "image_size", None)
+    return {
+        "type": "metadata",
+        "protocol": PROTOCOL_VERSION,
+        "embodiment": emb.name,
+        "action_dim": ACTION_DIM,
+        "state_dim": emb.state_dim,
+        "horizon": int(getattr(cfg, "horizon", 25)),
+        "fps": float(getattr(cfg, "fps", FPS)),
+        "views": [str(v) for v in views],
+        "image_size": None if image_size is None else [int(s) for s in image_size],
+        "norm_stats_hash": ns.fingerprint(),
+        "norm_stats": ns.to_dict(),
+    }
+
+
+class _SessionPolicy:
+    """A shared policy as seen by one connection's executor: reset() does not touch others."""
+
+    def __init__(self, policy) -> None:
+        self._policy = policy
+        self.norm_stats = policy.norm_stats
+
+    def sample_actions(self, observation, prefix=None, noise=None, steps=None):
+        return self._policy.sample_actions(observation, prefix=prefix, noise=noise, steps=steps)
+
+    def reset(self) -> None:  # per-episode state of a server session lives in its executor
+        pass
+
+
+@dataclass
+class _Session:
+    id: int
+    executor: RecedingHorizonExecutor | None = None
+    requests: int = 0
+
+
+class PolicyServer:
+    """Serve `policy` (anything with sample_actions + norm_stats) over WebSocket."""
+
+    def __init__(self, policy, config: ServerConfig | None = None, metadata: dict[str, Any] | None = None) -> None:
+        self.policy = policy
+        self.config = config or ServerConfig()
+        self.metadata = dict(metadata) if metadata is not None else policy_metadata(policy)
+        self.metadata.update(max_message_bytes=self.config.max_message_bytes, max_batch=self.config.max_batch)
+        self._metadata_bytes = pack(self.metadata)
+        self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="omega0-policy")
+        self._ids = itertools.count(1)
+        self.clients = 0
+        self.errors = 0
+        self.port: int | None = None
+        self._thread: threading.Thread | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._stop_event: asyncio.Event | None = None
+
+    # ------------------------------------------------------------------ lifecycle
+    @property
+    def url(self) -> str:
+        return f"ws://{self.config.host}:{self.port}"
+
+    def start(self, timeout: float = 10.0) -> "PolicyServer":
+        """Serve from a background thread; returns once the socket is bound."""
+        ready = threading.Event()
+        failure: list[BaseException] = []
+
+        def run() -> None:
+            try:
+                asyncio.run(self._main(ready))
+            except BaseException as exc:  # report bind errors to the caller
+                failure.append(exc)
+                ready.set()
+
+        self._thread = threading.Thread(target=run, name="omega0-policy-server", daemon=True)
+        self._thread.start()
+        if not ready.wait(timeout):
+            raise TimeoutError(f"policy server did not start within {timeout} s")
+        if failure:
+            raise failure[0]
+        return self
+
+    def stop(self) -> None:
+        if self._loop is not None and self._stop_event is not None:
+            self._loop.call_soon_threadsafe(self._stop_event.set)
+        if self._thread is not None:
+            self._thread.join(timeout=10)
+            self._thread = None
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+    def serve_forever(self) -> None:
+        """Serve in this thread until interrupted (Ctrl-C)."""
+        try:
+            asyncio.run(self._main(None))
+        except KeyboardInterrupt:
+            logger.info("policy server interrupted")
+        finally:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+
+    def __enter__(self) -> "PolicyServer":
+        return self.start() if self._thread is None else self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    async def _main(self, ready: threading.Event | None) -> None:
+        from websockets.asyncio.server import serve
+
+        self._loop = asyncio.get_running_loop()
+        self._stop_event = asyncio.Event()
+        async with serve(
+            self._handler,
+            self.config.host,
+            self.config.port,
+            process_request=self._process_request,
+            max_size=2 * self.config.max_message_bytes,
+            compression=None,  # images do not deflate; compression only adds latency
+            ping_interval=20,
+            ping_timeout=60,
+        ) as server:
+            self.port = server.sockets[0].getsockname()[1]
+            logger.info("policy server listening on %s (%s, horizon %s)", self.url,
+                        self.metadata["embodiment"], self.metadata["horizon"])
+            if ready is not None:
+                ready.set()
+            await self._stop_event.wait()
+
+    # ------------------------------------------------------------------ HTTP side
+    def _process_request(self, connection, request):
+        if request.path.split("?")[0] == "/healthz":
+            return connection.respond(http.HTTPStatus.OK, "ok\n")
+        key = self.config.api_key
+        if key is not None:
+            auth = request.headers.get("Authorization", "")
+            given = auth[7:] if auth.startswith("Bearer ") else request.headers.get("X-API-Key", "")
+            if not hmac.compare_digest(given.encode(), key.encode()):
+                return connection.respond(http.HTTPStatus.UNAUTHORIZED, "missing or wrong API key\n")
+        if self.clients >= self.config.max_clients:
+            return connection.respond(http.HTTPStatus.SERVICE_UNAVAILABLE, "too many clients\n")
+        return None
+
+    # ------------------------------------------------------------------ WebSocket side
+    async def _handler(self, ws) -> None:
+        from websockets.exceptions import ConnectionClosed
+
+        session = _Session(id=next(self._ids))
+        self.clients += 1
+        logger.info("client %d connected from %s", session.id, ws.remote_address)
+        try:
+            await ws.send(self._metadata_bytes)
+            async for raw in ws:
+                received = time.perf_counter()
+                reply = await self._reply(raw, session, received)
+                await ws.send(pack(reply))
+        except ConnectionClosed:
+            pass
+        except Exception:  # never let one connection take the server down
+            logger.exception("client %d: unexpected failure; closing this connection", session.id)
+        finally:
+            self.clients -= 1
+            if session.executor is not None:
+                session.executor.close()
+            logger.info("client %d disconnected after %d requests", session.id, session.requests)
+
+    async def _reply(self, raw, session: _Session, received: float) -> dict[str, Any]:
+        session.requests += 1
+        msg_id = None
+        try:
+            msg = unpack(raw, self.config.max_message_bytes)
+            msg_id = msg.get("id")
+            if msg_id is not None and (not isinstance(msg_id, int) or isinstance(msg_id, bool)):
+                msg_id = None
+                raise ProtocolError("'id' must be an integer")
+            kind = msg.get("type")
+            handler = {"infer": self._infer, "reset": self._reset, "act": self._act, "ping": self._ping,
+                       "metadata": self._meta}.get(kind) if isinstance(kind, str) else None
+            if handler is None:
+                raise ProtocolError(f"unknown message type {kind!r}; expected one of infer, reset, act, ping, metadata")
+            reply = await handler(msg, session, received)
+        except ProtocolError as exc:
+            self.errors += 1
+            return {"type": "error", "id": msg_id, "error": str(exc)}
+        except Exception as exc:
+            self.errors += 1
+            logger.exception("client %d: request failed", session.id)
+            return {"type": "error", "id": msg_id, "error": f"internal error: {type(exc).__name__}: {exc}"}
+        reply["id"] = msg_id
+        reply.setdefault("timing", {})["server_ms"] = 1e3 * (time.perf_counter() - received)
+        return reply
+
+    async def _run(self, fn, *args) -> tuple[Any, float, float]:
+        """Run fn on the policy worker; returns (result, queue_ms, run_ms)."""
+        submitted = time.perf_counter()
+
+        def timed():
+            started = time.perf_counter()
+            return fn(*args), started, time.perf_counter()
+
+        result, started, done = await asyncio.get_running_loop().run_in_executor(self._pool, timed)
+        return result, 1e3 * (started - submitted), 1e3 * (done - started)
+
+    async def _ping(self, msg, session, received):
+        return {"type": "pong"}
+
+    async def _meta(self, msg, session, received):
+        return dict(self.metadata)
+
+    async def _infer(self, msg, session, received):
+        obs, batch = self._observation(msg.get("observation"), batched=True)
+        H = self.metadata["horizon"]
+        prefix = _optional_array(msg, "prefix", (batch, None, ACTION_DIM), max_len=H)
+        noise = _optional_array(msg, "noise", (batch, H, ACTION_DIM))
+        steps = msg.get("steps")
+        if steps is not None and (not isinstance(steps, int) or isinstance(steps, bool)
+                                  or not 1 <= steps <= self.config.max_steps):
+            raise ProtocolError(f"'steps' must be an integer in [1, {self.config.max_steps}] or absent, got {steps!r}")
+        decode_ms = 1e3 * (time.perf_counter() - received)
+        actions, queue_ms, infer_ms = await self._run(self._sample, obs, prefix, noise, steps, batch)
+        return {"type": "actions", "actions": actions,
+                "timing": {"decode_ms": decode_ms, "queue_ms": queue_ms, "infer_ms": infer_ms}}
+
+    async def _reset(self, msg, session, received):
+        task = msg.get("task")
+        if not isinstance(task, str) or not task:
+            raise ProtocolError("'task' must be a non-empty string")
+        seed = msg.get("seed", 0)
+        if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**63:
+            raise ProtocolError(f"'seed' must be a non-negative integer, got {seed!r}")
+        overrides = msg.get("executor") or {}
+        if not isinstance(overrides, dict):
+            raise ProtocolError("'executor' must be a map of ExecutorConfig fields")
+        allowed = {"execute", "prefix", "max_prefix", "overlap", "expected_delay", "steps"}
+        unknown = set(overrides) - allowed
+        if unknown:
+            raise ProtocolError(f"'executor': unknown or fixed fields {sorted(unknown)}; allowed: {sorted(allowed)}")
+        try:
+            config = dataclasses.replace(self.config.executor, horizon=self.metadata["horizon"], **overrides)
+        except (TypeError, ValueError) as exc:
+            raise ProtocolError(f"'executor': {exc}") from None
+        if session.executor is not None:
+            session.executor.close()
+        session.executor = RecedingHorizonExecutor(_SessionPolicy(self.policy), config, seed=seed)
+        _, queue_ms, run_ms = await self._run(session.executor.reset, task)
+        return {"type": "reset", "timing": {"queue_ms": queue_ms, "infer_ms": run_ms}}
+
+    async def _act(self, msg, session, received):
+        if session.executor is None:
+            raise ProtocolError("'act' before 'reset': send {'type': 'reset', 'task': ...} first")
+        obs, _ = self._observation(msg.get("observation"), batched=False)
+        decode_ms = 1e3 * (time.perf_counter() - received)
+        step = session.executor.step
+        action, queue_ms, infer_ms = await self._run(session.executor.act, obs)
+        return {"type": "action", "action": np.asarray(action, dtype=np.float32), "step": step,
+                "timing": {"decode_ms": decode_ms, "queue_ms": queue_ms, "infer_ms": infer_ms}}
+
+    # ------------------------------------------------------------------ validation and inference
+    def _observation(self, obs, batched: bool) -> tuple[dict[str, Any], int]:
+        """Check an observation against the metadata; returns (numpy obs, batch size)."""
+        if not isinstance(obs, dict):
+            raise ProtocolError("'observation' must be a map of observation keys")
+        meta = self.metadata
+        out: dict[str, Any] = {}
+        batch = None
+
+        def lead(key: str, arr: np.ndarray, item_ndim: int) -> None:
+            nonlocal batch
+            if batched and arr.ndim == item_ndim + 1:
+                b = arr.shape[0]
+            elif arr.ndim == item_ndim:
+                b = None
+            else:
+                raise ProtocolError(f"observation[{key!r}]: {arr.ndim} dims, expected {item_ndim}"
+                                    + (f" or {item_ndim + 1} (batched)" if batched else ""))
+            if b is not None:
+                if not 1 <= b <= self.config.max_batch:
+                    raise ProtocolError(f"observation[{key!r}]: batch {b} not in [1, {self.config.max_batch}]")
+                if batch is not None and batch != b:
+                    raise ProtocolError(f"observation[{key!r}]: batch {b} differs from {batch}")
+                batch = b
+
+        state = obs.get(STATE)
+        if not isinstance(state, np.ndarray):
+            raise ProtocolError(f"observation[{STATE!r}] missing or not an array")
+        if state.dtype.kind != "f" or state.shape[-1:] != (meta["state_dim"],):
+            raise ProtocolError(f"observation[{STATE!r}]: float array (..., {meta['state_dim']}) expected, "
+                                f"got {state.dtype} {tuple(state.shape)}")
+        lead(STATE, state, 1)
+        if not np.all(np.isfinite(state)):
+            raise ProtocolError(f"observation[{STATE!r}] contains NaN or inf")
+        out[STATE] = state.astype(np.float32)
+        for key in meta["views"]:
+            img = obs.get(key)
+            if not isinstance(img, np.ndarray):
+                raise ProtocolError(f"observation[{key!r}] missing or not an array (views: {meta['views']})")
+            depth = key == DEPTH_EXO
+            want_dtype, item_ndim = (np.uint16, 2) if depth else (np.uint8, 3)
+            if img.dtype != want_dtype:
+                raise ProtocolError(f"observation[{key!r}]: dtype {img.dtype}, expected {np.dtype(want_dtype)}")
+            lead(key, img, item_ndim)
+            hw = tuple(img.shape[-2:]) if depth else tuple(img.shape[-3:-1])
+            if not depth and img.shape[-1] != 3:
+                raise ProtocolError(f"observation[{key!r}]: last dim {img.shape[-1]}, expected 3 (RGB)")
+            size = meta.get("image_size")
+            if size is not None and hw != tuple(size):
+                raise ProtocolError(f"observation[{key!r}]: image {hw}, expected {tuple(size)}")
+            if min(hw) < 1 or max(hw) > 4096:
+                raise ProtocolError(f"observation[{key!r}]: image size {hw} out of bounds")
+            out[key] = img
+        task = obs.get(TASK)
+        n = batch or 1
+        if isinstance(task, str):
+            task = [task] * n
+        if not (isinstance(task, list) and len(task) == n and all(isinstance(s, str) for s in task)):
+            raise ProtocolError(f"observation[{TASK!r}] must be a string or a list of {n} strings")
+        extra = set(obs) - set(out) - {TASK} - set(VIEW_KEYS)
+        if extra:
+            logger.debug("ignoring observation keys %s", sorted(extra))
+        if batched and batch is None:  # unbatched input: add the batch dim
+            out = {k: v[None] for k, v in out.items()}
+        out[TASK] = task
+        return out, n
+
+    def _sample(self, obs: dict[str, Any], prefix, noise, steps, batch: int) -> np.ndarray:
+        import torch
+
+        tobs = {k: (torch.from_numpy(np.array(v)) if isinstance(v, np.ndarray) else v) for k, v in obs.items()}
+        kwargs: dict[str, Any] = {}
+        if prefix is not None:
+            kwargs["prefix"] = torch.from_numpy(prefix.astype(np.float32))
+        if noise is not None:
+            kwargs["noise"] = torch.from_numpy(noise.astype(np.float32))
+        if steps is not None:
+            kwargs["steps"] = steps
+        with torch.inference_mode():
+            out = self.policy.sample_actions(tobs, **kwargs)
+        if hasattr(out, "detach"):
+            out = out.detach().to("cpu", torch.float32).numpy()
+        out = np.asarray(out, dtype=np.float32)
+        want = (batch, self.metadata["horizon"], ACTION_DIM)
+        if out.shape != want:
+            raise RuntimeError(f"policy returned actions of shape {out.shape}, expected {want}")
+        return out
+
+
+def _optional_array(msg: dict[str, Any], name: str, shape: tuple[int | None, ...], max_len: int | None = None):
+    arr = msg.get(name)
+    if arr is None:
+        return None
+    if not isinstance(arr, np.ndarray) or arr.dtype.kind != "f":
+        raise ProtocolError(f"'{name}' must be a float array or absent")
+    if arr.ndim == len(shape) - 1:
+        arr = arr[None]
+    if arr.ndim != len(shape) or any(w is not None and s != w for s, w in zip(arr.shape, shape)):
+        raise ProtocolError(f"'{name}': shape {tuple(arr.shape)}, expected {tuple('M' if w is None else w for w in shape)}")
+    if max_len is not None and arr.shape[1] > max_len:
+        raise ProtocolError(f"'{name}': length {arr.shape[1]} exceeds the horizon {max_len}")
+    if not np.all(np.isfinite(arr)):
+        raise ProtocolError(f"'{name}' contains NaN or inf")
+    return arr

@@ -1,0 +1,102 @@
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from omega0.runtime.executor import AsyncExecutor, ExecutorConfig, RecedingHorizonExecutor, check_async_timing
+
+from .conftest import ScriptedPolicy, observation
+
+
+def test_refuses_configs_that_break_d_le_k_le_h_minus_d():
+    with pytest.raises(ValueError, match=r"d <= K <= H - d.*d=9.*K=8.*H=25"):
+        check_async_timing(25, 8, 9)
+    with pytest.raises(ValueError, match="d <= K <= H - d"):
+        AsyncExecutor(ScriptedPolicy(), ExecutorConfig(horizon=25, execute=20, max_prefix=5, expected_delay=6))
+    with pytest.raises(ValueError, match="d <= K <= H - d"):
+        AsyncExecutor(ScriptedPolicy(), ExecutorConfig(execute=4, expected_delay=5))
+    AsyncExecutor(ScriptedPolicy(), ExecutorConfig(execute=8, expected_delay=8)).close()  # d = K = H - 17: fine
+
+
+def _drive_with_release(policy, ex, steps, release_at, call):
+    """Step the executor; the inference `call` is released just before step `release_at`."""
+    out = []
+    ex.reset("t")
+    for t in range(steps):
+        if t == release_at:
+            policy.gates[call].set()
+            assert policy.finished.wait(5)
+            time.sleep(0.01)  # let the worker thread hand the result over
+        out.append(ex.act(observation(t)))
+    return np.stack(out)
+
+
+def test_passed_actions_are_skipped_never_replayed(norm_stats):
+    policy = ScriptedPolicy(offset=1.0, norm_stats=norm_stats)
+    policy.gates[1] = threading.Event()  # the update observed at step 8 returns at step 11
+    ex = AsyncExecutor(policy, ExecutorConfig(execute=8, prefix=0, overlap=0, expected_delay=3), seed=0)
+    got = norm_stats.normalize_action(_drive_with_release(policy, ex, 20, release_at=11, call=1))[:, 0]
+    ex.close()
+    base = 0.01 * np.arange(20)
+    np.testing.assert_allclose(got[:11], base[:11], atol=1e-6)  # chunk 0 ran on while chunk 1 was computed
+    np.testing.assert_allclose(got[11:16], base[11:16] + 1.0, atol=1e-6)  # chunk 1 from its index 3 on
+    rec = ex.updates[1]
+    assert (rec.obs_step, rec.arrival_step, rec.skipped) == (8, 11, 3)
+    assert ex.delay_estimate == 3
+
+
+def test_async_prefix_is_what_runs_during_inference(norm_stats):
+    policy = ScriptedPolicy(offset=1.0, honor_prefix=False, norm_stats=norm_stats)
+    policy.gates[1] = threading.Event()
+    policy.gates[2] = threading.Event()
+    policy.gates[2].set()
+    ex = AsyncExecutor(policy, ExecutorConfig(execute=8, prefix=None, overlap=0, expected_delay=3), seed=0)
+    _drive_with_release(policy, ex, 20, release_at=11, call=1)
+    for _ in range(50):  # the update launched at step 16 finishes in the background
+        if len(policy.log) == 3:
+            break
+        time.sleep(0.01)
+    ex.close()
+    # before any measurement the prefix is expected_delay long; then the measured d = 3
+    assert ex.updates[1].prefix_len == 3
+    assert ex.updates[2].prefix_len == 3
+    first_plan_rows = 0.01 * np.arange(8, 11)
+    np.testing.assert_allclose(policy.log[1]["prefix"][0, :, 0], first_plan_rows, atol=1e-6)
+
+
+def test_missed_deadline_lets_the_chunk_continue(norm_stats):
+    policy = ScriptedPolicy(offset=1.0, delays={1: 0.3}, norm_stats=norm_stats)
+    ex = RecedingHorizonExecutor(policy, ExecutorConfig(execute=8, prefix=0, overlap=0, deadline_s=0.05), seed=0)
+    ex.reset("t")
+    got = []
+    for t in range(12):
+        start = time.perf_counter()
+        got.append(ex.act(observation(t)))
+        if t == 8:
+            assert time.perf_counter() - start < 0.25  # did not wait for the late inference
+    time.sleep(0.35)
+    for t in range(12, 20):
+        got.append(ex.act(observation(t)))
+    ex.close()
+    z = norm_stats.normalize_action(np.stack(got))[:, 0]
+    assert ex.updates[1].dropped
+    base = 0.01 * np.arange(20)
+    # the late chunk (offset +1) never shows; the next update (call 2, offset +2) starts at step 12
+    np.testing.assert_allclose(z[:12], base[:12], atol=1e-6)
+    np.testing.assert_allclose(z[12:20], base[12:20] + 2.0, atol=1e-6)
+    assert np.max(np.abs(np.diff(z[:12]))) < 0.02  # no jump while the late chunk was dropped
+
+
+def test_async_late_result_past_deadline_is_dropped(norm_stats):
+    policy = ScriptedPolicy(offset=1.0, delays={1: 0.25}, norm_stats=norm_stats)
+    ex = AsyncExecutor(policy, ExecutorConfig(execute=8, prefix=0, overlap=0, expected_delay=3, deadline_s=0.05))
+    ex.reset("t")
+    got = []
+    for t in range(30):
+        got.append(ex.act(observation(t)))
+        time.sleep(0.02)
+    ex.close()
+    assert ex.updates[1].dropped
+    z = norm_stats.normalize_action(np.stack(got))[:, 0]
+    assert not np.any(np.isclose(z - 0.01 * np.arange(30), 1.0))  # chunk 1 never executed
