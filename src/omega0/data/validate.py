@@ -1,0 +1,362 @@
+"""`validate_dataset`: check a LeRobot v3.0 / ω-HOME dataset and report every problem.
+
+Checks: info.json schema (version, fps, features with dtype/shape), the embodiment's state and
+action dimensions, the episode and task tables, every data file (readable, columns present,
+vector dimensions per row, NaN/inf per field, hand commands in [0, 1], frame_index/index/
+episode_index consistent, timestamps monotonic at the declared fps), and every view's frames
+per episode (file present, one frame at each expected timestamp, frame size and pixel format).
+Each problem names the file, episode, frame(s) and field; nothing stops at the first one.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from omega0.data.format import (
+    EPISODES_DIR,
+    INFO_PATH,
+    PENDING_PATH,
+    STATS_PATH,
+    TASKS_PATH,
+    DatasetError,
+    DatasetMeta,
+    _read_episodes,
+    _resolve_embodiment,
+    read_parquet,
+    read_tasks,
+)
+from omega0.data.keys import ACTION, SMPL, SMPL_DIM, STATE
+from omega0.embodiment import HAND_COMMAND_DIM, LATENT_DIM, Embodiment
+
+TIMESTAMP_TOLERANCE_S = 1e-4  # as LeRobot's default tolerance_s
+
+
+@dataclass
+class Problem:
+    level: str  # "error" | "warning"
+    message: str
+    file: str | None = None
+    episode: int | None = None
+    frames: str | None = None  # "12" or "3-7, 9"
+    field: str | None = None
+
+    def __str__(self) -> str:
+        where = []
+        if self.file:
+            where.append(self.file)
+        if self.episode is not None:
+            where.append(f"episode {self.episode}")
+        if self.frames is not None:
+            where.append(f"frame {self.frames}" if self.frames.isdigit() else f"frames {self.frames}")
+        if self.field:
+            where.append(f"field {self.field}")
+        return f"{self.level.upper()}: {', '.join(where)}: {self.message}" if where else f"{self.level.upper()}: {self.message}"
+
+
+@dataclass
+class ValidationReport:
+    root: str
+    problems: list[Problem] = field(default_factory=list)
+    checked_episodes: int = 0
+    checked_frames: int = 0
+
+    @property
+    def errors(self) -> list[Problem]:
+        return [p for p in self.problems if p.level == "error"]
+
+    @property
+    def warnings(self) -> list[Problem]:
+        return [p for p in self.problems if p.level == "warning"]
+
+    @property
+    def ok(self) -> bool:
+        return not self.errors
+
+    def error(self, message: str, **where) -> None:
+        self.problems.append(Problem("error", message, **where))
+
+    def warn(self, message: str, **where) -> None:
+        self.problems.append(Problem("warning", message, **where))
+
+    def to_dict(self) -> dict:
+        return {"root": self.root, "ok": self.ok, "errors": len(self.errors), "warnings": len(self.warnings),
+                "checked_episodes": self.checked_episodes, "checked_frames": self.checked_frames,
+                "problems": [asdict(p) for p in self.problems]}
+
+    def format(self) -> str:
+        lines = [str(p) for p in self.problems]
+        verdict = "OK" if self.ok else "INVALID"
+        lines.append(
+            f"{verdict}: {self.root}: {self.checked_episodes} episodes, {self.checked_frames} frames checked; "
+            f"{len(self.errors)} errors, {len(self.warnings)} warnings"
+        )
+        return "\n".join(lines)
+
+
+def _ranges(frames: np.ndarray, limit: int = 20) -> str:
+    """Compact frame list: [1,2,3,7] -> '1-3, 7'."""
+    frames = np.unique(np.asarray(frames, dtype=np.int64))
+    parts, start, prev = [], None, None
+    for f in frames.tolist():
+        if start is None:
+            start = prev = f
+        elif f == prev + 1:
+            prev = f
+        else:
+            parts.append(f"{start}" if start == prev else f"{start}-{prev}")
+            start = prev = f
+    if start is not None:
+        parts.append(f"{start}" if start == prev else f"{start}-{prev}")
+    if len(parts) > limit:
+        parts = parts[:limit] + [f"... ({len(parts) - limit} more ranges)"]
+    return ", ".join(parts)
+
+
+def _vector_column(table: pa.Table, key: str, dim: int, rep: ValidationReport, rel: str, ep_of_row, fr_of_row):
+    """(N, dim) float64 array of a list column, with NaN rows where the row is malformed."""
+    col = table.column(key).combine_chunks()
+    n = len(col)
+    if pa.types.is_fixed_size_list(col.type):
+        if col.type.list_size != dim:
+            rep.error(f"has {col.type.list_size} values per frame, expected {dim}", file=rel, field=key)
+            return None
+        flat = col.flatten().to_numpy(zero_copy_only=False).astype(np.float64)
+        return flat.reshape(n, dim)
+    if pa.types.is_list(col.type) or pa.types.is_large_list(col.type):
+        lengths = pc.fill_null(col.value_lengths(), -1).to_numpy(zero_copy_only=False).astype(np.int64)  # null row -> -1
+        bad = lengths != dim
+        if bad.any():
+            for e in np.unique(ep_of_row[bad]):
+                sel = bad & (ep_of_row == e)
+                got = sorted(set(lengths[sel].tolist()))
+                rep.error(f"has {got} values per frame, expected {dim}", file=rel, episode=int(e), frames=_ranges(fr_of_row[sel]), field=key)
+        out = np.full((n, dim), np.nan)
+        ok_rows = np.flatnonzero(~bad)
+        if len(ok_rows):
+            vals = col.take(pa.array(ok_rows)).flatten().to_numpy(zero_copy_only=False).astype(np.float64)
+            out[ok_rows] = vals.reshape(len(ok_rows), dim)
+        return out, bad
+    rep.error(f"has type {col.type}, expected a list of floats", file=rel, field=key)
+    return None
+
+
+def validate_dataset(root: str | Path, embodiment: str | Embodiment | None = None, check_videos: bool = True) -> ValidationReport:
+    root = Path(root)
+    rep = ValidationReport(str(root))
+    info_path = root / INFO_PATH
+    if not info_path.exists():
+        rep.error("missing (not a LeRobot v3.0 dataset)", file=INFO_PATH)
+        return rep
+    try:
+        info = json.loads(info_path.read_text())
+    except json.JSONDecodeError as exc:
+        rep.error(f"invalid JSON: {exc}", file=INFO_PATH)
+        return rep
+    # ---- schema
+    if not str(info.get("codebase_version", "")).startswith("v3."):
+        rep.error(f"codebase_version is {info.get('codebase_version')!r}, expected 'v3.0'", file=INFO_PATH)
+    fps = info.get("fps")
+    if not isinstance(fps, (int, float)) or fps <= 0:
+        rep.error(f"fps must be a positive number, got {fps!r}", file=INFO_PATH)
+        return rep
+    feats = info.get("features")
+    if not isinstance(feats, dict):
+        rep.error("features missing or not an object", file=INFO_PATH)
+        return rep
+    for key, ft in feats.items():
+        if not isinstance(ft, dict) or "dtype" not in ft or "shape" not in ft:
+            rep.error("feature needs dtype and shape", file=INFO_PATH, field=key)
+    for req in ("data_path", "total_episodes", "total_frames"):
+        if req not in info:
+            rep.error(f"missing {req!r}", file=INFO_PATH)
+    if rep.errors:
+        return rep
+    try:
+        emb = _resolve_embodiment(info, embodiment, info_path)
+    except (DatasetError, KeyError) as exc:
+        rep.error(str(exc), file=INFO_PATH)
+        return rep
+    if (root / PENDING_PATH).exists():
+        rep.warn("an episode was left unfinished by a writer; it is ignored by readers and discarded by DatasetWriter.open", file=PENDING_PATH)
+    if not (root / STATS_PATH).exists():
+        rep.warn("no meta/stats.json (run `omega0 data stats`)", file=STATS_PATH)
+    # ---- tables
+    tasks: list[str] = []
+    try:
+        tasks = read_tasks(root / TASKS_PATH)
+    except (DatasetError, FileNotFoundError) as exc:
+        rep.error(str(exc), file=TASKS_PATH)
+    try:
+        episodes = _read_episodes(root, info)
+    except DatasetError as exc:
+        rep.error(str(exc), file=EPISODES_DIR)
+        return rep
+    if len(tasks) != int(info.get("total_tasks", len(tasks))):
+        rep.error(f"info.json total_tasks is {info.get('total_tasks')} but tasks.parquet has {len(tasks)}", file=TASKS_PATH)
+    expect_from = 0
+    for ep in episodes:
+        e = int(ep["episode_index"])
+        if int(ep["length"]) <= 0:
+            rep.error("has no frames", episode=e)
+        if int(ep["dataset_from_index"]) != expect_from or int(ep["dataset_to_index"]) - int(ep["dataset_from_index"]) != int(ep["length"]):
+            rep.error(f"frame range {ep['dataset_from_index']}:{ep['dataset_to_index']} does not follow the previous episode / match length {ep['length']}", episode=e)
+        expect_from = int(ep["dataset_to_index"])
+        if tasks and ep["task"] not in tasks:
+            rep.error(f"task {ep['task']!r} is not in tasks.parquet", episode=e)
+        st = ep.get("stages")
+        if st is not None and (len(st["names"]) != len(st["completed"]) or any(c not in (0, 1) for c in st["completed"])):
+            rep.error(f"stage marks {st} are not one 0/1 per stage", episode=e, field="stages")
+    if expect_from != int(info["total_frames"]):
+        rep.error(f"total_frames is {info['total_frames']} but the episodes hold {expect_from}", file=INFO_PATH)
+    meta = DatasetMeta(root=root, info=info, episodes=episodes, tasks=tasks, embodiment=emb)
+    _check_frames(meta, rep)
+    if check_videos:
+        _check_videos(meta, rep)
+    rep.checked_episodes = len(episodes)
+    return rep
+
+
+def _check_frames(meta: DatasetMeta, rep: ValidationReport) -> None:
+    emb, fps, feats = meta.embodiment, float(meta.fps), meta.features
+    dims = {STATE: emb.state_dim, ACTION: emb.action_dim}
+    if SMPL in feats:
+        dims[SMPL] = SMPL_DIM
+    for key, d in dims.items():
+        got = int(np.prod(feats[key]["shape"]))
+        if got != d:
+            rep.error(f"info.json declares {got} dimensions, embodiment {emb.name!r} needs {d}", file=INFO_PATH, field=key)
+    by_file: dict[tuple[int, int], list[dict]] = {}
+    for ep in meta.episodes:
+        by_file.setdefault((int(ep["data/chunk_index"]), int(ep["data/file_index"])), []).append(ep)
+    total = meta.num_episodes
+    for (ci, fi), eps in by_file.items():
+        path = meta.data_file(ci, fi)
+        rel = str(path.relative_to(meta.root))
+        if not path.exists():
+            rep.error(f"missing (holds episodes {[e['episode_index'] for e in eps]})", file=rel)
+            continue
+        try:
+            table = read_parquet(path)
+        except DatasetError as exc:
+            rep.error(f"unreadable parquet file, episodes {[e['episode_index'] for e in eps]} cannot be checked ({str(exc).split(': ', 1)[-1]})", file=rel)
+            continue
+        need = list(dims) + ["timestamp", "frame_index", "episode_index", "index", "task_index"]
+        missing = [k for k in need if k not in table.column_names]
+        if missing:
+            rep.error(f"columns {missing} missing", file=rel)
+            continue
+        ep_of_row = table.column("episode_index").to_numpy(zero_copy_only=False).astype(np.int64)
+        fr_of_row = table.column("frame_index").to_numpy(zero_copy_only=False).astype(np.int64)
+        ts = table.column("timestamp").to_numpy(zero_copy_only=False).astype(np.float64)
+        idx = table.column("index").to_numpy(zero_copy_only=False).astype(np.int64)
+        task_idx = table.column("task_index").to_numpy(zero_copy_only=False).astype(np.int64)
+        committed = ep_of_row < total
+        if (~committed).any():
+            rep.warn(f"{int((~committed).sum())} rows of uncommitted episodes {sorted(set(ep_of_row[~committed].tolist()))} (ignored)", file=rel)
+        for key, d in dims.items():
+            res = _vector_column(table, key, d, rep, rel, ep_of_row, fr_of_row)
+            if res is None:
+                continue
+            vals, malformed = res if isinstance(res, tuple) else (res, np.zeros(len(ep_of_row), bool))
+            bad = ~np.isfinite(vals) & ~malformed[:, None]  # (N, D)
+            for dim in np.unique(np.nonzero(bad)[1]):
+                rows = bad[:, dim] & committed
+                for e in np.unique(ep_of_row[rows]):
+                    sel = rows & (ep_of_row == e)
+                    kinds = "NaN" if np.isnan(vals[sel, dim]).all() else ("inf" if np.isinf(vals[sel, dim]).all() else "NaN/inf")
+                    rep.error(f"{kinds} value", file=rel, episode=int(e), frames=_ranges(fr_of_row[sel]), field=f"{key}[{dim}]")
+            if key == ACTION:
+                hand = vals[:, LATENT_DIM : LATENT_DIM + HAND_COMMAND_DIM]
+                out = ((hand < 0) | (hand > 1)) & committed[:, None]
+                for dim in range(HAND_COMMAND_DIM):
+                    for e in np.unique(ep_of_row[out[:, dim]]):
+                        sel = out[:, dim] & (ep_of_row == e)
+                        v = hand[sel, dim]
+                        rep.error(f"hand command outside [0, 1] (values {v.min():g}..{v.max():g})", file=rel, episode=int(e),
+                                  frames=_ranges(fr_of_row[sel]), field=f"{ACTION}[{LATENT_DIM + dim}] ({['hand_left', 'hand_right'][dim]})")
+        for ep in eps:
+            e = int(ep["episode_index"])
+            sel = np.flatnonzero(ep_of_row == e)
+            n = int(ep["length"])
+            rep.checked_frames += len(sel)
+            if len(sel) != n:
+                rep.error(f"the data file holds {len(sel)} frames, the episode table says {n}", file=rel, episode=e)
+            if len(sel) == 0:
+                continue
+            order = sel[np.argsort(fr_of_row[sel], kind="stable")]
+            fr = fr_of_row[order]
+            if not np.array_equal(fr, np.arange(len(fr))):
+                wrong = np.flatnonzero(fr != np.arange(len(fr)))
+                rep.error(f"frame_index is not 0..{len(fr) - 1} in order", file=rel, episode=e, frames=_ranges(fr[wrong]), field="frame_index")
+            if not np.array_equal(idx[order], int(ep["dataset_from_index"]) + np.arange(len(order))):
+                rep.error("index does not run from dataset_from_index by one", file=rel, episode=e, field="index")
+            t = ts[order]
+            dt = np.diff(t)
+            back = np.flatnonzero(dt <= 0)
+            if len(back):
+                rep.error("timestamps not increasing", file=rel, episode=e, frames=_ranges(fr[back + 1]), field="timestamp")
+            gap = np.flatnonzero(np.abs(dt - 1.0 / meta.fps) > TIMESTAMP_TOLERANCE_S)
+            gap = np.setdiff1d(gap, back)
+            if len(gap):
+                j = gap[0]
+                rep.error(f"timestamp step is not 1/fps = {1 / meta.fps:.5f} s (first: {t[j]:.5f} -> {t[j + 1]:.5f} s)",
+                          file=rel, episode=e, frames=_ranges(fr[gap + 1]), field="timestamp")
+            if abs(t[0]) > TIMESTAMP_TOLERANCE_S:
+                rep.error(f"first timestamp is {t[0]:.5f} s, expected 0", file=rel, episode=e, frames="0", field="timestamp")
+            bad_task = (task_idx[order] < 0) | (task_idx[order] >= max(len(meta.tasks), 1))
+            if meta.tasks and bad_task.any():
+                rep.error(f"task_index outside 0..{len(meta.tasks) - 1}", file=rel, episode=e, frames=_ranges(fr[bad_task]), field="task_index")
+
+
+def _check_videos(meta: DatasetMeta, rep: ValidationReport) -> None:
+    import av
+
+    from omega0.data.video import frame_timestamps
+
+    fps = meta.fps
+    file_ts: dict[Path, np.ndarray | None] = {}
+    for key in meta.views:
+        ft = meta.features[key]
+        h, w = int(ft["shape"][0]), int(ft["shape"][1])
+        depth = meta.is_depth(key)
+        for ep in meta.episodes:
+            e = int(ep["episode_index"])
+            try:
+                path, from_ts = meta.episode_video(e, key)
+            except DatasetError as exc:
+                rep.error(str(exc), episode=e, field=key)
+                continue
+            rel = str(path.relative_to(meta.root))
+            if path not in file_ts:
+                if not path.exists():
+                    rep.error("video file missing", file=rel, field=key)
+                    file_ts[path] = None
+                    continue
+                try:
+                    file_ts[path] = frame_timestamps(path)
+                    with av.open(str(path)) as c:
+                        s = c.streams.video[0]
+                        fmt = s.codec_context.pix_fmt
+                        if (s.codec_context.height, s.codec_context.width) != (h, w):
+                            rep.error(f"frames are {s.codec_context.width}x{s.codec_context.height}, info.json says {w}x{h}", file=rel, field=key)
+                        if depth and fmt not in ("gray16le", "gray16be"):
+                            rep.error(f"depth video has pixel format {fmt}, expected gray16le (lossless uint16)", file=rel, field=key)
+                except (av.error.FFmpegError, OSError, ValueError) as exc:
+                    rep.error(f"unreadable video ({exc})", file=rel, field=key)
+                    file_ts[path] = None
+            ts = file_ts[path]
+            if ts is None:
+                continue
+            n = int(ep["length"])
+            expected = np.round((from_ts + np.arange(n) / fps) * fps).astype(np.int64)
+            present = np.round(ts * fps).astype(np.int64)
+            have = np.isin(expected, present)
+            if not have.all():
+                rep.error(f"{int((~have).sum())} of {n} frames missing from the video", file=rel, episode=e,
+                          frames=_ranges(np.flatnonzero(~have)), field=key)
