@@ -19,10 +19,8 @@ STATE_DIM = get_embodiment(EMBODIMENT).state_dim
 
 
 class FakeNormStats:
-    """Test double of omega0.data.normalize.NormStats: latent mean-std, hands min-max.
-
-    Latent mean 1 / std 2 so that a missing or doubled denormalization shows.
-    """
+    """A NormStats look-alike with round numbers: latent mean 1 / std 2, hands min 0 / max 1,
+    so that a missing or doubled denormalization shows exactly. Server tests use the real one."""
 
     def __init__(self, mean=1.0, std=2.0, hand_min=0.0, hand_max=1.0, embodiment=EMBODIMENT):
         self.mean = np.full(LATENT_DIM, mean, np.float32)
@@ -122,3 +120,18 @@ def observation(t: int, image_hw=(8, 8)) -> dict:
 @pytest.fixture
 def norm_stats():
     return FakeNormStats()
+
+
+def make_real_norm_stats(embodiment=EMBODIMENT, seed=0):
+    from omega0.data.normalize import NormStats
+
+    rng = np.random.default_rng(seed)
+    state = rng.normal(size=(200, get_embodiment(embodiment).state_dim))
+    action = rng.normal(0.5, 2.0, size=(200, ACTION_DIM))
+    action[:, LATENT_DIM:] = rng.uniform(0, 1, size=(200, 2))
+    return NormStats.from_arrays(state, action, embodiment)
+
+
+@pytest.fixture
+def real_norm_stats():
+    return make_real_norm_stats()

@@ -43,7 +43,7 @@ class PolicyClient:
         headers = {"Authorization": f"Bearer {api_key}"} if api_key else None
         self.url, self.timeout = url, timeout
         self._ws = connect(url, additional_headers=headers, compression=None, proxy=None,
-                           open_timeout=timeout, max_size=max_message_bytes)
+                           open_timeout=timeout, max_size=max_message_bytes, legacy=True)
         self.metadata: dict[str, Any] = unpack(self._ws.recv(timeout=timeout))
         if self.metadata.get("type") != "metadata":
             raise RemoteError(f"{url}: expected a metadata message on connect, got {self.metadata.get('type')!r}")

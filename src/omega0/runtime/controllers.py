@@ -247,7 +247,6 @@ class SonicOnnxController:
                              f"got {latent.shape} and {hand.shape}")
         if not np.all(np.isfinite(latent)):
             raise ValueError("SonicOnnxController.step: latent is not finite (the executor must never send this)")
-        p = None
         for token in self.resampler.push(latent):
             self._pace()
             p = self.robot.read()
@@ -258,7 +257,7 @@ class SonicOnnxController:
             self._hist["last_action"] = np.concatenate([self._hist["last_action"][1:], action[None]])
             self.robot.command(self.joint_targets(action), hand)
             self.ticks += 1
-        return self._state(p if p is not None else self.robot.read())
+        return self._state(self.robot.read())  # the state after this step's commands
 
     # ------------------------------------------------------------------ internals
     def joint_targets(self, action_isaaclab: np.ndarray) -> np.ndarray:

@@ -354,7 +354,7 @@ class RecedingHorizonExecutor:
             if key == TASK:
                 continue
             if isinstance(value, np.ndarray):
-                out[key] = torch.from_numpy(np.ascontiguousarray(value)[None])  # (1, ...)
+                out[key] = torch.from_numpy(np.array(value)[None])  # (1, ...) own writable copy
             elif hasattr(value, "unsqueeze"):
                 out[key] = value.unsqueeze(0)
         out[TASK] = [self.task]

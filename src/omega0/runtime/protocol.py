@@ -106,7 +106,6 @@ def unpack(data: bytes, max_bytes: int | None = None) -> dict[str, Any]:
             raw=False,
             strict_map_key=True,
             use_list=True,
-            max_buffer_size=max(limit, 1),
             max_str_len=limit,
             max_bin_len=limit,
             max_array_len=limit,

@@ -1,0 +1,201 @@
+import threading
+import urllib.request
+
+import msgpack
+import numpy as np
+import pytest
+import torch
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from websockets.exceptions import ConnectionClosed, InvalidStatus
+from websockets.sync.client import connect
+
+from omega0.data.keys import IMAGE_EGO, STATE
+from omega0.runtime.client import PolicyClient, RemoteError, RemotePolicy
+from omega0.runtime.executor import ExecutorConfig, RecedingHorizonExecutor
+from omega0.runtime.protocol import pack, unpack
+from omega0.runtime.server import PolicyServer, ServerConfig
+
+from .conftest import STATE_DIM, ScriptedPolicy, make_real_norm_stats, observation
+
+
+@pytest.fixture(scope="module")
+def server():
+    policy = ScriptedPolicy(noise_scale=0.1, norm_stats=make_real_norm_stats())
+    srv = PolicyServer(policy, ServerConfig(port=0, max_message_bytes=64 * 1024)).start()
+    yield srv
+    srv.stop()
+
+
+@pytest.fixture
+def client(server):
+    with PolicyClient(server.url) as c:
+        yield c
+
+
+def raw_connect(server):
+    ws = connect(server.url, compression=None, proxy=None, max_size=None, legacy=True)
+    meta = unpack(ws.recv(timeout=10))
+    assert meta["type"] == "metadata"
+    return ws
+
+
+def test_metadata_and_health(server, client):
+    meta = client.metadata
+    for key in ("embodiment", "action_dim", "state_dim", "horizon", "fps", "views", "norm_stats_hash"):
+        assert key in meta
+    assert (meta["embodiment"], meta["action_dim"], meta["state_dim"], meta["horizon"]) == ("g1_dex3", 66, 49, 25)
+    assert meta["views"] == [IMAGE_EGO]
+    assert meta["norm_stats_hash"] == server.policy.norm_stats.fingerprint()
+    assert client.norm_stats() == server.policy.norm_stats
+    with urllib.request.urlopen(f"http://127.0.0.1:{server.port}/healthz", timeout=5) as r:
+        assert r.status == 200 and r.read() == b"ok\n"
+    assert server.config.host == "127.0.0.1"
+
+
+def test_infer_matches_local_and_reports_timing(server, client):
+    noise = np.random.default_rng(0).standard_normal((1, 25, 66)).astype(np.float32)
+    prefix = np.full((1, 3, 66), 0.25, np.float32)
+    obs = observation(5)
+    remote = client.infer(obs, prefix=prefix, noise=noise)
+    local_obs = {STATE: torch.from_numpy(obs[STATE][None]), IMAGE_EGO: torch.from_numpy(obs[IMAGE_EGO][None])}
+    local = server.policy.sample_actions(local_obs, prefix=torch.from_numpy(prefix), noise=torch.from_numpy(noise))
+    np.testing.assert_array_equal(remote, local.numpy())
+    np.testing.assert_array_equal(remote[0, :3], prefix[0])
+    for key in ("decode_ms", "queue_ms", "infer_ms", "server_ms", "roundtrip_ms"):
+        assert client.last_timing[key] >= 0
+
+
+def test_remote_executor_equals_local_executor(server, client):
+    cfg = ExecutorConfig(prefix=3, overlap=3)
+    local = RecedingHorizonExecutor(server.policy, cfg, seed=11)
+    remote = RecedingHorizonExecutor(RemotePolicy(client), cfg, seed=11)
+    local.reset("t")
+    remote.reset("t")
+    for t in range(20):
+        np.testing.assert_array_equal(remote.act(observation(t)), local.act(observation(t)))
+
+
+@pytest.mark.parametrize(
+    "mutate, problem",
+    [
+        (lambda o: o.update({STATE: np.zeros(48, np.float32)}), "observation.state"),
+        (lambda o: o.update({STATE: np.zeros((2, 3, STATE_DIM), np.float32)}), "observation.state"),
+        (lambda o: o.update({STATE: np.zeros(STATE_DIM, np.int32)}), "observation.state"),
+        (lambda o: o.update({STATE: np.full(STATE_DIM, np.nan, np.float32)}), "NaN"),
+        (lambda o: o.pop(IMAGE_EGO), IMAGE_EGO),
+        (lambda o: o.update({IMAGE_EGO: np.zeros((8, 8, 3), np.float32)}), "dtype float32, expected uint8"),
+        (lambda o: o.update({IMAGE_EGO: np.zeros((8, 8, 4), np.uint8)}), "expected 3"),
+        (lambda o: o.update({"task": 3}), "task"),
+    ],
+)
+def test_wrong_observations_get_named_errors(client, mutate, problem):
+    obs = observation(0)
+    mutate(obs)
+    with pytest.raises(RemoteError, match=problem):
+        client.request({"type": "infer", "observation": obs})
+    assert client.ping() >= 0  # the connection stays usable
+
+
+def test_malformed_messages(server):
+    ws = raw_connect(server)
+    for payload, problem in [
+        (b"\x00\xff garbage", "msgpack"),
+        ("a text frame", "binary"),
+        (msgpack.packb([1, 2]), "map"),
+        (pack({"type": "fly"}), "unknown message type"),
+        (pack({"type": "infer", "id": "x"}), "'id' must be an integer"),
+        (pack({"type": "infer", "id": 1, "observation": observation(0), "noise": np.zeros((1, 24, 66), np.float32)}),
+         "'noise': shape"),
+        (pack({"type": "infer", "id": 2, "observation": observation(0), "steps": 10**9}), "'steps'"),
+        (pack({"type": "act", "id": 3, "observation": observation(0)}), "before 'reset'"),
+        (pack({"type": "reset", "id": 4, "task": "t", "executor": {"horizon": 3}}), "unknown or fixed"),
+        (pack({"type": "reset", "id": 5, "task": "t", "executor": {"execute": 99}}), "execute"),
+        (pack({"x": b"y" * (65 * 1024)}), "exceeds the limit"),
+    ]:
+        ws.send(payload)
+        reply = unpack(ws.recv(timeout=10))
+        assert reply["type"] == "error" and problem in reply["error"], (payload[:40], reply)
+    ws.send(pack({"type": "ping", "id": 9}))
+    pong = unpack(ws.recv(timeout=10))
+    assert pong["type"] == "pong" and pong["id"] == 9 and pong["timing"]["server_ms"] >= 0
+    ws.close()
+
+
+def test_way_oversized_message_closes_only_that_connection(server, client):
+    ws = raw_connect(server)
+    ws.send(pack({"x": b"y" * (200 * 1024)}))  # > 2x the limit: refused by the WebSocket layer
+    with pytest.raises(ConnectionClosed) as err:
+        ws.recv(timeout=10)
+    assert err.value.rcvd is not None and err.value.rcvd.code == 1009
+    assert client.ping() >= 0  # other clients unaffected
+
+
+def test_api_key(real_norm_stats):
+    policy = ScriptedPolicy(norm_stats=real_norm_stats)
+    with PolicyServer(policy, ServerConfig(port=0, api_key="s3cret")) as srv:
+        with pytest.raises(InvalidStatus) as err:
+            PolicyClient(srv.url)
+        assert err.value.response.status_code == 401
+        with pytest.raises(InvalidStatus):
+            PolicyClient(srv.url, api_key="wrong")
+        with PolicyClient(srv.url, api_key="s3cret") as c:
+            assert c.infer(observation(0)).shape == (1, 25, 66)
+        with urllib.request.urlopen(f"http://127.0.0.1:{srv.port}/healthz", timeout=5) as r:
+            assert r.status == 200
+
+
+def test_concurrent_clients_have_their_own_episodes(server):
+    """Server-side executors per connection: each equals a local executor with its seed."""
+    results: dict[int, np.ndarray] = {}
+    errors: list[BaseException] = []
+
+    def run(seed):
+        try:
+            with PolicyClient(server.url) as c:
+                c.reset(f"task {seed}", seed=seed, prefix=2)
+                results[seed] = np.stack([c.act(observation(t)) for t in range(18)])
+        except BaseException as exc:
+            errors.append(exc)
+
+    threads = [threading.Thread(target=run, args=(s,)) for s in range(4)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join(60)
+    assert not errors
+    for seed, got in results.items():
+        local = RecedingHorizonExecutor(server.policy, ExecutorConfig(prefix=2), seed=seed)
+        local.reset("x")
+        want = np.stack([local.act(observation(t)) for t in range(18)])
+        np.testing.assert_array_equal(got, want)
+    assert len(results) == 4 and not np.allclose(results[0], results[1])
+
+
+messages = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2**63), 2**64 - 1) | st.floats() | st.text(max_size=20)
+    | st.binary(max_size=64),
+    lambda children: st.lists(children, max_size=5)
+    | st.dictionaries(st.sampled_from(["type", "id", "observation", "prefix", "noise", "steps", "task",
+                                      "__ndarray__", "dtype", "shape", "data", STATE, IMAGE_EGO, "seed",
+                                      "executor"]) | st.text(max_size=8), children, max_size=6),
+    max_leaves=20,
+)
+typed = st.fixed_dictionaries({"type": st.sampled_from(["infer", "act", "reset", "ping", "metadata"])}, optional={
+    "id": st.integers(-5, 5) | st.text(max_size=3), "observation": messages, "prefix": messages,
+    "noise": messages, "steps": messages, "task": messages, "seed": messages, "executor": messages})
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(payload=st.binary(max_size=256) | messages.map(lambda m: msgpack.packb(m, use_bin_type=True))
+       | typed.map(lambda m: msgpack.packb(m, use_bin_type=True)))
+def test_random_bytes_and_msgpack_never_crash_the_server(server, payload):
+    ws = raw_connect(server)
+    try:
+        ws.send(payload)
+        reply = unpack(ws.recv(timeout=10))
+        assert reply["type"] in {"error", "pong", "metadata", "reset", "actions", "action"}
+        ws.send(pack({"type": "ping", "id": 1}))
+        assert unpack(ws.recv(timeout=10))["type"] == "pong"
+    finally:
+        ws.close()
