@@ -29,7 +29,7 @@ from omega0.embodiment import G1_BODY_JOINTS
 from omega0.sim.motion.robot_model import PALM_SITES, FOOT_SITES, load_robot_model
 
 # Nominal standing posture (29 body joints, embodiment order): knees slightly bent, arms
-# relaxed beside the body with the elbows bent forward.
+# as in the World's stand pose (relaxed beside the body, elbows bent forward).
 _NOMINAL = {
     "left_hip_pitch_joint": -0.20,
     "right_hip_pitch_joint": -0.20,
@@ -41,8 +41,8 @@ _NOMINAL = {
     "right_shoulder_pitch_joint": 0.20,
     "left_shoulder_roll_joint": 0.20,
     "right_shoulder_roll_joint": -0.20,
-    "left_elbow_joint": 1.00,
-    "right_elbow_joint": 1.00,
+    "left_elbow_joint": 1.28,
+    "right_elbow_joint": 1.28,
 }
 NOMINAL_POSTURE = np.array([_NOMINAL.get(n, 0.0) for n in G1_BODY_JOINTS], dtype=np.float64)
 
@@ -112,6 +112,8 @@ class IKTargets:
 
     feet: (x, y, z, yaw) of each foot site; palms: (3,) positions or None (arm relaxes to
     the nominal pose); palm_rot: optional (3, 3) target orientations of the palm sites;
+    palm_normal: optional (3,) direction the palm should face (2-DoF, fingers free), e.g.
+    (0, 0, -1) for a top-down grasp;
     torso_pitch / torso_yaw: torso_link orientation relative to the heading frame.
     """
 
@@ -122,6 +124,8 @@ class IKTargets:
     right_palm: np.ndarray | None = None
     left_palm_rot: np.ndarray | None = None
     right_palm_rot: np.ndarray | None = None
+    left_palm_normal: np.ndarray | None = None
+    right_palm_normal: np.ndarray | None = None
     torso_pitch: float = 0.0
     torso_yaw: float = 0.0
     posture: np.ndarray = field(default_factory=lambda: NOMINAL_POSTURE.copy())
@@ -198,6 +202,22 @@ class WholeBodyIK:
             errs.append(wr * er)
         return float(np.linalg.norm(e))
 
+    def _normal_rows(self, side: str, normal, w: float, rows: list, errs: list) -> None:
+        """Align the palm normal (wrist -y for the left hand, +y for the right) with a direction."""
+        d = self.data
+        s = self.site[f"{side}_palm"]
+        mujoco.mj_jacSite(self.model, d, self._jacp, self._jacr, s)
+        axis = d.site_xmat[s].reshape(3, 3)[:, 1] * (-1.0 if side == "left" else 1.0)
+        goal = np.asarray(normal, dtype=np.float64)
+        goal = goal / np.linalg.norm(goal)
+        proj = np.eye(3) - np.outer(axis, axis)
+        rows.append(w * proj @ self._jacr[:, self.dadr])
+        errs.append(w * np.cross(axis, goal))
+
+    def palm_normal(self, q: np.ndarray, height: float, side: str) -> np.ndarray:
+        _, rot = self.site_pose(q, height, f"{side}_palm")
+        return rot[:, 1] * (-1.0 if side == "left" else 1.0)
+
     def solve(self, targets: IKTargets, q_init: np.ndarray | None = None) -> IKResult:
         """Joints (29,) that best reach the targets, warm-started from q_init."""
         cfg = self.config
@@ -224,6 +244,9 @@ class WholeBodyIK:
                 if p is not None:
                     palm_errs[side] = self._site_rows(
                         f"{side}_palm", p, getattr(targets, f"{side}_palm_rot"), cfg.palm_weight, cfg.palm_ori_weight, rows, errs)
+                    n = getattr(targets, f"{side}_palm_normal")
+                    if n is not None:
+                        self._normal_rows(side, n, cfg.palm_ori_weight, rows, errs)
             mujoco.mj_jacBody(self.model, self.data, self._jacp, self._jacr, self.torso_body)
             er = orientation_error(torso_rot, self.data.xmat[self.torso_body].reshape(3, 3))
             rows.append(cfg.torso_weight * self._jacr[:, self.dadr])

@@ -93,6 +93,8 @@ class MotionPlanner:
         self.yaw_rate = 0.0
         self.hand = np.zeros(2)
         self.palms: dict[str, np.ndarray | None] = {"left": None, "right": None}  # world targets
+        self.normals: dict[str, np.ndarray | None] = {"left": None, "right": None}  # world palm normals
+        self.palm_frame = {"left": "world", "right": "world"}  # "body": palms[side] is in the heading frame
         self.torso_pitch = 0.0
         self.drift = np.zeros(3)  # actual ∘ planned^-1 correction (SE2)
         self.foot_z = foot_site_height()
@@ -114,19 +116,21 @@ class MotionPlanner:
         return np.array([pose[0] + c * p[0] - s * p[1], pose[1] + s * p[0] + c * p[1], p[2]])
 
     # -- one frame ----------------------------------------------------------------------
-    def emit(self, vel=None, yaw_rate: float | None = None) -> Frame:
+    def emit(self, vel=None, yaw_rate: float | None = None, sway: bool = True) -> Frame:
         """Make the next frame from the current intents (palms, torso, height, hands)."""
         if vel is not None:
             self.vel = np.asarray(vel, dtype=np.float64)
         if yaw_rate is not None:
             self.yaw_rate = float(yaw_rate)
-        vy_sway = self.gait.sway_velocity()
+        vy_sway = self.gait.sway_velocity() if sway else 0.0
         v_cmd = self.vel + np.array([0.0, vy_sway])
-        # Integrate like the World: yaw first, then the planar step in the new heading.
+        # Integrate like the World: the planar step in the mid-step heading, then the yaw.
+        ym = self.pose[2] + 0.5 * self.yaw_rate * DT
+        c, s = np.cos(ym), np.sin(ym)
         yaw = self.pose[2] + self.yaw_rate * DT
-        c, s = np.cos(yaw), np.sin(yaw)
         self.pose = np.array([self.pose[0] + (c * v_cmd[0] - s * v_cmd[1]) * DT,
                               self.pose[1] + (s * v_cmd[0] + c * v_cmd[1]) * DT, wrap_angle(yaw)])
+        c, s = np.cos(yaw), np.sin(yaw)
         vel_world = np.array([c * self.vel[0] - s * self.vel[1], s * self.vel[0] + c * self.vel[1]])
         feet = self.gait.tick(self.pose, vel_world, self.yaw_rate)
         targets = {}
@@ -135,9 +139,14 @@ class MotionPlanner:
             rel = to_heading(self.pose, np.array([f[0], f[1], 0.0]))
             targets[f"{side}_foot"] = np.array([rel[0], rel[1], self.foot_z + f[2], wrap_angle(f[3] - self.pose[2])])
         cpose = self.corrected_pose()
-        palms = {side: None if p is None else to_heading(cpose, p) for side, p in self.palms.items()}
+        palms = {side: None if p is None else (p.copy() if self.palm_frame[side] == "body" else to_heading(cpose, p))
+                 for side, p in self.palms.items()}
+        cz, sz = np.cos(cpose[2]), np.sin(cpose[2])
+        normals = {side: None if n is None or palms[side] is None else
+                   np.array([cz * n[0] + sz * n[1], -sz * n[0] + cz * n[1], n[2]]) for side, n in self.normals.items()}
         res = self.ik.solve(IKTargets(self.height, targets["left_foot"], targets["right_foot"],
                                       left_palm=palms["left"], right_palm=palms["right"],
+                                      left_palm_normal=normals["left"], right_palm_normal=normals["right"],
                                       torso_pitch=self.torso_pitch), self.q)
         self.q = res.joints
         self.last_ik = res
@@ -145,6 +154,11 @@ class MotionPlanner:
         target = WholeBodyTarget(joints=self.q.copy(), base_velocity=v_cmd, yaw_rate=self.yaw_rate,
                                  base_height=self.height, hand=self.hand.copy())
         return Frame(target, self.pose.copy(), (float(feet["left"][2]), float(feet["right"][2])))
+
+    def carry(self, side: str) -> None:
+        """Keep a palm where it is relative to the body (e.g. holding an object while walking)."""
+        self.palms[side] = self.ik.forward(self.q, self.height)[f"{side}_palm"]
+        self.palm_frame[side] = "body"
 
     # -- primitives (generators of frames) ------------------------------------------------
     def walk_to(self, goal, max_frames: int = 900):
@@ -198,19 +212,25 @@ class MotionPlanner:
                 break
 
     def move(self, frames: int | None = None, palms: dict | None = None, height: float | None = None,
-             torso_pitch: float | None = None, hand: dict | None = None, via: dict | None = None):
+             torso_pitch: float | None = None, hand: dict | None = None, via: dict | None = None,
+             normals: dict | None = None, base_goal=None):
         """Move palms (world targets; None relaxes the arm) / height / torso / hands smoothly.
 
         ``palms`` maps side -> (3,) world point; ``via`` maps side -> an intermediate point the
         palm passes through (e.g. a raise before reaching under a shelf). ``hand`` maps
-        side -> command in [0, 1]. Duration defaults to the palm path length / palm_speed.
+        side -> command in [0, 1]. ``normals`` maps side -> the world direction the palm faces
+        (None frees it). ``base_goal`` (x, y, yaw) moves the base along a min-jerk path at the
+        same time (stepping as it goes). Duration defaults to the path length / palm_speed.
         """
         cfg = self.config
         palms = palms or {}
         via = via or {}
         start = {side: self.palm_world(side) for side in ("left", "right")}
         paths = {}
+        for side, n in (normals or {}).items():
+            self.normals[side] = None if n is None else np.asarray(n, dtype=np.float64)
         for side, goal in palms.items():
+            self.palm_frame[side] = "world"
             if goal is None:
                 self.palms[side] = None
                 continue
@@ -224,18 +244,31 @@ class MotionPlanner:
         hand1 = hand0.copy()
         for side, v in (hand or {}).items():
             hand1[0 if side == "left" else 1] = float(v)
+        b0 = self.pose.copy()  # the base path is planned in the planned frame (goal de-drifted)
+        b1 = None if base_goal is None else se2_compose(se2_inverse(self.drift), np.asarray(base_goal, dtype=np.float64))
+        base_len = 0.0 if b1 is None else max(np.hypot(*(b1[:2] - b0[:2])) / (0.5 * cfg.max_speed),
+                                                abs(wrap_angle(b1[2] - b0[2])) / (0.5 * cfg.max_yaw_rate))
         if frames is None:
             frames = int(np.ceil(max(length / cfg.palm_speed, abs(h1 - h0) / 0.25, abs(t1 - t0) / 0.8,
-                                     float(np.max(np.abs(hand1 - hand0))) / 3.0) / DT)) + 6
+                                     float(np.max(np.abs(hand1 - hand0))) / 3.0, base_len) / DT)) + 6
         frames = max(int(frames), 1)
         for i in range(1, frames + 1):
             a = min_jerk(i / frames)
+            vel, w = np.zeros(2), 0.0
+            if b1 is not None:
+                # Velocity that brings the planned pose to the min-jerk path point of this frame.
+                goal = b0 + a * np.array([*(b1[:2] - b0[:2]), wrap_angle(b1[2] - b0[2])])
+                pose = self.pose
+                w = wrap_angle(goal[2] - pose[2]) / DT
+                ym = pose[2] + 0.5 * w * DT
+                dx, dy = goal[0] - pose[0], goal[1] - pose[1]
+                vel = np.array([np.cos(ym) * dx + np.sin(ym) * dy, -np.sin(ym) * dx + np.cos(ym) * dy]) / DT
             for side, pts in paths.items():
                 self.palms[side] = _along(pts, a)
             self.height = h0 + a * (h1 - h0)
             self.torso_pitch = t0 + a * (t1 - t0)
             self.hand = hand0 + a * (hand1 - hand0)
-            yield self.emit(np.zeros(2), 0.0)
+            yield self.emit(vel, w, sway=False)
 
 
 def _along(points: list[np.ndarray], a: float) -> np.ndarray:

@@ -1,0 +1,154 @@
+"""Privileged scripted experts: waypoint scripts over the motion planner.
+
+An expert reads the simulator state (object poses, joint positions, what each hand holds),
+plans waypoints (walk to a stance, turn, approach, reach with via-points, grasp, transport,
+release, push, wipe strokes) and turns them into smooth whole-body reference motion with the
+planner's IK and gait. Every control step it hands out the next W=10 reference frames:
+
+    expert.reference(world) -> [WholeBodyTarget] * W   (frame 0 = target of the next step)
+    expert.done                                         (the script has run to its end)
+
+A script is a generator of frames; helpers here are generators too (``yield from``). World
+state is read lazily, when a helper starts, i.e. about W frames before its frames execute.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Iterator
+
+import numpy as np
+
+from omega0.sim.motion.planner import Frame, MotionPlanner, PlannerConfig, ReferenceStream, se2_compose
+from omega0.sim.types import WholeBodyTarget
+
+log = logging.getLogger(__name__)
+
+WINDOW = 10  # reference frames handed out per step (the motion codec's window)
+DOWN = np.array([0.0, 0.0, -1.0])  # palm facing down: top grasps
+
+
+class ExpertFailure(RuntimeError):
+    """The script met a state it cannot handle (e.g. a grasp that never closed)."""
+
+
+class ScriptedExpert:
+    """Base class: subclasses implement :meth:`script` with the helpers below."""
+
+    task_name = ""
+
+    def __init__(self, task, world, layout, rng: np.random.Generator, planner_config: PlannerConfig | None = None):
+        self.task = task
+        self.world = world
+        self.layout = layout
+        self.rng = rng
+        x, y, yaw, z = world.base_pose()
+        self.planner = MotionPlanner((x, y, yaw), joints=world.joint_positions(), height=z, config=planner_config)
+        self.planner.hand = np.asarray(world.hand_command(), dtype=np.float64).copy()
+        self.stream = ReferenceStream(self.planner, self._guarded())
+        self.failure: str | None = None
+
+    # -- the contract ------------------------------------------------------------------
+    def reference(self, world) -> list[WholeBodyTarget]:
+        self.world = world
+        return self.stream.window(WINDOW, actual_pose=world.base_pose()[:3])
+
+    @property
+    def done(self) -> bool:
+        return self.stream.done
+
+    def script(self) -> Iterator[Frame]:
+        raise NotImplementedError
+
+    def _guarded(self) -> Iterator[Frame]:
+        try:
+            yield from self.script()
+        except ExpertFailure as err:
+            self.failure = str(err)
+            log.info("expert %s gave up: %s", self.task_name, err)
+            yield from self.planner.move(palms={"left": None, "right": None}, hand={"left": 0.0, "right": 0.0})
+
+    # -- geometry helpers ------------------------------------------------------------------
+    @property
+    def stand_height(self) -> float:
+        return self.planner.config.stand_height
+
+    @staticmethod
+    def stance_for(point, side: str, yaw: float, forward: float = 0.30, lateral: float = 0.14) -> np.ndarray:
+        """Base pose (x, y, yaw) that puts a world point at (forward, ±lateral) of the given hand."""
+        sgn = 1.0 if side == "left" else -1.0
+        return se2_compose(np.array([point[0], point[1], yaw]), np.array([-forward, -sgn * lateral, 0.0]))
+
+    @staticmethod
+    def height_for(z: float) -> tuple[float, float]:
+        """Pelvis height and torso pitch to reach a palm height z (squat and bend for low targets)."""
+        if z >= 0.78:
+            return 0.75, 0.0
+        a = float(np.clip((0.78 - z) / 0.30, 0.0, 1.0))  # 0.78 m -> stand, 0.48 m -> full squat
+        return 0.75 - 0.17 * a, 0.5 * a
+
+    def held(self, side: str) -> str | None:
+        return self.world.held_object(side)
+
+    # -- motion helpers (generators) ---------------------------------------------------------
+    def stand_up(self):
+        """From the World's straight-legged stand pose to the planner's stance."""
+        yield from self.planner.move(height=self.stand_height, torso_pitch=0.0, palms={"left": None, "right": None})
+
+    def walk_to(self, pose, carry: tuple[str, ...] = ()):
+        for side in carry:
+            self.planner.carry(side)
+        yield from self.planner.walk_to(pose)
+
+    def wait_until(self, predicate, frames: int, what: str, hold: int = 0):
+        """Hold still until predicate() (read at generation time) is true; fail after ``frames``."""
+        for _ in range(frames):
+            if predicate():
+                yield from self.planner.stand(hold)
+                return
+            yield self.planner.emit(np.zeros(2), 0.0, sway=False)
+        raise ExpertFailure(f"timed out waiting until {what}")
+
+    def grasp_top(self, side: str, body: str, point_fn, clearance: float = 0.025, approach: float = 0.08,
+                  lift: float = 0.12, back: float = 0.12):
+        """Top-down grasp: raise the hand behind the object, over it, down to ``clearance`` above
+        its top, close, lift. point_fn() -> world point of the object's top (read when needed).
+
+        The raise-and-over path keeps the open fingers (which point forward, past the palm) from
+        sweeping into the object or its neighbours on the way.
+        """
+        top = np.asarray(point_fn(), dtype=np.float64)
+        h, pitch = self.height_for(top[2])
+        yaw = self.planner.corrected_pose()[2]
+        behind = top + np.array([-back * np.cos(yaw), -back * np.sin(yaw), approach + 0.04])
+        yield from self.planner.move(palms={side: behind}, normals={side: DOWN}, height=h, torso_pitch=pitch,
+                                     hand={side: 0.0})
+        yield from self.planner.move(palms={side: top + np.array([0.0, 0.0, approach])})
+        top = np.asarray(point_fn(), dtype=np.float64)  # re-read: the object may have settled
+        yield from self.planner.move(palms={side: top + np.array([0.0, 0.0, clearance])})
+        yield from self.planner.move(hand={side: 1.0}, frames=8)
+        yield from self.wait_until(lambda: self.held(side) == body, 30, f"the {side} hand holds {body}")
+        yield from self.planner.move(palms={side: top + np.array([0.0, 0.0, clearance + lift])})
+
+    def release_over(self, side: str, point, drop: float = 0.0, via=None, body: str | None = None):
+        """Carry the held object over a world point, lower by ``drop``, open the hand, retract.
+
+        With ``body`` (the held object), ``point`` is where the OBJECT's centre should be: the
+        object's offset from the palm (fixed by the weld) is read from the world and undone.
+        """
+        point = np.asarray(point, dtype=np.float64)
+        if body is not None:
+            point = point - (self.world.body_pos(body) - self.world.palm_pos(side))
+        h, pitch = self.height_for(point[2])
+        yield from self.planner.move(palms={side: point}, normals={side: DOWN}, height=h, torso_pitch=pitch,
+                                     via={side: via} if via is not None else None)
+        if drop:
+            yield from self.planner.move(palms={side: point - np.array([0.0, 0.0, drop])})
+        yield from self.planner.move(hand={side: 0.0}, frames=8)
+        yield from self.wait_until(lambda: self.held(side) is None, 20, f"the {side} hand released")
+        yield from self.planner.stand(6)
+        yield from self.planner.move(palms={side: self.planner.palm_world(side) + np.array([0.0, 0.0, 0.10])})
+
+    def relax(self, sides=("left", "right")):
+        yield from self.planner.move(palms={s: None for s in sides}, normals={s: None for s in sides},
+                                     height=self.stand_height, torso_pitch=0.0)

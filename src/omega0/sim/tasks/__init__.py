@@ -1,0 +1,23 @@
+"""The household tasks: a registry of :class:`~omega0.sim.tasks.base.Task` classes by name."""
+
+from __future__ import annotations
+
+import difflib
+
+from omega0.sim.tasks.base import Layout, Task
+from omega0.sim.tasks.pick_and_place import PickAndPlace
+
+TASKS: dict[str, type[Task]] = {cls.name: cls for cls in (PickAndPlace,)}
+
+
+def make_task(name: str) -> Task:
+    """A fresh task object by name; an unknown name suggests the closest one."""
+    try:
+        return TASKS[name]()
+    except KeyError:
+        close = difflib.get_close_matches(name, TASKS, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise KeyError(f"unknown task {name!r}{hint}; known: {sorted(TASKS)}") from None
+
+
+__all__ = ["Layout", "TASKS", "Task", "make_task"]
