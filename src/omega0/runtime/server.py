@@ -79,7 +79,7 @@ def policy_metadata(policy) -> dict[str, Any]:
     ns = policy.norm_stats
     emb = getattr(ns, "embodiment", None) or getattr(cfg, "embodiment", None)
     emb = get_embodiment(emb if isinstance(emb, str) else emb.name)
-    views = getattr(cfg, "views", None) or (IMAGE_EGO,)
+    views = _policy_views(cfg)
     image_size = getattr(cfg, "image_size", None)
     return {
         "type": "metadata",
@@ -94,6 +94,19 @@ def policy_metadata(policy) -> dict[str, Any]:
         "norm_stats_hash": ns.fingerprint(),
         "norm_stats": ns.to_dict(),
     }
+
+
+def _policy_views(cfg) -> tuple[str, ...]:
+    """Every view the policy may read: an Omega0Config's view mode ("ego", or "omni" with
+    per-task views), a plain `views` attribute, else the ego camera."""
+    if cfg is None:
+        return (IMAGE_EGO,)
+    if getattr(cfg, "views", None):
+        return tuple(cfg.views)
+    if getattr(cfg, "view_mode", "ego") == "ego":
+        return (IMAGE_EGO,)
+    keys = [cfg.default_view] + [v for _, v in getattr(cfg, "task_views", ())]
+    return tuple(k for k in VIEW_KEYS if k in keys)
 
 
 class _SessionPolicy:
@@ -341,6 +354,7 @@ class PolicyServer:
         meta = self.metadata
         out: dict[str, Any] = {}
         batch = None
+        unbatched: list[str] = []
 
         def lead(key: str, arr: np.ndarray, item_ndim: int) -> None:
             nonlocal batch
@@ -348,6 +362,7 @@ class PolicyServer:
                 b = arr.shape[0]
             elif arr.ndim == item_ndim:
                 b = None
+                unbatched.append(key)
             else:
                 raise ProtocolError(f"observation[{key!r}]: {arr.ndim} dims, expected {item_ndim}"
                                     + (f" or {item_ndim + 1} (batched)" if batched else ""))
@@ -368,8 +383,17 @@ class PolicyServer:
         if not np.all(np.isfinite(state)):
             raise ProtocolError(f"observation[{STATE!r}] contains NaN or inf")
         out[STATE] = state.astype(np.float32)
+        task = obs.get(TASK)
+        n = batch or 1
+        if isinstance(task, str):
+            task = [task] * n
+        if not (isinstance(task, list) and len(task) == n and all(isinstance(s, str) for s in task)):
+            raise ProtocolError(f"observation[{TASK!r}] must be a string or a list of {n} strings")
+        required = self._required_views(task)
         for key in meta["views"]:
             img = obs.get(key)
+            if img is None and key not in required:
+                continue
             if not isinstance(img, np.ndarray):
                 raise ProtocolError(f"observation[{key!r}] missing or not an array (views: {meta['views']})")
             depth = key == DEPTH_EXO
@@ -386,19 +410,21 @@ class PolicyServer:
             if min(hw) < 1 or max(hw) > 4096:
                 raise ProtocolError(f"observation[{key!r}]: image size {hw} out of bounds")
             out[key] = img
-        task = obs.get(TASK)
-        n = batch or 1
-        if isinstance(task, str):
-            task = [task] * n
-        if not (isinstance(task, list) and len(task) == n and all(isinstance(s, str) for s in task)):
-            raise ProtocolError(f"observation[{TASK!r}] must be a string or a list of {n} strings")
         extra = set(obs) - set(out) - {TASK} - set(VIEW_KEYS)
         if extra:
             logger.debug("ignoring observation keys %s", sorted(extra))
+        if batch is not None and unbatched:
+            raise ProtocolError(f"observation: {unbatched} have no batch dim while others have batch {batch}")
         if batched and batch is None:  # unbatched input: add the batch dim
             out = {k: v[None] for k, v in out.items()}
         out[TASK] = task
         return out, n
+
+    def _required_views(self, tasks: list[str]) -> set[str]:
+        cfg = getattr(self.policy, "config", None)
+        if cfg is not None and hasattr(cfg, "view_for_task"):
+            return {cfg.view_for_task(t) for t in tasks}
+        return set(self.metadata["views"])
 
     def _sample(self, obs: dict[str, Any], prefix, noise, steps, batch: int) -> np.ndarray:
         import torch
