@@ -209,3 +209,42 @@ def test_presets_and_config_validation():
         get_vlm_config("tinny")
     with pytest.raises(ValueError, match="image_size"):
         get_vlm_config("tiny", image_size=50)
+
+
+def test_from_a_local_qwen3_vl_dir_resizes_and_trains_with_lora(tmp_path, fast, data):
+    """A stand-in for the Qwen3-VL-2B dir: a tiny untied Qwen3-VL saved with its tokenizer and
+    preprocessor files (no action tokens yet): loading adds them, resizes, and LoRA trains."""
+    from omega0.models.vlm_backbone import tiny_backbone
+    from omega0.models.vlm_processor import build_image_processor, build_tiny_text_tokenizer
+
+    tok = build_tiny_text_tokenizer()
+    cfg = get_vlm_config("tiny")
+    base = tiny_backbone(cfg, tok)
+    base.config.tie_word_embeddings = False
+    base = type(base)(base.config)
+    assert base.lm_head.weight.data_ptr() != base.get_input_embeddings().weight.data_ptr()
+    qwen = tmp_path / "Qwen3-VL-tiny"
+    base.save_pretrained(qwen)
+    tok.save_pretrained(qwen)
+    build_image_processor(64).save_pretrained(qwen)
+    vlm = ActionVLM.from_pretrained(qwen, fast_tokenizer=fast, config=get_vlm_config("tiny", lora_rank=4))
+    assert vlm.config.backbone_dir == str(qwen)
+    assert vlm.backbone.config.text_config.vocab_size >= len(vlm.text_tokenizer) > len(tok)
+    names = vlm.trainable_parameter_names()
+    assert any(n.startswith("backbone.lm_head") for n in names)  # untied head: new rows train
+    loss, metrics = vlm.compute_loss(data)
+    loss.backward()
+    assert np.isfinite(metrics["loss_vlm"])
+    back = ActionVLM.from_pretrained(vlm.save_pretrained(tmp_path / "ckpt"))
+    assert back.fingerprint() == vlm.fingerprint()
+
+
+def test_bfloat16_backbone_runs(fast, data):
+    vlm = ActionVLM.tiny(fast, dtype="bfloat16")
+    assert next(vlm.backbone.parameters()).dtype == torch.bfloat16
+    loss, _ = vlm.compute_loss(data)
+    assert torch.isfinite(loss)
+    f = vlm.features(torch.zeros(2, dtype=torch.long), data[IMAGE_EGO][:2], TASKS[:2])
+    assert f.dtype == torch.float32 and f.shape == (2, vlm.num_prefix_tokens, vlm.feature_dim)
+    pred = vlm.generate_actions(torch.zeros(1, dtype=torch.long), data[IMAGE_EGO][:1], TASKS[:1], max_new_tokens=8)
+    assert pred.chunks.shape == (1, H, ACTION_DIM)
