@@ -19,64 +19,108 @@ from omega0.sim.robot import EGO_CAMERA  # noqa: E402
 from omega0.sim.scene import EXO_CAMERA  # noqa: E402
 
 DEPTH_MAX_MM = 65535
+NEAR_M = 0.02  # near clip plane (m)
+FAR_M = 40.0  # far clip plane (m)
 
 
 class SceneRenderer:
-    """Renders ``VIEW_KEYS`` images of a model's data; ``render(data, views) -> {key: array}``."""
+    """Renders ``VIEW_KEYS`` images of a model's data; ``render(data, views) -> {key: array}``.
+
+    Exo RGB and exo depth come from ONE render pass (colour and depth buffers read together), so
+    the three views cost two passes. Depth is metric (reverse-Z buffer linearized as
+    ``mujoco.Renderer`` does), stored as uint16 millimetres, clipped to 65535.
+    """
 
     def __init__(self, model: mujoco.MjModel, height: int = 96, width: int = 96,
                  ego_camera: str = EGO_CAMERA, exo_camera: str = EXO_CAMERA):
-        for cam in (ego_camera, exo_camera):
-            if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, cam) < 0:
+        self._con = None
+        self._gl = None
+        self._cam_ids = {}
+        for key, cam in ((IMAGE_EGO, ego_camera), (IMAGE_EXO, exo_camera), (DEPTH_EXO, exo_camera)):
+            cid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, cam)
+            if cid < 0:
                 raise KeyError(f"SceneRenderer: camera {cam!r} is not in the model")
+            self._cam_ids[key] = cid
         model.vis.quality.offsamples = 0
         model.vis.quality.shadowsize = 0
         model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), width)
         model.vis.global_.offheight = max(int(model.vis.global_.offheight), height)
+        # clip planes in metres (MuJoCo scales them by the model extent): hands near the head stay visible
+        model.vis.map.znear = NEAR_M / model.stat.extent
+        model.vis.map.zfar = FAR_M / model.stat.extent
         self.model = model
         self.height, self.width = height, width
-        self.cameras = {IMAGE_EGO: ego_camera, IMAGE_EXO: exo_camera, DEPTH_EXO: exo_camera}
-        self._r = mujoco.Renderer(model, height=height, width=width)
+        from mujoco import gl_context
+
+        if gl_context.GLContext is None:
+            raise RuntimeError("SceneRenderer: no OpenGL backend; set MUJOCO_GL=egl (or osmesa) before importing mujoco")
+        self._gl = gl_context.GLContext(width, height)
+        self._gl.make_current()
+        self._con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_50.value)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._con)
+        self._scene = mujoco.MjvScene(model, maxgeom=max(1000, 2 * model.ngeom))
         self._option = mujoco.MjvOption()
+        self._camera = mujoco.MjvCamera()
+        self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._rect = mujoco.MjrRect(0, 0, width, height)
+        self._rgb = np.empty((height, width, 3), np.uint8)
+        self._depth = np.empty((height, width), np.float32)
+
+    def _pass(self, data: mujoco.MjData, cam_id: int, depth: bool) -> None:
+        self._camera.fixedcamid = cam_id
+        mujoco.mjv_updateScene(self.model, data, self._option, None, self._camera, mujoco.mjtCatBit.mjCAT_ALL.value,
+                               self._scene)
         for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SKYBOX,
                      mujoco.mjtRndFlag.mjRND_FOG, mujoco.mjtRndFlag.mjRND_HAZE):
-            self._r.scene.flags[flag] = 0
-        self._depth = False
+            self._scene.flags[flag] = 0
+        mujoco.mjr_render(self._rect, self._scene, self._con)
+        mujoco.mjr_readPixels(self._rgb, self._depth if depth else None, self._rect, self._con)
 
-    def _set_depth(self, on: bool) -> None:
-        if on != self._depth:
-            (self._r.enable_depth_rendering if on else self._r.disable_depth_rendering)()
-            self._depth = on
+    def _depth_mm(self) -> np.ndarray:
+        # The colour pass writes a standard (not reverse-Z) depth buffer in [0, 1]; linearize it.
+        extent = self.model.stat.extent
+        n = float(self.model.vis.map.znear * extent)
+        f = float(self.model.vis.map.zfar * extent)
+        z_ndc = 2.0 * np.flipud(self._depth).astype(np.float64) - 1.0
+        metres = 2.0 * f * n / (f + n - z_ndc * (f - n))
+        metres = np.where(self._depth_far(), 0.0, metres)  # nothing hit: 0 = no reading
+        return np.clip(np.nan_to_num(metres, nan=0.0, posinf=0.0, neginf=0.0) * 1000.0, 0, DEPTH_MAX_MM).round().astype(np.uint16)
+
+    def _depth_far(self) -> np.ndarray:
+        return np.flipud(self._depth) >= 1.0
 
     def render(self, data: mujoco.MjData, views=VIEW_KEYS) -> dict[str, np.ndarray]:
-        if self._r is None:
+        if self._con is None:
             raise RuntimeError("SceneRenderer.render called after close()")
-        unknown = [v for v in views if v not in self.cameras]
+        unknown = [v for v in views if v not in self._cam_ids]
         if unknown:
             raise KeyError(f"SceneRenderer: unknown view(s) {unknown}; known: {list(VIEW_KEYS)}")
+        self._gl.make_current()
         out: dict[str, np.ndarray] = {}
-        last_cam = None
-        # depth last, so the exo scene is updated once for RGB and depth
-        for key in sorted(views, key=lambda k: (k == DEPTH_EXO, self.cameras[k] != EGO_CAMERA)):
-            cam = self.cameras[key]
-            if cam != last_cam:
-                self._r.update_scene(data, camera=cam, scene_option=self._option)
-                for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION):
-                    self._r.scene.flags[flag] = 0
-                last_cam = cam
-            if key == DEPTH_EXO:
-                self._set_depth(True)
-                depth = self._r.render()  # metres, float32 (H, W)
-                out[key] = np.clip(np.nan_to_num(depth, nan=0.0, posinf=0.0) * 1000.0, 0, DEPTH_MAX_MM).round().astype(np.uint16)
-            else:
-                self._set_depth(False)
-                out[key] = np.ascontiguousarray(self._r.render(), dtype=np.uint8)
+        if IMAGE_EGO in views:
+            self._pass(data, self._cam_ids[IMAGE_EGO], depth=False)
+            out[IMAGE_EGO] = np.flipud(self._rgb).copy()
+        want_exo, want_depth = IMAGE_EXO in views, DEPTH_EXO in views
+        if want_exo or want_depth:
+            if want_exo and want_depth and self._cam_ids[IMAGE_EXO] != self._cam_ids[DEPTH_EXO]:
+                self._pass(data, self._cam_ids[IMAGE_EXO], depth=False)
+                out[IMAGE_EXO] = np.flipud(self._rgb).copy()
+                want_exo = False
+            self._pass(data, self._cam_ids[DEPTH_EXO if want_depth else IMAGE_EXO], depth=want_depth)
+            if want_exo:
+                out[IMAGE_EXO] = np.flipud(self._rgb).copy()
+            if want_depth:
+                out[DEPTH_EXO] = self._depth_mm()
         return {k: out[k] for k in views}
 
     def close(self) -> None:
-        if self._r is not None:
-            self._r.close()
-            self._r = None
+        if self._con is not None:
+            self._gl.make_current()
+            self._con.free()
+            self._con = None
+        if self._gl is not None:
+            self._gl.free()
+            self._gl = None
 
     def __del__(self):  # pragma: no cover - best effort
         try:
