@@ -198,7 +198,7 @@ def column_to_numpy(table: pa.Table, key: str, ft: dict) -> np.ndarray:
 
 def tasks_table(tasks: list[str]) -> pa.Table:
     """tasks.parquet as pandas writes it (task strings are the index), so LeRobot reads it."""
-    table = pa.table({"task_index": pa.array(range(len(tasks)), pa.int64()), "__index_level_0__": pa.array(tasks, pa.string())})
+    table = pa.table({"task_index": pa.array(range(len(tasks)), pa.int64()), "__index_level_0__": pa.array(tasks, pa.large_string())})
     pandas_meta = {
         "index_columns": ["__index_level_0__"],
         "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode", "numpy_type": "object", "metadata": {"encoding": "UTF-8"}}],
@@ -280,6 +280,8 @@ class DatasetMeta:
                 msg = f"{root}: episode {ep} was not finished (a writer stopped mid-episode); it is ignored, and DatasetWriter.open discards it"
                 meta.warnings.append(msg)
                 log.warning(msg)
+                if len(tasks) > int(info.get("total_tasks", len(tasks))):
+                    meta.tasks = tasks[: int(info["total_tasks"])]  # a task added by the unfinished episode
         if (root / STATS_PATH).exists():
             try:
                 meta.stats = json.loads((root / STATS_PATH).read_text())

@@ -102,11 +102,12 @@ class Reservoir:
 
 def stats_dict(x: np.ndarray) -> dict[str, list]:
     """min/max/mean/std/count/q.. of an array (N, D), as lists (LeRobot's stats.json layout)."""
-    x = np.asarray(x, dtype=np.float64)
-    x = x.reshape(len(x), -1)
+    raw = np.asarray(x)
+    raw = raw.reshape(len(raw), -1)
+    x = raw.astype(np.float64)
     out = {
-        "min": x.min(0).tolist(),
-        "max": x.max(0).tolist(),
+        "min": raw.min(0).tolist(),  # integer features keep integer min/max, as LeRobot's
+        "max": raw.max(0).tolist(),
         "mean": x.mean(0).tolist(),
         "std": x.std(0).tolist(),
         "count": [int(len(x))],
@@ -116,11 +117,30 @@ def stats_dict(x: np.ndarray) -> dict[str, list]:
     return out
 
 
-def episode_stats_columns(arrays: dict[str, np.ndarray]) -> dict[str, list]:
-    """Per-episode stats as the episode table's `stats/<key>/<stat>` columns."""
+def image_stats_dict(frames: np.ndarray, max_frames: int = 32) -> dict[str, list]:
+    """Per-channel stats of video frames (T, H, W, C) or depth (T, H, W), shape (C, 1, 1) as LeRobot's:
+    RGB on [0, 1], depth in its stored unit (mm). Uses up to `max_frames` evenly spaced frames."""
+    frames = np.asarray(frames)
+    depth = frames.ndim == 3
+    picks = np.unique(np.linspace(0, len(frames) - 1, min(max_frames, len(frames))).round().astype(int))
+    sel = frames[picks]
+    px = sel.reshape(-1, 1).astype(np.float64) if depth else sel.reshape(-1, 3) / 255.0  # (pixels, C)
+    st = stats_dict(px)
+    c = px.shape[1]
+    out = {k: np.asarray(v).reshape(c, 1, 1).tolist() for k, v in st.items() if k != "count"}
+    out["count"] = [int(len(picks))]
+    return out
+
+
+def episode_stats_columns(arrays: dict[str, np.ndarray], images: dict[str, np.ndarray] | None = None) -> dict[str, list]:
+    """Per-episode stats as the episode table's `stats/<key>/<stat>` columns (LeRobot's layout)."""
     cols = {}
+    for key, frames in (images or {}).items():
+        for stat, v in image_stats_dict(frames).items():
+            cols[f"stats/{key}/{stat}"] = v
     for key, a in arrays.items():
-        for stat, v in stats_dict(a).items():
+        a = np.asarray(a)
+        for stat, v in stats_dict(a.reshape(len(a), -1)).items():
             cols[f"stats/{key}/{stat}"] = v
     return cols
 

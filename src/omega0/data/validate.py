@@ -197,7 +197,11 @@ def validate_dataset(root: str | Path, embodiment: str | Embodiment | None = Non
     except DatasetError as exc:
         rep.error(str(exc), file=EPISODES_DIR)
         return rep
-    if len(tasks) != int(info.get("total_tasks", len(tasks))):
+    n_tasks = int(info.get("total_tasks", len(tasks)))
+    if len(tasks) > n_tasks and (root / PENDING_PATH).exists():
+        rep.warn(f"{len(tasks) - n_tasks} task(s) added by the unfinished episode (ignored)", file=TASKS_PATH)
+        tasks = tasks[:n_tasks]
+    elif len(tasks) != n_tasks:
         rep.error(f"info.json total_tasks is {info.get('total_tasks')} but tasks.parquet has {len(tasks)}", file=TASKS_PATH)
     expect_from = 0
     for ep in episodes:
@@ -244,7 +248,7 @@ def _check_frames(meta: DatasetMeta, rep: ValidationReport) -> None:
         try:
             table = read_parquet(path)
         except DatasetError as exc:
-            rep.error(f"unreadable parquet file, episodes {[e['episode_index'] for e in eps]} cannot be checked ({str(exc).split(': ', 1)[-1]})", file=rel)
+            rep.error(f"unreadable parquet file, episodes {[e['episode_index'] for e in eps]} cannot be checked ({exc.__cause__ or exc})", file=rel)
             continue
         need = list(dims) + ["timestamp", "frame_index", "episode_index", "index", "task_index"]
         missing = [k for k in need if k not in table.column_names]

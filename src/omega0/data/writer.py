@@ -7,8 +7,9 @@
     DatasetWriter.open(root)  # append more; discards an episode a crash left unfinished
 
 Commit protocol for one episode (every file write is temp-name + os.replace):
- 1. validate the arrays; encode each view to a staging MP4 (meta/.staging/)
- 2. write meta/.pending_episode.json: the episode index and the size of every file before
+ 1. validate the arrays
+ 2. write meta/.pending_episode.json (the episode index and the size of every file before),
+    then encode each view to a staging MP4 (meta/.staging/)
  3. data parquet <- old rows + new rows; each video <- old packets + new packets (remux)
  4. episode table, tasks.parquet, then info.json: the commit point
  5. remove the pending marker
@@ -279,13 +280,6 @@ class DatasetWriter:
         staging = self.root / STAGING_DIR
         staging.mkdir(parents=True, exist_ok=True)
 
-        # 1. encode views first (the slow part), outside any shared file
-        staged = {}
-        for key in self.views:
-            path = staging / f"{key}.mp4"
-            encode_video(path, np.asarray(ep[key]), self.fps, depth=key == DEPTH_EXO, cfg=self.video_config)
-            staged[key] = path
-
         # choose target files (roll over when the current one is full)
         data_ci, data_fi, data_rows = self._target(cursor["data"], DATA_PATH, None, info["data_files_size_in_mb"])
         ep_ci, ep_fi, ep_rows = self._target(cursor["episodes"], EPISODES_PATH, None, info["data_files_size_in_mb"])
@@ -306,6 +300,13 @@ class DatasetWriter:
                 "videos": {k: {"path": str(vid_paths[k].relative_to(self.root)), "frames_before": vid_targets[k][2]} for k in self.views},
             },
         )
+
+        # 2b. encode views (the slow part) into staging files, outside any shared file
+        staged = {}
+        for key in self.views:
+            path = staging / f"{key}.mp4"
+            encode_video(path, np.asarray(ep[key]), self.fps, depth=key == DEPTH_EXO, cfg=self.video_config)
+            staged[key] = path
 
         # 3. frame table
         task = ep[TASK]
@@ -342,7 +343,17 @@ class DatasetWriter:
             "meta/episodes/file_index": ep_fi,
             "stages/names": list(stages["names"]) if stages else None,
             "stages/completed": [int(x) for x in stages.get("completed", [0] * len(stages["names"]))] if stages else None,
-            **episode_stats_columns({k: np.asarray(ep[k], dtype=np.float32) for k in _NUMERIC if k in self.features}),
+            **episode_stats_columns(
+                {
+                    **{k: np.asarray(ep[k], dtype=np.float32) for k in _NUMERIC if k in self.features},
+                    "timestamp": (np.arange(T) / self.fps).astype(np.float32),
+                    "frame_index": np.arange(T),
+                    "episode_index": np.full(T, idx),
+                    "index": np.arange(from_index, from_index + T),
+                    "task_index": np.full(T, task_index),
+                },
+                images={k: np.asarray(ep[k]) for k in self.views},
+            ),
         }
         table = self._episode_table(row)
         if ep_rows:
@@ -414,7 +425,10 @@ class DatasetWriter:
             elif k.endswith("/from_timestamp") or k.endswith("/to_timestamp"):
                 typ = pa.float64()
             elif k.startswith("stats/"):
-                typ = pa.list_(pa.int64()) if k.endswith("/count") else pa.list_(pa.float64())
+                nested = bool(v) and isinstance(v[0], list)  # image stats: (C, 1, 1)
+                leaf = v[0][0][0] if nested else v[0]
+                elem = pa.int64() if isinstance(leaf, (int, np.integer)) and not isinstance(leaf, bool) else pa.float64()
+                typ = pa.list_(pa.list_(pa.list_(elem))) if nested else pa.list_(elem)
             else:
                 typ = pa.int64()
             fields.append(pa.field(k, typ))
