@@ -22,7 +22,7 @@ import types
 import typing
 from dataclasses import dataclass
 
-from omega0.data.keys import IMAGE_EGO
+from omega0.data.keys import VIEW_KEYS
 
 STAGE_NAMES = ("stage1", "stage2", "stage3")
 
@@ -78,7 +78,9 @@ class TrainConfig:
     # Data. Several datasets are mixed with `dataset_weights` (empty: proportional to size).
     datasets: tuple[str, ...] = ()
     dataset_weights: tuple[float, ...] = ()
-    views: tuple[str, ...] = (IMAGE_EGO,)  # each (frame, view) pair is one training example
+    # Views: empty = as the model's view mode picks (ego: the ego camera; omni: the view per
+    # task); otherwise every (frame, view) pair of the listed views is one training example.
+    views: tuple[str, ...] = ()
     val_episodes: int = 1  # the last N episodes of every dataset are held out for validation
     use_cache: bool = True  # stages 2-3: read frozen features from caches (never run encoders)
     num_workers: int = 0
@@ -126,8 +128,9 @@ class TrainConfig:
             self.dataset_weights and sum(self.dataset_weights) <= 0
         ):
             errors.append(f"dataset_weights must be >= 0 with a positive sum, got {self.dataset_weights}")
-        if not self.views:
-            errors.append("views must name at least one view key")
+        bad_views = [v for v in self.views if v not in VIEW_KEYS]
+        if bad_views:
+            errors.append(f"views {bad_views} are not view keys; known: {list(VIEW_KEYS)}")
         for name in ("batch_size", "steps", "val_batches", "keep_last", "lora_rank"):
             if getattr(self, name) < 1:
                 errors.append(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -275,6 +278,20 @@ def apply_overrides(obj, overrides: dict[str, str], *, what: str = "TrainConfig"
             raise ValueError(f"unknown {what} field {key!r}{_did_you_mean(key, names)}")
         kw[key] = _coerce(text, hints[key], key)
     return dataclasses.replace(obj, **kw)
+
+
+def coerce_nested(obj, key: str, text: str):
+    """Coerce `text` for the (possibly dotted, e.g. 'dit.depth') field `key` of dataclass `obj`."""
+    head, _, rest = key.partition(".")
+    names = [f.name for f in dataclasses.fields(obj)]
+    if head not in names:
+        raise ValueError(f"unknown {type(obj).__name__} field {head!r}{_did_you_mean(head, names)}")
+    if rest:
+        sub = getattr(obj, head)
+        if not dataclasses.is_dataclass(sub):
+            raise ValueError(f"{type(obj).__name__}.{head} has no sub-fields (got {key!r})")
+        return coerce_nested(sub, rest, text)
+    return _coerce(text, typing.get_type_hints(type(obj))[head], key)
 
 
 def split_model_overrides(overrides: dict[str, str]) -> tuple[dict[str, str], dict[str, str]]:

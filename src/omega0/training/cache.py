@@ -1,0 +1,344 @@
+"""Frozen-feature caches: the features of the frozen encoders, computed once per dataset.
+
+    DATASET/cache/<encoder>-<key>/
+        index.json                 encoder, fingerprint, key, views, feature shapes/dtypes,
+                                   the dataset's frame and episode counts, shard row ranges
+        shard-00000.safetensors    rows [0, R), shard-00001 rows [R, 2R), ...
+
+`<key>` is a hash of the encoder's fingerprint (its config and weights, from the policy's
+`encoder_fingerprints()` or `ActionVLM.fingerprint()`) and of what else shapes the features
+(the future window), so a changed encoder looks for a different directory. What is cached:
+
+    vjepa  per (frame, view)     "features.image"  (N, D)    the current-image tokens
+    wan    per (frame, view)     "features.future" (16, T', h, w), "features.future_mask" (T',)
+    vlm    per (frame, view)     "features.vlm"    (N_vlm, D_vlm)
+    t5     per instruction       "features.text"   (L, D), "features.text_mask" (L,)
+
+Rows of per-frame caches are ordered frame-major: row = frame * len(views) + view position.
+A cache is built in `DIR/cache/.tmp-<name>-<pid>` and renamed into place when complete, so
+a killed build never leaves a cache that looks valid. Reading memory-maps the shards
+(safetensors `safe_open`), one row at a time.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+from safetensors import safe_open
+from safetensors.torch import save_file
+
+from omega0.data.keys import VIEW_NAMES
+
+log = logging.getLogger(__name__)
+
+ENCODERS = ("vjepa", "t5", "wan", "vlm")
+FRAME_ENCODERS = ("vjepa", "wan", "vlm")
+FEATURE_KEYS = {
+    "vjepa": ("features.image",),
+    "wan": ("features.future", "features.future_mask"),
+    "vlm": ("features.vlm",),
+    "t5": ("features.text", "features.text_mask"),
+}
+CACHE_VERSION = 1
+VIEW_INDEX = {"ego": 0, "exo": 1, "exo_depth": 2}
+
+
+class CacheError(RuntimeError):
+    """A missing or stale cache; the message says which command builds it."""
+
+
+def cache_key(encoder: str, fingerprint: str, future_frames: int) -> str:
+    """The directory key: encoder fingerprint + the settings that shape the cached rows.
+
+    The views are not part of the key: a cache holds the views it was built for (all of the
+    dataset's by default) and a reader asking for another view gets an error saying so.
+    """
+    desc = {"v": CACHE_VERSION, "encoder": encoder, "fingerprint": fingerprint}
+    if encoder == "wan":
+        desc["future_frames"] = int(future_frames)
+    return hashlib.sha256(json.dumps(desc, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def cache_dir(dataset: str | Path, encoder: str, key: str) -> Path:
+    return Path(dataset) / "cache" / f"{encoder}-{key}"
+
+
+def view_index(view_key: str) -> int:
+    return VIEW_INDEX[VIEW_NAMES[view_key]]
+
+
+# --------------------------------------------------------------------------- build
+
+
+@dataclass(frozen=True)
+class CacheSpec:
+    """What to build: `encode(batch) -> {feature key: (B, ...) tensor}` over dataset items."""
+
+    encoder: str
+    fingerprint: str
+    views: tuple[str, ...]
+    future_frames: int
+    encode: Callable[[dict], dict[str, torch.Tensor]]
+
+
+def build_cache(
+    dataset_root: str | Path,
+    spec: CacheSpec,
+    *,
+    horizon: int = 1,
+    batch_size: int = 16,
+    shard_rows: int = 4096,
+    num_workers: int = 0,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> Path:
+    """Compute `spec`'s features for every frame x view (or instruction) of the dataset."""
+    from omega0.data import DatasetMeta, OmegaDataset
+
+    if spec.encoder not in ENCODERS:
+        raise ValueError(f"unknown encoder {spec.encoder!r}; known: {ENCODERS}")
+    root = Path(dataset_root)
+    meta = DatasetMeta.load(root)
+    key = cache_key(spec.encoder, spec.fingerprint, spec.future_frames)
+    final = cache_dir(root, spec.encoder, key)
+    if final.is_dir() and (final / "index.json").is_file() and not overwrite:
+        log.info("cache %s exists; nothing to do", final)
+        return final
+    (root / "cache").mkdir(exist_ok=True)
+    tmp = root / "cache" / f".tmp-{final.name}-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    from tqdm import tqdm
+
+    shards, info_keys = [], {}
+    if spec.encoder == "t5":
+        tasks = sorted({str(e["task"]) for e in meta.episodes} | set(meta.tasks or []))
+        rows = {k: [] for k in FEATURE_KEYS["t5"]}
+        for i in tqdm(range(0, len(tasks), batch_size), desc="cache t5", disable=not progress):
+            out = spec.encode({"task": tasks[i: i + batch_size]})
+            for k in rows:
+                rows[k].append(out[k].detach().cpu())
+        tensors = _pad_cat(rows)
+        save_file(tensors, str(tmp / "shard-00000.safetensors"))
+        shards.append({"file": "shard-00000.safetensors", "start": 0, "stop": len(tasks)})
+        info_keys = {k: {"shape": list(v.shape[1:]), "dtype": str(v.dtype)} for k, v in tensors.items()}
+        extra = {"tasks": tasks}
+    else:
+        need_future = spec.encoder == "wan"
+        bases = [OmegaDataset(root, horizon=horizon, future_frames=spec.future_frames if need_future else 0,
+                              views=(v,), load_future=need_future) for v in spec.views]
+        V, F = len(spec.views), meta.num_frames
+        total = F * V
+        buf: dict[str, list[torch.Tensor]] = {}
+        buffered, start = 0, 0
+        bar = tqdm(total=total, desc=f"cache {spec.encoder}", unit="row", disable=not progress)
+        for f0 in range(0, F, batch_size):
+            frames = list(range(f0, min(F, f0 + batch_size)))
+            per_view = []
+            for v_i, view in enumerate(spec.views):
+                items = [bases[v_i][f] for f in frames]
+                batch = torch.utils.data.default_collate(items)
+                batch["view"] = torch.full((len(frames),), view_index(view), dtype=torch.long)
+                batch["view_key"] = view
+                out = spec.encode(batch)
+                per_view.append({k: out[k].detach().cpu() for k in FEATURE_KEYS[spec.encoder]})
+            for k in FEATURE_KEYS[spec.encoder]:
+                stacked = torch.stack([pv[k] for pv in per_view], dim=1)  # (B, V, ...)
+                buf.setdefault(k, []).append(stacked.reshape(-1, *stacked.shape[2:]))  # (B*V, ...) frame-major
+            buffered += len(frames) * V
+            bar.update(len(frames) * V)
+            if buffered >= shard_rows or f0 + batch_size >= F:
+                name = f"shard-{len(shards):05d}.safetensors"
+                tensors = {k: torch.cat(v).contiguous() for k, v in buf.items()}
+                save_file(tensors, str(tmp / name))
+                shards.append({"file": name, "start": start, "stop": start + buffered})
+                if not info_keys:
+                    info_keys = {k: {"shape": list(v.shape[1:]), "dtype": str(v.dtype)} for k, v in tensors.items()}
+                start += buffered
+                buf, buffered = {}, 0
+        bar.close()
+        extra = {}
+    info = {
+        "version": CACHE_VERSION, "encoder": spec.encoder, "fingerprint": spec.fingerprint, "key": key,
+        "views": list(spec.views), "future_frames": spec.future_frames, "features": info_keys,
+        "num_frames": meta.num_frames, "num_episodes": meta.num_episodes,
+        "episode_lengths": [int(e["length"]) for e in meta.episodes], "shards": shards, **extra,
+    }
+    with open(tmp / "index.json", "w") as f:
+        json.dump(info, f, indent=1)
+        f.flush()
+        os.fsync(f.fileno())
+    if final.exists():
+        old = root / "cache" / f".tmp-old-{final.name}-{os.getpid()}"
+        os.replace(final, old)
+        os.replace(tmp, final)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, final)
+    log.info("wrote cache %s (%s rows)", final, shards[-1]["stop"] if shards else 0)
+    return final
+
+
+def _pad_cat(rows: dict[str, list[torch.Tensor]]) -> dict[str, torch.Tensor]:
+    """Concatenate per-batch (B, L, ...) text features, padding L to the longest (mask False)."""
+    L = max(t.shape[1] for t in rows["features.text"])
+    out = {}
+    for k, parts in rows.items():
+        padded = []
+        for t in parts:
+            if t.shape[1] < L:
+                pad = torch.zeros(t.shape[0], L - t.shape[1], *t.shape[2:], dtype=t.dtype)
+                t = torch.cat([t, pad], 1)
+            padded.append(t)
+        out[k] = torch.cat(padded).contiguous()
+    return out
+
+
+# --------------------------------------------------------------------------- read
+
+
+class FeatureCache:
+    """Reads one built cache. `row(frame, view)` / `text(task)` -> {feature key: tensor}."""
+
+    def __init__(self, dataset_root: str | Path, encoder: str, fingerprint: str, future_frames: int,
+                 command_suffix: str = "") -> None:
+        from omega0.data import DatasetMeta
+
+        self.root = Path(dataset_root)
+        self.encoder = encoder
+        key = cache_key(encoder, fingerprint, future_frames)
+        self.dir = cache_dir(self.root, encoder, key)
+        self.command = cmd = f"omega0 cache build --dataset {self.root} --encoder {encoder}{command_suffix}"
+        if not (self.dir / "index.json").is_file():
+            others = sorted(p.name for p in (self.root / "cache").glob(f"{encoder}-*")) if (self.root / "cache").is_dir() else []
+            why = (f"the caches present ({', '.join(others)}) were built for a different encoder, weights or "
+                   f"settings (stale)") if others else "no cache was built"
+            raise CacheError(f"{self.root}: missing '{encoder}' feature cache {self.dir.name} — {why}. "
+                             f"Build it with:\n    {cmd}")
+        with open(self.dir / "index.json") as f:
+            self.info = json.load(f)
+        meta = DatasetMeta.load(self.root)
+        lengths = [int(e["length"]) for e in meta.episodes]
+        if self.info.get("num_frames") != meta.num_frames or self.info.get("episode_lengths") != lengths:
+            raise CacheError(f"{self.dir}: stale cache — built for {self.info.get('num_frames')} frames / "
+                             f"{self.info.get('num_episodes')} episodes, the dataset now has {meta.num_frames} / "
+                             f"{meta.num_episodes}. Rebuild it with:\n    {cmd} --overwrite")
+        self.views = tuple(self.info["views"])
+        self.keys = tuple(self.info["features"])
+        self._starts = np.array([s["start"] for s in self.info["shards"]], dtype=np.int64)
+        self._handles: dict[int, object] = {}
+        if encoder == "t5":
+            self._task_row = {t: i for i, t in enumerate(self.info["tasks"])}
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_handles"] = {}  # file handles never cross a process boundary (DataLoader workers)
+        return state
+
+    def _handle(self, shard: int):
+        h = self._handles.get(shard)
+        if h is None:
+            h = safe_open(str(self.dir / self.info["shards"][shard]["file"]), framework="pt")
+            self._handles[shard] = h
+        return h
+
+    def _row(self, r: int) -> dict[str, torch.Tensor]:
+        s = int(np.searchsorted(self._starts, r, side="right") - 1)
+        local = r - int(self._starts[s])
+        h = self._handle(s)
+        return {k: h.get_slice(k)[local: local + 1][0] for k in self.keys}
+
+    def row(self, frame: int, view: str) -> dict[str, torch.Tensor]:
+        try:
+            v = self.views.index(view)
+        except ValueError:
+            raise CacheError(f"{self.dir}: view {view!r} not cached (cached: {list(self.views)}). Rebuild with:\n    "
+                             f"{self.command} --overwrite") from None
+        return self._row(int(frame) * len(self.views) + v)
+
+    def text(self, task: str) -> dict[str, torch.Tensor]:
+        r = self._task_row.get(task)
+        if r is None:
+            raise CacheError(f"{self.dir}: instruction {task!r} is not in the text cache; rebuild it with:\n    "
+                             f"{self.command} --overwrite")
+        return self._row(r)
+
+
+# --------------------------------------------------------------------------- the policy's encoders
+
+# policy.encoder_fingerprints() names of the cache encoders
+FINGERPRINT_NAME = {"vjepa": "image", "t5": "text", "wan": "future", "vlm": "vlm"}
+
+
+def policy_cache_spec(policy, encoder: str, views: tuple[str, ...]) -> CacheSpec:
+    """A CacheSpec computing `encoder`'s features with the policy's own frozen encoders.
+
+    `vjepa` is the current-image encoder whichever it is (V-JEPA, or Wan in the
+    image_encoder="wan" ablation); its fingerprint says which.
+    """
+    if encoder not in ENCODERS:
+        raise ValueError(f"unknown encoder {encoder!r}; known: {ENCODERS}")
+    fps = cache_fingerprints(policy)
+    name = FINGERPRINT_NAME[encoder]
+    if name not in fps:
+        raise ValueError(f"this policy has no '{encoder}' encoder to cache (it uses: "
+                         f"{', '.join(k for k, v in FINGERPRINT_NAME.items() if v in fps)})")
+    enc = policy.encoders
+    dev = policy.device
+
+    def encode(batch: dict) -> dict[str, torch.Tensor]:
+        if encoder == "t5":
+            f, m = enc.text(list(batch["task"]))
+            return {"features.text": f, "features.text_mask": m}
+        key = batch["view_key"]
+        img = batch[key].to(dev)
+        if encoder == "vjepa":
+            return {"features.image": enc.image(img)}
+        if encoder == "wan":
+            z, m = enc.future(img, batch[f"future.{key}"].to(dev), batch["future_is_pad"].to(dev))
+            return {"features.future": z, "features.future_mask": m}
+        return {"features.vlm": enc.vlm(batch["view"].to(dev), img, list(batch["task"]))}
+
+    return CacheSpec(encoder=encoder, fingerprint=fps[name], views=tuple(views),
+                     future_frames=int(policy.config.future_frames), encode=encode)
+
+
+def cache_fingerprints(policy) -> dict[str, str]:
+    """Process-stable fingerprints of the policy's frozen encoders, {fingerprint name: hash}.
+
+    The names are those of `policy.encoder_fingerprints()`. WORKAROUND: those hashes include
+    diffusers' `config["_use_default_values"]`, a list built from a set, whose order changes
+    between Python processes (string hash randomization), so the Wan fingerprint differs from
+    one run to the next. Here each encoder is hashed from its omega0 config dataclass and its
+    weights' bytes instead (same weights + same config -> same hash in every process).
+    """
+    import dataclasses as dc
+
+    enc = policy.encoders
+    cfg = policy.config
+    modules = {"text": enc.text_encoder, "future": enc.wan, "vlm": enc.vlm_prefix,
+               "image": enc.vjepa if enc.vjepa is not None else enc.wan}
+    sub = {"text": cfg.encoders.t5, "future": cfg.encoders.wan, "vlm": cfg.encoders.vlm,
+           "image": cfg.encoders.vjepa if enc.vjepa is not None else cfg.encoders.wan}
+    out = {}
+    for name in policy.encoder_fingerprints():
+        h = hashlib.sha256(json.dumps({"name": name, "image_encoder": cfg.image_encoder,
+                                       "config": dc.asdict(sub[name])}, sort_keys=True, default=str).encode())
+        module = modules[name]
+        inner = getattr(getattr(module, "module", None), "fingerprint", None)
+        if callable(inner):  # the Stage-1 ActionVLM's own fingerprint (config + weights)
+            h.update(str(inner()).encode())
+        for key, t in sorted(module.state_dict().items()):
+            h.update(f"{key}:{t.dtype}:{tuple(t.shape)}".encode())
+            h.update(t.detach().cpu().contiguous().view(torch.uint8).numpy().tobytes())
+        out[name] = h.hexdigest()[:16]
+    return out

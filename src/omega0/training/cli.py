@@ -1,0 +1,87 @@
+"""`omega0 train {stage1,stage2,stage3}`: run a training stage (one process, or under torchrun)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+from omega0.cli_support import add_group
+
+STAGE_HELP = {
+    "stage1": "Stage 1: the whole-body action VLM on FAST action tokens",
+    "stage2": "Stage 2: predictor, state encoder, fusion and action DiT (frozen encoders, cached features)",
+    "stage3": "Stage 3: fine-tune from a Stage-2 checkpoint on robot data with training-time RTC",
+}
+
+EPILOG = """overrides: any training-config field as key=value (or --set key=value), e.g. lr=3e-4
+batch_size=64 views=observation.images.ego,observation.images.exo; model.FIELD=value sets a field
+of the model's config (model.use_state=false, model.dit.depth=6). --print-config shows them all.
+Distributed: torchrun --nproc_per_node=8 -m omega0.cli train stage2 --config full --dataset DIR"""
+
+
+def register(subparsers, name: str, help_text: str) -> None:
+    _, sub = add_group(subparsers, name, help_text)
+    for stage, text in STAGE_HELP.items():
+        p = sub.add_parser(stage, help=text, description=text, epilog=EPILOG,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        p.add_argument("--config", default="tiny", help="training preset: tiny | sim | full (default tiny)")
+        p.add_argument("--dataset", action="append", default=[], metavar="DIR",
+                       help="an ω-HOME dataset (repeat to mix several; weights: dataset_weights=a,b)")
+        p.add_argument("--out", help="run directory (default outputs/train/<stage>-<config>)")
+        p.add_argument("--resume", metavar="DIR", help="resume from a run directory (its newest checkpoint) or a checkpoint")
+        p.add_argument("--steps", type=int, help="total steps (overrides the preset)")
+        p.add_argument("--init-from", metavar="DIR", help="stage3: the Stage-2 checkpoint to start from")
+        p.add_argument("--device", choices=("cpu", "cuda"), help="default: cuda when available")
+        p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a config override")
+        p.add_argument("--print-config", action="store_true", help="print the resolved config as JSON and exit")
+        p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides")
+        p.set_defaults(func=_train, stage=stage)
+
+
+def _train(args) -> int:
+    from omega0.training.cache import CacheError
+    from omega0.training.config import resolve_config
+    from omega0.training.distributed import cleanup_distributed, init_distributed
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    overrides = list(args.overrides) + list(args.set)
+    if args.dataset:
+        overrides.append("datasets=" + ",".join(args.dataset))
+    if args.steps is not None:
+        overrides.append(f"steps={args.steps}")
+    if args.init_from:
+        overrides.append(f"init_from={args.init_from}")
+    try:
+        cfg = resolve_config(args.config, args.stage, overrides)
+    except (KeyError, ValueError) as exc:
+        print(f"omega0 train {args.stage}: {exc.args[0] if exc.args else exc}", file=sys.stderr)
+        return 2
+    if args.print_config:
+        print(json.dumps(cfg.to_dict(), indent=2))
+        return 0
+    out = Path(args.out) if args.out else (Path(args.resume) if args.resume and not (Path(args.resume) / "trainer_state.json").exists()
+                                           else Path(args.resume).parent if args.resume else Path("outputs/train") / f"{args.stage}-{cfg.name}")
+    env = init_distributed(args.device)
+    try:
+        from omega0.training.recipes import make_recipe
+        from omega0.training.trainer import Trainer
+
+        try:
+            recipe = make_recipe(cfg)
+        except CacheError as exc:
+            print(f"omega0 train {args.stage}: {exc}", file=sys.stderr)
+            return 2
+        trainer = Trainer(cfg, recipe, out, env)
+        res = trainer.fit(resume=args.resume)
+        if env.is_main:
+            summary = {"step": res.step, "checkpoint": str(res.checkpoint) if res.checkpoint else None,
+                       "final_loss": res.losses[-1] if res.losses else None,
+                       "val": res.val_history[-1] if res.val_history else None, "interrupted": res.interrupted}
+            print(json.dumps(summary))
+        del trainer, recipe
+        return 0
+    finally:
+        cleanup_distributed()

@@ -1,0 +1,157 @@
+"""The three stages as trainer recipes: which model, which data, what is frozen, how to save.
+
+    stage1  omega0.models.vlm.ActionVLM (Stage-1 engineer's module): next-token loss on FAST
+            tokens of the normalized action chunk; raw images; FSDP2 when distributed.
+    stage2  Omega0Policy with use_rtc=False: L_action + λ_video L_video; frozen encoders
+            (`encoders.*`) never train and, with use_cache=true, never run (cached features).
+    stage3  Omega0Policy with use_rtc=True (training-time RTC), initialized from a Stage-2
+            checkpoint (init_from); validation adds the MSE of sampled action chunks.
+
+Norm stats: the run's datasets' statistics merged (NormStats.merge) — for Stage 3 too, so
+a fine-tuned policy carries the statistics of the robot data it is deployed on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from pathlib import Path
+
+import torch
+
+from omega0.data.keys import ACTION, IMAGE_EGO, STATE
+from omega0.training.cache import cache_fingerprints
+from omega0.training.config import TrainConfig, coerce_nested, parse_overrides
+from omega0.training.data import FINGERPRINT_TO_CACHE, CacheSet, build_mixture, collate, merged_norm_stats
+from omega0.training.trainer import Recipe
+
+log = logging.getLogger(__name__)
+
+
+def model_config(cfg: TrainConfig, base=None):
+    """The policy's Omega0Config for this run: preset (or `base`) + stage settings + model.* overrides."""
+    from omega0.models import get_config
+
+    mc = base if base is not None else get_config(cfg.model)
+    kw = {"lambda_video": cfg.lambda_video, "use_rtc": cfg.stage == "stage3" and cfg.rtc}
+    if cfg.vlm_checkpoint:
+        kw["encoders.vlm.source"] = "action_vlm"
+        kw["encoders.vlm.path"] = str(cfg.vlm_checkpoint)
+    mc = mc.replace(**kw)
+    user = parse_overrides(cfg.model_overrides)
+    if user:
+        mc = mc.replace(**{k: coerce_nested(mc, k, v) for k, v in user.items()})
+    return mc
+
+
+def cache_command_suffix(cfg: TrainConfig) -> str:
+    """What `omega0 cache build` needs to rebuild exactly this run's encoders."""
+    s = f" --config {cfg.name}"
+    if cfg.init_from:
+        s += f" --checkpoint {cfg.init_from}"
+    if cfg.vlm_checkpoint:
+        s += f" vlm_checkpoint={cfg.vlm_checkpoint}"
+    for kv in cfg.model_overrides:
+        s += f" model.{kv}"
+    return s
+
+
+def build_policy(cfg: TrainConfig, norm_stats):
+    """The policy to train: fresh (seeded by init_seed) or initialized from `init_from`."""
+    from omega0.models import Omega0Policy
+
+    torch.manual_seed(cfg.init_seed)  # random-init frozen encoders must match their caches
+    if cfg.init_from:
+        src = Omega0Policy.from_pretrained(cfg.init_from)
+        mc = model_config(cfg, base=src.config)
+        policy = Omega0Policy(mc, norm_stats)
+        missing, unexpected = policy.load_state_dict(src.state_dict(), strict=False)
+        if missing or unexpected:
+            raise ValueError(f"init_from={cfg.init_from}: weights do not fit the Stage-{cfg.stage[-1]} model "
+                             f"(missing {missing[:5]}, unexpected {unexpected[:5]})")
+        log.info("initialized from %s", cfg.init_from)
+        return policy
+    if cfg.stage == "stage3":
+        log.warning("stage3 without init_from (a Stage-2 checkpoint): the policy starts from random weights")
+    return Omega0Policy(model_config(cfg), norm_stats)
+
+
+def resolve_views(cfg: TrainConfig, mc) -> tuple[tuple[str, ...], object]:
+    """(views, per-task view function or None): explicit cfg.views, or the model's view mode."""
+    if cfg.views:
+        return tuple(cfg.views), None
+    if mc.view_mode == "ego":
+        return (IMAGE_EGO,), None
+    return tuple(sorted({mc.default_view, *(v for _, v in mc.task_views)})), mc.view_for_task
+
+
+def policy_recipe(cfg: TrainConfig) -> Recipe:
+    """Stages 2 and 3."""
+    from omega0.models import Omega0Policy
+
+    roots = [str(r) for r in cfg.datasets]
+    norm = merged_norm_stats(roots)
+    first = {"policy": build_policy(cfg, norm)}
+    policy = first["policy"]
+    mc = policy.config
+    fps = cache_fingerprints(policy)
+    caches = None
+    if cfg.use_cache:
+        caches = CacheSet({FINGERPRINT_TO_CACHE[k]: v for k, v in fps.items()}, mc.future_frames,
+                          cache_command_suffix(cfg))
+    views, task_view = resolve_views(cfg, mc)
+    mix = build_mixture(roots, views=views, horizon=mc.horizon, future_frames=mc.future_frames, norm_stats=norm,
+                        val_episodes=cfg.val_episodes, caches=caches, load_future=mc.use_video_queries,
+                        task_view=task_view)
+
+    def build():
+        return first.pop("policy") if "policy" in first else build_policy(cfg, norm)
+
+    validate_extra = None
+    if cfg.stage == "stage3":
+        def validate_extra(model, batch):
+            return {"action_mse": sampled_action_mse(model, batch)}
+
+    return Recipe(
+        build_model=build,
+        load_model=lambda d: Omega0Policy.from_pretrained(d),
+        save_model=lambda m, d: m.save_pretrained(d),
+        train_dataset=mix.train, sizes=mix.sizes,
+        weights=tuple(cfg.dataset_weights) or None,
+        val_dataset=mix.val, collate=collate, validate_extra=validate_extra,
+        frozen=cfg.spec.frozen, strategy="ddp",
+        describe={"norm_stats_fingerprint": norm.fingerprint(), "encoder_fingerprints": fps,
+                  "model_config": mc.to_dict(), "views": list(views)},
+    )
+
+
+@torch.no_grad()
+def sampled_action_mse(policy, batch) -> float:
+    """MSE (normalized units, valid frames) of DDIM-sampled chunks against the data's chunks.
+
+    sample_actions takes raw observations (state unnormalized), so the batch's normalized state
+    is mapped back first; cached features in the batch are used as they are.
+    """
+    obs = {k: v for k, v in batch.items() if k not in (ACTION, "action_is_pad")}
+    obs[STATE] = policy.norm_stats.unnormalize_state(batch[STATE].cpu().double()).float()
+    pred = policy.sample_actions(obs)  # (B, H, 66) normalized
+    target = batch[ACTION].to(pred.device).float()
+    valid = ~batch["action_is_pad"].to(pred.device).bool() if "action_is_pad" in batch else torch.ones(
+        target.shape[:2], dtype=torch.bool, device=pred.device)
+    err = ((pred - target) ** 2).mean(-1)  # (B, H)
+    return float((err * valid).sum() / valid.sum().clamp(min=1))
+
+
+def vlm_recipe(cfg: TrainConfig) -> Recipe:
+    """Stage 1: the whole-body action VLM on FAST tokens (omega0.models.vlm.ActionVLM)."""
+    from omega0.training.stage1 import stage1_recipe
+
+    return stage1_recipe(cfg)
+
+
+def make_recipe(cfg: TrainConfig) -> Recipe:
+    return vlm_recipe(cfg) if cfg.spec.model == "vlm" else policy_recipe(cfg)
+
+
+def with_datasets(cfg: TrainConfig, datasets) -> TrainConfig:
+    return dataclasses.replace(cfg, datasets=tuple(str(Path(d)) for d in datasets)) if datasets else cfg

@@ -1,0 +1,1 @@
+"""Stage 1 recipe placeholder until omega0.models.vlm lands (replaced below)."""
