@@ -110,6 +110,10 @@ def test_constrained_generation_yields_action_tokens_and_a_valid_chunk(trained, 
     greedy = allowed[logits[start : start + len(gen), allowed].argmax(-1)].tolist()
     assert greedy == gen
 
+    metrics = vlm.evaluate_actions(data, max_new_tokens=120)
+    assert set(metrics) == {"action_l1", "malformed_rate"}
+    assert 0 <= metrics["malformed_rate"] <= 1 and np.isfinite(metrics["action_l1"])
+
 
 def test_trained_generation_reproduces_a_training_chunk_better_than_untrained(trained, data, fast):
     vlm, _ = trained
@@ -200,6 +204,20 @@ def test_lora_trains_only_adapters_and_new_token_rows(fast, data):
         opt.step()
     assert loss.item() < first
     assert all(torch.equal(p, frozen[n]) for n, p in vlm.named_parameters() if n in frozen)
+
+
+def test_check_norm_stats(trained):
+    from omega0.data import NormStats
+
+    vlm, _ = trained
+    stats = NormStats.from_arrays(np.zeros((4, 49)), np.random.default_rng(0).normal(size=(4, 66)), "g1_dex3")
+    vlm.check_norm_stats(stats)  # the test tokenizer records no stats: nothing to compare
+    vlm.fast.norm_stats_fingerprint = "0" * 64
+    try:
+        with pytest.raises(ValueError, match="NormStats"):
+            vlm.check_norm_stats(stats)
+    finally:
+        vlm.fast.norm_stats_fingerprint = None
 
 
 def test_presets_and_config_validation():

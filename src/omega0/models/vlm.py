@@ -493,6 +493,15 @@ class ActionVLM(nn.Module):
             h.update(t.detach().to("cpu").contiguous().view(torch.uint8).numpy().tobytes())
         return h.hexdigest()[:16]
 
+    def check_norm_stats(self, norm_stats) -> None:
+        """Raise unless `norm_stats` are the stats the FAST tokenizer was fitted under (when it knows)."""
+        want = self.fast.norm_stats_fingerprint
+        if want is not None and norm_stats.fingerprint() != want:
+            raise ValueError(
+                f"action VLM: the batch's NormStats ({norm_stats.fingerprint()[:12]}) are not the FAST tokenizer's "
+                f"({want[:12]}): its action tokens would describe differently normalized actions"
+            )
+
     def trainable_parameter_names(self) -> list[str]:
         return [n for n, p in self.named_parameters() if p.requires_grad]
 

@@ -31,7 +31,7 @@ import json
 import logging
 import os
 import tempfile
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Sequence
 
@@ -307,10 +307,6 @@ class FastTokenizer:
         if tok.vocab_size != meta.get("vocab_size", tok.vocab_size):
             raise ValueError(f"{d}: tokenizer.json has {tok.vocab_size} ids, config.json says {meta['vocab_size']}")
         return tok
-
-    def with_config(self, **changes) -> FastTokenizerConfig:
-        """A copy of the config with changes (refit to use it)."""
-        return replace(self.config, **changes)
 
     def __repr__(self) -> str:
         c = self.config
