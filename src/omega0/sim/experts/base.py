@@ -95,9 +95,12 @@ class ScriptedExpert:
         """From the World's straight-legged stand pose to the planner's stance."""
         yield from self.planner.move(height=self.stand_height, torso_pitch=0.0, palms={"left": None, "right": None})
 
-    def walk_to(self, pose, carry: tuple[str, ...] = ()):
+    def walk_to(self, pose, carry: tuple[str, ...] = (), back: float = 0.0):
+        """Walk to a base pose; ``back`` first steps that far straight back (clear of furniture)."""
         for side in carry:
             self.planner.carry(side)
+        if back > 0:
+            yield from self.planner.walk_to(se2_compose(self.planner.corrected_pose(), np.array([-back, 0.0, 0.0])))
         yield from self.planner.walk_to(pose)
 
     def wait_until(self, predicate, frames: int, what: str, hold: int = 0):
@@ -130,7 +133,8 @@ class ScriptedExpert:
         yield from self.wait_until(lambda: self.held(side) == body, 30, f"the {side} hand holds {body}")
         yield from self.planner.move(palms={side: top + np.array([0.0, 0.0, clearance + lift])})
 
-    def release_over(self, side: str, point, drop: float = 0.0, via=None, body: str | None = None):
+    def release_over(self, side: str, point, drop: float = 0.0, via=None, body: str | None = None,
+                     lift_after: float = 0.10):
         """Carry the held object over a world point, lower by ``drop``, open the hand, retract.
 
         With ``body`` (the held object), ``point`` is where the OBJECT's centre should be: the
@@ -147,7 +151,8 @@ class ScriptedExpert:
         yield from self.planner.move(hand={side: 0.0}, frames=8)
         yield from self.wait_until(lambda: self.held(side) is None, 20, f"the {side} hand released")
         yield from self.planner.stand(6)
-        yield from self.planner.move(palms={side: self.planner.palm_world(side) + np.array([0.0, 0.0, 0.10])})
+        if lift_after:
+            yield from self.planner.move(palms={side: self.planner.palm_world(side) + np.array([0.0, 0.0, lift_after])})
 
     def relax(self, sides=("left", "right")):
         yield from self.planner.move(palms={s: None for s in sides}, normals={s: None for s in sides},

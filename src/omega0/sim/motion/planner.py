@@ -46,6 +46,7 @@ class PlannerConfig:
     arrive_yaw_tolerance: float = 0.04  # rad
     stand_height: float = 0.75  # m, pelvis height while standing and walking
     palm_speed: float = 0.45  # m/s, average palm speed of a reach
+    face_travel_distance: float = 1.0  # m: farther goals are walked to facing the way (else side-steps)
 
     def __post_init__(self) -> None:
         for name in ("max_speed", "max_side_speed", "max_yaw_rate", "accel", "yaw_accel", "gain", "palm_speed"):
@@ -174,11 +175,12 @@ class MotionPlanner:
                     np.hypot(*self.vel) < 0.03 and not self.gait.walking:
                 break
             # Far away: face the direction of travel while walking (humans walk forward).
-            yaw_target = float(np.arctan2(e[1], e[0])) if dist > 0.6 else eyaw
+            far = dist > cfg.face_travel_distance
+            yaw_target = float(np.arctan2(e[1], e[0])) if far else eyaw
             v_des = cfg.gain * e
             v_des[0] = np.clip(v_des[0], -0.6 * cfg.max_speed, cfg.max_speed)
             v_des[1] = np.clip(v_des[1], -cfg.max_side_speed, cfg.max_side_speed)
-            if dist > 0.6 and abs(yaw_target) > 0.6:
+            if far and abs(yaw_target) > 0.6:
                 v_des *= 0.3  # turn mostly in place before a long walk
             # Decelerate to stop at the goal: v <= sqrt(2 a d).
             vmax = np.sqrt(2 * cfg.accel * max(dist - 0.5 * cfg.arrive_tolerance, 0.0))
@@ -186,7 +188,7 @@ class MotionPlanner:
             if n > vmax and n > 0:
                 v_des *= vmax / n
             w_des = float(np.clip(cfg.yaw_gain * yaw_target, -cfg.max_yaw_rate, cfg.max_yaw_rate))
-            wmax = np.sqrt(2 * cfg.yaw_accel * abs(eyaw)) if dist <= 0.6 else cfg.max_yaw_rate
+            wmax = cfg.max_yaw_rate if far else np.sqrt(2 * cfg.yaw_accel * abs(eyaw))
             w_des = float(np.clip(w_des, -wmax, wmax))
             dv = np.clip(v_des - self.vel, -cfg.accel * DT, cfg.accel * DT)
             dw = float(np.clip(w_des - self.yaw_rate, -cfg.yaw_accel * DT, cfg.yaw_accel * DT))
