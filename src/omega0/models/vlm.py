@@ -286,7 +286,13 @@ class ActionVLM(nn.Module):
         text_tok = PreTrainedTokenizerFast.from_pretrained(root / "text_tokenizer", local_files_only=True)
         image_processor = Qwen2VLImageProcessorPil.from_pretrained(root / "image_processor", local_files_only=True)
         backbone_cfg = Qwen3VLConfig.from_json_file(str(root / "backbone_config.json"))
-        backbone = Qwen3VLForConditionalGeneration(backbone_cfg).to(config.torch_dtype)
+        # Every weight is loaded below: build in the target dtype and skip the random init (2B: minutes).
+        try:
+            from transformers.initialization import no_init_weights
+        except ImportError:  # an older transformers: initialize, then overwrite
+            from contextlib import nullcontext as no_init_weights
+        with no_init_weights():
+            backbone = Qwen3VLForConditionalGeneration._from_config(backbone_cfg, dtype=config.torch_dtype)
         vlm = cls(config, fast, backbone, text_tok, image_processor, init_new_tokens=False)
         missing, unexpected = load_model(vlm, str(root / "model.safetensors"), strict=False)
         tied = {"backbone.lm_head.weight"}

@@ -82,7 +82,7 @@ def init_new_rows(backbone, new_ids: list[int]) -> None:
     for w in mats:
         base = w[old].float()
         noise = torch.randn(len(new_ids), w.shape[1], generator=g) * base.std(0, keepdim=True) * 0.5
-        w[idx] = (base.mean(0, keepdim=True) + noise).to(w.dtype).to(w.device)
+        w[idx] = (base.mean(0, keepdim=True) + noise.to(base.device)).to(w.dtype)
 
 
 def apply_lora(backbone, config, new_ids: list[int]) -> None:

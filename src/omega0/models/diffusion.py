@@ -1,0 +1,157 @@
+"""The diffusion process, kept apart from the network.
+
+A DDPM forward process with the ``squaredcos_cap_v2`` (cosine, Nichol & Dhariwal 2021)
+beta schedule over ``num_train_timesteps`` steps, x0-prediction, and a DDIM sampler
+(Song et al. 2020) with configurable steps and eta. The schedule knows nothing about
+transformers: the sampler calls ``denoise(z_tau, tau, clean) -> x0_hat``.
+
+Training-time RTC (Black et al. 2025) lives here too: per example a prefix length
+M ~ U{0..max_prefix}; the first M frames of z_tau are the clean z_0, flagged clean, and the
+loss covers frames M+1..H only. The sampler takes a clean prefix and writes it back
+exactly into z before every network call and into the output, so it is reproduced
+bit-exactly.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+
+SCHEDULES = ("squaredcos_cap_v2", "linear", "scaled_linear")
+
+
+@dataclass(frozen=True)
+class DiffusionConfig:
+    schedule: str = "squaredcos_cap_v2"
+    num_train_timesteps: int = 1000
+    beta_start: float = 1e-4  # linear schedules only
+    beta_end: float = 0.02
+    sample_steps: int = 10
+    eta: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.schedule not in SCHEDULES:
+            close = difflib.get_close_matches(self.schedule, SCHEDULES, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ValueError(f"unknown beta schedule {self.schedule!r}{hint}; known: {list(SCHEDULES)}")
+        if self.num_train_timesteps < 2:
+            raise ValueError("num_train_timesteps must be >= 2")
+        if not 1 <= self.sample_steps <= self.num_train_timesteps:
+            raise ValueError(f"sample_steps must be in [1, {self.num_train_timesteps}], got {self.sample_steps}")
+        if self.eta < 0:
+            raise ValueError(f"eta must be >= 0, got {self.eta}")
+
+
+def make_betas(config: DiffusionConfig) -> torch.Tensor:
+    n = config.num_train_timesteps
+    if config.schedule == "squaredcos_cap_v2":
+
+        def abar(t: float) -> float:
+            return math.cos((t + 0.008) / 1.008 * math.pi / 2) ** 2
+
+        betas = [min(1 - abar((i + 1) / n) / abar(i / n), 0.999) for i in range(n)]
+        return torch.tensor(betas, dtype=torch.float64)
+    if config.schedule == "linear":
+        return torch.linspace(config.beta_start, config.beta_end, n, dtype=torch.float64)
+    return torch.linspace(config.beta_start**0.5, config.beta_end**0.5, n, dtype=torch.float64) ** 2
+
+
+DenoiseFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+class NoiseSchedule:
+    """DDPM forward process q(z_tau | z_0) and the DDIM reverse process."""
+
+    def __init__(self, config: DiffusionConfig) -> None:
+        self.config = config
+        self.alphas_cumprod = torch.cumprod(1.0 - make_betas(config), dim=0)  # float64 (T,)
+
+    @property
+    def num_train_timesteps(self) -> int:
+        return self.config.num_train_timesteps
+
+    def sample_timesteps(self, batch: int, generator: torch.Generator | None = None, device=None) -> torch.Tensor:
+        return torch.randint(0, self.num_train_timesteps, (batch,), generator=generator, device=device)
+
+    def add_noise(self, z0: torch.Tensor, noise: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """z_tau = sqrt(abar) z_0 + sqrt(1 - abar) eps, with t (B,) long."""
+        abar = self.alphas_cumprod.to(z0.device)[t].to(z0.dtype).view(-1, *([1] * (z0.dim() - 1)))
+        return abar.sqrt() * z0 + (1 - abar).sqrt() * noise
+
+    def ddim_timesteps(self, steps: int) -> list[int]:
+        """Descending timesteps, 'trailing' spacing (the first is T-1, so sampling starts at pure noise)."""
+        if not 1 <= steps <= self.num_train_timesteps:
+            raise ValueError(f"DDIM steps must be in [1, {self.num_train_timesteps}], got {steps}")
+        ratio = self.num_train_timesteps / steps
+        return [int(round(self.num_train_timesteps - i * ratio)) - 1 for i in range(steps)]
+
+    @torch.no_grad()
+    def ddim_sample(
+        self,
+        denoise: DenoiseFn,
+        noise: torch.Tensor,
+        steps: int | None = None,
+        eta: float | None = None,
+        prefix: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """Run DDIM from ``noise`` (B, H, A). ``denoise(z, t (B,), clean (B, H) bool) -> x0_hat``.
+
+        ``prefix`` (B, M, A): clean frames kept exactly at every step and in the output.
+        Deterministic given ``noise`` (and ``generator`` when eta > 0).
+        """
+        steps = self.config.sample_steps if steps is None else steps
+        eta = self.config.eta if eta is None else eta
+        B, H, _ = noise.shape
+        clean = torch.zeros(B, H, dtype=torch.bool, device=noise.device)
+        M = 0
+        if prefix is not None:
+            M = prefix.shape[1]
+            if prefix.shape[0] != B or prefix.shape[2] != noise.shape[2] or M > H:
+                raise ValueError(f"RTC prefix has shape {tuple(prefix.shape)}; expected ({B}, M <= {H}, {noise.shape[2]})")
+            prefix = prefix.to(noise.dtype)
+            clean[:, :M] = True
+        abar = self.alphas_cumprod.to(noise.device)
+        ts = self.ddim_timesteps(steps)
+        z = noise.clone()
+        for i, t in enumerate(ts):
+            if M:
+                z[:, :M] = prefix
+            tt = torch.full((B,), t, dtype=torch.long, device=noise.device)
+            x0 = denoise(z, tt, clean)
+            a_t = abar[t]
+            a_prev = abar[ts[i + 1]] if i + 1 < len(ts) else torch.ones((), dtype=abar.dtype, device=abar.device)
+            eps = (z.double() - a_t.sqrt() * x0.double()) / (1 - a_t).sqrt()
+            sigma = eta * ((1 - a_prev) / (1 - a_t) * (1 - a_t / a_prev)).clamp(min=0).sqrt()
+            dir_coef = (1 - a_prev - sigma**2).clamp(min=0).sqrt()
+            z_next = a_prev.sqrt() * x0.double() + dir_coef * eps
+            if eta > 0 and i + 1 < len(ts):
+                z_next = z_next + sigma * torch.randn(z.shape, generator=generator, dtype=torch.float64, device=z.device)
+            z = z_next.to(noise.dtype)
+        if M:
+            z[:, :M] = prefix
+        return z
+
+
+def sample_rtc_prefix(batch: int, max_prefix: int, horizon: int, generator: torch.Generator | None = None,
+                      device=None) -> torch.Tensor:
+    """Per-example prefix lengths M ~ U{0..max_prefix} (B,) long, M < horizon."""
+    hi = min(max_prefix, horizon - 1)
+    return torch.randint(0, hi + 1, (batch,), generator=generator, device=device)
+
+
+def prefix_mask(prefix_len: torch.Tensor, horizon: int) -> torch.Tensor:
+    """(B, H) bool, True on the first prefix_len[b] frames (the clean ones)."""
+    return torch.arange(horizon, device=prefix_len.device)[None, :] < prefix_len[:, None]
+
+
+def x0_loss(x0_hat: torch.Tensor, z0: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """MSE on x0 over frames with weight (B, H) 1 (others contribute nothing, not even gradient)."""
+    w = weight.to(x0_hat.dtype)[..., None]  # (B, H, 1)
+    err = (x0_hat - z0) ** 2 * w
+    denom = (w.sum() * z0.shape[-1]).clamp(min=1.0)
+    return err.sum() / denom

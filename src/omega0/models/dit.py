@@ -1,0 +1,158 @@
+"""The action DiT: state encoder, condition fusion, and adaLN-Zero blocks over z_tau (H x 66).
+
+The network predicts x0 from (z_tau, tau, clean-frame flags, fused condition); it knows
+nothing about the noise schedule (see omega0.models.diffusion).
+
+    c_dit  = Phi_cond([h_m, f_text, f_state])            once per sampled chunk
+    c      = t_emb(tau) + pool(c_dit)                    adaLN-Zero modulation
+    x      = in(z_tau) + clean_flag_emb                  per-frame "this frame is clean" (RTC)
+    block: x += g1 * SelfAttn(mod(LN(x)))  (1-D RoPE over the horizon)
+           x += g2 * CrossAttn(mod(LN(x)), c_dit)
+           x += g3 * MLP(mod(LN(x)))                    (shift, scale, gate) from c, zero-init
+    x0_hat = Linear(mod(LN(x)))                          zero-init: x0_hat = 0 at init
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from omega0.models.layers import Attention, SelfBlock, mlp
+from omega0.models.rope import AxialRoPE, no_positions, time_positions
+
+
+@dataclass(frozen=True)
+class ActionDiTConfig:
+    width: int = 128
+    depth: int = 4
+    heads: int = 4
+    mlp_ratio: float = 4.0
+    fusion_depth: int = 1  # self-attention layers of the condition fusion
+    state_hidden: int = 256
+
+    def __post_init__(self) -> None:
+        if self.width % self.heads:
+            raise ValueError(f"DiT width {self.width} is not divisible by {self.heads} heads")
+        if self.depth < 1 or self.fusion_depth < 0:
+            raise ValueError("DiT depth must be >= 1 and fusion_depth >= 0")
+
+
+def timestep_embedding(t: torch.Tensor, dim: int, max_period: float = 10000.0) -> torch.Tensor:
+    """Sinusoidal embedding (B, dim) of integer diffusion steps t (B,)."""
+    half = dim // 2
+    freqs = torch.exp(-math.log(max_period) * torch.arange(half, dtype=torch.float32, device=t.device) / half)
+    args = t.float()[:, None] * freqs[None]
+    emb = torch.cat([args.cos(), args.sin()], dim=-1)
+    return torch.nn.functional.pad(emb, (0, dim % 2))
+
+
+class StateEncoder(nn.Module):
+    """MLP on the normalized robot state -> one condition token."""
+
+    def __init__(self, state_dim: int, width: int, hidden: int) -> None:
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(state_dim, hidden), nn.SiLU(), nn.Linear(hidden, width))
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        return self.net(state).unsqueeze(1)  # (B, 1, W)
+
+
+class ConditionFusion(nn.Module):
+    """Phi_cond: project [h_m, f_text, f_state] to the DiT width, add segment embeddings,
+    mix with self-attention. Returns tokens (B, Nc, W), their mask (B, Nc) and a pooled (B, W)."""
+
+    def __init__(self, motion_dim: int, text_dim: int, width: int, heads: int, depth: int, horizon: int,
+                 use_state: bool, mlp_ratio: float = 4.0) -> None:
+        super().__init__()
+        self.motion_proj = nn.Linear(motion_dim, width)
+        self.text_proj = nn.Linear(text_dim, width)
+        self.segment = nn.Parameter(torch.zeros(3, width))  # motion, text, state
+        nn.init.normal_(self.segment, std=0.02)
+        self.use_state = use_state
+        self.horizon = horizon
+        self.rope = AxialRoPE(width // heads)
+        self.blocks = nn.ModuleList(SelfBlock(width, heads, self.rope, mlp_ratio) for _ in range(depth))
+        self.norm = nn.LayerNorm(width)
+
+    def forward(self, h_m: torch.Tensor, f_text: torch.Tensor, text_mask: torch.Tensor,
+                f_state: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        B, L = f_text.shape[:2]
+        parts = [self.motion_proj(h_m) + self.segment[0], self.text_proj(f_text) + self.segment[1]]
+        masks = [torch.ones(B, h_m.shape[1], dtype=torch.bool, device=h_m.device), text_mask]
+        pos = [time_positions(h_m.shape[1]), no_positions(L)]
+        if self.use_state:
+            if f_state is None:
+                raise ValueError("condition fusion was built with use_state=True but got no state feature")
+            parts.append(f_state + self.segment[2])
+            masks.append(torch.ones(B, 1, dtype=torch.bool, device=h_m.device))
+            pos.append(no_positions(1))
+        x = torch.cat(parts, dim=1)  # (B, Nc, W)
+        mask = torch.cat(masks, dim=1)  # (B, Nc)
+        p = self.rope.angles(torch.cat(pos, dim=0).to(x.device))  # from (Nc, 3) positions
+        for blk in self.blocks:
+            x = blk(x, p, mask)
+        x = self.norm(x)
+        w = mask.to(x.dtype)[..., None]
+        pooled = (x * w).sum(1) / w.sum(1).clamp(min=1.0)  # (B, W)
+        return x, mask, pooled
+
+
+def modulate(x: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    return x * (1 + scale[:, None]) + shift[:, None]
+
+
+class DiTBlock(nn.Module):
+    """adaLN-Zero block: self-attention over the chunk, cross-attention to the condition, MLP."""
+
+    def __init__(self, width: int, heads: int, rope: AxialRoPE, mlp_ratio: float) -> None:
+        super().__init__()
+        self.norm1 = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
+        self.attn = Attention(width, heads, rope)
+        self.norm2 = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
+        self.cross = Attention(width, heads)
+        self.norm3 = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
+        self.mlp = mlp(width, mlp_ratio)
+        self.ada = nn.Sequential(nn.SiLU(), nn.Linear(width, 9 * width))
+        nn.init.zeros_(self.ada[1].weight)
+        nn.init.zeros_(self.ada[1].bias)
+
+    def forward(self, x, c, pos, cond, cond_mask):
+        s1, sc1, g1, s2, sc2, g2, s3, sc3, g3 = self.ada(c).chunk(9, dim=-1)  # 9 x (B, W)
+        x = x + g1[:, None] * self.attn(modulate(self.norm1(x), s1, sc1), x_pos=pos)
+        x = x + g2[:, None] * self.cross(modulate(self.norm2(x), s2, sc2), cond, ctx_mask=cond_mask)
+        return x + g3[:, None] * self.mlp(modulate(self.norm3(x), s3, sc3))
+
+
+class ActionDiT(nn.Module):
+    """x0_hat = D(z_tau, tau, clean | c_dit); z_tau (B, H, A)."""
+
+    def __init__(self, config: ActionDiTConfig, action_dim: int, horizon: int) -> None:
+        super().__init__()
+        W = config.width
+        self.config, self.horizon, self.action_dim = config, horizon, action_dim
+        self.inp = nn.Linear(action_dim, W)
+        self.clean_emb = nn.Embedding(2, W)  # 0 = noisy frame, 1 = clean RTC prefix frame
+        self.t_mlp = nn.Sequential(nn.Linear(W, W), nn.SiLU(), nn.Linear(W, W))
+        self.pool_proj = nn.Linear(W, W)
+        self.rope = AxialRoPE(W // config.heads)
+        self.blocks = nn.ModuleList(DiTBlock(W, config.heads, self.rope, config.mlp_ratio) for _ in range(config.depth))
+        self.final_norm = nn.LayerNorm(W, elementwise_affine=False, eps=1e-6)
+        self.final_ada = nn.Sequential(nn.SiLU(), nn.Linear(W, 2 * W))
+        self.out = nn.Linear(W, action_dim)
+        for lin in (self.final_ada[1], self.out):
+            nn.init.zeros_(lin.weight)
+            nn.init.zeros_(lin.bias)
+
+    def forward(self, z: torch.Tensor, t: torch.Tensor, clean: torch.Tensor, cond: torch.Tensor,
+                cond_mask: torch.Tensor, pooled: torch.Tensor) -> torch.Tensor:
+        B, H, _ = z.shape
+        x = self.inp(z) + self.clean_emb(clean.long())  # (B, H, W)
+        c = self.t_mlp(timestep_embedding(t, x.shape[-1])) + self.pool_proj(pooled)  # (B, W)
+        pos = self.rope.angles(time_positions(H).to(z.device))
+        for blk in self.blocks:
+            x = blk(x, c, pos, cond, cond_mask)
+        shift, scale = self.final_ada(c).chunk(2, dim=-1)
+        return self.out(modulate(self.final_norm(x), shift, scale))  # (B, H, A)
