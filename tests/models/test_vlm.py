@@ -165,6 +165,7 @@ def test_save_load_round_trip_and_fingerprint(trained, data, tmp_path):
     d = vlm.save_pretrained(tmp_path / "stage1")
     back = ActionVLM.from_pretrained(d)
     assert back.fingerprint() == vlm.fingerprint()
+    assert back.backbone.lm_head.weight.data_ptr() == back.backbone.get_input_embeddings().weight.data_ptr()  # still tied
     view = torch.zeros(2, dtype=torch.long)
     torch.testing.assert_close(back.features(view, data[IMAGE_EGO][:2], TASKS[:2]), vlm.features(view, data[IMAGE_EGO][:2], TASKS[:2]))
     assert back.compute_loss(data)[0].item() == pytest.approx(vlm.compute_loss(data)[0].item(), rel=1e-5)

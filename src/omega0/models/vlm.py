@@ -293,6 +293,7 @@ class ActionVLM(nn.Module):
             from contextlib import nullcontext as no_init_weights
         with no_init_weights():
             backbone = Qwen3VLForConditionalGeneration._from_config(backbone_cfg, dtype=config.torch_dtype)
+        backbone.tie_weights()  # the skipped init is also where the lm_head gets tied to the embeddings
         vlm = cls(config, fast, backbone, text_tok, image_processor, init_new_tokens=False)
         missing, unexpected = load_model(vlm, str(root / "model.safetensors"), strict=False)
         tied = {"backbone.lm_head.weight"}

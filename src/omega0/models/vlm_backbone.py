@@ -74,6 +74,7 @@ def init_new_rows(backbone, new_ids: list[int]) -> None:
     idx = torch.tensor(new_ids, dtype=torch.long)
     old = torch.ones(backbone.get_input_embeddings().num_embeddings, dtype=torch.bool)
     old[idx] = False
+    old = old.to(backbone.get_input_embeddings().weight.device)
     g = torch.Generator().manual_seed(0)
     mats = [backbone.get_input_embeddings().weight]
     out = backbone.get_output_embeddings()
@@ -81,8 +82,8 @@ def init_new_rows(backbone, new_ids: list[int]) -> None:
         mats.append(out.weight)
     for w in mats:
         base = w[old].float()
-        noise = torch.randn(len(new_ids), w.shape[1], generator=g) * base.std(0, keepdim=True) * 0.5
-        w[idx] = (base.mean(0, keepdim=True) + noise.to(base.device)).to(w.dtype)
+        noise = torch.randn(len(new_ids), w.shape[1], generator=g).to(base.device) * base.std(0, keepdim=True) * 0.5
+        w[idx.to(w.device)] = (base.mean(0, keepdim=True) + noise).to(w.dtype)
 
 
 def apply_lora(backbone, config, new_ids: list[int]) -> None:
