@@ -134,3 +134,51 @@ def test_snapshot_restore_and_determinism(world):
     np.testing.assert_array_equal(a[0], b[0])
     np.testing.assert_array_equal(a[1], b[1])
     assert a[2] == b[2]
+
+
+@pytest.fixture(scope="module")
+def kitchen():
+    spec = S.new_scene()
+    S.add_drawer(spec, "drawer", (1.0, -0.2), height=1.082)  # handle at the reach pose's palm height
+    S.add_appliance(spec, "fridge", "fridge", (1.0, 1.2))
+    w = World(spec)
+    yield w
+    w.close()
+
+
+def _stand_at(world, geom: str) -> WholeBodyTarget:
+    """Reset with the right palm 3 cm in front of ``geom`` (reach pose); returns a hold target."""
+    j = reach_pose()
+    world.reset(joints=j)
+    palm, handle = world.palm_pos("right"), world.geom_pos(geom)
+    world.reset(base=(handle[0] - palm[0] - 0.03, handle[1] - palm[1], 0.0), joints=j)
+    return world.current_target(np.zeros(2))
+
+
+def test_drawer_pulled_by_welded_handle_then_pushed_shut(kitchen):
+    w = kitchen
+    hold = _stand_at(w, "drawer_handle")
+    w.apply_target(hold.replace(hand=np.array([0.0, 1.0])))
+    assert w.held_object("right") == "drawer"
+    for _ in range(30):  # walk back 0.25 m holding the handle
+        w.apply_target(hold.replace(hand=np.array([0.0, 1.0]), base_velocity=np.array([-0.25, 0.0])))
+    opened = w.joint_pos("drawer_slide")
+    assert opened == pytest.approx(0.25, abs=0.03)
+    w.apply_target(hold)  # open the hand: released
+    assert w.held_object("right") is None
+    for _ in range(15):  # back off, then walk in: the hand pushes the drawer shut (to its joint limit)
+        w.apply_target(hold.replace(base_velocity=np.array([-0.3, 0.0])))
+    for _ in range(60):
+        w.apply_target(hold.replace(base_velocity=np.array([0.25, 0.0])))
+    assert w.joint_pos("drawer_slide") < 0.03
+
+
+def test_fridge_door_opened_by_welded_handle(kitchen):
+    w = kitchen
+    hold = _stand_at(w, "fridge_handle")
+    assert w.joint_pos("fridge_hinge") == pytest.approx(0.0, abs=0.02)
+    w.apply_target(hold.replace(hand=np.array([0.0, 1.0])))
+    assert w.held_object("right") == "fridge_door"
+    for _ in range(30):
+        w.apply_target(hold.replace(hand=np.array([0.0, 1.0]), base_velocity=np.array([-0.2, 0.0])))
+    assert w.joint_pos("fridge_hinge") > 0.25

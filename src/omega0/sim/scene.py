@@ -221,7 +221,7 @@ def add_drawer(spec, name, pos, yaw=0.0, size=(0.45, 0.5, 0.18), height=0.55, tr
         _box(cab, f"{name}_cab_side{'lr'[s > 0]}", (0, s * (dy + t / 2), zc), (dx + t, t / 2, dz + t), rgba)
     drawer = cab.add_body(name=name, pos=[0, 0, zc])
     drawer.add_joint(name=f"{name}_slide", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[-1, 0, 0], range=[0, travel],
-                     damping=8.0, armature=0.2)
+                     damping=25.0, armature=0.2)
     col = (0.8, 0.78, 0.72, 1.0)
     _box(drawer, f"{name}_floor", (0, 0, -dz + t / 2), (dx - t, dy - 2 * t, t / 2), col, bits=MOVABLE, density=300)
     _box(drawer, f"{name}_front", (-dx + t / 2, 0, 0), (t / 2, dy - t, dz - t / 2), col, bits=MOVABLE, density=300)
@@ -263,7 +263,7 @@ def add_appliance(spec, name, kind="fridge", pos=(0, 0), yaw=0.0, size=None, rgb
                         body=f"{name}_box")
     door = body.add_body(name=f"{name}_door", pos=[-dx - 0.015, dy, 0.0])
     hinge = f"{name}_hinge"
-    door.add_joint(name=hinge, type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, 1], range=list(door_range),
+    door.add_joint(name=hinge, type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, -1], range=list(door_range),
                    damping=1.5, armature=0.05)
     zlo = 0.1
     _box(door, f"{name}_door_panel", (0, -dy, zlo + (size[2] - zlo) / 2), (0.015, dy, (size[2] - zlo) / 2), rgba,

@@ -48,7 +48,7 @@ class WorldConfig:
     grasp_threshold: float = 0.5
     grasp_distance: float = 0.045  # m, palm site to the object's surface
     grasp_window_steps: int = 10  # a grasp can start only this many steps after the command closes
-    release_clearance: float = 0.08  # m: a released object collides with the robot again beyond this
+    release_clearance: float = 0.01  # m: a released object collides with the robot again once this clear of it
     wipe_rate: float = 0.15  # stain level removed per step a wiper moves over it
     wipe_height: float = 0.05  # m above the stain surface a wiper counts as touching
     wipe_min_motion: float = 0.002  # m per step
@@ -123,6 +123,8 @@ class World:
             raise ValueError(f"control period {self.dt} s is not a multiple of the physics timestep {m.opt.timestep} s")
         self._probe = np.array([m.geom(f"{s}_palm_probe").id for s in SIDES])
         self.graspable = {name: m.body(name).id for name in graspable}
+        self._free_bodies = {b for b in self.graspable.values()
+                             if m.body_jntnum[b] == 1 and m.jnt_type[m.body_jntadr[b]] == mujoco.mjtJoint.mjJNT_FREE}
         self._body_geoms = {b: np.flatnonzero(m.geom_bodyid == b) for b in self.graspable.values()}
         self._eq = {(s, name): m.equality(f"grasp_{SIDES[s]}_{name}").id for s in range(2) for name in graspable}
         self._conaff0 = m.geom_conaffinity.copy()
@@ -131,6 +133,7 @@ class World:
         self._stain_radius = {n: json.loads(d).get("radius", 0.05) for kind, n, d in meta if kind == "stain"}
         self._stain_alpha0 = {n: float(m.geom_rgba[g, 3]) for n, g in self.stains.items()}
         self.wipers = [m.geom(n).id for kind, n, _ in meta if kind == "wiper"]
+        self._robot_colliders = np.array([g for g in self.idx.robot_geoms if m.geom_contype[g] & R.ROBOT_BIT], dtype=int)
         self._renderer = None
         self._robot_qpos = self.idx.robot_qpos
         self._robot_dof = self.idx.robot_dof
@@ -314,17 +317,22 @@ class World:
         name = m.body(body).name
         eq = self._eq[(side, name)]
         hand = self.idx.palm_bodies[side]
-        # relpose of body2 (object) in body1 (hand) frame, so the weld holds the current pose
+        # The weld point is the palm site: anchor = its position in the object's frame, relpos = its
+        # position in the hand's frame, relquat = the object's orientation in the hand's frame
+        # (MuJoCo's weld semantics), so activation holds the current relative pose exactly.
+        palm = d.site_xpos[self.idx.palm_sites[side]]
         r1 = d.xmat[hand].reshape(3, 3)
-        relpos = r1.T @ (d.xpos[body] - d.xpos[hand])
+        r2 = d.xmat[body].reshape(3, 3)
         q1inv = np.zeros(4)
         mujoco.mju_negQuat(q1inv, d.xquat[hand])
         relquat = np.zeros(4)
         mujoco.mju_mulQuat(relquat, q1inv, d.xquat[body])
-        m.eq_data[eq, 0:3] = 0.0  # anchor at body2's origin
-        m.eq_data[eq, 3:6] = relpos
+        m.eq_data[eq, 0:3] = r2.T @ (palm - d.xpos[body])
+        m.eq_data[eq, 3:6] = r1.T @ (palm - d.xpos[hand])
         m.eq_data[eq, 6:10] = relquat
-        m.eq_data[eq, 10] = 1.0  # torquescale
+        # torquescale: free objects are held rigidly; articulated parts (door, drawer) only by position
+        # (the weld acts as a ball joint at the palm), so a door swings about its hinge while held
+        m.eq_data[eq, 10] = 1.0 if body in self._free_bodies else 0.0
         d.eq_active[eq] = 1
         geoms = self._body_geoms[body]
         m.geom_conaffinity[geoms] = self._conaff0[geoms] & ~R.ROBOT_BIT
@@ -341,18 +349,24 @@ class World:
         self._grasps[side] = _Grasp(closed_steps=g.closed_steps)
 
     def _update_pending(self) -> None:
-        """Restore robot collision of released objects once they are clear of the palm."""
-        d = self.data
-        for body, side in list(self._pending.items()):
-            palm = d.site_xpos[self.idx.palm_sites[side]]
-            clear = all(
-                mujoco.mj_geomDistance(self.model, d, int(self._probe[side]), int(g), self.config.release_clearance, None)
-                >= self.config.release_clearance for g in self._body_geoms[body]
-            )
-            if clear or np.linalg.norm(d.xpos[body] - palm) > 1.0:
+        """Restore robot collision of released objects once no robot geom overlaps them."""
+        for body in list(self._pending):
+            if self._clear_of_robot(body):
                 geoms = self._body_geoms[body]
                 self.model.geom_conaffinity[geoms] = self._conaff0[geoms]
                 del self._pending[body]
+
+    def _clear_of_robot(self, body: int) -> bool:
+        m, d, margin = self.model, self.data, self.config.release_clearance
+        for g in self._body_geoms[body]:
+            if not self._conaff0[g] & R.ROBOT_BIT:
+                continue
+            near = np.linalg.norm(d.geom_xpos[self._robot_colliders] - d.geom_xpos[g], axis=1) \
+                < m.geom_rbound[self._robot_colliders] + m.geom_rbound[g] + margin
+            for r in self._robot_colliders[near]:
+                if mujoco.mj_geomDistance(m, d, int(r), int(g), margin, None) < margin:
+                    return False
+        return True
 
     def held_object(self, side: str | int) -> str | None:
         """Name of the body welded to a hand ('left'/'right' or 0/1), or None."""
