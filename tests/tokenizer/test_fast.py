@@ -145,3 +145,20 @@ def test_presets_by_name():
     assert get_tokenizer_config("tiny").horizon == 8
     with pytest.raises(KeyError, match="did you mean 'tiny'"):
         get_tokenizer_config("tiyn")
+
+
+def test_decode_never_raises_on_arbitrary_ids(fitted):
+    hypothesis = pytest.importorskip("hypothesis")
+    st = hypothesis.strategies
+    tok, chunks = fitted
+    good = tok.encode(chunks[0])
+
+    @hypothesis.settings(max_examples=60, deadline=None)
+    @hypothesis.given(st.lists(st.integers(-3, tok.vocab_size + 3), max_size=3 * len(good)))
+    def check(ids):
+        rec, bad = tok.decode(ids)
+        assert rec.shape == (25, ACTION_DIM) and np.isfinite(rec).all()
+        if any(i < 0 or i >= tok.vocab_size for i in ids):
+            assert bad
+
+    check()
