@@ -100,3 +100,30 @@ def test_async_late_result_past_deadline_is_dropped(norm_stats):
     assert ex.updates[1].dropped
     z = norm_stats.normalize_action(np.stack(got))[:, 0]
     assert not np.any(np.isclose(z - 0.01 * np.arange(30), 1.0))  # chunk 1 never executed
+
+
+def test_async_robot_loop_keeps_the_control_rate(norm_stats):
+    """Inference (~70 ms, > 2 control steps) runs while the chunk executes: steps never wait on it."""
+    from omega0.data.keys import IMAGE_EGO
+    from omega0.runtime.loop import RobotLoop
+
+    from .test_controllers import ToyController
+
+    class SlowPolicy(ScriptedPolicy):
+        def sample_actions(self, observation, prefix=None, noise=None, steps=None):
+            out = super().sample_actions(observation, prefix=prefix, noise=noise, steps=steps)
+            time.sleep(0.07)
+            return out
+
+    policy = SlowPolicy(norm_stats=norm_stats)
+    ex = AsyncExecutor(policy, ExecutorConfig(execute=8, prefix=None, overlap=2, expected_delay=3), seed=0)
+    loop = RobotLoop(ex, ToyController(), observe=lambda s: {IMAGE_EGO: np.zeros((8, 8, 3), np.uint8)},
+                     realtime=True)
+    stats = loop.run("t", max_steps=40)
+    ex.close()
+    assert stats.steps == 40 and stats.stopped is None
+    assert max(stats.step_s[1:]) < 0.06  # only the first chunk is waited for
+    later = [u for u in ex.updates[1:] if u.arrival_step is not None]
+    assert later and all(u.skipped >= 2 and not u.dropped for u in later)  # >= 70 ms at 30 Hz passed
+    for i, u in enumerate(later[1:], start=1):  # auto prefix = max delay measured so far (window 10)
+        assert u.prefix_len == min(8, max(1, max(v.skipped for v in later[:i])))

@@ -178,3 +178,4 @@ def test_robot_loop_stops_on_safety(norm_stats):
     stats = RobotLoop(ex, ToyController(), observe=lambda s: {IMAGE_EGO: np.zeros((8, 8, 3), np.uint8)},
                       realtime=False).run("t", 10)
     assert stats.steps == 0 and "no valid command" in stats.stopped
+

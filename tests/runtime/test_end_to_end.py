@@ -6,6 +6,7 @@ import pytest
 from omega0.data.keys import IMAGE_EGO
 from omega0.embodiment import LATENT_DIM
 from omega0.runtime.cli import register
+from omega0.runtime.controllers import Controller
 from omega0.runtime.client import PolicyClient, RemotePolicy
 from omega0.runtime.executor import ExecutorConfig, RecedingHorizonExecutor
 from omega0.runtime.server import PolicyServer, ServerConfig
@@ -29,6 +30,7 @@ def test_served_policy_runs_one_sim_episode(tiny_policy):
         assert client.metadata["views"] == [IMAGE_EGO]
         executor = RecedingHorizonExecutor(RemotePolicy(client), ExecutorConfig(prefix=3, overlap=2, steps=2), seed=0)
         obs = env.reset()
+        assert isinstance(env.controller, Controller)  # the simulator's latent controller, structurally
         executor.reset(obs["task"])
         actions, done = [], False
         while not done:
