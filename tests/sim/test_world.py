@@ -182,3 +182,78 @@ def test_fridge_door_opened_by_welded_handle(kitchen):
     for _ in range(30):
         w.apply_target(hold.replace(hand=np.array([0.0, 1.0]), base_velocity=np.array([-0.2, 0.0])))
     assert w.joint_pos("fridge_hinge") > 0.25
+
+
+def test_wiping_a_stain_with_a_held_cloth():
+    spec = S.new_scene()
+    S.add_item(spec, "cloth", "cloth", (0.5, 1.0, 0.01))
+    stain = S.add_stain(spec, "spot", (2.0, 2.0, 0.0))
+    w = World(spec)
+    try:
+        w.reset(joints=reach_pose())
+        w.set_body_pose("cloth", w.palm_pos("right") - [0.0, 0.0, 0.03])
+        hold = w.current_target(np.array([0.0, 1.0]))
+        w.apply_target(hold)
+        assert w.held_object("right") == "cloth"
+        # slide the stain under the held cloth (a world-body geom: its model position is its place)
+        g = w.model.geom(stain.geom).id
+        w.model.geom_pos[g] = w.body_pos("cloth") - [0.0, 0.0, 0.01]
+        alpha0 = float(w.model.geom_rgba[g, 3])
+        w.hold(5, hand=np.array([0.0, 1.0]))  # resting on it does not wipe
+        assert w.stain("spot") == 1.0
+        for _ in range(3):  # wiping motion: back and forth over the stain
+            w.apply_target(hold.replace(base_velocity=np.array([0.0, 0.3])))
+            w.apply_target(hold.replace(base_velocity=np.array([0.0, -0.3])))
+        assert 0.0 < w.stain("spot") < 1.0
+        assert w.model.geom_rgba[g, 3] == pytest.approx(w.stain("spot") * alpha0)
+        for _ in range(10):
+            w.apply_target(hold.replace(base_velocity=np.array([0.0, 0.3])))
+            w.apply_target(hold.replace(base_velocity=np.array([0.0, -0.3])))
+        assert w.stain("spot") == 0.0 and w.model.geom_rgba[g, 3] == 0.0
+        w.reset()
+        assert w.stain("spot") == 1.0  # reset makes it dirty again
+        with pytest.raises(KeyError, match="no stain"):
+            w.stain("nope")
+    finally:
+        w.close()
+
+
+def test_set_robot_state_roundtrip(world):
+    world.reset(base=(0.1, -0.2, 0.0), joints=reach_pose())
+    for _ in range(5):
+        world.apply_target(world.current_target(np.array([1.0, 0.3])).replace(yaw_rate=1.0))
+    state = world.robot_state()
+    world.reset(base=(0.1, -0.2, 0.0))
+    world.set_robot_state(state)
+    np.testing.assert_allclose(world.robot_state(), state, atol=1e-6)
+    assert world.feet_height().min() == pytest.approx(0.0, abs=1e-9)
+    with pytest.raises(ValueError, match="expected"):
+        world.set_robot_state(np.zeros(47))
+
+
+def test_lowpoly_cache_and_license(tmp_path, monkeypatch):
+    from omega0.sim import assets
+
+    meshes = assets.lowpoly_meshes()
+    total = sum(f.shape[0] for _, f in meshes.values())
+    assert len(meshes) == len(list((assets.g1_dir() / "assets").glob("*.STL")))
+    assert total < 25_000  # from ~720k in the package
+    for v, f in meshes.values():
+        assert f.min() >= 0 and f.max() < v.shape[0] and np.all(np.isfinite(v))
+    cache = assets.lowpoly_cache_dir()
+    assert "Unitree" in (cache / "LICENSE.unitree_g1").read_text()
+    assert "BSD" in assets.notice_text() or "Redistribution" in assets.notice_text()
+    # a corrupt cache file is rebuilt, not trusted (on two small meshes, to stay fast)
+    monkeypatch.setenv("OMEGA0_CACHE", str(tmp_path))
+    files = sorted((assets.g1_dir() / "assets").glob("*.STL"), key=lambda p: p.stat().st_size)[-8:-6]
+    monkeypatch.setattr(assets, "_mesh_files", lambda: files)
+    small = assets.LowPolyConfig(max_faces=150, min_faces=100, head_faces=150)
+    path = assets.lowpoly_cache_dir(small) / "meshes.npz"
+    path.parent.mkdir(parents=True)
+    path.write_bytes(b"not an npz")
+    rebuilt = assets.lowpoly_meshes(small)
+    assert set(rebuilt) == {f.stem for f in files}
+    for f in files:  # both decimated to about the target
+        assert rebuilt[f.stem][1].shape[0] <= 1.5 * 150 < assets.read_stl(f)[1].shape[0]
+    with np.load(path) as z:
+        assert len(z["names"]) == len(rebuilt)

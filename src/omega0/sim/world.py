@@ -181,6 +181,23 @@ class World:
         lowest = float(np.min(d.geom_xpos[self.idx.foot_geoms, 2]))
         d.qpos[i + 2] = R.FOOT_RADIUS - lowest
 
+    def set_robot_state(self, state: np.ndarray) -> None:
+        """Pose the robot from a 49-D ``g1_dex3`` state (joints, fingers, pelvis yaw from the 6-D
+        rotation; the planar position is kept; the pelvis stays level with the feet on the floor)."""
+        state = np.asarray(state, dtype=np.float64).reshape(-1)
+        if state.shape != (self.embodiment.state_dim,):
+            raise ValueError(f"set_robot_state: expected ({self.embodiment.state_dim},), got {state.shape}")
+        sl = self.embodiment.state_slices()
+        d, idx = self.data, self.idx
+        d.qpos[idx.body_qpos] = np.clip(state[sl["body"]], idx.body_range[:, 0], idx.body_range[:, 1])
+        d.qpos[idx.hand_qpos] = np.clip(state[sl["hand"]], idx.hand_range[:, 0], idx.hand_range[:, 1])
+        col0 = state[sl["torso_rot6d"]][:3]
+        self._yaw = float(np.arctan2(col0[1], col0[0]))
+        self._vel = np.zeros(3)
+        self._set_base(self._x, self._y, self._yaw)
+        d.qvel[self._robot_dof] = 0.0
+        mujoco.mj_forward(self.model, d)
+
     def snapshot(self) -> _Snapshot:
         m, d = self.model, self.data
         return _Snapshot(d.qpos.copy(), d.qvel.copy(), d.act.copy(), float(d.time), d.eq_active.copy(), m.eq_data.copy(),
