@@ -8,7 +8,7 @@ omega0.tokenizer.synthetic for what that data is and is not):
 Speed is encode + decode chunks/s, batched, on one thread (TOKENIZERS_PARALLELISM=false).
 Goals: encode + decode >= 2,000 chunks/s; L1 <= 0.02 at scale 10.
 
-    python benchmarks/tokenizer.py [--json] [--fit N] [--test N]
+    python benchmarks/tokenizer.py [--json] [--fit N] [--test N] [--dataset DIR]
 """
 
 from __future__ import annotations
@@ -83,15 +83,29 @@ def main() -> int:
     ap.add_argument("--fit", type=int, default=4000, help="chunks to fit on")
     ap.add_argument("--test", type=int, default=4000, help="held-out chunks to measure on")
     ap.add_argument("--vocab", type=int, default=1024)
+    ap.add_argument("--dataset", help="measure on this dataset's normalized chunks (first 80%% of episodes fit, rest test)")
     args = ap.parse_args()
 
-    fit = smooth_chunks(args.fit, HORIZON, rng=np.random.default_rng(0))
-    test = smooth_chunks(args.test, HORIZON, rng=np.random.default_rng(1))
+    if args.dataset:
+        from omega0.data import DatasetMeta
+        from omega0.tokenizer.dataset import dataset_chunks
+
+        n_ep = DatasetMeta.load(args.dataset).num_episodes
+        split = max(1, int(n_ep * 0.8))
+        if split >= n_ep:
+            raise SystemExit(f"{args.dataset}: needs at least 2 episodes for a held-out split, has {n_ep}")
+        fit, stats = dataset_chunks(args.dataset, HORIZON, max_chunks=args.fit, episodes=list(range(split)))
+        test, _ = dataset_chunks(args.dataset, HORIZON, stats, max_chunks=args.test, episodes=list(range(split, n_ep)))
+        source = f"{len(test)} held-out chunks of {args.dataset}"
+    else:
+        fit = smooth_chunks(args.fit, HORIZON, rng=np.random.default_rng(0))
+        test = smooth_chunks(args.test, HORIZON, rng=np.random.default_rng(1))
+        source = f"{args.test} held-out smooth synthetic chunks"
     raw = HORIZON * fit.shape[-1]
     naive = naive_bins(fit, test)
     rows = [fast_row(fit, test, s, args.vocab) for s in SCALES]
 
-    print(f"whole-body FAST on {args.test} held-out smooth synthetic chunks ({HORIZON} x {fit.shape[-1]}), one core")
+    print(f"whole-body FAST on {source} ({HORIZON} x {fit.shape[-1]}), one core")
     print(f"{'method':<20}{'vocab':>7}{'tokens/chunk':>14}{'vs raw':>8}{'L1':>10}{'enc/s':>9}{'dec/s':>9}{'enc+dec/s':>11}")
     print(f"{'raw DCT integers':<20}{'-':>7}{raw:>14.1f}{1.0:>7.1f}x{'-':>10}{'-':>9}{'-':>9}{'-':>11}")
     print(f"{'naive 256-bin':<20}{256:>7}{naive['tokens_per_chunk']:>14.1f}{raw / naive['tokens_per_chunk']:>7.1f}x"
