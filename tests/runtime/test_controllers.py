@@ -21,7 +21,7 @@ from omega0.runtime.controllers import (
 from omega0.runtime.executor import ExecutorConfig, RecedingHorizonExecutor
 from omega0.runtime.loop import RobotLoop
 
-from .conftest import ScriptedPolicy
+from .conftest import FakeNormStats, ScriptedPolicy
 
 
 def make_decoder(path, offset: int, input_name="obs_dict", output_name="action", in_dim=SONIC_OBS_DIM):
@@ -129,6 +129,16 @@ def test_sonic_adapter_gravity_and_last_actions(tmp_path):
     np.testing.assert_allclose(action_il[:26], 0.0, atol=1e-6)  # last actions were zero at reset
 
 
+def test_from_release_finds_the_decoder(tmp_path):
+    release = tmp_path / "gear_sonic_deploy" / "policy" / "release"
+    release.mkdir(parents=True)
+    make_decoder(release / "model_decoder.onnx", 0)
+    assert SonicOnnxController.from_release(tmp_path / "gear_sonic_deploy", FakeRobot()).ticks == 0
+    assert SonicOnnxController.from_release(tmp_path, FakeRobot()).session is not None
+    with pytest.raises(FileNotFoundError, match="policy/release"):
+        SonicOnnxController.from_release(tmp_path / "nowhere", FakeRobot())
+
+
 def test_sonic_adapter_rejects_wrong_signature(tmp_path):
     with pytest.raises(FileNotFoundError, match="model_decoder.onnx"):
         SonicOnnxController(tmp_path / "missing.onnx", FakeRobot())
@@ -179,3 +189,19 @@ def test_robot_loop_stops_on_safety(norm_stats):
                       realtime=False).run("t", 10)
     assert stats.steps == 0 and "no valid command" in stats.stopped
 
+
+
+def test_executor_drives_sonic_adapter_in_robot_loop(tmp_path):
+    ctrl = SonicOnnxController(make_decoder(tmp_path / "dec.onnx", offset=0), FakeRobot(),
+                               SonicConfig(embodiment="g1_inspire"))
+    with pytest.raises(ValueError, match="embodiment"):
+        RobotLoop(RecedingHorizonExecutor(ScriptedPolicy()), ctrl, observe=dict)  # a g1_dex3 policy
+    policy = ScriptedPolicy(norm_stats=FakeNormStats(embodiment="g1_inspire"))
+    ex = RecedingHorizonExecutor(policy, ExecutorConfig(prefix=2), seed=0)
+    stats = RobotLoop(ex, ctrl, observe=lambda s: {IMAGE_EGO: np.zeros((8, 8, 3), np.uint8)}, realtime=False,
+                      record_actions=True).run("t", max_steps=12)
+    assert stats.steps == 12 and ctrl.ticks == 20  # 12 steps at 30 Hz = 20 decoder ticks at 50 Hz
+    assert len(ctrl.robot.commands) == 20
+    # the last decoder tick saw the last latent (the ramp is linear, so the interpolation ends on it)
+    targets, _ = ctrl.robot.commands[-1]
+    np.testing.assert_allclose((targets - ctrl._default) / ctrl._scale, stats.actions[-1][:29], atol=1e-4)

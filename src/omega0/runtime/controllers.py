@@ -25,7 +25,8 @@ interpolated values lie between levels, which the decoder accepts as floats.
 To run on a robot, download the release (huggingface `nvidia/GEAR-SONIC`, or
 `download_from_hf.py` in GR00T-WholeBodyControl) and pass
 `SonicOnnxController(".../gear_sonic_deploy/policy/release/model_decoder.onnx", robot=...)`
-with a `SonicRobotIO` for your robot's SDK (read 50 Hz proprioception, write joint targets
+(or `SonicOnnxController.from_release(".../gear_sonic_deploy", robot)`) with a
+`SonicRobotIO` for your robot's SDK (read 50 Hz proprioception, write joint targets
 and hand commands). No weights are shipped with omega0.
 """
 
@@ -206,6 +207,19 @@ class SonicOnnxController:
         self.resampler = LatentResampler(self.config.policy_fps, self.config.decoder_fps, self.config.resample)
         self.ticks = 0
         self._hist: dict[str, np.ndarray] = {}
+
+    @classmethod
+    def from_release(cls, release_dir: str | Path, robot: SonicRobotIO,
+                     config: SonicConfig | None = None) -> "SonicOnnxController":
+        """Find model_decoder.onnx in a GEAR-SONIC release (the gear_sonic_deploy folder or any
+        folder above policy/release/)."""
+        root = Path(release_dir)
+        for cand in (root / "model_decoder.onnx", root / "policy" / "release" / "model_decoder.onnx",
+                     root / "gear_sonic_deploy" / "policy" / "release" / "model_decoder.onnx"):
+            if cand.is_file():
+                return cls(cand, robot, config)
+        raise FileNotFoundError(f"{root}: no model_decoder.onnx here or under policy/release/ "
+                                "(download the GEAR-SONIC release first)")
 
     def _check_signature(self, path: Path) -> None:
         inputs = {i.name: i for i in self.session.get_inputs()}

@@ -38,6 +38,11 @@ class RobotLoop:
                  realtime: bool = True, record_actions: bool = False) -> None:
         if abs(float(executor.config.fps) - float(controller.fps)) > 1e-6:
             raise ValueError(f"executor runs at {executor.config.fps} Hz but the controller at {controller.fps} Hz")
+        policy_emb = getattr(getattr(executor.policy, "norm_stats", None), "embodiment", None)
+        policy_emb = getattr(policy_emb, "name", policy_emb)
+        if policy_emb is not None and policy_emb != controller.embodiment:
+            raise ValueError(f"the policy was trained for embodiment {policy_emb!r} but the controller "
+                             f"drives {controller.embodiment!r}")
         self.executor, self.controller, self.observe = executor, controller, observe
         self.realtime, self.record_actions = realtime, record_actions
 
