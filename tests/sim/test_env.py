@@ -130,3 +130,20 @@ def test_step_action66_through_controller(tmp_path):
             assert sum(1 for _ in c.decode(video=0)) == len(frames)
     finally:
         env.close()
+
+
+def test_presets_and_registered_task_errors():
+    from omega0.sim.env import get_env_config
+
+    env = HouseholdEnv(task=AppleTask(), config="tiny")
+    try:
+        obs = env.reset(seed=0)
+        assert obs[IMAGE_EXO].shape == (32, 32, 3) and obs[DEPTH_EXO].shape == (32, 32)
+        with pytest.raises(RuntimeError, match="reset"):
+            HouseholdEnv(task=AppleTask()).step_target(env.world.current_target())
+    finally:
+        env.close()
+    with pytest.raises(KeyError, match="did you mean 'tiny'"):
+        get_env_config("tiyn")
+    with pytest.raises(KeyError, match="unknown view"):
+        HouseholdEnv(task=AppleTask(), views=("observation.images.wrist",))

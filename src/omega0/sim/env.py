@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from omega0.data.keys import DEPTH_EXO, STATE, TASK, VIEW_KEYS
+from omega0.data.keys import STATE, TASK, VIEW_KEYS
 from omega0.embodiment import ACTION_DIM, HAND_COMMAND_DIM, LATENT_DIM
 from omega0.sim.scene import SceneConfig, new_scene
 from omega0.sim.types import WholeBodyTarget
@@ -46,6 +46,24 @@ class EnvConfig:
             raise ValueError(f"EnvConfig: fps {self.fps} must equal world.control_hz {self.world.control_hz}")
 
 
+ENV_PRESETS: dict[str, EnvConfig] = {
+    "sim": EnvConfig(),  # the benchmark: 96 x 96 views, as the dataset
+    "tiny": EnvConfig(world=WorldConfig(render_size=(32, 32), settle_s=0.1)),  # fast tests
+}
+
+
+def get_env_config(name: str) -> EnvConfig:
+    """An env preset by name ("sim", "tiny"); an unknown name suggests the closest one."""
+    try:
+        return ENV_PRESETS[name]
+    except KeyError:
+        import difflib
+
+        close = difflib.get_close_matches(name, ENV_PRESETS, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise KeyError(f"unknown env preset {name!r}{hint}; known: {sorted(ENV_PRESETS)}") from None
+
+
 class HouseholdEnv:
     """One household task as a gymnasium-style env (see the module docstring).
 
@@ -55,6 +73,7 @@ class HouseholdEnv:
     ``omega0.sim.controller.SimLatentController``); or give ``codec=`` (a MotionCodec) and the env
     wraps it. Without either, the shipped default codec is loaded on the first ``step``.
     views: which images observations carry; ``render=False`` gives state-only observations.
+    config: an :class:`EnvConfig` or a preset name ("sim", "tiny").
     """
 
     metadata = {"render_fps": 30}
@@ -69,6 +88,8 @@ class HouseholdEnv:
 
             task = make_task(task_name)
         self.task = task
+        if isinstance(config, str):
+            config = get_env_config(config)
         self.config = config or EnvConfig()
         self.fps = self.config.fps
         unknown = [v for v in views if v not in VIEW_KEYS]
@@ -266,4 +287,4 @@ def render_video(path: str | Path, frames, fps: int = 30, scale: int = 2) -> Pat
     return path
 
 
-__all__ = ["EnvConfig", "HouseholdEnv", "render_video", "video_frame", "DEPTH_EXO"]
+__all__ = ["ENV_PRESETS", "EnvConfig", "HouseholdEnv", "get_env_config", "render_video", "video_frame"]
