@@ -110,6 +110,11 @@ def test_constrained_generation_yields_action_tokens_and_a_valid_chunk(trained, 
     greedy = allowed[logits[start : start + len(gen), allowed].argmax(-1)].tolist()
     assert greedy == gen
 
+    torch.manual_seed(0)
+    sampled = vlm.generate_actions(view[:2], data[IMAGE_EGO][:2], data["task"][:2], max_new_tokens=20, do_sample=True)
+    assert all(0 <= t < fast.vocab_size for row in sampled.tokens for t in row)
+    assert sampled.chunks.shape == (2, H, ACTION_DIM)
+
     metrics = vlm.evaluate_actions(data, max_new_tokens=120)
     assert set(metrics) == {"action_l1", "malformed_rate"}
     assert 0 <= metrics["malformed_rate"] <= 1 and np.isfinite(metrics["action_l1"])

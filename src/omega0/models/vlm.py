@@ -424,23 +424,30 @@ class ActionVLM(nn.Module):
         Returns NORMALIZED chunks (B, H, 66) float32 (CPU), a malformed flag per row, the FAST ids.
         Never raises on a bad generation: such a row is flagged and decodes to a valid-shape chunk.
         """
-        from transformers import LogitsProcessorList
+        from transformers import GenerationConfig, LogitsProcessorList
 
         was_training = self.training
         self.eval()
         inputs = self._inputs(view, images, instructions, add_action_start=True)
         allowed = [*self.ids.action_ids, self.ids.action_end]
-        gen_kwargs = dict(do_sample=do_sample)
-        if do_sample:
-            gen_kwargs.update(temperature=temperature, top_k=0, top_p=1.0)
-        out = self.backbone.generate(
-            **inputs,
+        # A complete generation config, so that a checkpoint's own defaults (Qwen ships sampling
+        # with top-k/top-p and may ship a repetition penalty, which would distort action tokens
+        # that legitimately repeat) never leak in.
+        gen_config = GenerationConfig(
             max_new_tokens=max_new_tokens or self.max_new_tokens,
-            logits_processor=LogitsProcessorList([_AllowOnly(allowed)]),
+            do_sample=do_sample,
+            temperature=temperature if do_sample else 1.0,
+            top_k=0 if do_sample else None,
+            top_p=1.0,
+            repetition_penalty=1.0,
+            no_repeat_ngram_size=0,
+            num_beams=1,
             eos_token_id=self.ids.action_end,
             pad_token_id=self.ids.pad,
             use_cache=True,
-            **gen_kwargs,
+        )
+        out = self.backbone.generate(
+            **inputs, generation_config=gen_config, logits_processor=LogitsProcessorList([_AllowOnly(allowed)])
         )
         self.train(was_training)
         new = out[:, inputs["input_ids"].shape[1]:].tolist()
