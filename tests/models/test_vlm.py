@@ -272,3 +272,17 @@ def test_bfloat16_backbone_runs(fast, data):
     assert f.dtype == torch.float32 and f.shape == (2, vlm.num_prefix_tokens, vlm.feature_dim)
     pred = vlm.generate_actions(torch.zeros(1, dtype=torch.long), data[IMAGE_EGO][:1], TASKS[:1], max_new_tokens=8)
     assert pred.chunks.shape == (1, H, ACTION_DIM)
+
+
+def test_a_stage1_checkpoint_serves_as_the_policy_vlm_prefix(trained, data, tmp_path):
+    """The contract with omega0.models.prefix_adapter: a saved ActionVLM is a frozen prefix source."""
+    from omega0.models.prefix_adapter import VLMPrefix
+
+    vlm, _ = trained
+    d = vlm.save_pretrained(tmp_path / "stage1")
+    prefix = VLMPrefix.from_pretrained(d)
+    assert (prefix.dim, prefix.tokens) == (vlm.feature_dim, vlm.num_prefix_tokens)
+    view = torch.tensor([0, 1])
+    out = prefix(view, data[IMAGE_EGO][:2], TASKS[:2])
+    torch.testing.assert_close(out, vlm.features(view, data[IMAGE_EGO][:2], TASKS[:2]))
+    assert not any(p.requires_grad for p in prefix.parameters())
