@@ -9,7 +9,8 @@ robot are all in the measurement. One thread.
     creates the GL context: reported separately as renderer_init_s). Goal <= 25 ms.
   - episode_s: one recorded 300-step episode: reset, step, render the three views every step, and
     write it with omega0.data.DatasetWriter (video encoding included). Goal <= 10 s.
-With --task NAME the episode uses that registered task's scene instead (robot standing still).
+With --task NAME the episode is that task's expert recorded through the latent codec, exactly as
+`omega0 sim collect` records (it may end before --steps when the expert finishes).
 
     MUJOCO_GL=egl python benchmarks/sim.py [--json] [--steps 300] [--task NAME]
 """
@@ -88,45 +89,49 @@ def bench_render(world: World, n: int) -> tuple[float, float, float]:
 
 
 def bench_episode(n: int, task: str | None) -> tuple[float, dict]:
+    """One recorded episode of ``n`` steps; with ``task``, the real collect pipeline (expert ->
+    codec encoder -> latent -> decoder -> world, three views rendered, DatasetWriter)."""
     from omega0.data import DatasetWriter
 
     t0 = time.perf_counter()
     parts: dict[str, float] = {}
     if task:
-        from omega0.sim.env import HouseholdEnv
+        from omega0.sim.collect import episode_to_record, load_codec, make_env, run_expert_episode
 
-        env = HouseholdEnv(task, max_steps=n)
-        obs = env.reset(seed=0)
-        world = env.world
+        codec = load_codec()
+        env = make_env(task, codec=codec, max_steps=n)
+        parts["setup_s"] = time.perf_counter() - t0
+        t = time.perf_counter()
+        ep = run_expert_episode(env, seed=0, codec=codec, record_images=True, max_steps=n)
+        parts["expert_episode_s"] = time.perf_counter() - t
+        parts["expert_steps"] = float(ep.length)
+        record = episode_to_record(ep)
+        env.close()
     else:
-        env = None
         world = build_room()
         world.reset()
         obs = {**world.render(), STATE: world.robot_state()}
-    parts["reset_s"] = time.perf_counter() - t0
-    frames = {k: [obs[k]] for k in VIEW_KEYS}
-    states = [obs[STATE]]
-    t = time.perf_counter()
-    for k in range(n - 1):
-        if env is not None:
-            obs, *_ = env.step_target(world.current_target())
-        else:
+        parts["reset_s"] = time.perf_counter() - t0
+        frames = {k: [obs[k]] for k in VIEW_KEYS}
+        states = [obs[STATE]]
+        t = time.perf_counter()
+        for k in range(n - 1):
             world.apply_target(motion(k))
             obs = {**world.render(), STATE: world.robot_state()}
-        for key in VIEW_KEYS:
-            frames[key].append(obs[key])
-        states.append(obs[STATE])
-    parts["step_render_s"] = time.perf_counter() - t
+            for key in VIEW_KEYS:
+                frames[key].append(obs[key])
+            states.append(obs[STATE])
+        parts["step_render_s"] = time.perf_counter() - t
+        world.close()
+        record = {key: np.stack(v) for key, v in frames.items()}
+        record[STATE] = np.stack(states).astype(np.float32)
+        record[ACTION] = np.zeros((n, 66), np.float32)
+        record["task"] = "benchmark room"
     t = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         with DatasetWriter.create(os.path.join(tmp, "ds"), has_smpl=False, robot_type="unitree_g1_dex3_sim") as w:
-            ep = {key: np.stack(v) for key, v in frames.items()}
-            ep[STATE] = np.stack(states).astype(np.float32)
-            ep[ACTION] = np.zeros((n, 66), np.float32)
-            ep["task"] = task or "benchmark room"
-            w.add_episode(ep)
+            w.add_episode(record)
     parts["write_s"] = time.perf_counter() - t
-    (env.close() if env is not None else world.close())
     return time.perf_counter() - t0, parts
 
 
