@@ -54,3 +54,13 @@ def test_cli_fit_then_eval(dataset, tmp_path, capsys):
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert report["horizon"] == 8 and report["malformed"] == 0
     assert 0 < report["tokens_per_chunk"] < 8 * 66 and report["l1"] <= 0.02 and report["chunks_per_s"] > 0
+
+
+def test_fit_from_a_mixture_uses_merged_stats(dataset, tmp_path):
+    from omega0.data import NormStats
+    from omega0.data.synth import write_synthetic
+
+    other = write_synthetic(tmp_path / "other", episodes=2, frames=30, image_size=(32, 32), views=(IMAGE_EGO,), has_smpl=False, seed=1)
+    tok, stats = fit_from_dataset([dataset, other], horizon=8, vocab_size=512, stride=4)
+    merged = NormStats.merge([NormStats.from_dataset(dataset), NormStats.from_dataset(other)])
+    assert stats.fingerprint() == merged.fingerprint() == tok.norm_stats_fingerprint

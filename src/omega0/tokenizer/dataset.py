@@ -77,7 +77,7 @@ def dataset_chunks(
 
 
 def fit_from_dataset(
-    root: str | os.PathLike,
+    root: str | os.PathLike | list,
     horizon: int = 25,
     scale: float = 10.0,
     vocab_size: int = 1024,
@@ -86,8 +86,21 @@ def fit_from_dataset(
     max_chunks: int | None = 50_000,
     seed: int = 0,
 ) -> tuple[FastTokenizer, object]:
-    """Fit a FAST tokenizer on a dataset's normalized action chunks -> (tokenizer, NormStats)."""
-    chunks, norm_stats = dataset_chunks(root, horizon, norm_stats, stride, max_chunks, seed=seed)
+    """Fit a FAST tokenizer on normalized action chunks -> (tokenizer, NormStats).
+
+    root: one dataset or a list (a training mixture). Default stats: the dataset's own, or
+    `NormStats.merge` of every dataset's for a list; `max_chunks` bounds the total.
+    """
+    roots = list(root) if isinstance(root, (list, tuple)) else [root]
+    if not roots:
+        raise ValueError("fit_from_dataset: no dataset given")
+    if norm_stats is None:
+        from omega0.data import NormStats
+
+        per = [NormStats.from_dataset(r) for r in roots]
+        norm_stats = per[0] if len(per) == 1 else NormStats.merge(per)
+    share = None if max_chunks is None else max(1, max_chunks // len(roots))
+    chunks = np.concatenate([dataset_chunks(r, horizon, norm_stats, stride, share, seed=seed)[0] for r in roots])
     config = FastTokenizerConfig(horizon=horizon, action_dim=chunks.shape[-1], scale=scale, vocab_size=vocab_size)
     tok = FastTokenizer.fit(
         chunks, config, norm_stats_fingerprint=norm_stats.fingerprint(), embodiment=getattr(norm_stats, "embodiment", None)
