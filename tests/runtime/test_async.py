@@ -26,8 +26,7 @@ def _drive_with_release(policy, ex, steps, release_at, call):
     for t in range(steps):
         if t == release_at:
             policy.gates[call].set()
-            assert policy.finished.wait(5)
-            time.sleep(0.01)  # let the worker thread hand the result over
+            assert ex.wait_for_inference(5)  # the result is in before step `release_at` acts
         out.append(ex.act(observation(t)))
     return np.stack(out)
 
@@ -66,16 +65,17 @@ def test_async_prefix_is_what_runs_during_inference(norm_stats):
 
 
 def test_missed_deadline_lets_the_chunk_continue(norm_stats):
-    policy = ScriptedPolicy(offset=1.0, delays={1: 0.3}, norm_stats=norm_stats)
-    ex = RecedingHorizonExecutor(policy, ExecutorConfig(execute=8, prefix=0, overlap=0, deadline_s=0.05), seed=0)
+    policy = ScriptedPolicy(offset=1.0, delays={0: 0.15, 1: 0.5}, norm_stats=norm_stats)
+    ex = RecedingHorizonExecutor(policy, ExecutorConfig(execute=8, prefix=0, overlap=0, deadline_s=0.1), seed=0)
     ex.reset("t")
     got = []
     for t in range(12):
         start = time.perf_counter()
         got.append(ex.act(observation(t)))
         if t == 8:
-            assert time.perf_counter() - start < 0.25  # did not wait for the late inference
-    time.sleep(0.35)
+            assert time.perf_counter() - start < 0.4  # did not wait for the late inference
+    assert not ex.updates[0].dropped  # late too, but with no chunk running it is used
+    assert ex.wait_for_inference(5)
     for t in range(12, 20):
         got.append(ex.act(observation(t)))
     ex.close()
@@ -103,7 +103,7 @@ def test_async_late_result_past_deadline_is_dropped(norm_stats):
 
 
 def test_async_robot_loop_keeps_the_control_rate(norm_stats):
-    """Inference (~70 ms, > 2 control steps) runs while the chunk executes: steps never wait on it."""
+    """Inference (150 ms, ~4.5 control steps) runs while the chunk executes: steps never wait on it."""
     from omega0.data.keys import IMAGE_EGO
     from omega0.runtime.loop import RobotLoop
 
@@ -112,18 +112,18 @@ def test_async_robot_loop_keeps_the_control_rate(norm_stats):
     class SlowPolicy(ScriptedPolicy):
         def sample_actions(self, observation, prefix=None, noise=None, steps=None):
             out = super().sample_actions(observation, prefix=prefix, noise=noise, steps=steps)
-            time.sleep(0.07)
+            time.sleep(0.15)
             return out
 
     policy = SlowPolicy(norm_stats=norm_stats)
-    ex = AsyncExecutor(policy, ExecutorConfig(execute=8, prefix=None, overlap=2, expected_delay=3), seed=0)
+    ex = AsyncExecutor(policy, ExecutorConfig(execute=8, prefix=None, overlap=2, expected_delay=5), seed=0)
     loop = RobotLoop(ex, ToyController(), observe=lambda s: {IMAGE_EGO: np.zeros((8, 8, 3), np.uint8)},
                      realtime=True)
     stats = loop.run("t", max_steps=40)
     ex.close()
     assert stats.steps == 40 and stats.stopped is None
-    assert max(stats.step_s[1:]) < 0.06  # only the first chunk is waited for
+    assert max(stats.step_s[1:]) < 0.1, stats.step_s  # only the first chunk is waited for (150 ms)
     later = [u for u in ex.updates[1:] if u.arrival_step is not None]
-    assert later and all(u.skipped >= 2 and not u.dropped for u in later)  # >= 70 ms at 30 Hz passed
+    assert later and all(u.skipped >= 2 and not u.dropped for u in later), later  # >= 150 ms passed
     for i, u in enumerate(later[1:], start=1):  # auto prefix = max delay measured so far (window 10)
         assert u.prefix_len == min(8, max(1, max(v.skipped for v in later[:i])))

@@ -201,6 +201,14 @@ class RecedingHorizonExecutor:
         """(start step, normalized (H, 66) chunk after blending) currently executing."""
         return None if self._plan is None else (self._plan_start, self._plan.copy())
 
+    def wait_for_inference(self, timeout: float | None = None) -> bool:
+        """Block until a running inference finishes (True) or `timeout` passes (False); the
+        result is still taken up by the next `act`, at that step."""
+        p = self._pending
+        if p is None or p.future is None:
+            return True
+        return bool(concurrent.futures.wait([p.future], timeout=timeout).done)
+
     def close(self) -> None:
         self._drain()
         if self._pool is not None:
@@ -289,7 +297,8 @@ class RecedingHorizonExecutor:
             logger.warning("update at step %d: delay of %d steps exceeds execute K=%d; updates fall behind",
                            p.obs_step, d, self.config.execute)
         late = self.config.deadline_s is not None and rec.latency_s > self.config.deadline_s
-        if late or d >= self.config.horizon:
+        running = self._plan is not None and 0 <= t - self._plan_start < self.config.horizon
+        if (late and running) or d >= self.config.horizon:  # late with nothing to continue: still used
             rec.dropped = True
             logger.warning(
                 "update at step %d: inference took %.1f ms (%d steps), past its deadline; "
