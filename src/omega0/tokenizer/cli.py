@@ -14,7 +14,7 @@ def register(subparsers, name: str, help_text: str) -> None:
     _, sub = add_group(subparsers, name, help_text)
 
     p = sub.add_parser("fit", help="fit a FAST tokenizer on a dataset's normalized action chunks")
-    p.add_argument("dataset", help="dataset root (ω-HOME / LeRobot v3.0)")
+    p.add_argument("dataset", nargs="+", help="dataset root(s) (ω-HOME / LeRobot v3.0); several: a mixture, merged stats")
     p.add_argument("--out", required=True, help="output directory (config.json, tokenizer.json, norm_stats.json)")
     p.add_argument("--scale", type=float, default=10.0, help="DCT coefficient scale before rounding (default 10)")
     p.add_argument("--vocab", type=int, default=1024, help="BPE vocabulary size (default 1024)")
@@ -35,17 +35,18 @@ def register(subparsers, name: str, help_text: str) -> None:
 
 
 def _fit(args) -> int:
-    from omega0.tokenizer.dataset import evaluate, fit_from_dataset, save_with_stats, dataset_chunks
+    from omega0.tokenizer.dataset import dataset_chunks, evaluate, fit_from_dataset, save_with_stats
 
     tok, stats = fit_from_dataset(
         args.dataset, horizon=args.horizon, scale=args.scale, vocab_size=args.vocab,
         stride=args.stride, max_chunks=args.max_chunks, seed=args.seed,
     )
     out = save_with_stats(tok, args.out, stats)
-    chunks, _ = dataset_chunks(args.dataset, args.horizon, stats, args.stride, min(args.max_chunks, 5000), seed=args.seed)
-    r = evaluate(tok, chunks)
     print(f"wrote {out}: {tok!r}")
-    print(f"fit set: {r['tokens_per_chunk']:.1f} tokens/chunk (raw {r['raw_values_per_chunk']}), L1 {r['l1']:.4f}")
+    for root in args.dataset:
+        chunks, _ = dataset_chunks(root, args.horizon, stats, args.stride, min(args.max_chunks, 5000), seed=args.seed)
+        r = evaluate(tok, chunks)
+        print(f"{root}: {r['tokens_per_chunk']:.1f} tokens/chunk (raw {r['raw_values_per_chunk']}), L1 {r['l1']:.4f}")
     return 0
 
 
