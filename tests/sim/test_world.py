@@ -257,3 +257,41 @@ def test_lowpoly_cache_and_license(tmp_path, monkeypatch):
         assert rebuilt[f.stem][1].shape[0] <= 1.5 * 150 < assets.read_stl(f)[1].shape[0]
     with np.load(path) as z:
         assert len(z["names"]) == len(rebuilt)
+
+
+def test_scene_primitives_regions_and_physics():
+    spec = S.new_scene()
+    shelf = S.add_shelf(spec, "closet", (1.5, 0.0), yaw=0.3)  # open side along its frame's -x: toward the robot
+    bed = S.add_bed(spec, "bed", (-1.5, 1.5))
+    washer = S.add_appliance(spec, "washer", "washer", (-1.5, -1.5))
+    bin_ = S.add_bin(spec, "bin", (0.0, -1.5), size=(0.3, 0.3), height=0.35)
+    tools = [S.add_tool(spec, n, n, (0.3 * i - 0.6, 1.2, 0.05)) for i, n in enumerate(("brush", "mop", "cloth"))]
+    cell = shelf.regions["closet_top_left"]
+    assert set(shelf.regions) == {f"closet_{r}_{c}" for r in ("bottom", "middle", "top") for c in ("left", "right")}
+    items = [S.add_item(spec, f"{k}_1", k, (0.0, 3.0 + 0.2 * i, 0.1)) for i, k in enumerate(S.item_kinds())]
+    w = World(spec)
+    try:
+        assert set(w.graspable) >= {"brush", "mop", "cloth", "washer_door"} | {it.body for it in items}
+        assert w.joint_pos(washer.joint) == 0.0 and washer.joint_range[1] > 1.0
+        # drop an apple into a shelf cell, an orange onto the bed, a can into the bin: they stay there
+        for name, region in (("apple_1", cell), ("orange_1", bed.top), ("can_1", bin_.regions["inside"])):
+            c, _ = w.region_pose(region)
+            w.set_body_pose(name, c + [0.0, 0.0, 0.02])
+        w.hold(30)
+        assert w.in_region(cell, w.body_pos("apple_1"))
+        assert w.in_region(bed.top, w.body_pos("orange_1"))
+        assert w.in_region(bin_.regions["inside"], w.body_pos("can_1"))
+        assert not w.in_region(cell, w.body_pos("pear_1"))
+        # the "left" cell is on the left as seen from the front of the closet (+y when it faces -x)
+        c_left, _ = w.region_pose(cell)
+        c_right, _ = w.region_pose(shelf.regions["closet_top_right"])
+        front = -w.body_mat("closet")[:, 0]  # the closet's open side points along its -x
+        left_dir = np.cross([0.0, 0.0, 1.0], -front)  # viewer looking along -front
+        assert (c_left - c_right) @ left_dir > 0
+        # nothing fell through the floor (body origins may sit on it: the mop's is at its head's bottom)
+        for it in items + tools:
+            assert w.body_pos(it.body)[2] > -0.005
+        with pytest.raises(ValueError, match="already given"):
+            World(spec)
+    finally:
+        w.close()

@@ -100,6 +100,9 @@ class World:
         self.config = config
         self.embodiment = get_embodiment("g1_dex3")
         graspable = [n for kind, n, _ in _spec_meta(spec) if kind == "graspable"]
+        if any(g.name == "left_palm_probe" for g in spec.geoms):
+            raise ValueError(f"World: spec {spec.modelname!r} was already given to a World (it adds grasp welds); "
+                             "build a fresh spec per World")
         for side, body in zip(SIDES, R.PALM_BODIES):
             site = next(s for s in spec.sites if s.name == f"{side}_palm")
             spec.body(body).add_geom(name=f"{side}_palm_probe", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.005, 0, 0],
