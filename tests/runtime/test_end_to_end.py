@@ -88,3 +88,8 @@ def test_serve_cli(tmp_path, capsys):
     assert "does not exist" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         parser.parse_args(["serve"])  # --checkpoint is required
+    pytest.importorskip("omega0.models")
+    (tmp_path / "empty").mkdir()
+    args = parser.parse_args(["serve", "--checkpoint", str(tmp_path / "empty")])
+    assert args.func(args) == 2
+    assert "missing 'config.json'" in capsys.readouterr().err  # a loud failure, never a silent default

@@ -29,7 +29,7 @@ def _serve(args) -> int:
     from omega0.runtime.server import PolicyServer, ServerConfig
 
     try:
-        from omega0.models import Omega0Policy
+        from omega0.models import CheckpointError, Omega0Policy
     except ImportError as exc:
         print(f"omega0 serve: the policy package is unavailable: {exc}", file=sys.stderr)
         return 2
@@ -46,7 +46,7 @@ def _serve(args) -> int:
             policy.eval()
         config = ServerConfig(host=args.host, port=args.port, api_key=args.api_key or None,
                               max_message_bytes=int(args.max_message_mb * 2**20))
-    except (FileNotFoundError, ValueError, KeyError) as exc:
+    except (CheckpointError, FileNotFoundError, ValueError, KeyError) as exc:
         print(f"omega0 serve: cannot load {args.checkpoint}: {exc}", file=sys.stderr)
         return 2
     server = PolicyServer(policy, config)
