@@ -1,0 +1,153 @@
+"""`make demo`: the embedded benchmark end to end, on one CPU machine, with nothing downloaded.
+
+Every step is an `omega0` command, printed before it runs, so the demo doubles as a
+walk-through of the CLI:
+
+ 1. record expert demonstrations in the MuJoCo household through the latent controller
+    (`omega0 sim collect`), one dataset per task, merged (`omega0 sim merge`);
+ 2. validate the dataset, compute its statistics, print its summary (`omega0 data ...`);
+ 3. fit and evaluate the whole-body FAST tokenizer (`omega0 tokenizer ...`);
+ 4. precompute the frozen encoders' features (`omega0 cache build`);
+ 5. train Stage 2, then Stage 3 from it (`omega0 train ...`);
+ 6. evaluate closed-loop: the expert, open-loop replay of its latents, and the trained
+    checkpoint through the receding-horizon executor (`omega0 eval rollout`), and score
+    the checkpoint's per-trial CSV (`omega0 eval score`).
+
+Every number printed was computed by this run. The sizes are small so that the demo
+finishes in minutes on 2 cores: a policy trained this briefly is far from the expert,
+and the report says what it measured, not what a longer run would reach.
+`--quick` shrinks it further (a smoke run); `--episodes`, `--steps` and `--trials` grow it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+DEFAULT_TASKS = ("pick_and_place", "wipe_table")
+
+
+def _run(cmd: list[str], log: list[str], capture: bool = False) -> str:
+    shown = "omega0 " + " ".join(shlex.quote(c) for c in cmd)
+    print(f"\n$ {shown}", flush=True)
+    log.append(shown)
+    t0 = time.perf_counter()
+    proc = subprocess.run(
+        [sys.executable, "-m", "omega0.cli", *cmd],
+        stdout=subprocess.PIPE if capture else None,
+        text=True,
+    )
+    if capture and proc.stdout:
+        print(proc.stdout, end="")
+    if proc.returncode != 0:
+        raise SystemExit(f"demo: step failed with exit code {proc.returncode}: {shown}")
+    print(f"  ({time.perf_counter() - t0:.1f} s)", flush=True)
+    return proc.stdout or ""
+
+
+def _last_json(text: str) -> dict:
+    for line in reversed(text.strip().splitlines()):
+        line = line.strip()
+        if line.startswith("{"):
+            return json.loads(line)
+    raise SystemExit("demo: a step did not print its JSON summary")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m omega0.demo", description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="outputs/demo", help="working folder (replaced)")
+    ap.add_argument("--tasks", default=",".join(DEFAULT_TASKS), help="comma-separated task names")
+    ap.add_argument("--episodes", type=int, default=12, help="expert demonstrations per task")
+    ap.add_argument("--steps", type=int, default=600, help="Stage-3 training steps (Stage 2 gets half)")
+    ap.add_argument("--trials", type=int, default=3, help="closed-loop trials per task and policy")
+    ap.add_argument("--workers", type=int, default=max(1, min(2, os.cpu_count() or 1)))
+    ap.add_argument("--quick", action="store_true", help="a smoke run: 2 episodes, 20 steps, 1 trial")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.episodes, args.steps, args.trials = 2, 20, 1
+    os.environ.setdefault("MUJOCO_GL", "egl")
+
+    out = Path(args.out)
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    tasks = [t for t in args.tasks.split(",") if t]
+    log: list[str] = []
+    t_start = time.perf_counter()
+
+    print("omega0 demo: the embedded MuJoCo household benchmark, end to end")
+    print(f"tasks: {', '.join(tasks)}; {args.episodes} demonstrations each; {args.steps} Stage-3 steps; "
+          f"{args.trials} trials per task and policy; working folder {out}")
+
+    # 1. Demonstrations through the latent controller.
+    parts = []
+    collected = {}
+    for i, task in enumerate(tasks):
+        part = out / f"data_{task}"
+        text = _run(["sim", "collect", "--task", task, "--episodes", str(args.episodes), "--out", str(part),
+                     "--workers", str(args.workers), "--seed", str(1000 * (i + 1)), "--json"], log, capture=True)
+        collected[task] = _last_json(text)
+        parts.append(str(part))
+    data = out / "data"
+    if len(parts) > 1:
+        _run(["sim", "merge", str(data), *parts], log)
+    else:
+        Path(parts[0]).rename(data)
+
+    # 2. The dataset.
+    _run(["data", "validate", str(data)], log)
+    _run(["data", "stats", str(data)], log)
+    _run(["data", "info", str(data)], log)
+
+    # 3. The whole-body FAST tokenizer.
+    tok = out / "tokenizer"
+    _run(["tokenizer", "fit", str(data), "--out", str(tok)], log)
+    tok_report = _last_json(_run(["tokenizer", "eval", str(tok), str(data), "--json"], log, capture=True))
+
+    # 4. Frozen features, computed once.
+    _run(["cache", "build", "--dataset", str(data), "--encoder", "all", "--config", "sim"], log)
+
+    # 5. Stage 2, then Stage 3 (training-time RTC) initialized from it.
+    from omega0.training.checkpoint import latest_checkpoint
+
+    s2, s3 = out / "stage2", out / "stage3"
+    _run(["train", "stage2", "--config", "sim", "--dataset", str(data), "--out", str(s2),
+          "--steps", str(max(2, args.steps // 2))], log)
+    _run(["train", "stage3", "--config", "sim", "--dataset", str(data), "--out", str(s3),
+          "--steps", str(args.steps), "--init-from", str(latest_checkpoint(s2))], log)
+    checkpoint = latest_checkpoint(s3)
+
+    # 6. Closed-loop evaluation with the paper's metrics.
+    reports = {}
+    for policy in ("expert", "replay", "checkpoint"):
+        cmd = ["eval", "rollout", "--policy", policy, "--tasks", ",".join(tasks), "--trials", str(args.trials),
+               "--seed", "7", "--out", str(out / f"eval_{policy}"), "--json"]
+        if policy == "checkpoint":
+            cmd += ["--checkpoint", str(checkpoint)]
+        if policy != "checkpoint":
+            cmd.append("--no-video")
+        reports[policy] = _last_json(_run(cmd, log, capture=True))
+    _run(["eval", "score", str(out / "eval_checkpoint" / "trials.csv"), "--plot", str(out / "eval_checkpoint" / "plots")], log)
+
+    print("\n== summary (all computed by this run)")
+    for task, c in collected.items():
+        print(f"collect {task}: {json.dumps(c)}")
+    print(f"tokenizer: tokens/chunk {tok_report.get('tokens_per_chunk')}, L1 {tok_report.get('l1')}")
+    print(f"{'policy':<12} {'success %':>9} {'score':>12} {'progress %':>10}")
+    for policy, rep in reports.items():
+        o = rep["overall"]
+        print(f"{policy:<12} {o['success_rate']:>9.1f} {o['score']:>7.2f} / {o['score_max']:<3} {o['progress']:>10.1f}")
+    print(f"\nfinished in {time.perf_counter() - t_start:.0f} s; outputs in {out}")
+    (out / "commands.txt").write_text("\n".join(log) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
