@@ -9,7 +9,7 @@
                          checkpoint), V-JEPA 2 ViT-L/16 at 256 px, T5-v1.1-base, Wan 2.1 VAE at
                          256 px; predictor width 1024 (4 + 4 + 4 + 2 layers) and a 12-block,
                          1024-wide DiT. The paper does not state these widths/depths; they are
-                         our choice (a ~0.4 B-parameter trainable head, GR00T-N1-sized DiT).
+                         our choice (0.63 B trainable parameters: predictor 0.28 B, DiT 0.32 B).
 
 Top-level fields are the ablation switches and the ones the trainer overrides
 (``model.use_rtc=false`` etc.); nested sizes live in the per-module configs.
@@ -204,7 +204,7 @@ def _full() -> Omega0Config:
             # V-JEPA 2 ViT-L/16 (facebook/vjepa2-vitl-fpc64-256): 1024 wide, 24 layers, 16 heads.
             vjepa=VJEPAConfig(hidden_size=1024, num_layers=24, heads=16, patch_size=16, crop_size=256),
             # T5-v1.1-base encoder (768 wide, 12 layers); the paper names only "a pretrained T5".
-            t5=T5Config(d_model=768, d_ff=2048, num_layers=12, num_heads=12, d_kv=64, max_length=64),
+            t5=T5Config(d_model=768, d_ff=2048, num_layers=12, num_heads=12, d_kv=64, max_length=64, vocab_size=32128),
             # Wan 2.1 VAE (Wan-AI/Wan2.1-*-Diffusers, vae/): base_dim 96, dim_mult (1,2,4,4).
             wan=WanConfig(base_dim=96, dim_mult=(1, 2, 4, 4), num_res_blocks=2, size=256, image_patch=2),
             # Qwen3-VL-2B action VLM (Stage 1): hidden 2048, a fixed 64-token prefix.

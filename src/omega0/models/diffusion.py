@@ -54,10 +54,10 @@ def make_betas(config: DiffusionConfig) -> torch.Tensor:
             return math.cos((t + 0.008) / 1.008 * math.pi / 2) ** 2
 
         betas = [min(1 - abar((i + 1) / n) / abar(i / n), 0.999) for i in range(n)]
-        return torch.tensor(betas, dtype=torch.float64)
+        return torch.tensor(betas, dtype=torch.float64, device="cpu")
     if config.schedule == "linear":
-        return torch.linspace(config.beta_start, config.beta_end, n, dtype=torch.float64)
-    return torch.linspace(config.beta_start**0.5, config.beta_end**0.5, n, dtype=torch.float64) ** 2
+        return torch.linspace(config.beta_start, config.beta_end, n, dtype=torch.float64, device="cpu")
+    return torch.linspace(config.beta_start**0.5, config.beta_end**0.5, n, dtype=torch.float64, device="cpu") ** 2
 
 
 DenoiseFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]

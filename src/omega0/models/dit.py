@@ -82,16 +82,17 @@ class ConditionFusion(nn.Module):
         B, L = f_text.shape[:2]
         parts = [self.motion_proj(h_m) + self.segment[0], self.text_proj(f_text) + self.segment[1]]
         masks = [torch.ones(B, h_m.shape[1], dtype=torch.bool, device=h_m.device), text_mask]
-        pos = [time_positions(h_m.shape[1]), no_positions(L)]
+        dev = h_m.device
+        pos = [time_positions(h_m.shape[1]).to(dev), no_positions(L).to(dev)]
         if self.use_state:
             if f_state is None:
                 raise ValueError("condition fusion was built with use_state=True but got no state feature")
             parts.append(f_state + self.segment[2])
             masks.append(torch.ones(B, 1, dtype=torch.bool, device=h_m.device))
-            pos.append(no_positions(1))
+            pos.append(no_positions(1).to(dev))
         x = torch.cat(parts, dim=1)  # (B, Nc, W)
         mask = torch.cat(masks, dim=1)  # (B, Nc)
-        p = self.rope.angles(torch.cat(pos, dim=0).to(x.device))  # from (Nc, 3) positions
+        p = self.rope.angles(torch.cat(pos, dim=0))  # from (Nc, 3) positions
         for blk in self.blocks:
             x = blk(x, p, mask)
         x = self.norm(x)

@@ -42,7 +42,8 @@ class FrozenEncoders(nn.Module):
         need_wan = use_video_queries or image_encoder == "wan"
         self.wan = WanVideoEncoder.build(config.wan) if need_wan else None
         self.vjepa = VJEPAImageEncoder.build(config.vjepa) if image_encoder == "vjepa" else None
-        self._image = self.vjepa if self.vjepa is not None else WanImageEncoder(self.wan)
+        # not registered as a submodule: the weights are registered once, under vjepa / wan
+        object.__setattr__(self, "_image", self.vjepa if self.vjepa is not None else WanImageEncoder(self.wan))
         self.vlm_prefix = VLMPrefix.build(config.vlm, vlm) if use_vlm_prefix else None
         self._use_video = use_video_queries
 

@@ -314,8 +314,16 @@ class Omega0Policy(nn.Module):
     # ------------------------------------------------------------------ save / load
     def _saved_state(self) -> dict[str, torch.Tensor]:
         skip = ["encoders." + p for p in self.encoders.referenced_prefixes()]
-        return {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()
-                if not any(k.startswith(s) for s in skip)}
+        out, seen = {}, set()
+        for k, v in self.state_dict().items():
+            if any(k.startswith(s) for s in skip):
+                continue
+            ptr = (v.untyped_storage().data_ptr(), v.storage_offset(), tuple(v.shape)) if v.device.type != "meta" else k
+            if ptr in seen:  # tied weights (T5's shared embedding) are stored once
+                continue
+            seen.add(ptr)
+            out[k] = v.detach().cpu().contiguous()
+        return out
 
     def save_pretrained(self, directory: str | os.PathLike) -> Path:
         """Write model.safetensors, config.json and norm_stats.json atomically into ``directory``."""
@@ -385,6 +393,7 @@ def _atomic(path: Path, write) -> None:
     os.close(fd)
     try:
         write(Path(tmp))
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -21,7 +21,7 @@ import torch
 from torch import nn
 
 from omega0.models.layers import CrossBlock, SelfBlock
-from omega0.models.rope import AxialRoPE, grid_positions, no_positions, time_positions
+from omega0.models.rope import AxialRoPE, grid_positions, time_positions
 
 VIEW_INDEX = {"ego": 0, "exo": 1, "exo_depth": 2}
 
@@ -117,25 +117,25 @@ class JointPredictor(nn.Module):
         """Prefix tokens (B, Np, W), positions (Np, 3) and key mask (B, Np)."""
         B = f_img.shape[0]
         dev = f_img.device
-        tokens, masks, pos = [], [], []
+        tokens, masks = [], []
+        n_free = 0  # tokens without RoPE (VLM, text, view): position 0 = identity rotation
         if self.vlm_proj is not None:
             if f_vlm is None:
                 raise ValueError("the predictor was built with a VLM prefix but got no 'features.vlm'")
             tokens.append(self.vlm_proj(f_vlm) + self.segment[0])
             masks.append(torch.ones(B, f_vlm.shape[1], dtype=torch.bool, device=dev))
-            pos.append(no_positions(f_vlm.shape[1]))
+            n_free += f_vlm.shape[1]
         tokens.append(self.text_proj(f_text) + self.segment[1])
-        masks.append(text_mask.bool())
-        pos.append(no_positions(f_text.shape[1]))
-        tokens.append(self.view_emb(view.long()).unsqueeze(1) + self.segment[2])  # (B, 1, W)
+        masks.append(text_mask.to(dev).bool())
+        tokens.append(self.view_emb(view.to(dev).long()).unsqueeze(1) + self.segment[2])  # (B, 1, W)
         masks.append(torch.ones(B, 1, dtype=torch.bool, device=dev))
-        pos.append(no_positions(1))
+        n_free += f_text.shape[1] + 1
         if f_img.shape[1] != self.img_pos.shape[0]:
             raise ValueError(f"'features.image' has {f_img.shape[1]} tokens; this predictor expects {self.img_pos.shape[0]}")
         tokens.append(self.img_proj(f_img) + self.segment[3])
         masks.append(torch.ones(B, f_img.shape[1], dtype=torch.bool, device=dev))
-        pos.append(self.img_pos.cpu())
-        return torch.cat(tokens, 1), torch.cat(pos, 0).to(dev), torch.cat(masks, 1)
+        pos = torch.cat([self.img_pos.new_zeros(n_free, 3), self.img_pos], 0)  # (Np, 3)
+        return torch.cat(tokens, 1), pos, torch.cat(masks, 1)
 
     def forward(self, f_img, f_text, text_mask, view, f_vlm=None,
                 return_video: bool = True) -> tuple[torch.Tensor, torch.Tensor | None]:

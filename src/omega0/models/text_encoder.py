@@ -26,6 +26,7 @@ class T5Config:
     num_heads: int = 4
     d_kv: int = 16
     max_length: int = 32  # instructions are truncated to this many tokens
+    vocab_size: int = 0  # random-init only: embedding rows (0 = the byte tokenizer's 259)
 
     def __post_init__(self) -> None:
         if self.max_length < 2:
@@ -70,7 +71,7 @@ class T5TextEncoder(nn.Module):
         if config.path is not None:
             return cls.from_pretrained(config.path, config)
         tok = byte_tokenizer()
-        hf = HFT5Config(vocab_size=len(tok), d_model=config.d_model, d_ff=config.d_ff, d_kv=config.d_kv,
+        hf = HFT5Config(vocab_size=max(len(tok), config.vocab_size), d_model=config.d_model, d_ff=config.d_ff, d_kv=config.d_kv,
                         num_layers=config.num_layers, num_heads=config.num_heads, feed_forward_proj="gated-gelu",
                         pad_token_id=0, eos_token_id=1, decoder_start_token_id=0)
         return cls(T5EncoderModel(hf), tok, config)
@@ -109,7 +110,7 @@ class T5TextEncoder(nn.Module):
             return hit
         ids = self.tokenizer(text, truncation=True, max_length=self.config.max_length, return_tensors="pt")
         dev = next(self.model.parameters()).device
-        out = self.model(input_ids=ids["input_ids"].to(dev), attention_mask=ids["attention_mask"].to(dev))
+        out = self.model(input_ids=ids["input_ids"].to(dev))  # one unpadded sequence: no attention mask needed
         feats = out.last_hidden_state[0].float()  # (L_i, D)
         self._cache[text] = feats
         return feats
