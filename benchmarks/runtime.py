@@ -125,7 +125,7 @@ def bench_latency(policy, n: int) -> dict:
             policy.sample_actions(tobs, prefix=torch.from_numpy(prefix), noise=torch.from_numpy(noise))
         local.append(1e3 * (time.perf_counter() - t))
     local = local[2:]  # warm-up
-    remote, overhead = [], []
+    remote, overhead, inside, outside = [], [], [], []
     with PolicyServer(policy, ServerConfig(port=0)) as server, PolicyClient(server.url) as client:
         for i in range(n + 2):
             client.infer(obs, prefix=prefix, noise=noise)
@@ -133,8 +133,11 @@ def bench_latency(policy, n: int) -> dict:
             if i >= 2:
                 remote.append(tm["roundtrip_ms"])
                 overhead.append(tm["roundtrip_ms"] - tm["infer_ms"])
+                inside.append(tm["server_ms"] - tm["infer_ms"])  # decode, queue, hand-back in the server
+                outside.append(tm["roundtrip_ms"] - tm["server_ms"])  # encode, socket, client threads
     return {"local_ms": float(np.median(local)), "remote_ms": float(np.median(remote)),
-            "server_overhead_ms": float(np.median(overhead)), "overhead_p90_ms": float(np.percentile(overhead, 90))}
+            "server_overhead_ms": float(np.median(overhead)), "overhead_p90_ms": float(np.percentile(overhead, 90)),
+            "in_server_ms": float(np.median(inside)), "outside_server_ms": float(np.median(outside))}
 
 
 def bench_jerk(ns, steps: int, seed: int = 0) -> dict:
@@ -204,7 +207,7 @@ def main() -> None:
     ap.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     ap.add_argument("--duration", type=float, default=60.0, help="concurrency test length (s)")
     ap.add_argument("--clients", type=int, default=8)
-    ap.add_argument("--updates", type=int, default=20, help="requests timed per latency measurement")
+    ap.add_argument("--updates", type=int, default=30, help="requests timed per latency measurement")
     ap.add_argument("--jerk-steps", type=int, default=400)
     ap.add_argument("--standin-ms", type=float, default=5.0, help="stand-in policy cost in the concurrency test")
     ap.add_argument("--policy", choices=("auto", "standin"), default="auto",
@@ -233,6 +236,8 @@ def main() -> None:
     print(f"   {'local ms':>10} {'server ms':>10} {'overhead ms':>12} {'overhead p90':>13} {'goal':>6}")
     print(f"   {lat['local_ms']:10.2f} {lat['remote_ms']:10.2f} {lat['server_overhead_ms']:12.2f} "
           f"{lat['overhead_p90_ms']:13.2f} {'<= ' + str(GOAL_OVERHEAD_MS):>6}")
+    print(f"   overhead split: {lat['in_server_ms']:.2f} ms inside the server (decode, queue, hand-back), "
+          f"{lat['outside_server_ms']:.2f} ms outside (encode, socket, client threads)")
     print(f"   zero-cost stand-in (transport, decode, validation, thread hand-off only): overhead "
           f"{transport['server_overhead_ms']:.2f} ms (p90 {transport['overhead_p90_ms']:.2f})")
     print(f"   load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
