@@ -52,13 +52,7 @@ def test_serve_loads_a_checkpoint(tiny_policy, tmp_path):
     """The path `omega0 serve --checkpoint DIR` takes: from_pretrained, then serve."""
     from omega0.models import Omega0Policy
 
-    try:
-        directory = tiny_policy.save_pretrained(tmp_path / "tiny")
-    except RuntimeError as exc:  # an Omega0Policy bug outside the runtime; the test runs once it is fixed
-        if "share memory" not in str(exc):
-            raise
-        pytest.skip(f"Omega0Policy.save_pretrained cannot write this tiny policy yet: {str(exc).strip()[:80]}")
-    loaded = Omega0Policy.from_pretrained(directory).eval()
+    loaded = Omega0Policy.from_pretrained(tiny_policy.save_pretrained(tmp_path / "tiny")).eval()
     with PolicyServer(loaded, ServerConfig(port=0)) as server, PolicyClient(server.url) as client:
         assert client.metadata["norm_stats_hash"] == tiny_policy.norm_stats.fingerprint()
         assert client.infer(observation(0, (32, 32)), steps=1).shape == (1, 25, 66)
