@@ -9,7 +9,8 @@
      with the same message sizes; the table says which. A zero-cost stand-in line shows what
      the server alone costs (no inference competing for the CPU).
   2. boundary jerk: RMS second difference of executed (normalized) latents at chunk
-     boundaries relative to inside chunks, for no RTC/no blend, blend only, RTC only and
+     boundaries (every step where the executed source switches: old -> new chunk, prefix ->
+     generated, blend -> new) relative to inside chunks, for no RTC/no blend, blend only, RTC only and
      RTC + blend (prefix 5 = the paper's 0.14 s inference at 30 Hz; overlap 3). The policy is
      a STAND-IN: a smooth trajectory whose chunks disagree by a random smooth offset (as
      independently sampled chunks do) and which, given a prefix, continues from it and
@@ -156,9 +157,14 @@ def bench_jerk(ns, steps: int, seed: int = 0) -> dict:
         d2 = z[2:] - 2 * z[1:-1] + z[:-2]  # d2[i] is centred on step i + 1
         boundary = np.zeros(len(d2), bool)
         for u in ex.updates[1:]:
-            for c in (u.arrival_step - 1, u.arrival_step):  # a jump between t-1 and t shows at both
-                if 0 <= c - 1 < len(d2):
-                    boundary[c - 1] = True
+            # every step where the executed source switches: old chunk -> new (t), prefix ->
+            # generated (t + M), blend -> new chunk alone (t + M + O); a jump between s-1 and s
+            # shows in the second differences centred on both
+            t = u.arrival_step
+            for switch in {t, t + u.prefix_len, t + u.prefix_len + cfg.overlap}:
+                for c in (switch - 1, switch):
+                    if 0 <= c - 1 < len(d2):
+                        boundary[c - 1] = True
         rms_b = float(np.sqrt(np.mean(d2[boundary] ** 2)))
         rms_i = float(np.sqrt(np.mean(d2[~boundary] ** 2)))
         out[name] = {"boundary_rms": rms_b, "inside_rms": rms_i, "ratio": rms_b / rms_i}

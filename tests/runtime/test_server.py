@@ -111,6 +111,7 @@ def test_malformed_messages(server):
         (pack({"type": "act", "id": 3, "observation": observation(0)}), "before 'reset'"),
         (pack({"type": "reset", "id": 4, "task": "t", "executor": {"horizon": 3}}), "unknown or fixed"),
         (pack({"type": "reset", "id": 5, "task": "t", "executor": {"execute": 99}}), "execute"),
+        (pack({"type": "reset", "id": 6, "task": "t", "executor": {"prefix": 1.5}}), "must be an integer"),
         (pack({"x": b"y" * (65 * 1024)}), "exceeds the limit"),
     ]:
         ws.send(payload)

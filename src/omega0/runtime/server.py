@@ -326,6 +326,9 @@ class PolicyServer:
         unknown = set(overrides) - allowed
         if unknown:
             raise ProtocolError(f"'executor': unknown or fixed fields {sorted(unknown)}; allowed: {sorted(allowed)}")
+        for k, v in overrides.items():
+            if not (v is None or (isinstance(v, int) and not isinstance(v, bool))):
+                raise ProtocolError(f"'executor.{k}' must be an integer or null, got {v!r}")
         try:
             config = dataclasses.replace(self.config.executor, horizon=self.metadata["horizon"], **overrides)
         except (TypeError, ValueError) as exc:
