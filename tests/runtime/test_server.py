@@ -200,3 +200,36 @@ def test_random_bytes_and_msgpack_never_crash_the_server(server, payload):
         assert unpack(ws.recv(timeout=10))["type"] == "pong"
     finally:
         ws.close()
+
+
+def test_async_executor_against_the_server(real_norm_stats):
+    """The robot-side AsyncExecutor over RemotePolicy: inference (60 ms) overlaps execution."""
+    import time
+
+    from omega0.runtime.executor import AsyncExecutor
+
+    policy = ScriptedPolicy(norm_stats=real_norm_stats, delays={i: 0.06 for i in range(1, 10)})
+    with PolicyServer(policy, ServerConfig(port=0)) as srv, PolicyClient(srv.url) as c:
+        ex = AsyncExecutor(RemotePolicy(c), ExecutorConfig(prefix=None, expected_delay=3), seed=0)
+        ex.reset("t")
+        for t in range(30):
+            assert np.all(np.isfinite(ex.act(observation(t))))
+            time.sleep(1 / 30)
+        ex.close()
+    later = [u for u in ex.updates[1:] if u.arrival_step is not None]
+    assert len(later) >= 2 and all(u.skipped >= 1 and not u.dropped for u in later)
+    assert all(u.prefix_len == len(p["prefix"][0]) for u, p in zip(ex.updates[1:], policy.log[1:]))
+
+
+def test_metadata_lists_every_view_of_an_omni_policy(real_norm_stats):
+    from types import SimpleNamespace
+
+    models = pytest.importorskip("omega0.models")
+    from omega0.data.keys import IMAGE_EXO
+    from omega0.runtime.server import policy_metadata
+
+    omni = SimpleNamespace(config=models.get_config("tiny", view_mode="omni"), norm_stats=real_norm_stats)
+    views = policy_metadata(omni)["views"]
+    assert IMAGE_EGO in views and IMAGE_EXO in views
+    ego = SimpleNamespace(config=models.get_config("tiny"), norm_stats=real_norm_stats)
+    assert policy_metadata(ego)["views"] == [IMAGE_EGO]
