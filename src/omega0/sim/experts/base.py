@@ -113,23 +113,30 @@ class ScriptedExpert:
         raise ExpertFailure(f"timed out waiting until {what}")
 
     def grasp_top(self, side: str, body: str, point_fn, clearance: float = 0.025, approach: float = 0.08,
-                  lift: float = 0.12, back: float = 0.12):
+                  lift: float = 0.12, back: float = 0.12, ahead: float = -0.03):
         """Top-down grasp: raise the hand behind the object, over it, down to ``clearance`` above
         its top, close, lift. point_fn() -> world point of the object's top (read when needed).
 
         The raise-and-over path keeps the open fingers (which point forward, past the palm) from
-        sweeping into the object or its neighbours on the way.
+        sweeping into the object or its neighbours on the way. The palm site stops ``ahead`` of the
+        top along the heading (negative: behind it): the Dex3 thumb hangs ~6-8 cm below the palm,
+        ~3-4 cm behind the palm site, so with the site ~3 cm behind the top the thumb passes behind
+        the object and the fingers close over it.
         """
-        top = np.asarray(point_fn(), dtype=np.float64)
-        h, pitch = self.height_for(top[2])
         yaw = self.planner.corrected_pose()[2]
-        behind = top + np.array([-back * np.cos(yaw), -back * np.sin(yaw), approach + 0.04])
-        yield from self.planner.move(palms={side: behind}, normals={side: DOWN}, height=h, torso_pitch=pitch,
-                                     hand={side: 0.0})
+        fwd = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+        top = np.asarray(point_fn(), dtype=np.float64) + ahead * fwd
+        h, pitch = self.height_for(top[2])
+        behind = top - back * fwd + np.array([0.0, 0.0, approach + 0.04])
+        rise = self.planner.palm_world(side)
+        rise[2] = max(rise[2], behind[2])  # first up beside the body, then forward at that height
+        yield from self.planner.move(palms={side: behind}, via={side: rise}, normals={side: DOWN}, height=h,
+                                     torso_pitch=pitch, hand={side: 0.0})
         yield from self.planner.move(palms={side: top + np.array([0.0, 0.0, approach])})
-        top = np.asarray(point_fn(), dtype=np.float64)  # re-read: the object may have settled
+        top = np.asarray(point_fn(), dtype=np.float64) + ahead * fwd  # re-read: the object may have settled
         yield from self.planner.move(palms={side: top + np.array([0.0, 0.0, clearance])})
-        yield from self.planner.move(hand={side: 1.0}, frames=8)
+        # Close at once: a slowly closing thumb would push the object away before the weld.
+        yield from self.planner.set_hand(side, 1.0, frames=4)
         yield from self.wait_until(lambda: self.held(side) == body, 30, f"the {side} hand holds {body}")
         yield from self.planner.move(palms={side: top + np.array([0.0, 0.0, clearance + lift])})
 
@@ -148,7 +155,7 @@ class ScriptedExpert:
                                      via={side: via} if via is not None else None)
         if drop:
             yield from self.planner.move(palms={side: point - np.array([0.0, 0.0, drop])})
-        yield from self.planner.move(hand={side: 0.0}, frames=8)
+        yield from self.planner.set_hand(side, 0.0, frames=4)
         yield from self.wait_until(lambda: self.held(side) is None, 20, f"the {side} hand released")
         yield from self.planner.stand(6)
         if lift_after:

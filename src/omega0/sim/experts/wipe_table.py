@@ -20,7 +20,7 @@ class WipeTableExpert(ScriptedExpert):
         cloth = self.world.body_pos("cloth")
         yield from self.walk_to(self.stance_for(cloth, side, 0.0))
         yield from self.grasp_top(side, "cloth", lambda: self.world.body_pos("cloth") + np.array([0, 0, CLOTH_HALF]),
-                                  clearance=0.036, lift=0.08)
+                                  clearance=0.036, lift=0.08, ahead=0.02)
         # Marks nearest the cloth first.
         stains = sorted(self.layout.records["stains"], key=lambda s: abs(s["pos"][1] - cloth[1]))
         for st in stains:

@@ -156,6 +156,11 @@ class MotionPlanner:
                                  base_height=self.height, hand=self.hand.copy())
         return Frame(target, self.pose.copy(), (float(feet["left"][2]), float(feet["right"][2])))
 
+    def set_hand(self, side: str, value: float, frames: int = 6):
+        """Switch a hand command at once (a grasp closes in one step) and hold still ``frames``."""
+        self.hand[0 if side == "left" else 1] = float(np.clip(value, 0.0, 1.0))
+        yield from self.stand(frames)
+
     def carry(self, side: str) -> None:
         """Keep a palm where it is relative to the body (e.g. holding an object while walking)."""
         self.palms[side] = self.ik.forward(self.q, self.height)[f"{side}_palm"]
@@ -270,6 +275,28 @@ class MotionPlanner:
             self.height = h0 + a * (h1 - h0)
             self.torso_pitch = t0 + a * (t1 - t0)
             self.hand = hand0 + a * (hand1 - hand0)
+            yield self.emit(vel, w, sway=False)
+
+    def move_along(self, frames: int, palm_paths: dict, base_path=None):
+        """Follow parametric paths: palm_paths maps side -> f(a) world point, base_path f(a) -> (x, y, yaw),
+        with a = min-jerk(i / frames). For motions that are not straight lines (a door's arc)."""
+        b_plan = None
+        if base_path is not None:
+            inv = se2_inverse(self.drift)
+            b_plan = lambda a: se2_compose(inv, np.asarray(base_path(a), dtype=np.float64))  # noqa: E731
+        for side in palm_paths:
+            self.palm_frame[side] = "world"
+        for i in range(1, int(frames) + 1):
+            a = min_jerk(i / frames)
+            for side, fn in palm_paths.items():
+                self.palms[side] = np.asarray(fn(a), dtype=np.float64)
+            vel, w = np.zeros(2), 0.0
+            if b_plan is not None:
+                goal, pose = b_plan(a), self.pose
+                w = wrap_angle(goal[2] - pose[2]) / DT
+                ym = pose[2] + 0.5 * w * DT
+                dx, dy = goal[0] - pose[0], goal[1] - pose[1]
+                vel = np.array([np.cos(ym) * dx + np.sin(ym) * dy, -np.sin(ym) * dx + np.cos(ym) * dy]) / DT
             yield self.emit(vel, w, sway=False)
 
 

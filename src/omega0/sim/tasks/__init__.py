@@ -8,9 +8,10 @@ from omega0.sim.tasks.arrange_fruit_in_the_closet import ArrangeFruitInTheCloset
 from omega0.sim.tasks.base import Layout, Task
 from omega0.sim.tasks.pick_and_place import PickAndPlace
 from omega0.sim.tasks.put_apple_and_close_drawer import PutAppleAndCloseDrawer
+from omega0.sim.tasks.retrieve_from_fridge import RetrieveFromFridge
 from omega0.sim.tasks.wipe_table import WipeTable
 
-TASKS: dict[str, type[Task]] = {cls.name: cls for cls in (PickAndPlace, ArrangeFruitInTheCloset, PutAppleAndCloseDrawer, WipeTable)}
+TASKS: dict[str, type[Task]] = {cls.name: cls for cls in (PickAndPlace, ArrangeFruitInTheCloset, PutAppleAndCloseDrawer, WipeTable, RetrieveFromFridge)}
 
 
 def make_task(name: str) -> Task:

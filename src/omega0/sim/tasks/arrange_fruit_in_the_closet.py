@@ -13,7 +13,7 @@ import numpy as np
 
 from omega0.sim import scene
 from omega0.sim.tasks.base import Layout, Task
-from omega0.sim.tasks.common import held_by_any, local_to_world, record, region_from, resting_in
+from omega0.sim.tasks.common import held_by_any, local_to_world, record, region_from, rest_height, resting_in
 
 STAGES = [
     "Correctly grasp the apple",
@@ -52,8 +52,8 @@ class ArrangeFruitInTheCloset(Task):
         others = [k for k in closet.regions if k != target]
         dis_cell = str(rng.choice(others))
         dr = closet.regions[dis_cell]
-        kind = str(rng.choice(["orange", "pear"]))
-        dis_local = (dr.center[0] + 0.03, dr.center[1], dr.center[2] - dr.half_size[2] + 0.05)
+        kind = str(rng.choice(["orange", "banana"]))
+        dis_local = (dr.center[0] + 0.03, dr.center[1], dr.center[2] - dr.half_size[2] + rest_height(kind))
         dis_xy = local_to_world(closet_xy, closet_yaw, dis_local)
         distractor = scene.add_item(spec, "distractor", kind, tuple(dis_xy))
         start = (float(table_xy[0] - 0.3 - rng.uniform(0.40, 0.80)), float(rng.uniform(-0.20, 0.20)),

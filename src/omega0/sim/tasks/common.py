@@ -71,3 +71,19 @@ def record(obj) -> dict:
             v = list(v)
         out[k] = v
     return out
+
+
+# How far each item kind's centre sits above the surface it rests on (from its size).
+_REST_AXIS = {"apple": 0, "orange": 0, "banana": 0, "pear": 2, "box": 2, "cup": 1, "bottle": 1, "garbage": 2,
+              "can": 1, "towel": 2, "cloth": 2}
+
+
+def rest_height(kind: str, size=None) -> float:
+    """Centre height above a supporting surface for an item of a scene kind (default sizes)."""
+    from omega0.sim import scene
+
+    if kind not in _REST_AXIS:
+        raise KeyError(f"rest_height: unknown item kind {kind!r}; known: {sorted(_REST_AXIS)}")
+    if size is None:
+        size = scene._ITEM_KINDS[kind][1]  # the scene's default size of that kind
+    return float(size[_REST_AXIS[kind]]) + 0.001

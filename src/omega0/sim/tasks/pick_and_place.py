@@ -12,7 +12,7 @@ import numpy as np
 
 from omega0.sim import scene
 from omega0.sim.tasks.base import Layout, Task
-from omega0.sim.tasks.common import above_opening, held_by_any, local_to_world, record, resting_in
+from omega0.sim.tasks.common import above_opening, held_by_any, local_to_world, record, rest_height, resting_in
 
 STAGES = [
     "Correctly grasp the apple",
@@ -42,9 +42,9 @@ class PickAndPlace(Task):
                                yaw=rng.uniform(-np.pi, np.pi))
         basket = scene.add_basket(spec, "basket", (basket_xy[0], basket_xy[1]), size=(0.26, 0.22), height=0.10,
                                   base_z=height, rgba=(0.62, 0.45, 0.25, 1.0))
-        kind = str(rng.choice(["orange", "pear", "banana"]))
+        kind = str(rng.choice(["orange", "banana", "cup"]))
         dis_xy = local_to_world(table_xy, 0.0, (front + rng.uniform(0.40, 0.50), rng.uniform(-0.4, 0.4)))
-        distractor = scene.add_item(spec, "distractor", kind, (dis_xy[0], dis_xy[1], height + 0.06),
+        distractor = scene.add_item(spec, "distractor", kind, (dis_xy[0], dis_xy[1], height + rest_height(kind)),
                                     yaw=rng.uniform(-np.pi, np.pi))
         start = (float(table_xy[0] + front - rng.uniform(0.40, 0.80)), float(rng.uniform(-0.20, 0.20)),
                  float(rng.uniform(-0.30, 0.30)))

@@ -11,7 +11,7 @@ import numpy as np
 
 from omega0.sim import scene
 from omega0.sim.tasks.base import Layout, Task
-from omega0.sim.tasks.common import above_opening, held_by_any, record, resting_in
+from omega0.sim.tasks.common import above_opening, held_by_any, record, rest_height, resting_in
 
 STAGES = [
     "Correctly grasp the apple",
@@ -40,9 +40,9 @@ class PutAppleAndCloseDrawer(Task):
         apple_xy = (table_xy[0] - 0.25 + rng.uniform(0.12, 0.18), table_xy[1] + rng.uniform(-0.12, 0.12))
         apple = scene.add_item(spec, "apple", "apple", (apple_xy[0], apple_xy[1], t_h + 0.041),
                                yaw=rng.uniform(-np.pi, np.pi))
-        kind = str(rng.choice(["orange", "pear", "banana"]))
+        kind = str(rng.choice(["orange", "banana", "cup"]))
         distractor = scene.add_item(spec, "distractor", kind, (cab_xy[0] + 0.08, cab_xy[1] + rng.uniform(-0.15, 0.15),
-                                                                height + 0.06))
+                                                                height + rest_height(kind)))
         opening = float(rng.uniform(0.22, 0.27))
         start = (float(cab_xy[0] - DRAWER_SIZE[0] / 2 - rng.uniform(0.9, 1.2)), float(rng.uniform(-0.25, 0.25)),
                  float(rng.uniform(-0.3, 0.3)))
