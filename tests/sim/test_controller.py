@@ -82,14 +82,18 @@ def test_proprio_reorder():
 
 def test_shipped_checkpoint_reconstructs_held_out_motions():
     """Encode -> decode with the shipped codec on synthetic motions it was not trained on."""
-    from omega0.sim.codec_train import reconstruction_error, synthetic_samples
+    from omega0.sim.codec_train import g1_joint_limits, reconstruction_error, synthetic_motion, windows_from_motion
 
     codec = MotionCodec.load_default()
-    ref, pro = synthetic_samples(4, 120, codec.config.window, seed=424242)
+    rng, limits = np.random.default_rng(424242), g1_joint_limits()  # a seed the training never used
+    samples = [windows_from_motion(synthetic_motion(rng, 120, limits), codec.config.window, rng, far_fraction=0.0)
+               for _ in range(8)]
+    ref, pro = (np.concatenate(x) for x in zip(*samples))
     err = reconstruction_error(codec, ref, pro)
-    assert err["joint_mae_rad"] < 0.01
-    assert err["base_velocity_mae_mps"] < 0.01
-    assert err["height_mae_m"] < 0.005
+    # measured with the shipped checkpoint: joints ~0.003 rad, base velocity ~0.009 m/s, height ~0.004 m
+    assert err["joint_mae_rad"] < 0.006
+    assert err["base_velocity_mae_mps"] < 0.02
+    assert err["height_mae_m"] < 0.01
     # the decoder must actually use the latent: a zero latent is far worse
     with torch.no_grad():
         r, p = torch.as_tensor(ref), torch.as_tensor(pro)

@@ -5,12 +5,15 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 
 from omega0.cli_support import add_group
 
 logger = logging.getLogger(__name__)
+# Headless rendering (software EGL) unless the user chose a backend; must precede `import mujoco`.
+os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 def register(subparsers, name: str, help_text: str) -> None:
@@ -30,10 +33,13 @@ def register(subparsers, name: str, help_text: str) -> None:
         help="training motions: synthetic, the task experts' references, or both (experts need omega0.sim.experts)",
     )
     p.add_argument("--motions", type=int, default=400, help="number of synthetic motions (8 s each)")
+    p.add_argument("--closed-loop-motions", type=int, default=100,
+                   help="synthetic motions tracked in the World through the first codec, added for a fine-tuning round")
     p.add_argument("--expert-episodes", type=int, default=4, help="expert episodes per task for expert motions")
     p.add_argument("--tasks", default="", help="comma-separated tasks for expert motions (default: all)")
     p.add_argument("--track-episodes", type=int, default=1, help="expert episodes per task for the tracking report")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     p.add_argument("--json", action="store_true", help="print the report as one JSON line at the end")
     p.set_defaults(func=_fit_controller)
 
@@ -53,6 +59,16 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--controller", type=Path, default=None, help="motion codec checkpoint dir (default: shipped)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON line at the end")
     p.set_defaults(func=_collect)
+
+    p = sub.add_parser(
+        "task-images",
+        help="write per-task contact sheets (ego / exo / exo depth at start, middle, end) as PNGs",
+        description="Runs each task's expert through the latent controller once and writes <task>.png into OUT.",
+    )
+    p.add_argument("--out", type=Path, default=Path("docs/images"))
+    p.add_argument("--tasks", default="all", help="comma-separated task names, or 'all'")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_task_images)
 
     p = sub.add_parser("merge", help="merge ω-HOME datasets into a new one", description="omega0 sim merge OUT IN1 IN2 ...")
     p.add_argument("out", type=Path, help="output dataset directory (created; must not exist)")
@@ -105,3 +121,37 @@ def _merge(args: argparse.Namespace) -> int:
         return 2
     print(f"merged {n} episodes from {len(args.inputs)} datasets -> {args.out}")
     return 0
+
+
+def _task_images(args: argparse.Namespace) -> int:
+    _setup_logging()
+    import numpy as np
+    from PIL import Image
+
+    from omega0.data.keys import DEPTH_EXO, IMAGE_EGO, IMAGE_EXO
+    from omega0.sim.collect import load_codec, make_env, run_expert_episode
+    from omega0.sim.render import contact_sheet, depth_to_rgb
+    from omega0.sim.tasks import TASKS
+
+    tasks = sorted(TASKS) if args.tasks == "all" else [t for t in args.tasks.split(",") if t]
+    codec = load_codec()
+    args.out.mkdir(parents=True, exist_ok=True)
+    for task in tasks:
+        env = make_env(task, codec=codec, render=True)
+        try:
+            ep = run_expert_episode(env, args.seed, codec)
+        finally:
+            env.close()
+        T = ep.length
+        picks = [0, T // 2, T - 1]
+        rows = [ep.images[IMAGE_EGO][picks], ep.images[IMAGE_EXO][picks],
+                np.stack([depth_to_rgb(d) for d in ep.images[DEPTH_EXO][picks]])]
+        sheet = contact_sheet([im for row in rows for im in row], cols=3)
+        path = args.out / f"{task}.png"
+        tmp = path.with_name(f".{path.name}.tmp")
+        Image.fromarray(sheet).save(tmp, format="PNG", optimize=True)
+        tmp.replace(path)
+        print(f"wrote {path} ({path.stat().st_size // 1024} KB; rows ego/exo/exo depth at steps {picks}; "
+              f"stages {ep.stages})")
+    return 0
+

@@ -152,7 +152,8 @@ def windows_from_motion(
     scale = rng.uniform(0.0, 1.0, size=(n, 1)) * noise
     prev[:, :J] += rng.normal(size=(n, J)) * scale
     prev[:, J : J + 3] += rng.normal(size=(n, 3)) * scale * 2
-    prev[:, J + 3] += rng.normal(size=n) * scale[:, 0] * 0.5
+    # The World's pelvis height follows the legs (feet on the floor), not the command.
+    prev[:, J + 3] += rng.normal(size=n) * 0.03
     far = rng.random(n) < far_fraction
     prev[far, :J] += rng.normal(size=(int(far.sum()), J)) * 0.2
     return ref.astype(np.float32), frame_to_proprio(prev).astype(np.float32)
@@ -171,7 +172,7 @@ def synthetic_samples(num_motions: int, length: int, window: int, seed: int) -> 
 
 def fit_normalization(codec: MotionCodec, ref: np.ndarray, proprio: np.ndarray) -> None:
     """Statistics of the relative reference (per window position) and proprio, stored in the codec."""
-    cur = frame_to_proprio_inverse(proprio)[:, None]  # (N, 1, 33)
+    cur = np.concatenate([proprio[:, :J], np.zeros((len(proprio), FRAME_DIM - J))], axis=1)[:, None]  # (N, 1, 33)
     rel = ref - cur
     codec.set_normalization(rel.mean(0), rel.std(0), proprio.mean(0), proprio.std(0))
 
@@ -224,8 +225,12 @@ def fit_codec(
     config: MotionCodecConfig | None = None,
     fit: FitConfig | None = None,
     progress: bool = True,
+    init: MotionCodec | None = None,
 ) -> tuple[MotionCodec, dict]:
-    """Train a codec on (reference window, proprio) samples; returns it and a report with held-out errors."""
+    """Train a codec on (reference window, proprio) samples; returns it and a report with held-out errors.
+
+    With `init`, fine-tune that codec (its normalization is kept) instead of starting afresh.
+    """
     from tqdm import tqdm
 
     fit = fit or FitConfig()
@@ -235,8 +240,11 @@ def fit_codec(
     perm = rng.permutation(n)
     n_hold = max(1, int(n * fit.holdout_fraction))
     hold, train = perm[:n_hold], perm[n_hold:]
-    codec = MotionCodec(config)
-    fit_normalization(codec, ref[train], proprio[train])
+    if init is None:
+        codec = MotionCodec(config)
+        fit_normalization(codec, ref[train], proprio[train])
+    else:
+        codec = init
     r_t, p_t = torch.as_tensor(ref[train]), torch.as_tensor(proprio[train])
     opt = torch.optim.AdamW(codec.parameters(), lr=fit.lr, weight_decay=fit.weight_decay)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=fit.lr, total_steps=fit.steps, pct_start=0.05)
@@ -267,6 +275,96 @@ def fit_codec(
     return codec, report
 
 
+def closed_loop_samples(
+    codec: MotionCodec, num_motions: int, length: int, seed: int, progress: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
+    """(reference window, proprio) pairs visited when the World tracks synthetic motions through `codec`.
+
+    The proprio here is the World's own (pelvis height from the legs, speed-limited base),
+    and the states are those the codec's own errors lead to (a DAgger-style round).
+    """
+    from tqdm import tqdm
+
+    from omega0.sim.controller import SimLatentController
+    from omega0.sim.scene import new_scene
+    from omega0.sim.world import World
+
+    rng = np.random.default_rng(seed)
+    limits = g1_joint_limits()
+    world = World(new_scene())
+    ctl = SimLatentController(world, codec)
+    W = codec.config.window
+    refs, props = [], []
+    try:
+        for _ in tqdm(range(num_motions), desc="closed-loop motions", disable=not progress):
+            frames = synthetic_motion(rng, length, limits)
+            world.reset(joints=frames[0, :J])
+            ctl.reset()
+            padded = np.concatenate([frames, np.repeat(frames[-1:], W, axis=0)])
+            for t in range(1, length):
+                window = padded[t : t + W]
+                proprio = np.asarray(world.proprio(), dtype=np.float32)
+                refs.append(window)
+                props.append(proprio)
+                ctl.step(codec.encode_numpy(window, proprio), np.zeros(2, dtype=np.float32))
+    finally:
+        world.close()
+    return np.stack(refs).astype(np.float32), np.stack(props).astype(np.float32)
+
+
+def synthetic_tracking_error(codec: MotionCodec, num_motions: int, length: int, seed: int) -> dict[str, float]:
+    """Closed-loop tracking of held-out synthetic motions in the World through the codec."""
+    from omega0.sim.controller import SimLatentController
+    from omega0.sim.scene import new_scene
+    from omega0.sim.world import World
+
+    rng = np.random.default_rng(seed)
+    limits = g1_joint_limits()
+    world = World(new_scene())
+    ctl = SimLatentController(world, codec)
+    W = codec.config.window
+    jerr, verr = [], []
+    try:
+        for _ in range(num_motions):
+            frames = synthetic_motion(rng, length, limits)
+            world.reset(joints=frames[0, :J])
+            padded = np.concatenate([frames, np.repeat(frames[-1:], W, axis=0)])
+            for t in range(1, length):
+                ctl.step(codec.encode_numpy(padded[t : t + W], world.proprio()), np.zeros(2, dtype=np.float32))
+                p = world.proprio()
+                jerr.append(np.abs(p[:J] - frames[t, :J]))
+                verr.append(np.abs(p[J + 1 : J + 4] - frames[t, J : J + 3]))
+    finally:
+        world.close()
+    jerr, verr = np.asarray(jerr), np.asarray(verr)
+    return {
+        "motions": num_motions,
+        "steps": int(len(jerr)),
+        "joint_mae_rad": float(jerr.mean()),
+        "joint_p99_rad": float(np.quantile(jerr, 0.99)),
+        "base_velocity_mae_mps": float(verr[:, :2].mean()),
+        "yaw_rate_mae_radps": float(verr[:, 2].mean()),
+    }
+
+
+def expert_codec_samples(codec: MotionCodec, tasks: list[str], episodes: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(reference window, proprio) pairs visited when the experts run through `codec` (DAgger-style)."""
+    from omega0.sim.collect import make_env, run_expert_episode
+
+    refs, props = [], []
+    for task in tasks:
+        env = make_env(task, codec=codec, render=False)
+        try:
+            for i in range(episodes):
+                ep = run_expert_episode(env, seed + i, codec, record_images=False)
+                refs.append(ep.windows)
+                props.append(ep.proprios)
+                logger.info("closed-loop expert %s seed %d: stages %s, %d steps", task, seed + i, ep.stages, ep.length)
+        finally:
+            env.close()
+    return np.concatenate(refs), np.concatenate(props)
+
+
 def expert_samples(tasks: list[str], episodes: int, window: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """(reference window, proprio) pairs from the task experts, the world tracking their raw references."""
     from omega0.sim.collect import expert_reference_samples
@@ -286,6 +384,7 @@ def fit_controller_main(args) -> dict:
     """`omega0 sim fit-controller`: gather motions, train, report, save; returns the report."""
     from omega0.sim.controller import DEFAULT_DIR, get_codec_config
 
+    torch.set_num_threads(max(1, getattr(args, "threads", 1)))
     config = get_codec_config(args.preset)
     fit = FitConfig(steps=args.steps, seed=args.seed, num_motions=args.motions)
     parts_r, parts_p, sources = [], [], {}
@@ -315,11 +414,26 @@ def fit_controller_main(args) -> dict:
     ref, proprio = np.concatenate(parts_r), np.concatenate(parts_p)
     logger.info("training the motion codec on %d samples (%s)", len(ref), sources)
     codec, report = fit_codec(ref, proprio, config, fit)
+    if getattr(args, "closed_loop_motions", 0) > 0 or (tasks and args.expert_episodes > 0):
+        # A DAgger-style round: add the states the World visits when tracking through this codec.
+        if args.closed_loop_motions > 0:
+            r, p = closed_loop_samples(codec, args.closed_loop_motions, fit.motion_length, fit.seed + 333)
+            sources["closed_loop"] = int(len(r))
+            ref, proprio = np.concatenate([ref, r]), np.concatenate([proprio, p])
+        if tasks and args.expert_episodes > 0:
+            r, p = expert_codec_samples(codec, tasks, args.expert_episodes, fit.seed + 1000)
+            reps = max(1, sources.get("experts", 0) * sources.get("expert_repeat", 1) // max(1, len(r)))
+            sources["closed_loop_experts"] = int(len(r))
+            ref, proprio = np.concatenate([ref] + [r] * reps), np.concatenate([proprio] + [p] * reps)
+        fine = FitConfig(steps=max(1, fit.steps // 2), seed=fit.seed + 1, lr=fit.lr / 2, num_motions=fit.num_motions)
+        codec, report = fit_codec(ref, proprio, config, fine, init=codec)
+        report["steps"] = fit.steps + fine.steps
     report["sources"] = sources
     report["preset"] = args.preset
     # Held-out synthetic motions (other seed) as a second reconstruction check.
     r, p = synthetic_samples(20, fit.motion_length, config.window, fit.seed + 7777)
     report["reconstruction_synthetic_heldout"] = reconstruction_error(codec, r, p)
+    report["tracking_synthetic_heldout"] = synthetic_tracking_error(codec, 10, fit.motion_length, fit.seed + 8888)
     if tasks and args.track_episodes > 0:
         from omega0.sim.collect import tracking_error
 
@@ -340,6 +454,10 @@ def _print_report(report: dict) -> None:
     print(f"  joints MAE {rec['joint_mae_rad']:.4f} rad (p99 {rec['joint_p99_rad']:.4f}), base velocity MAE "
           f"{rec['base_velocity_mae_mps']:.4f} m/s, yaw rate MAE {rec['yaw_rate_mae_radps']:.4f} rad/s, "
           f"height MAE {rec['height_mae_m']:.4f} m")
+    tr = report.get("tracking_synthetic_heldout")
+    if tr:
+        print(f"  closed-loop tracking in the World (held-out synthetic motions): joints MAE {tr['joint_mae_rad']:.4f} rad "
+              f"(p99 {tr['joint_p99_rad']:.4f}), base velocity MAE {tr['base_velocity_mae_mps']:.4f} m/s")
     for task, tr in report.get("tracking", {}).items():
         print(f"  tracking {task}: joints MAE {tr['joint_mae_rad']:.4f} rad, base position drift "
               f"{tr['base_pos_err_m']:.4f} m, expert success {tr['success_rate']:.2f}")

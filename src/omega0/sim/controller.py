@@ -18,10 +18,13 @@ simulator has no SONIC, so this module learns a small stand-in with the same int
                        next WholeBodyTarget (joints 29, vx, vy, yaw rate, height)
 ```
 
-Both networks work on the reference *relative to the current proprioception*
-(ref - current, per dimension), normalized by statistics of the training motions stored
-in the checkpoint; the decoder's output is added back to the current pose. The latent
-therefore behaves like a short-horizon motion command, which is what a policy predicts.
+Both networks work on the joint reference *relative to the current joint positions*
+(ref - current) and on the base commands (vx, vy, yaw rate, height) as they are, normalized
+by statistics of the training motions stored in the checkpoint; the decoder's joint output
+is added back to the current joints. The latent therefore behaves like a short-horizon
+motion command, which is what a policy predicts. (The base height is absolute because the
+World sets the pelvis height from the legs with the feet on the floor, so the measured
+height need not match the commanded one.)
 
 Simplifications (stated): the decoder outputs kinematic targets that the World follows
 (no torque-level tracking, no balance), and it sees only the current proprioception, not
@@ -101,6 +104,12 @@ def get_codec_config(name: str) -> MotionCodecConfig:
         close = difflib.get_close_matches(name, CODEC_PRESETS, n=1)
         hint = f" (did you mean {close[0]!r}?)" if close else ""
         raise KeyError(f"unknown codec preset {name!r}{hint}; known: {sorted(CODEC_PRESETS)}") from None
+
+
+def current_frame(proprio: torch.Tensor) -> torch.Tensor:
+    """What a reference frame is taken relative to: the current joints, zero for the base dims."""
+    j = NUM_BODY_JOINTS
+    return torch.cat([proprio[..., :j], torch.zeros_like(proprio[..., j:])], dim=-1)
 
 
 def proprio_to_frame(proprio: torch.Tensor) -> torch.Tensor:
@@ -187,7 +196,7 @@ class MotionCodec(nn.Module):
     def encode_continuous(self, reference: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
         """Pre-quantization latent: (B, W, 33), (B, 33) -> (B, 64) unbounded."""
         self._check(reference, proprio)
-        cur = proprio_to_frame(proprio).unsqueeze(-2)  # (B, 1, 33)
+        cur = current_frame(proprio).unsqueeze(-2)  # (B, 1, 33)
         rel = (reference - cur - self.rel_mean) / self.rel_std  # (B, W, 33)
         p = (proprio - self.proprio_mean) / self.proprio_std  # (B, 33)
         x = torch.cat([rel.flatten(-2), p], dim=-1)  # (B, W*33 + 33)
@@ -204,19 +213,19 @@ class MotionCodec(nn.Module):
             raise ValueError(f"latent must end in {self.config.latent_dim} dims, got {tuple(latent.shape)}")
         p = (proprio - self.proprio_mean) / self.proprio_std
         rel0 = self.decoder(torch.cat([latent, p], dim=-1)) * self.rel_std[0] + self.rel_mean[0]
-        return proprio_to_frame(proprio) + rel0
+        return current_frame(proprio) + rel0
 
     def decode_window(self, latent: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
         """Auxiliary: (B, 64), (B, 33) -> (B, W, 33) the whole reference window as seen from proprio."""
         W, F = self.config.window, self.config.frame_dim
         rel = self.window_head(latent).view(*latent.shape[:-1], W, F)  # (B, W, 33)
-        return proprio_to_frame(proprio).unsqueeze(-2) + rel * self.rel_std + self.rel_mean
+        return current_frame(proprio).unsqueeze(-2) + rel * self.rel_std + self.rel_mean
 
     def compute_loss(self, reference: torch.Tensor, proprio: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
         """Normalized MSE of the next frame plus the weighted auxiliary window loss."""
         z = self.encode(reference, proprio)
         p = (proprio - self.proprio_mean) / self.proprio_std
-        cur = proprio_to_frame(proprio).unsqueeze(-2)
+        cur = current_frame(proprio).unsqueeze(-2)
         target = (reference - cur - self.rel_mean) / self.rel_std  # (B, W, 33)
         pred0 = self.decoder(torch.cat([z, p], dim=-1))  # (B, 33)
         W, F = self.config.window, self.config.frame_dim

@@ -1,0 +1,304 @@
+"""Closed-loop rollouts in the simulated household (`omega0 eval rollout`).
+
+Policies:
+- ``expert``: the task's privileged expert, its reference going encoder -> latent ->
+  decoder -> robot each step (what `omega0 sim collect` records);
+- ``replay``: the expert runs on the trial's seed through the codec and its [latent, hand]
+  actions are recorded; the env is reset to the same seed and driven open-loop by those
+  actions alone (does the latent carry the task?);
+- ``checkpoint``: an Omega0Policy checkpoint driven by the runtime's
+  RecedingHorizonExecutor (omega0.runtime.executor), which returns unnormalized actions.
+
+Trial i of every task uses seed S+i, so every policy sees the same layouts. Results are
+scored by omega0.eval.metrics (the code `omega0 eval score` uses); with --out the per-trial
+CSV (task,trial,stage,completed), report.json, the bar charts and markdown table, and an MP4
+of trial 0 of each task (ego | exo | exo depth) are written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+logger = logging.getLogger(__name__)
+# Headless rendering (software EGL) unless the user chose a backend; must precede `import mujoco`.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+POLICIES = ("expert", "replay", "checkpoint")
+
+
+@dataclass(frozen=True)
+class RolloutConfig:
+    """One `omega0 eval rollout` run."""
+
+    policy: str
+    tasks: tuple[str, ...]
+    trials: int = 10
+    seed: int = 0
+    checkpoint: str | None = None
+    out: str | None = None
+    max_steps: int | None = None
+    controller_dir: str | None = None
+    video: bool = True
+    execute: int | None = None  # executor's K (default: the executor's own)
+
+    def __post_init__(self) -> None:
+        if self.policy not in POLICIES:
+            raise ValueError(f"rollout: --policy must be one of {POLICIES}, got {self.policy!r}")
+        if self.policy == "checkpoint" and not self.checkpoint:
+            raise ValueError("rollout: --policy checkpoint needs --checkpoint DIR")
+        if not self.tasks:
+            raise ValueError("rollout: no tasks given")
+        if self.trials < 1:
+            raise ValueError(f"rollout: --trials must be >= 1, got {self.trials}")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ValueError(f"rollout: --max-steps must be >= 1, got {self.max_steps}")
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Add `rollout` to the `omega0 eval` group."""
+    p = subparsers.add_parser(
+        "rollout",
+        help="closed-loop rollouts of expert, replay or a checkpoint in the simulator",
+        description=__doc__.split("\n\n")[0],
+    )
+    p.add_argument("--policy", choices=POLICIES, required=True)
+    p.add_argument("--checkpoint", default=None, help="policy checkpoint directory (for --policy checkpoint)")
+    p.add_argument("--tasks", required=True, help="comma-separated task names, or 'all'")
+    p.add_argument("--trials", type=int, default=10, help="trials per task (trial i uses seed SEED+i)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-steps", type=int, default=None, help="cap on control steps per trial (default: the task's time limit)")
+    p.add_argument("--controller", default=None, help="motion codec checkpoint dir (default: shipped)")
+    p.add_argument("--execute", type=int, default=None, help="executor: actions executed per plan (K)")
+    p.add_argument("--no-video", action="store_true", help="do not write the MP4s")
+    p.add_argument("--out", default=None, help="write the CSV, report, plots and videos here")
+    p.add_argument("--json", action="store_true", help="print the report as one JSON object (last line)")
+    p.set_defaults(func=run_rollout)
+    return p
+
+
+def _parse_tasks(spec: str) -> tuple[str, ...]:
+    from omega0.sim.tasks import TASKS
+
+    names = sorted(TASKS) if spec.strip() == "all" else [t.strip() for t in spec.split(",") if t.strip()]
+    for t in names:
+        if t not in TASKS:
+            import difflib
+
+            close = difflib.get_close_matches(t, TASKS, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise KeyError(f"unknown task {t!r}{hint}; known: {sorted(TASKS)}")
+    return tuple(names)
+
+
+# ------------------------------------------------------------------------------ policies
+def _episode_loop(env, act, seed: int, limit: int, frames: list | None) -> tuple[list[int], int]:
+    """Step env with act(obs) until it ends or act returns None; returns (latched stages, steps)."""
+    from omega0.sim.env import video_frame
+
+    obs = env.reset(seed=seed)
+    info = env.info()
+    steps = 0
+    for _ in range(limit):
+        if frames is not None:
+            frames.append(video_frame(obs))
+        action = act(obs)
+        if action is None:  # open-loop actions exhausted, or the expert is finished
+            break
+        obs, _, terminated, truncated, info = env.step(np.asarray(action, dtype=np.float32))
+        steps += 1
+        if terminated or truncated:
+            break
+    if frames is not None:
+        frames.append(video_frame(obs))
+    return [int(v) for v in info["stages"]], steps
+
+
+def run_expert(env, seed: int, codec, limit: int, frames: list | None):
+    """Expert through the codec; returns (stages, steps, actions (T, 66))."""
+    from omega0.sim.collect import _EndWatch, make_task_expert, reference_window
+
+    holder: dict = {}
+    actions: list[np.ndarray] = []
+    watch = _EndWatch()
+
+    def act(obs):
+        if "expert" not in holder:  # the expert is built after reset, on this layout
+            holder["expert"] = make_task_expert(env, seed)
+        expert = holder["expert"]
+        if watch.over(expert):  # same ending rule as recording
+            return None
+        window, hand = reference_window(expert, env.world)
+        latent = codec.encode_numpy(window, np.asarray(env.world.proprio(), dtype=np.float32))
+        a = np.concatenate([latent, hand]).astype(np.float32)
+        actions.append(a)
+        return a
+
+    stages, steps = _episode_loop(env, act, seed, limit, frames)
+    return stages, steps, np.asarray(actions, dtype=np.float32).reshape(-1, 66)
+
+
+def run_replay(env, seed: int, actions: np.ndarray, limit: int, frames: list | None):
+    """Open-loop: the recorded [latent, hand] actions alone, from the same seed."""
+    it = iter(actions)
+    stages, steps = _episode_loop(env, lambda obs: next(it, None), seed, min(limit, len(actions)), frames)
+    return stages, steps
+
+
+def load_checkpoint_policy(directory: str):
+    from omega0.models import Omega0Policy
+
+    policy = Omega0Policy.from_pretrained(directory)
+    policy.eval()
+    return policy
+
+
+def run_checkpoint(env, seed: int, policy, limit: int, frames: list | None, execute: int | None):
+    """The policy through the runtime's receding-horizon executor (never a second executor here)."""
+    from omega0.runtime.executor import ExecutorConfig, RecedingHorizonExecutor
+
+    from omega0.runtime.safety import SafetyStop
+
+    cfg = ExecutorConfig() if execute is None else ExecutorConfig(execute=execute)
+    executor = RecedingHorizonExecutor(policy, config=cfg, seed=seed)
+    state = {"reset": False, "stopped": None}
+
+    def act(obs):
+        if not state["reset"]:
+            executor.reset(obs["task"])
+            state["reset"] = True
+        try:
+            return executor.act(obs)
+        except SafetyStop as exc:  # the runtime refused to go on: the trial ends where it is
+            state["stopped"] = str(exc)
+            logger.warning("trial seed %d stopped by the runtime's safety guard: %s", seed, exc)
+            return None
+
+    try:
+        return _episode_loop(env, act, seed, limit, frames)
+    finally:
+        executor.close()
+
+
+# ------------------------------------------------------------------------------- running
+def run_trials(cfg: RolloutConfig, progress: bool = True) -> tuple[list, dict]:
+    """Run every trial; returns (TrialResults, extras per task)."""
+    from tqdm import tqdm
+
+    from omega0.eval.metrics import TrialResult
+    from omega0.sim.collect import load_codec, make_env
+
+    codec = load_codec(cfg.controller_dir)
+    policy = load_checkpoint_policy(cfg.checkpoint) if cfg.policy == "checkpoint" else None
+    results, extras = [], {}
+    bar = tqdm(total=len(cfg.tasks) * cfg.trials, desc=f"rollout {cfg.policy}", disable=not progress)
+    for task in cfg.tasks:
+        # Images are rendered only where a policy or a video needs them (a second env for the video trial).
+        need_images = cfg.policy == "checkpoint"
+        fast_env = make_env(task, codec=codec, max_steps=cfg.max_steps, render=need_images)
+        video_env = make_env(task, codec=codec, max_steps=cfg.max_steps, render=True) if cfg.video and cfg.out else None
+        t_extra = {"steps": [], "expert_stages": [], "seconds": []}
+        try:
+            for i in range(cfg.trials):
+                seed = cfg.seed + i
+                frames = [] if (video_env is not None and i == 0) else None
+                env = video_env if frames is not None else fast_env
+                limit = env.max_steps
+                t0 = time.time()
+                if cfg.policy == "expert":
+                    stages, steps, _ = run_expert(env, seed, codec, limit, frames)
+                elif cfg.policy == "replay":
+                    exp_stages, _, actions = run_expert(env, seed, codec, limit, None)
+                    t_extra["expert_stages"].append(exp_stages)
+                    stages, steps = run_replay(env, seed, actions, limit, frames)
+                else:
+                    stages, steps = run_checkpoint(env, seed, policy, limit, frames, cfg.execute)
+                t_extra["steps"].append(steps)
+                t_extra["seconds"].append(round(time.time() - t0, 2))
+                results.append(TrialResult(task, i, tuple(stages)))
+                if frames:
+                    from omega0.sim.env import render_video
+
+                    t_extra["video"] = str(render_video(Path(cfg.out) / "videos" / f"{task}.mp4", frames, env.fps))
+                bar.update(1)
+        finally:
+            for e in (fast_env, video_env):
+                if e is not None:
+                    e.close()
+        if t_extra["expert_stages"]:
+            t_extra["expert_success_rate"] = float(np.mean([all(s) for s in t_extra["expert_stages"]]))
+        extras[task] = t_extra
+    bar.close()
+    return results, extras
+
+
+def run_rollout(args: argparse.Namespace) -> int:
+    """`omega0 eval rollout`; returns the exit code."""
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    from omega0.eval.metrics import format_table, score_trials, write_trials_csv
+
+    try:
+        cfg = RolloutConfig(
+            policy=args.policy, tasks=_parse_tasks(args.tasks), trials=args.trials, seed=args.seed,
+            checkpoint=args.checkpoint, out=args.out, max_steps=args.max_steps,
+            controller_dir=args.controller, video=not args.no_video, execute=args.execute,
+        )
+    except (ValueError, KeyError) as exc:
+        print(f"omega0 eval rollout: {exc}", file=sys.stderr)
+        return 2
+    if cfg.checkpoint and not Path(cfg.checkpoint).is_dir():
+        print(f"omega0 eval rollout: checkpoint {cfg.checkpoint} is not a directory", file=sys.stderr)
+        return 2
+    results, extras = run_trials(cfg)
+    report = score_trials(results)
+    report["policy"] = cfg.policy
+    report["seed"] = cfg.seed
+    for task, ex in extras.items():
+        report["tasks"][task]["mean_steps"] = float(np.mean(ex["steps"]))
+        report["tasks"][task]["seconds_per_trial"] = float(np.mean(ex["seconds"]))
+        if "expert_success_rate" in ex:
+            report["tasks"][task]["expert_success_rate"] = 100.0 * ex["expert_success_rate"]
+    if cfg.out:
+        out = Path(cfg.out)
+        out.mkdir(parents=True, exist_ok=True)
+        write_trials_csv(out / "trials.csv", results)
+        if cfg.policy == "replay":  # the expert runs the replays were recorded from, for comparison
+            from omega0.eval.metrics import TrialResult
+
+            write_trials_csv(out / "expert_trials.csv", [
+                TrialResult(t, i, tuple(s)) for t, ex in extras.items() for i, s in enumerate(ex["expert_stages"])
+            ])
+        _write_json(out / "report.json", report)
+        from omega0.eval.report import write_report
+
+        write_report(report, out)
+    print(format_table(report))
+    if cfg.policy == "replay":
+        print(_replay_table(report))
+    if args.json:
+        print(json.dumps(report))
+    return 0
+
+
+def _replay_table(report: dict) -> str:
+    lines = ["task                               expert success   replay success"]
+    for task, r in report["tasks"].items():
+        lines.append(f"{task:34s} {r.get('expert_success_rate', float('nan')):13.1f}%  {r['success_rate']:14.1f}%")
+    return "\n".join(lines)
+
+
+def _write_json(path: Path, obj) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    with os.fdopen(fd, "w") as f:
+        json.dump(obj, f, indent=2)
+    os.chmod(tmp, 0o644)
+    os.replace(tmp, path)

@@ -1,0 +1,61 @@
+"""Closed-loop rollouts: expert and replay on one task and trial write the CSV and the report."""
+
+import argparse
+import json
+
+import pytest
+
+pytest.importorskip("mujoco")
+
+
+def _args(out, policy, **kw):
+    base = dict(policy=policy, checkpoint=None, tasks="pick_and_place", trials=1, seed=0, max_steps=20,
+                controller=None, execute=None, no_video=False, out=str(out), json=True)
+    base.update(kw)
+    return argparse.Namespace(**base)
+
+
+@pytest.mark.parametrize("policy", ["expert", "replay"])
+def test_rollout_writes_csv_report_and_video(tmp_path, policy, capsys):
+    from omega0.eval.metrics import read_trials_csv
+    from omega0.eval.rollout import run_rollout
+
+    out = tmp_path / policy
+    assert run_rollout(_args(out, policy)) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["policy"] == policy and set(report["tasks"]) == {"pick_and_place"}
+    results = read_trials_csv(out / "trials.csv")
+    assert len(results) == 1 and results[0].trial == 0 and len(results[0].completed) == 3
+    assert (out / "report.json").is_file() and (out / "report.md").is_file()
+    assert (out / "videos" / "pick_and_place.mp4").stat().st_size > 1000
+    if policy == "replay":
+        assert "expert_success_rate" in report["tasks"]["pick_and_place"]
+        assert len(read_trials_csv(out / "expert_trials.csv")) == 1
+
+
+def test_replay_reproduces_the_expert_trajectory():
+    """Same seed, same latents: the open-loop replay reaches the same robot state as the expert run."""
+    import numpy as np
+
+    from omega0.eval.rollout import run_expert, run_replay
+    from omega0.sim.collect import load_codec, make_env
+
+    codec = load_codec()
+    env = make_env("pick_and_place", codec=codec, render=False)
+    try:
+        _, steps, actions = run_expert(env, 4, codec, 15, None)
+        expert_state = env.world.robot_state()
+        _, rsteps = run_replay(env, 4, actions, 15, None)
+        np.testing.assert_allclose(env.world.robot_state(), expert_state, atol=1e-6)
+    finally:
+        env.close()
+    assert steps == rsteps == len(actions) == 15
+
+
+def test_bad_arguments_are_refused(tmp_path, capsys):
+    from omega0.eval.rollout import run_rollout
+
+    assert run_rollout(_args(tmp_path, "checkpoint")) == 2  # no --checkpoint
+    assert "needs --checkpoint" in capsys.readouterr().err
+    assert run_rollout(_args(tmp_path, "expert", tasks="pick_and_plice")) == 2
+    assert "did you mean 'pick_and_place'" in capsys.readouterr().err
