@@ -169,3 +169,16 @@ def test_dataloader_workers_match_single_process(tiny_dataset):
     for x, y in zip(b0, b2):
         assert torch.equal(x[ACTION], y[ACTION]) and torch.equal(x[IMAGE_EGO], y[IMAGE_EGO])
         assert x["task"] == y["task"]
+
+
+def test_max_frames_per_file_bounds_shared_files(tmp_path, tiny_episodes):
+    root = tmp_path / "ds"
+    with DatasetWriter.create(root, image_size=SIZE, max_frames_per_file=30) as w:
+        for ep in tiny_episodes:  # 20, 24, 16 frames: 20 | 24 | 16 (24 + 16 > 30)
+            w.add_episode(ep)
+    meta = DatasetMeta.load(root)
+    assert [e["data/file_index"] for e in meta.episodes] == [0, 1, 2]
+    assert [e[f"videos/{IMAGE_EXO}/file_index"] for e in meta.episodes] == [0, 1, 2]
+    assert all(e[f"videos/{IMAGE_EXO}/from_timestamp"] == 0.0 for e in meta.episodes)
+    ds = OmegaDataset(root, views=(DEPTH_EXO,), horizon=3, future_frames=2)
+    np.testing.assert_array_equal(ds[44][DEPTH_EXO].numpy().astype(np.uint16), tiny_episodes[2][DEPTH_EXO][0])

@@ -13,7 +13,7 @@
 
 A file index runs 0..chunks_size-1 inside a chunk, then the chunk index steps (as LeRobot).
 A new data (video) file is started once the current one passes data_files_size_in_mb
-(video_files_size_in_mb).
+(video_files_size_in_mb) or omega0_max_frames_per_file frames.
 
 Crash safety: the writer records `meta/.pending_episode.json` before touching any file for
 a new episode and removes it after info.json (the commit point) is replaced. `DatasetMeta`
@@ -45,6 +45,7 @@ OMEGA0_FORMAT_VERSION = 1
 DEFAULT_CHUNK_SIZE = 1000
 DEFAULT_DATA_FILE_SIZE_IN_MB = 100
 DEFAULT_VIDEO_FILE_SIZE_IN_MB = 200
+DEFAULT_MAX_FRAMES_PER_FILE = 9000  # 5 min at 30 fps: bounds the re-mux cost of one append
 
 INFO_PATH = "meta/info.json"
 STATS_PATH = "meta/stats.json"

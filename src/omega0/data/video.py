@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import logging
 import os
+import weakref
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from fractions import Fraction
@@ -119,6 +120,8 @@ def encode_video(path: str | Path, frames: np.ndarray, fps: int, depth: bool = F
         stream.codec_context.thread_count = 1
         for i, img in enumerate(frames):
             frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format=in_fmt)
+            if in_fmt != pix_fmt:  # convert here, single-threaded (see VideoReader._to_array)
+                frame = frame.reformat(format=pix_fmt, threads=1)
             frame.pts = i
             frame.time_base = Fraction(1, fps)
             for packet in stream.encode(frame):
@@ -208,6 +211,21 @@ def frame_timestamps(path: str | Path) -> np.ndarray:
         return np.array(sorted(float(p.pts * tb) for p in _packets(c)))
 
 
+# Decoder state (FFmpeg contexts, codec threads) must not be inherited by a forked process
+# (DataLoader workers): a child that used it would hang. Every open reader is closed in the
+# parent just before a fork; it reopens lazily, keeping its cache of decoded frames.
+_OPEN_READERS: "weakref.WeakSet[VideoReader]" = weakref.WeakSet()
+
+
+def _close_open_readers() -> None:
+    for r in list(_OPEN_READERS):
+        r.close()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(before=_close_open_readers)
+
+
 class VideoReader:
     """Random and sequential access to one video file's frames by frame number in the file.
 
@@ -234,13 +252,16 @@ class VideoReader:
     def close(self) -> None:
         if self._container is not None:
             self._container.close()
+        _OPEN_READERS.discard(self)
         self._container, self._iter = None, None
+        self._last = -(10**9)
 
     def _open(self):
         if self._container is None:
             if not self.path.exists():
                 raise FileNotFoundError(f"video file missing: {self.path}")
             self._container = av.open(str(self.path))
+            _OPEN_READERS.add(self)
             stream = self._container.streams.video[0]
             stream.thread_type = "SLICE"
             stream.codec_context.thread_count = 1
@@ -255,9 +276,10 @@ class VideoReader:
         self._last = -(10**9)
 
     def _to_array(self, frame) -> np.ndarray:
+        # threads=1: swscale's default thread pool would be inherited by forked workers and hang them
         if self.depth:
-            return frame.to_ndarray(format="gray16le")  # (H, W) uint16
-        return frame.to_ndarray(format="rgb24")  # (H, W, 3) uint8
+            return frame.to_ndarray(format="gray16le", threads=1)  # (H, W) uint16
+        return frame.to_ndarray(format="rgb24", threads=1)  # (H, W, 3) uint8
 
     def _decode_until(self, n: int) -> None:
         while True:
@@ -299,6 +321,7 @@ class VideoReader:
         """Every frame of the file in order (no caching)."""
         out = []
         with av.open(str(self.path)) as c:
+            c.streams.video[0].codec_context.thread_count = 1
             for frame in c.decode(video=0):
                 out.append(self._to_array(frame))
         if not out:

@@ -34,6 +34,7 @@ from omega0.data.format import (
     DATA_PATH,
     DEFAULT_CHUNK_SIZE,
     DEFAULT_DATA_FILE_SIZE_IN_MB,
+    DEFAULT_MAX_FRAMES_PER_FILE,
     DEFAULT_VIDEO_FILE_SIZE_IN_MB,
     EPISODES_PATH,
     INFO_PATH,
@@ -94,8 +95,13 @@ class DatasetWriter:
         chunks_size: int = DEFAULT_CHUNK_SIZE,
         data_files_size_in_mb: float = DEFAULT_DATA_FILE_SIZE_IN_MB,
         video_files_size_in_mb: float = DEFAULT_VIDEO_FILE_SIZE_IN_MB,
+        max_frames_per_file: int = DEFAULT_MAX_FRAMES_PER_FILE,
     ) -> "DatasetWriter":
-        """Start a new, empty dataset at `root` (which must not hold one already)."""
+        """Start a new, empty dataset at `root` (which must not hold one already).
+
+        A data or video file is closed for appending once it passes its size limit or
+        `max_frames_per_file` frames (appending re-muxes the current file, so this bounds the
+        cost of one append; LeRobot readers handle any number of files)."""
         root = Path(root)
         if (root / INFO_PATH).exists():
             raise FileExistsError(f"{root}: a dataset exists here already; use DatasetWriter.open to append")
@@ -147,6 +153,7 @@ class DatasetWriter:
             "embodiment": emb.name,
             "views": list(views),
             "omega0_format_version": OMEGA0_FORMAT_VERSION,
+            "omega0_max_frames_per_file": int(max_frames_per_file),
             "depth_encoding": "FFV1 gray16le in MP4, lossless, uint16 millimetres (0 = no reading)",
             "video_encoding": {"codec": video_config.codec, "crf": video_config.crf, "gop": video_config.gop},
             "cursor": {"data": [0, 0, 0], "videos": {v: [0, 0, 0] for v in views}, "episodes": [0, 0, 0]},
@@ -281,10 +288,12 @@ class DatasetWriter:
         staging.mkdir(parents=True, exist_ok=True)
 
         # choose target files (roll over when the current one is full)
-        data_ci, data_fi, data_rows = self._target(cursor["data"], DATA_PATH, None, info["data_files_size_in_mb"])
-        ep_ci, ep_fi, ep_rows = self._target(cursor["episodes"], EPISODES_PATH, None, info["data_files_size_in_mb"])
+        max_frames = int(info.get("omega0_max_frames_per_file", DEFAULT_MAX_FRAMES_PER_FILE))
+        data_ci, data_fi, data_rows = self._target(cursor["data"], DATA_PATH, None, info["data_files_size_in_mb"], T, max_frames)
+        ep_ci, ep_fi, ep_rows = self._target(cursor["episodes"], EPISODES_PATH, None, info["data_files_size_in_mb"], 1, 10**9)
         vid_targets = {
-            key: self._target(cursor["videos"][key], VIDEO_PATH, key, info["video_files_size_in_mb"]) for key in self.views
+            key: self._target(cursor["videos"][key], VIDEO_PATH, key, info["video_files_size_in_mb"], T, max_frames)
+            for key in self.views
         }
         data_path = self.root / DATA_PATH.format(chunk_index=data_ci, file_index=data_fi)
         eps_path = self.root / EPISODES_PATH.format(chunk_index=ep_ci, file_index=ep_fi)
@@ -379,11 +388,12 @@ class DatasetWriter:
         shutil.rmtree(staging, ignore_errors=True)
         return idx
 
-    def _target(self, cur: list[int], template: str, key: str | None, limit_mb: float) -> tuple[int, int, int]:
+    def _target(self, cur: list[int], template: str, key: str | None, limit_mb: float, adding: int, max_units: int) -> tuple[int, int, int]:
         """(chunk, file, units already in it) for the next write, rolling over a full file."""
         c, f, n = cur
         path = self.root / template.format(chunk_index=c, file_index=f, video_key=key)
-        if n > 0 and path.exists() and path.stat().st_size / 2**20 >= limit_mb:
+        full = n + adding > max_units or (path.exists() and path.stat().st_size / 2**20 >= limit_mb)
+        if n > 0 and full:
             c, f = next_chunk_file(c, f, int(self.info["chunks_size"]))
             n = 0
         return c, f, n
