@@ -161,6 +161,8 @@ def bench_jerk(ns, steps: int, seed: int = 0) -> dict:
             # generated (t + M), blend -> new chunk alone (t + M + O); a jump between s-1 and s
             # shows in the second differences centred on both
             t = u.arrival_step
+            if t is None or u.dropped:
+                continue
             for switch in {t, t + u.prefix_len, t + u.prefix_len + cfg.overlap}:
                 for c in (switch - 1, switch):
                     if 0 <= c - 1 < len(d2):
