@@ -102,3 +102,34 @@ def test_shipped_checkpoint_reconstructs_held_out_motions():
     z = codec.encode_numpy(ref[0], pro[0])
     assert z.shape == (LATENT_DIM,) and z.dtype == np.float32
     assert np.allclose(z, np.round((z + 1) * 15.5) / 15.5 - 1, atol=1e-6)  # on the FSQ grid
+
+
+def test_sim_latent_controller_follows_an_encoded_reference():
+    """Controller contract: step(latent 64, hand 2) -> 49-D state; the world tracks the encoded reference."""
+    pytest.importorskip("mujoco")
+    from omega0.sim.controller import SimLatentController
+    from omega0.sim.scene import new_scene
+    from omega0.sim.world import World
+
+    codec = MotionCodec.load_default()
+    world = World(new_scene())
+    try:
+        ctl = SimLatentController(world, codec)
+        assert ctl.fps == 30 and ctl.embodiment == "g1_dex3"
+        state = ctl.reset()
+        assert state.shape == (49,) and state.dtype == np.float32
+        start = world.proprio()
+        goal = start[:29].copy()
+        goal[[18, 25]] += 0.3  # both elbows bend by 0.3 rad over the motion
+        frames = np.tile(np.concatenate([goal, [0.0, 0.0, 0.0, start[29]]]), (10, 1)).astype(np.float32)
+        for _ in range(20):
+            state = ctl.step(codec.encode_numpy(frames, world.proprio()), np.array([0.0, 1.0]))
+        assert np.all(np.isfinite(state))
+        assert np.abs(world.proprio()[[18, 25]] - goal[[18, 25]]).max() < 0.02
+        assert world.hand_command()[1] == pytest.approx(1.0)
+        with pytest.raises(ValueError, match="latent"):
+            ctl.step(np.zeros(63), np.zeros(2))
+        with pytest.raises(ValueError, match="finite"):
+            ctl.step(np.full(64, np.nan), np.zeros(2))
+    finally:
+        world.close()

@@ -189,7 +189,7 @@ def run_expert_episode(
     return Episode(
         task=env.task.name,
         seed=seed,
-        instruction=str(obs.get("task", "")),
+        instruction=str(env.instruction),
         stages=stages,
         stage_names=list(env.task.stages),
         actions=np.stack(actions),

@@ -357,13 +357,24 @@ class SimLatentController:
     fps = 30
 
     def __init__(self, env_or_world, codec: MotionCodec | None = None, embodiment: str = "g1_dex3") -> None:
-        self.world = getattr(env_or_world, "world", env_or_world)
+        self._source = env_or_world  # an env rebuilds its World on reset: resolve it at each use
+        self._world = None
         self.codec = codec if codec is not None else MotionCodec.load_default()
         self.codec.eval()
         self.embodiment = embodiment
         self._spec = get_embodiment(embodiment)
         self._low, self._high = self.codec.latent_bounds()
         self.last_target = None
+
+    @property
+    def world(self):
+        if self._world is not None:
+            return self._world
+        return getattr(self._source, "world", self._source)
+
+    @world.setter
+    def world(self, world) -> None:
+        self._world = world
 
     def reset(self, initial_state: np.ndarray | None = None) -> np.ndarray:
         """Start a new episode on the world as it is now (the env resets the layout)."""
@@ -372,7 +383,7 @@ class SimLatentController:
             if initial_state.shape != (self._spec.state_dim,):
                 raise ValueError(f"initial_state must be ({self._spec.state_dim},), got {initial_state.shape}")
             setter = getattr(self.world, "set_robot_state", None)
-            if setter is None:
+            if setter is None:  # the World resets to a layout's start pose, not to an arbitrary state
                 raise NotImplementedError("this World cannot be set to an arbitrary robot state; reset the env instead")
             setter(initial_state)
         self.last_target = None
