@@ -17,10 +17,11 @@ Asynchronous (`AsyncExecutor`): inference of chunk i+1 starts at s_i+K and takes
 while chunk i keeps executing; the new chunk is time-aligned with its observation, so
 its first d actions lie in the past and are skipped, never replayed:
 
-    step           s            s+d                    s+K
+    step         s = s_i+K        s+d                  s+K (next update)
     chunk i      ..a_K ... a_K+d-1 | a_K+d ...
     chunk i+1      [p0 ... pd-1    | b_d b_d+1 ... ]     (M = d: the prefix is exactly
-                    skipped (passed)  executed from s+d    what runs during inference)
+                    skipped (passed)  executed from s+d    what runs during inference;
+                                                           blending starts at max(d, M))
 
 This needs d <= K (a result before the next update) and K <= H - d (the chunk lasts
 until the next result arrives); other configurations are refused.
