@@ -4,7 +4,6 @@ import av
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
-import pytest
 
 from omega0.cli import main
 from omega0.data.keys import ACTION, DEPTH_EXO, IMAGE_EGO, STATE

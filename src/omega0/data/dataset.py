@@ -31,7 +31,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from omega0.data.format import DatasetError, DatasetMeta, column_to_numpy, read_parquet
-from omega0.data.keys import ACTION, IMAGE_EGO, SMPL, STATE
+from omega0.data.keys import ACTION, ACTION_IS_PAD, FUTURE_IS_PAD, FUTURE_PREFIX, IMAGE_EGO, SMPL, STATE
 from omega0.data.video import VideoReader
 
 log = logging.getLogger(__name__)
@@ -176,7 +176,7 @@ class OmegaDataset(Dataset):
         item = {
             STATE: torch.from_numpy(np.ascontiguousarray(state, dtype=np.float32)),
             ACTION: torch.from_numpy(np.ascontiguousarray(action, dtype=np.float32)),
-            "action_is_pad": torch.from_numpy(steps >= end),
+            ACTION_IS_PAD: torch.from_numpy(steps >= end),
             "task": self.meta.tasks[int(t["task_index"][i])] if self.meta.tasks else self.meta.episodes[e]["task"],
             "episode_index": int(t["episode_index"][i]),
             "frame_index": int(t["frame_index"][i]),
@@ -190,9 +190,9 @@ class OmegaDataset(Dataset):
             frames = self._frames(key, e, rows)
             item[key] = torch.from_numpy(np.ascontiguousarray(frames[0]))
             if want_future:
-                item[f"future.{key}"] = torch.from_numpy(np.ascontiguousarray(frames[1:]))
+                item[FUTURE_PREFIX + key] = torch.from_numpy(np.ascontiguousarray(frames[1:]))
         if want_future:
-            item["future_is_pad"] = torch.from_numpy(fut_steps >= end)
+            item[FUTURE_IS_PAD] = torch.from_numpy(fut_steps >= end)
         return item
 
     def read_episode(self, episode: int, keys: list[str] | None = None) -> dict:

@@ -35,7 +35,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from omega0.data.keys import ACTION, DEPTH_EXO, IMAGE_EGO, IMAGE_EXO, SMPL, SMPL_DIM, STATE, VIEW_KEYS
+from omega0.data.keys import ACTION, DEPTH_EXO, SMPL, SMPL_DIM, STATE, VIEW_KEYS
 from omega0.embodiment import Embodiment, get_embodiment
 
 log = logging.getLogger(__name__)

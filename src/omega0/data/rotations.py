@@ -91,7 +91,6 @@ def matrix_to_quat(R: Array) -> Array:
     computed and the best-conditioned one selected per element)."""
     R = _as_float(R)
     _check_last(R, (3, 3), "matrix_to_quat")
-    lib = _lib(R)
     m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
     m01, m02, m10, m12, m20, m21 = R[..., 0, 1], R[..., 0, 2], R[..., 1, 0], R[..., 1, 2], R[..., 2, 0], R[..., 2, 1]
     trace = m00 + m11 + m22
@@ -113,7 +112,6 @@ def matrix_to_quat(R: Array) -> Array:
     else:
         best = np.argmax(diag, axis=-1)[..., None, None]  # (..., 1, 1)
         q = np.take_along_axis(cands, np.broadcast_to(best, best.shape[:-2] + (1, 4)), axis=-2)[..., 0, :]
-    del lib
     return quat_normalize(q)
 
 
@@ -218,7 +216,6 @@ def axis_angle_to_quat(aa: Array) -> Array:
 def quat_to_axis_angle(q: Array) -> Array:
     """(..., 4) -> (..., 3) rotation vector with angle in [0, pi]."""
     q = quat_normalize(q)
-    lib = _lib(q)
     xyz = q[..., 1:]
     s = _norm(xyz)  # sin(angle/2), >= 0
     w = q[..., :1]
@@ -226,7 +223,6 @@ def quat_to_axis_angle(q: Array) -> Array:
     small = s < 1e-8
     safe = _where(small, s * 0 + 1.0, s)
     k = _where(small, 2.0 + s * 0, angle / safe)  # angle/sin(angle/2) -> 2 as angle -> 0
-    del lib
     return xyz * k
 
 

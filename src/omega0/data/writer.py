@@ -44,7 +44,6 @@ from omega0.data.format import (
     TASKS_PATH,
     VIDEO_PATH,
     DatasetError,
-    DatasetMeta,
     arrow_type,
     atomic_write_json,
     atomic_write_parquet,
@@ -449,12 +448,13 @@ class DatasetWriter:
     def num_episodes(self) -> int:
         return int(self.info["total_episodes"])
 
-    def close(self) -> None:
-        """Finish writing (episodes are committed as they are added; this writes meta/stats.json)."""
+    def close(self, write_stats: bool = True) -> None:
+        """Finish writing. Episodes are committed as they are added; this (re)computes
+        meta/stats.json over the whole dataset unless `write_stats` is False."""
         if self._closed:
             return
         self._closed = True
-        if self.info["total_episodes"]:
+        if write_stats and self.info["total_episodes"]:
             from omega0.data.stats import write_stats
 
             write_stats(self.root)
