@@ -58,6 +58,18 @@ def test_reset_determinism_and_obs():
         assert env.layout != lay_a
     finally:
         env.close()
+    # two separate envs, same seed, same targets: bit-identical trajectories (objects included)
+    runs = []
+    for _ in range(2):
+        e = HouseholdEnv(task=AppleTask(), render=False)
+        e.reset(seed=11)
+        t = e.world.current_target(np.array([0.0, 1.0])).replace(base_velocity=np.array([0.3, 0.1]), yaw_rate=0.4)
+        for _ in range(10):
+            obs, *_ = e.step_target(t)
+        runs.append((obs[STATE], e.world.body_pos("apple"), e.world.data.qpos.copy()))
+        e.close()
+    for x, y in zip(*runs):
+        np.testing.assert_array_equal(x, y)
 
 
 def test_stages_latch_in_order_and_truncation():

@@ -184,6 +184,11 @@ class HouseholdEnv:
         self.last_target = target
         return self._after_step()
 
+    @staticmethod
+    def render_video(path: str | Path, frames, fps: int = 30, scale: int = 2) -> Path:
+        """MP4 of a trial from its observations (see :func:`render_video`)."""
+        return render_video(path, frames, fps=fps, scale=scale)
+
     def close(self) -> None:
         if self.world is not None:
             self.world.close()
