@@ -57,6 +57,8 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--keep-failed", action="store_true", help="also keep episodes where the expert failed")
     p.add_argument("--max-steps", type=int, default=None, help="cap on control steps per episode (default: the task's time limit)")
     p.add_argument("--controller", type=Path, default=None, help="motion codec checkpoint dir (default: shipped)")
+    p.add_argument("--no-replay-check", action="store_true",
+                   help="skip replaying each episode's recorded latents open-loop (reported as replay success)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON line at the end")
     p.set_defaults(func=_collect)
 
@@ -68,6 +70,8 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--out", type=Path, default=Path("docs/images"))
     p.add_argument("--tasks", default="all", help="comma-separated task names, or 'all'")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--from-datasets", type=Path, default=None,
+                   help="take episode 0 of DIR/<task> (datasets written by `sim collect`) instead of running the expert")
     p.set_defaults(func=_task_images)
 
     p = sub.add_parser("merge", help="merge ω-HOME datasets into a new one", description="omega0 sim merge OUT IN1 IN2 ...")
@@ -97,14 +101,18 @@ def _collect(args: argparse.Namespace) -> int:
     cfg = CollectConfig(
         task=args.task, episodes=args.episodes, workers=args.workers, seed=args.seed,
         keep_failed=args.keep_failed, max_steps=args.max_steps,
-        controller_dir=str(args.controller) if args.controller else None,
+        controller_dir=str(args.controller) if args.controller else None, replay_check=not args.no_replay_check,
     )
     summary = collect(args.out, cfg)
     print(
         f"{summary['task']}: {summary['kept']} episodes kept of {summary['attempted']} "
         f"({summary['succeeded']} expert successes, {summary['dropped']} dropped) -> {args.out}  "
-        f"[{summary['seconds_per_episode']:.2f} s/episode]"
+        f"[{summary['seconds_per_episode']:.2f} s/episode wall, {summary['recording_seconds_per_episode']:.2f} s recording]"
     )
+    if "replay_success_rate" in summary:
+        print(f"  expert success through the latent controller {100 * summary['success_rate']:.0f}%; "
+              f"open-loop replay of the recorded latents {100 * summary['replay_success_rate']:.0f}% "
+              f"({summary['replay_matches_expert']}/{summary['attempted']} replays latch the same stages)")
     if args.json:
         print(json.dumps(summary))
     return 0 if summary["kept"] > 0 else 1
@@ -134,24 +142,34 @@ def _task_images(args: argparse.Namespace) -> int:
     from omega0.sim.tasks import TASKS
 
     tasks = sorted(TASKS) if args.tasks == "all" else [t for t in args.tasks.split(",") if t]
-    codec = load_codec()
+    codec = load_codec() if args.from_datasets is None else None
     args.out.mkdir(parents=True, exist_ok=True)
     for task in tasks:
-        env = make_env(task, codec=codec, render=True)
-        try:
-            ep = run_expert_episode(env, args.seed, codec)
-        finally:
-            env.close()
-        T = ep.length
+        if args.from_datasets is not None:
+            from omega0.data import OmegaDataset
+
+            root = args.from_datasets / task
+            ds = OmegaDataset(root, views=(IMAGE_EGO, IMAGE_EXO, DEPTH_EXO), load_future=False)
+            arrays = ds.read_episode(0, keys=[IMAGE_EGO, IMAGE_EXO, DEPTH_EXO, "stages"])
+            images = {k: arrays[k] for k in (IMAGE_EGO, IMAGE_EXO, DEPTH_EXO)}
+            T, stages = len(images[IMAGE_EGO]), (arrays["stages"] or {}).get("completed")
+        else:
+            env = make_env(task, codec=codec, render=True)
+            try:
+                ep = run_expert_episode(env, args.seed, codec)
+            finally:
+                env.close()
+            images, T, stages = ep.images, ep.length, ep.stages
         picks = [0, T // 2, T - 1]
-        rows = [ep.images[IMAGE_EGO][picks], ep.images[IMAGE_EXO][picks],
-                np.stack([depth_to_rgb(d) for d in ep.images[DEPTH_EXO][picks]])]
+        depth = images[DEPTH_EXO][picks]
+        depth = depth[..., 0] if depth.ndim == 4 else depth
+        rows = [images[IMAGE_EGO][picks], images[IMAGE_EXO][picks], np.stack([depth_to_rgb(d) for d in depth])]
         sheet = contact_sheet([im for row in rows for im in row], cols=3)
         path = args.out / f"{task}.png"
         tmp = path.with_name(f".{path.name}.tmp")
         Image.fromarray(sheet).save(tmp, format="PNG", optimize=True)
         tmp.replace(path)
         print(f"wrote {path} ({path.stat().st_size // 1024} KB; rows ego/exo/exo depth at steps {picks}; "
-              f"stages {ep.stages})")
+              f"stages {stages})")
     return 0
 

@@ -45,6 +45,7 @@ class CollectConfig:
     controller_dir: str | None = None  # motion codec checkpoint (default: the shipped one)
     image_size: tuple[int, int] = (96, 96)
     progress: bool = True
+    replay_check: bool = True  # also replay each episode's recorded actions open-loop and report its success
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -204,6 +205,17 @@ def run_expert_episode(
     )
 
 
+def replay_actions(env, seed: int, actions: np.ndarray) -> list[int]:
+    """Reset to `seed` and drive the env open-loop with recorded [latent, hand] actions; -> latched stages."""
+    env.reset(seed=seed)
+    info = env.info()
+    for a in actions:
+        _, _, terminated, truncated, info = env.step(a)
+        if terminated or truncated:
+            break
+    return [int(v) for v in info["stages"]]
+
+
 def episode_to_record(ep: Episode) -> dict:
     """The DatasetWriter.add_episode dict of one episode (no SMPL)."""
     rec = {k: v for k, v in ep.images.items()}
@@ -289,6 +301,7 @@ def _worker(cfg: CollectConfig, seeds: list[int], shard: str, queue) -> None:
         torch.set_num_threads(1)
         codec = load_codec(cfg.controller_dir)
         env = make_env(cfg.task, codec=codec, max_steps=cfg.max_steps, render=True)
+        replay_env = make_env(cfg.task, codec=codec, max_steps=cfg.max_steps, render=False) if cfg.replay_check else None
         writer = None
         try:
             for seed in seeds:
@@ -299,16 +312,20 @@ def _worker(cfg: CollectConfig, seeds: list[int], shard: str, queue) -> None:
                     if writer is None:
                         writer = _writer_create(Path(shard), cfg.image_size)
                     writer.add_episode(episode_to_record(ep))
-                queue.put(("episode", seed, ep.success, kept, ep.length, time.time() - t0, ep.stages))
+                elapsed = time.time() - t0
+                replay = replay_actions(replay_env, seed, ep.actions) if replay_env is not None else None
+                queue.put(("episode", seed, ep.success, kept, ep.length, elapsed, ep.stages, replay))
         finally:
             if writer is not None:
                 writer.close()
             _close(env)
-        queue.put(("done", shard, None, None, None, None, None))
+            if replay_env is not None:
+                _close(replay_env)
+        queue.put(("done", shard, None, None, None, None, None, None))
     except BaseException as exc:  # report and re-raise: the parent names the failing worker
         import traceback
 
-        queue.put(("error", shard, f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}", None, None, None, None))
+        queue.put(("error", shard, f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}", None, None, None, None, None))
         raise
 
 
@@ -391,9 +408,15 @@ def collect(out: str | os.PathLike, cfg: CollectConfig) -> dict:
         "frames": int(sum(r[2] for r in results.values() if r[1])),
         "seconds": round(elapsed, 2),
         "seconds_per_episode": elapsed / len(seeds),
+        "recording_seconds_per_episode": float(np.mean([r[3] for r in results.values()])),
         "workers": workers,
         "out": str(out) if kept else None,
     }
+    replays = [r[5] for r in results.values() if r[5] is not None]
+    if replays:
+        summary["replay_succeeded"] = sum(1 for st in replays if st and all(st))
+        summary["replay_success_rate"] = summary["replay_succeeded"] / len(replays)
+        summary["replay_matches_expert"] = sum(1 for r in results.values() if r[5] == list(r[4]))
     if summary["failed_seeds"]:
         logger.warning(
             "%s: expert failed on seeds %s (%s)", cfg.task, summary["failed_seeds"],
