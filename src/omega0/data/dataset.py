@@ -63,9 +63,30 @@ def iter_frame_tables(meta: DatasetMeta, keys: list[str]) -> Iterator[tuple[str,
             yield key, column_to_numpy(table, key, meta.features[key])[keep]
 
 
+# Frame tables already read in this process, shared (read-only) by every OmegaDataset over the
+# same dataset (e.g. one per view in training). Keyed by info.json's identity, so an append is seen.
+_TABLE_CACHE: OrderedDict[tuple, dict[str, np.ndarray]] = OrderedDict()
+_TABLE_CACHE_SIZE = 4
+
+
 def load_frame_table(meta: DatasetMeta, keys: list[str]) -> dict[str, np.ndarray]:
-    """Numeric columns of every committed frame, sorted by global index."""
+    """Numeric columns of every committed frame, sorted by global index (read-only arrays)."""
     keys = list(dict.fromkeys(list(keys) + list(_INDEX_KEYS)))
+    st = (meta.root / "meta/info.json").stat()
+    cache_key = (str(meta.root.resolve()), st.st_mtime_ns, st.st_size, meta.num_frames, tuple(keys))
+    if cache_key in _TABLE_CACHE:
+        _TABLE_CACHE.move_to_end(cache_key)
+        return _TABLE_CACHE[cache_key]
+    out = _read_frame_table(meta, keys)
+    for v in out.values():
+        v.flags.writeable = False
+    _TABLE_CACHE[cache_key] = out
+    while len(_TABLE_CACHE) > _TABLE_CACHE_SIZE:
+        _TABLE_CACHE.popitem(last=False)
+    return out
+
+
+def _read_frame_table(meta: DatasetMeta, keys: list[str]) -> dict[str, np.ndarray]:
     parts: dict[str, list[np.ndarray]] = {k: [] for k in keys}
     for key, arr in iter_frame_tables(meta, keys):
         parts[key].append(arr)
@@ -174,7 +195,7 @@ class OmegaDataset(Dataset):
             state = self.norm_stats.normalize_state(state)
             action = self.norm_stats.normalize_action(action)
         item = {
-            STATE: torch.from_numpy(np.ascontiguousarray(state, dtype=np.float32)),
+            STATE: torch.from_numpy(np.array(state, dtype=np.float32)),  # a copy: the table is read-only
             ACTION: torch.from_numpy(np.ascontiguousarray(action, dtype=np.float32)),
             ACTION_IS_PAD: torch.from_numpy(steps >= end),
             "task": self.meta.tasks[int(t["task_index"][i])] if self.meta.tasks else self.meta.episodes[e]["task"],
