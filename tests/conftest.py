@@ -1,4 +1,6 @@
 import os
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -7,6 +9,13 @@ import torch
 # Tests run on one thread: timings on 2 shared cores are noisy, and determinism matters more.
 torch.set_num_threads(1)
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+# pytest runs with --import-mode=importlib (test files of the same name live in several
+# folders); helper modules beside the tests (e.g. tests/models/model_fixtures.py) are
+# imported by name, so their folders go on sys.path.
+for _folder in sorted(p for p in Path(__file__).parent.iterdir() if p.is_dir() and not p.name.startswith((".", "_"))):
+    if str(_folder) not in sys.path:
+        sys.path.append(str(_folder))
 
 
 @pytest.fixture
