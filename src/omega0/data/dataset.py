@@ -64,7 +64,7 @@ def iter_frame_tables(meta: DatasetMeta, keys: list[str]) -> Iterator[tuple[str,
 
 
 # Frame tables already read in this process, shared (read-only) by every OmegaDataset over the
-# same dataset (e.g. one per view in training). Keyed by info.json's identity, so an append is seen.
+# same dataset (e.g. one per view in training). Keyed by the files' mtimes and sizes, so a change is seen.
 _TABLE_CACHE: OrderedDict[tuple, dict[str, np.ndarray]] = OrderedDict()
 _TABLE_CACHE_SIZE = 4
 
@@ -72,8 +72,9 @@ _TABLE_CACHE_SIZE = 4
 def load_frame_table(meta: DatasetMeta, keys: list[str]) -> dict[str, np.ndarray]:
     """Numeric columns of every committed frame, sorted by global index (read-only arrays)."""
     keys = list(dict.fromkeys(list(keys) + list(_INDEX_KEYS)))
-    st = (meta.root / "meta/info.json").stat()
-    cache_key = (str(meta.root.resolve()), st.st_mtime_ns, st.st_size, meta.num_frames, tuple(keys))
+    files = [meta.root / "meta/info.json"] + [meta.data_file(ci, fi) for ci, fi in _data_files(meta)]
+    stamps = tuple((st.st_mtime_ns, st.st_size) for st in (p.stat() for p in files if p.exists()))
+    cache_key = (str(meta.root.resolve()), stamps, meta.num_frames, tuple(keys))
     if cache_key in _TABLE_CACHE:
         _TABLE_CACHE.move_to_end(cache_key)
         return _TABLE_CACHE[cache_key]
