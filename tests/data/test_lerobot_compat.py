@@ -116,3 +116,40 @@ print(json.dumps({{"episodes": meta.total_episodes, "frames": meta.total_frames,
     assert set(out["video_keys"]) == set(meta.views)
     assert out["ep1_from"] == 20 and out["from_ts"] == pytest.approx(20 / 30)
     np.testing.assert_array_equal(np.array(out["state21"], np.float32), ds.read_episode(1, [STATE])[STATE][1])
+
+
+def _to_image_mode(root: Path, key: str) -> None:
+    """Rewrite one view of an omega0 dataset the way LeRobot stores it with use_videos=False:
+    PNG bytes in the frame table (HF datasets' struct<bytes, path>), dtype "image"."""
+    import io
+    import shutil
+
+    from PIL import Image
+
+    ds = OmegaDataset(root, views=(key,), load_future=False)
+    frames = np.concatenate([ds.read_episode(e, [key])[key] for e in range(ds.meta.num_episodes)])
+    blobs = []
+    for f in frames:
+        buf = io.BytesIO()
+        Image.fromarray(f).save(buf, format="PNG")
+        blobs.append(buf.getvalue())
+    path = root / "data/chunk-000/file-000.parquet"
+    table = pq.read_table(path)
+    col = pa.StructArray.from_arrays([pa.array(blobs, pa.binary()), pa.array([None] * len(blobs), pa.string())], ["bytes", "path"])
+    pq.write_table(table.append_column(key, col), path)
+    info = json.loads((root / "meta/info.json").read_text())
+    info["features"][key] = {"dtype": "image", "shape": info["features"][key]["shape"], "names": ["height", "width", "channel"]}
+    (root / "meta/info.json").write_text(json.dumps(info))
+    shutil.rmtree(root / "videos" / key)
+    return frames
+
+
+def test_reads_image_features_stored_in_parquet(tiny_copy):
+    frames = _to_image_mode(tiny_copy, IMAGE_EGO)
+    meta = DatasetMeta.load(tiny_copy)
+    assert IMAGE_EGO in meta.views and IMAGE_EGO in meta.image_keys and IMAGE_EGO not in meta.video_keys
+    ds = OmegaDataset(tiny_copy, views=None, horizon=3, future_frames=2)
+    item = ds[21]
+    np.testing.assert_array_equal(item[IMAGE_EGO].numpy(), frames[21])  # PNG: exact
+    np.testing.assert_array_equal(item[f"future.{IMAGE_EGO}"].numpy(), frames[22:24])
+    assert validate_dataset(tiny_copy).ok

@@ -20,6 +20,7 @@ per-worker `VideoReader` cache (see video.py), so sequential access decodes each
 
 from __future__ import annotations
 
+import io
 import logging
 import os
 from collections import OrderedDict
@@ -27,6 +28,7 @@ from pathlib import Path
 from typing import Iterator
 
 import numpy as np
+import pyarrow as pa
 import torch
 from torch.utils.data import DataLoader, Dataset
 
@@ -37,6 +39,38 @@ from omega0.data.video import VideoReader
 log = logging.getLogger(__name__)
 
 _INDEX_KEYS = ("timestamp", "frame_index", "episode_index", "index", "task_index")
+
+
+def _decode_image(blob: bytes, depth: bool) -> np.ndarray:
+    from PIL import Image
+
+    with Image.open(io.BytesIO(blob)) as im:
+        if depth:
+            return np.asarray(im, dtype=np.uint16)  # 16-bit grey PNG
+        return np.asarray(im.convert("RGB"), dtype=np.uint8)
+
+
+def load_image_column(meta: DatasetMeta, key: str) -> np.ndarray:
+    """Encoded image bytes of an "image" feature for every committed frame, by global index
+    (object array). HF datasets stores an image as struct<bytes: binary, path: string>."""
+    blobs, index = [], []
+    for ci, fi in _data_files(meta):
+        path = meta.data_file(ci, fi)
+        table = read_parquet(path)
+        if key not in table.column_names:
+            raise DatasetError(f"{path}: image column {key!r} missing")
+        ep = column_to_numpy(table, "episode_index", {"dtype": "int64", "shape": [1]})
+        keep = ep < meta.num_episodes
+        col = table.column(key).combine_chunks()
+        if pa.types.is_struct(col.type):
+            col = col.field("bytes")
+        vals = col.to_pylist()
+        blobs.extend(v for v, k in zip(vals, keep) if k)
+        index.append(column_to_numpy(table, "index", {"dtype": "int64", "shape": [1]})[keep])
+    order = np.argsort(np.concatenate(index), kind="stable") if index else np.zeros(0, np.int64)
+    out = np.empty(len(blobs), dtype=object)
+    out[:] = blobs
+    return out[order]
 
 
 def _data_files(meta: DatasetMeta) -> list[tuple[int, int]]:
@@ -139,6 +173,7 @@ class OmegaDataset(Dataset):
         self._table = load_frame_table(self.meta, keys)
         self._ep_from = np.array([int(e["dataset_from_index"]) for e in self.meta.episodes], dtype=np.int64)
         self._ep_to = np.array([int(e["dataset_to_index"]) for e in self.meta.episodes], dtype=np.int64)
+        self._images = {k: load_image_column(self.meta, k) for k in self.views if k in self.meta.image_keys}
         self._cache_frames, self._max_open = cache_frames, max_open_videos
         self._readers: OrderedDict[Path, VideoReader] = OrderedDict()
 
@@ -168,6 +203,14 @@ class OmegaDataset(Dataset):
 
     def _frames(self, key: str, episode: int, rows: np.ndarray) -> np.ndarray:
         """Decoded frames of view `key` at frame-table rows `rows` of one episode."""
+        if key in self.meta.image_keys:
+            blobs = self._images.get(key)
+            if blobs is None:  # read_episode of a view not requested at construction
+                blobs = self._images[key] = load_image_column(self.meta, key)
+            try:
+                return np.stack([_decode_image(blobs[r], self.meta.is_depth(key)) for r in rows])
+            except (OSError, ValueError, TypeError) as exc:
+                raise DatasetError(f"episode {episode}, view {key}: undecodable image ({exc})") from exc
         path, from_ts = self.meta.episode_video(episode, key)
         ts = self._table["timestamp"][rows].astype(np.float64)
         numbers = np.round((from_ts + ts) * self.meta.fps).astype(np.int64)

@@ -301,14 +301,20 @@ class DatasetMeta:
 
     @property
     def views(self) -> tuple[str, ...]:
-        """Video features present, in omega0's order first (ego, exo, exo depth), then any others."""
-        vids = [k for k, ft in self.features.items() if ft.get("dtype") == "video"]
+        """Camera features present (video, or LeRobot's PNG-in-parquet "image"), omega0's order first
+        (ego, exo, exo depth), then any others."""
+        vids = [k for k, ft in self.features.items() if ft.get("dtype") in ("video", "image")]
         ordered = [k for k in VIEW_KEYS if k in vids] + [k for k in vids if k not in VIEW_KEYS]
         return tuple(ordered)
 
     @property
     def video_keys(self) -> tuple[str, ...]:
-        return self.views
+        return tuple(k for k in self.views if self.features[k]["dtype"] == "video")
+
+    @property
+    def image_keys(self) -> tuple[str, ...]:
+        """Views stored as encoded images inside the frame table (LeRobot `use_videos=False`)."""
+        return tuple(k for k in self.views if self.features[k]["dtype"] == "image")
 
     @property
     def num_episodes(self) -> int:
@@ -364,7 +370,8 @@ class DatasetMeta:
         for key in self.views:
             ft = self.features[key]
             vi = ft.get("info", {})
-            lines.append(f"view         {key}: {ft['shape']} {vi.get('video.codec')} {vi.get('video.pix_fmt')}" + (" (depth)" if self.is_depth(key) else ""))
+            enc = "images in parquet" if ft["dtype"] == "image" else f"{vi.get('video.codec')} {vi.get('video.pix_fmt')}"
+            lines.append(f"view         {key}: {ft['shape']} {enc}" + (" (depth)" if self.is_depth(key) else ""))
         lines.append(f"smpl         {'yes' if self.has_smpl else 'no'}")
         lines.append(f"stats        {'meta/stats.json' if self.stats else 'none (run `omega0 data stats`)'}")
         for t in self.tasks[:10]:

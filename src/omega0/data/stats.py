@@ -179,7 +179,7 @@ def _view_stats(meta, per_episode: int) -> dict:
     from omega0.data.video import VideoReader
 
     out = {}
-    for key in meta.views:
+    for key in meta.video_keys:
         depth = meta.is_depth(key)
         run = RunningStats(1 if depth else 3)
         sample = Reservoir(1 if depth else 3, 100_000)

@@ -325,7 +325,7 @@ def _check_videos(meta: DatasetMeta, rep: ValidationReport) -> None:
 
     fps = meta.fps
     file_ts: dict[Path, np.ndarray | None] = {}
-    for key in meta.views:
+    for key in meta.video_keys:
         ft = meta.features[key]
         h, w = int(ft["shape"][0]), int(ft["shape"][1])
         depth = meta.is_depth(key)
