@@ -295,3 +295,20 @@ def test_scene_primitives_regions_and_physics():
             World(spec)
     finally:
         w.close()
+
+
+def test_grasp_breaks_when_pulled_past_the_drawer_stop(kitchen):
+    w = kitchen
+    hold = _stand_at(w, "drawer_handle")
+    closed = hold.replace(hand=np.array([0.0, 1.0]))
+    w.apply_target(closed)
+    assert w.held_object("right") == "drawer"
+    for _ in range(80):  # walk back 0.67 m: the drawer stops at 0.3 m, the hand lets go
+        w.apply_target(closed.replace(base_velocity=np.array([-0.25, 0.0])))
+        if w.held_object("right") is None:
+            break
+    assert w.held_object("right") is None
+    assert w.joint_pos("drawer_slide") == pytest.approx(0.3, abs=0.02)
+    # still closed: no re-grasp of something out of reach, and the hand command remains closed
+    w.apply_target(closed)
+    assert w.held_object("right") is None and w.hand_command()[1] == 1.0

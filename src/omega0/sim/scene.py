@@ -26,6 +26,9 @@ from omega0.sim import robot as robot_mod
 STATIC = dict(contype=1, conaffinity=1)
 MOVABLE = dict(contype=1, conaffinity=1 | robot_mod.ROBOT_BIT)
 VISUAL = dict(contype=0, conaffinity=0)
+# Joint stops of drawers and doors are stiffer than the grasp weld: a hand pulling past a stop
+# stretches its weld (and lets go) instead of dragging the drawer through the stop.
+HARD_LIMIT = dict(solref_limit=[0.002, 1.0], solimp_limit=[0.99, 0.999, 0.001, 0.5, 2.0])
 META_PREFIX = "omega0"
 EXO_CAMERA = "exo"
 
@@ -221,7 +224,7 @@ def add_drawer(spec, name, pos, yaw=0.0, size=(0.45, 0.5, 0.18), height=0.55, tr
         _box(cab, f"{name}_cab_side{'lr'[s > 0]}", (0, s * (dy + t / 2), zc), (dx + t, t / 2, dz + t), rgba)
     drawer = cab.add_body(name=name, pos=[0, 0, zc])
     drawer.add_joint(name=f"{name}_slide", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[-1, 0, 0], range=[0, travel],
-                     damping=25.0, armature=0.2)
+                     damping=25.0, armature=0.2, **HARD_LIMIT)
     col = (0.8, 0.78, 0.72, 1.0)
     _box(drawer, f"{name}_floor", (0, 0, -dz + t / 2), (dx - t, dy - 2 * t, t / 2), col, bits=MOVABLE, density=300)
     _box(drawer, f"{name}_front", (-dx + t / 2, 0, 0), (t / 2, dy - t, dz - t / 2), col, bits=MOVABLE, density=300)
@@ -264,7 +267,7 @@ def add_appliance(spec, name, kind="fridge", pos=(0, 0), yaw=0.0, size=None, rgb
     door = body.add_body(name=f"{name}_door", pos=[-dx - 0.015, dy, 0.0])
     hinge = f"{name}_hinge"
     door.add_joint(name=hinge, type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, -1], range=list(door_range),
-                   damping=1.5, armature=0.05)
+                   damping=1.5, armature=0.05, **HARD_LIMIT)
     zlo = 0.1
     _box(door, f"{name}_door_panel", (0, -dy, zlo + (size[2] - zlo) / 2), (0.015, dy, (size[2] - zlo) / 2), rgba,
          bits=MOVABLE, density=200)

@@ -8,8 +8,10 @@ Per 30 Hz control step, :meth:`World.apply_target`:
    (speed-limited); the pelvis stays level (yaw only) and its height is set from forward
    kinematics so that the lowest foot contact sphere rests on the floor;
 3. grasps: a hand whose command crosses 0.5 (closing) while its palm site is within
-   ``grasp_distance`` of a graspable body welds that body to the hand (an equality constraint;
-   hand-object collision off while welded); opening the command (< 0.5) releases it;
+   ``grasp_distance`` of a graspable body (or does so within ``grasp_window_steps`` after closing)
+   welds that body to the hand at the palm (an equality constraint; hand-object collision off
+   while welded; doors and drawers are held by position only, so they swing/slide); opening the
+   command (< 0.5) releases it, and so does a weld stretched past ``grasp_break_distance``;
 4. runs the physics substeps for objects and articulations, with the robot moving at constant
    velocity between its old and new pose (infinite mass: it pushes doors, drawers and objects);
 5. wipes stains under moving wipers.
@@ -48,6 +50,7 @@ class WorldConfig:
     grasp_threshold: float = 0.5
     grasp_distance: float = 0.045  # m, palm site to the object's surface
     grasp_window_steps: int = 10  # a grasp can start only this many steps after the command closes
+    grasp_break_distance: float = 0.10  # m: a weld stretched this far (e.g. a drawer pulled past its stop) lets go
     release_clearance: float = 0.01  # m: a released object collides with the robot again once this clear of it
     wipe_rate: float = 0.15  # stain level removed per step a wiper moves over it
     wipe_height: float = 0.05  # m above the stain surface a wiper counts as touching
@@ -109,7 +112,7 @@ class World:
                                      pos=list(site.pos), contype=0, conaffinity=0, group=5, mass=0.0)
             for name in graspable:
                 spec.add_equality(name=f"grasp_{side}_{name}", type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY,
-                                  name1=body, name2=name, active=False, solref=[0.01, 1.0])
+                                  name1=body, name2=name, active=False, solref=[0.02, 1.0])
         self.spec = spec
         try:
             self.model = spec.compile()
@@ -279,6 +282,7 @@ class World:
         d.qpos[self._robot_qpos] = q1
         d.qvel[self._robot_dof] = v_robot
         mujoco.mj_forward(m, d)
+        self._break_overstretched()
         self._update_pending()
         self._wipe(wipe_before)
         self._steps += 1
@@ -367,6 +371,17 @@ class World:
             self._pending[g.body] = side
         log.debug("grasp: %s hand released %s", SIDES[side], self.model.body(g.body).name)
         self._grasps[side] = _Grasp(closed_steps=g.closed_steps)
+
+    def _break_overstretched(self) -> None:
+        """A hand cannot hold what is held back: release welds stretched past ``grasp_break_distance``."""
+        d = self.data
+        for side, g in enumerate(self._grasps):
+            if g.body < 0:
+                continue
+            anchor = d.xpos[g.body] + d.xmat[g.body].reshape(3, 3) @ self.model.eq_data[g.eq, 0:3]
+            if np.linalg.norm(anchor - d.site_xpos[self.idx.palm_sites[side]]) > self.config.grasp_break_distance:
+                log.debug("grasp: %s hand's hold on %s broke", SIDES[side], self.model.body(g.body).name)
+                self._release(side)
 
     def _update_pending(self) -> None:
         """Restore robot collision of released objects once no robot geom overlaps them."""
