@@ -107,3 +107,18 @@ def test_bad_shapes_raise():
         rot.quat_to_matrix(np.zeros(4))
     with pytest.raises(ValueError, match="6"):
         rot.rot6d_to_matrix(np.zeros((2, 5)))
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+from hypothesis.extra.numpy import arrays  # noqa: E402
+
+
+@settings(max_examples=200, deadline=None)
+@given(arrays(np.float64, (4,), elements=st.floats(-10, 10)).filter(lambda q: np.linalg.norm(q) > 1e-3))
+def test_property_quat_rot6d_round_trip(q):
+    q_canon = q / np.linalg.norm(q) * (1 if q[0] >= 0 else -1)
+    back = rot.rot6d_to_quat(rot.quat_to_rot6d(q))
+    # w ~ 0 leaves the sign ambiguous: compare rotations, and quaternions up to sign
+    assert min(np.abs(back - q_canon).max(), np.abs(back + q_canon).max()) < 1e-6
+    np.testing.assert_allclose(rot.quat_to_matrix(back), rot.quat_to_matrix(q), atol=1e-9)
