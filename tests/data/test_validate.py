@@ -39,6 +39,7 @@ def test_clean_dataset_passes(tiny_copy):
     assert rep.ok, rep.format()
     assert rep.checked_episodes == 3 and rep.checked_frames == 60
     assert main(["data", "validate", str(tiny_copy)]) == 0
+    assert main(["data", "validate", "--decode", str(tiny_copy)]) == 0
 
 
 def test_wrong_action_dimension(tiny_copy):
@@ -99,9 +100,10 @@ def test_missing_video_frame(tiny_copy):
             p.stream = o
             out.mux(p)
     tmp.replace(path)
-    errs = _errors(validate_dataset(tiny_copy))
-    assert len(errs) == 1, errs
-    assert "episode 1" in errs[0] and "frame 10" in errs[0] and IMAGE_EGO in errs[0] and "1 of 24 frames missing" in errs[0]
+    for decode in (False, True):
+        errs = _errors(validate_dataset(tiny_copy, decode=decode))
+        assert len(errs) == 1, errs
+        assert "episode 1" in errs[0] and "frame 10" in errs[0] and IMAGE_EGO in errs[0] and "1 of 24 frames missing" in errs[0]
 
 
 def test_timestamp_gap(tiny_copy):

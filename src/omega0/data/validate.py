@@ -146,7 +146,11 @@ def _vector_column(table: pa.Table, key: str, dim: int, rep: ValidationReport, r
     return None
 
 
-def validate_dataset(root: str | Path, embodiment: str | Embodiment | None = None, check_videos: bool = True) -> ValidationReport:
+def validate_dataset(
+    root: str | Path, embodiment: str | Embodiment | None = None, check_videos: bool = True, decode: bool = False
+) -> ValidationReport:
+    """Check everything listed in the module docstring; `decode` decodes every video frame
+    instead of only reading the packet index."""
     root = Path(root)
     rep = ValidationReport(str(root))
     info_path = root / INFO_PATH
@@ -221,7 +225,7 @@ def validate_dataset(root: str | Path, embodiment: str | Embodiment | None = Non
     meta = DatasetMeta(root=root, info=info, episodes=episodes, tasks=tasks, embodiment=emb)
     _check_frames(meta, rep)
     if check_videos:
-        _check_videos(meta, rep)
+        _check_videos(meta, rep, decode=decode)
     rep.checked_episodes = len(episodes)
     return rep
 
@@ -318,7 +322,20 @@ def _check_frames(meta: DatasetMeta, rep: ValidationReport) -> None:
                 rep.error(f"task_index outside 0..{len(meta.tasks) - 1}", file=rel, episode=e, frames=_ranges(fr[bad_task]), field="task_index")
 
 
-def _check_videos(meta: DatasetMeta, rep: ValidationReport) -> None:
+def _decoded_timestamps(path: Path) -> np.ndarray:
+    """Timestamps of the frames that actually decode (slower than reading packets)."""
+    import av
+
+    out = []
+    with av.open(str(path)) as c:
+        s = c.streams.video[0]
+        s.codec_context.thread_count = 1
+        for frame in c.decode(s):
+            out.append(frame.time)
+    return np.array(out, dtype=np.float64)
+
+
+def _check_videos(meta: DatasetMeta, rep: ValidationReport, decode: bool = False) -> None:
     import av
 
     from omega0.data.video import frame_timestamps
@@ -343,7 +360,7 @@ def _check_videos(meta: DatasetMeta, rep: ValidationReport) -> None:
                     file_ts[path] = None
                     continue
                 try:
-                    file_ts[path] = frame_timestamps(path)
+                    file_ts[path] = _decoded_timestamps(path) if decode else frame_timestamps(path)
                     with av.open(str(path)) as c:
                         s = c.streams.video[0]
                         fmt = s.codec_context.pix_fmt
