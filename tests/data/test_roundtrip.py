@@ -182,3 +182,18 @@ def test_max_frames_per_file_bounds_shared_files(tmp_path, tiny_episodes):
     assert all(e[f"videos/{IMAGE_EXO}/from_timestamp"] == 0.0 for e in meta.episodes)
     ds = OmegaDataset(root, views=(DEPTH_EXO,), horizon=3, future_frames=2)
     np.testing.assert_array_equal(ds[44][DEPTH_EXO].numpy().astype(np.uint16), tiny_episodes[2][DEPTH_EXO][0])
+
+
+def test_episode_table_rolls_over(tmp_path, tiny_episodes, monkeypatch):
+    from omega0.data import writer as writer_mod
+
+    monkeypatch.setattr(writer_mod, "EPISODES_PER_FILE", 2)
+    root = tmp_path / "ds"
+    with DatasetWriter.create(root, image_size=SIZE, views=(IMAGE_EGO,)) as w:
+        for ep in tiny_episodes:
+            w.add_episode(ep)
+    assert (root / "meta/episodes/chunk-000/file-001.parquet").exists()
+    meta = DatasetMeta.load(root)
+    assert [e["episode_index"] for e in meta.episodes] == [0, 1, 2]
+    assert [e["meta/episodes/file_index"] for e in meta.episodes] == [0, 0, 1]
+    assert OmegaDataset(root)[44]["episode_index"] == 2

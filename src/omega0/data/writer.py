@@ -62,6 +62,7 @@ from omega0.embodiment import HAND_COMMAND_DIM, LATENT_DIM, get_embodiment
 log = logging.getLogger(__name__)
 
 _NUMERIC = (STATE, ACTION, SMPL)
+EPISODES_PER_FILE = 1000  # rows of one episode-table file (it is rewritten per episode)
 
 
 class DatasetWriter:
@@ -289,7 +290,7 @@ class DatasetWriter:
         # choose target files (roll over when the current one is full)
         max_frames = int(info.get("omega0_max_frames_per_file", DEFAULT_MAX_FRAMES_PER_FILE))
         data_ci, data_fi, data_rows = self._target(cursor["data"], DATA_PATH, None, info["data_files_size_in_mb"], T, max_frames)
-        ep_ci, ep_fi, ep_rows = self._target(cursor["episodes"], EPISODES_PATH, None, info["data_files_size_in_mb"], 1, 10**9)
+        ep_ci, ep_fi, ep_rows = self._target(cursor["episodes"], EPISODES_PATH, None, info["data_files_size_in_mb"], 1, EPISODES_PER_FILE)
         vid_targets = {
             key: self._target(cursor["videos"][key], VIDEO_PATH, key, info["video_files_size_in_mb"], T, max_frames)
             for key in self.views
