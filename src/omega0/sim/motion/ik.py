@@ -61,6 +61,7 @@ class IKConfig:
     free_arm_posture_weight: float = 1.0
     max_step: float = 0.35  # rad per iteration, per joint
     tolerance: float = 1e-4  # m; stop when every position error is below this
+    step_tolerance: float = 3e-4  # rad; stop when no joint moves more than this in an iteration
 
     def __post_init__(self) -> None:
         if self.iterations < 1:
@@ -259,7 +260,11 @@ class WholeBodyIK:
             g = jac.T @ err + w_post**2 * (posture - q)
             dq = np.linalg.solve(h, g)
             dq = np.clip(dq, -cfg.max_step, cfg.max_step)
-            q = np.clip(q + dq, self.lower, self.upper)
+            q_new = np.clip(q + dq, self.lower, self.upper)
+            step = float(np.max(np.abs(q_new - q)))
+            q = q_new
+            if step < cfg.step_tolerance:  # converged (warm starts usually stop in a few iterations)
+                break
         # Final errors at the returned joints.
         pos = self.forward(q, targets.pelvis_height)
         foot_err = max(float(np.linalg.norm(pos[f"{s}_foot"] - np.asarray(getattr(targets, f"{s}_foot"))[:3]))
