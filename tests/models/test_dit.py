@@ -17,7 +17,7 @@ def test_adaln_zero_blocks_are_identity_and_output_is_zero_at_init():
     c = torch.randn(2, 32)
     blk = dit.blocks[0]
     assert isinstance(blk, DiTBlock)
-    assert torch.equal(blk(x, c, dit.rope.angles(torch.zeros(25, 3)), cond, mask), x)
+    assert torch.equal(blk(x, c, cond, mask), x)
 
 
 def test_dit_depends_on_time_condition_and_clean_flags_after_training_moves_weights():

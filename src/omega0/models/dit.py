@@ -6,7 +6,8 @@ nothing about the noise schedule (see omega0.models.diffusion).
     c_dit  = Phi_cond([h_m, f_text, f_state])            once per sampled chunk
     c      = t_emb(tau) + pool(c_dit)                    adaLN-Zero modulation
     x      = in(z_tau) + clean_flag_emb                  per-frame "this frame is clean" (RTC)
-    block: x += g1 * SelfAttn(mod(LN(x)))  (1-D RoPE over the horizon)
+    x     += pos_emb                                     learned positions over the horizon
+    block: x += g1 * SelfAttn(mod(LN(x)))
            x += g2 * CrossAttn(mod(LN(x)), c_dit)
            x += g3 * MLP(mod(LN(x)))                    (shift, scale, gate) from c, zero-init
     x0_hat = Linear(mod(LN(x)))                          zero-init: x0_hat = 0 at init
@@ -102,16 +103,16 @@ class ConditionFusion(nn.Module):
 
 
 def modulate(x: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
-    return x * (1 + scale[:, None]) + shift[:, None]
+    return torch.addcmul(shift[:, None], x, 1 + scale[:, None])  # x * (1 + scale) + shift
 
 
 class DiTBlock(nn.Module):
     """adaLN-Zero block: self-attention over the chunk, cross-attention to the condition, MLP."""
 
-    def __init__(self, width: int, heads: int, rope: AxialRoPE, mlp_ratio: float) -> None:
+    def __init__(self, width: int, heads: int, mlp_ratio: float) -> None:
         super().__init__()
         self.norm1 = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
-        self.attn = Attention(width, heads, rope)
+        self.attn = Attention(width, heads)
         self.norm2 = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
         self.cross = Attention(width, heads)
         self.norm3 = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
@@ -120,11 +121,12 @@ class DiTBlock(nn.Module):
         nn.init.zeros_(self.ada[1].weight)
         nn.init.zeros_(self.ada[1].bias)
 
-    def forward(self, x, c, pos, cond, cond_mask):
+    def forward(self, x, c, cond, cond_mask, cond_kv=None):
         s1, sc1, g1, s2, sc2, g2, s3, sc3, g3 = self.ada(c).chunk(9, dim=-1)  # 9 x (B, W)
-        x = x + g1[:, None] * self.attn(modulate(self.norm1(x), s1, sc1), x_pos=pos)
-        x = x + g2[:, None] * self.cross(modulate(self.norm2(x), s2, sc2), cond, ctx_mask=cond_mask)
-        return x + g3[:, None] * self.mlp(modulate(self.norm3(x), s3, sc3))
+        x = torch.addcmul(x, g1[:, None], self.attn(modulate(self.norm1(x), s1, sc1)))
+        x = torch.addcmul(x, g2[:, None], self.cross(modulate(self.norm2(x), s2, sc2), cond, ctx_mask=cond_mask,
+                                                     kv=cond_kv))
+        return torch.addcmul(x, g3[:, None], self.mlp(modulate(self.norm3(x), s3, sc3)))
 
 
 class ActionDiT(nn.Module):
@@ -138,8 +140,10 @@ class ActionDiT(nn.Module):
         self.clean_emb = nn.Embedding(2, W)  # 0 = noisy frame, 1 = clean RTC prefix frame
         self.t_mlp = nn.Sequential(nn.Linear(W, W), nn.SiLU(), nn.Linear(W, W))
         self.pool_proj = nn.Linear(W, W)
-        self.rope = AxialRoPE(W // config.heads)
-        self.blocks = nn.ModuleList(DiTBlock(W, config.heads, self.rope, config.mlp_ratio) for _ in range(config.depth))
+        # Learned absolute positions over the horizon, added once (cheaper per denoising step than RoPE
+        # in every block; the chunk always has exactly H frames).
+        self.pos_emb = nn.Parameter(torch.randn(horizon, W) * 0.02)
+        self.blocks = nn.ModuleList(DiTBlock(W, config.heads, config.mlp_ratio) for _ in range(config.depth))
         self.final_norm = nn.LayerNorm(W, elementwise_affine=False, eps=1e-6)
         self.final_ada = nn.Sequential(nn.SiLU(), nn.Linear(W, 2 * W))
         self.out = nn.Linear(W, action_dim)
@@ -147,13 +151,28 @@ class ActionDiT(nn.Module):
             nn.init.zeros_(lin.weight)
             nn.init.zeros_(lin.bias)
 
-    def forward(self, z: torch.Tensor, t: torch.Tensor, clean: torch.Tensor, cond: torch.Tensor,
-                cond_mask: torch.Tensor, pooled: torch.Tensor) -> torch.Tensor:
+    def prepare(self, cond: torch.Tensor, cond_mask: torch.Tensor, pooled: torch.Tensor) -> dict:
+        """Everything that depends on the condition only, computed once per sampled chunk:
+        the cross-attention keys/values of every block and the pooled projection."""
+        return {
+            "cond": cond, "cond_mask": cond_mask, "pool": self.pool_proj(pooled),
+            "kv": [blk.cross.keys_values(cond) for blk in self.blocks],
+        }
+
+    def forward(self, z: torch.Tensor, t: torch.Tensor, clean: torch.Tensor, cond: torch.Tensor | None = None,
+                cond_mask: torch.Tensor | None = None, pooled: torch.Tensor | None = None,
+                prepared: dict | None = None) -> torch.Tensor:
+        """x0_hat (B, H, A). Pass (cond, cond_mask, pooled), or ``prepared = dit.prepare(...)``."""
         B, H, _ = z.shape
-        x = self.inp(z) + self.clean_emb(clean.long())  # (B, H, W)
-        c = self.t_mlp(timestep_embedding(t, x.shape[-1])) + self.pool_proj(pooled)  # (B, W)
-        pos = self.rope.angles(time_positions(H).to(z.device))
-        for blk in self.blocks:
-            x = blk(x, c, pos, cond, cond_mask)
+        if prepared is None:
+            prepared = {"cond": cond, "cond_mask": cond_mask, "pool": self.pool_proj(pooled),
+                        "kv": [None] * len(self.blocks)}
+        if H != self.horizon:
+            raise ValueError(f"the DiT was built for horizon {self.horizon}, got a chunk of {H}")
+        x = self.inp(z) + self.clean_emb(clean.long()) + self.pos_emb  # (B, H, W)
+        c = self.t_mlp(timestep_embedding(t, x.shape[-1])) + prepared["pool"]  # (B, W)
+        cond, cond_mask = prepared["cond"], prepared["cond_mask"]
+        for blk, kv in zip(self.blocks, prepared["kv"]):
+            x = blk(x, c, cond, cond_mask, kv)
         shift, scale = self.final_ada(c).chunk(2, dim=-1)
         return self.out(modulate(self.final_norm(x), shift, scale))  # (B, H, A)

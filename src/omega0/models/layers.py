@@ -26,6 +26,14 @@ class Attention(nn.Module):
         self.out = nn.Linear(dim, dim)
         self.rope = rope
 
+    def keys_values(self, context: torch.Tensor, ctx_pos=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(k, v), each (B, h, M, hd), of a context; precompute them when the context is reused."""
+        B, M, _ = context.shape
+        k, v = self.kv(context).view(B, M, 2, self.heads, self.head_dim).permute(2, 0, 3, 1, 4)  # 2 x (B, h, M, hd)
+        if self.rope is not None:
+            k = self.rope(k, ctx_pos)
+        return k, v
+
     def forward(
         self,
         x: torch.Tensor,
@@ -33,15 +41,15 @@ class Attention(nn.Module):
         x_pos: torch.Tensor | None = None,
         ctx_pos: torch.Tensor | None = None,
         ctx_mask: torch.Tensor | None = None,
+        kv: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> torch.Tensor:
         B, N, D = x.shape
-        if context is None:
+        if context is None and kv is None:
             context, ctx_pos = x, x_pos
-        M = context.shape[1]
         q = self.q(x).view(B, N, self.heads, self.head_dim).transpose(1, 2)  # (B, h, N, hd)
-        k, v = self.kv(context).view(B, M, 2, self.heads, self.head_dim).permute(2, 0, 3, 1, 4)  # 2 x (B, h, M, hd)
+        k, v = kv if kv is not None else self.keys_values(context, ctx_pos)
         if self.rope is not None:
-            q, k = self.rope(q, x_pos), self.rope(k, ctx_pos)
+            q = self.rope(q, x_pos)
         mask = None if ctx_mask is None else ctx_mask[:, None, None, :]  # (B, 1, 1, M)
         y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)  # (B, h, N, hd)
         return self.out(y.transpose(1, 2).reshape(B, N, D))

@@ -298,8 +298,10 @@ class Omega0Policy(nn.Module):
             if prefix.shape[1] == 0:
                 prefix = None
 
+        prepared = self.dit.prepare(cond, cmask, pooled)  # condition-only work, once per chunk
+
         def denoise(z, t, clean):
-            return self.dit(z, t, clean, cond, cmask, pooled)
+            return self.dit(z, t, clean, prepared=prepared)
 
         return self.schedule.ddim_sample(denoise, noise, steps=steps, prefix=prefix)
 

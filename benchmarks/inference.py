@@ -1,0 +1,172 @@
+"""Policy-update latency of the `sim` preset on this CPU, and the `full` preset's cost.
+
+    .venv/bin/python benchmarks/inference.py [--json] [--threads 2] [--iters 50]
+    .venv/bin/python benchmarks/inference.py --full-device cuda   # on a GPU: full preset, bf16, random weights
+
+One policy update = encoders once (V-JEPA current frame + VLM prefix; the T5 instruction
+features come from the per-instruction cache), predictor + condition fusion once, the DiT
+once per DDIM step. Reported: median ms over --iters calls after warm-up, split into those
+three parts, for 5, 10 and 20 DDIM steps; the sim training step (batch 32, cached features,
+forward + backward + AdamW); the full preset's FLOPs per update (meta device) and the time
+they imply on an H100 at 40% of its 989 TFLOPS dense bf16 peak, beside the paper's 0.14 s.
+The sim encoders are random-init small configs (no pretrained weights here): their timing
+is that of the architecture, not of the pretrained checkpoints.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+
+import numpy as np
+import torch
+
+
+def _median_ms(fn, iters: int, warmup: int = 5) -> float:
+    for _ in range(warmup):
+        fn()
+    ts = []
+    for _ in range(iters):
+        t0 = time.perf_counter()
+        fn()
+        ts.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(ts)
+
+
+def _norm_stats(emb):
+    from omega0.data.normalize import NormStats
+
+    rng = np.random.default_rng(0)
+    return NormStats.from_arrays(rng.normal(size=(100, emb.state_dim)).astype(np.float32),
+                                 rng.normal(size=(100, emb.action_dim)).astype(np.float32), emb.name)
+
+
+def bench_sim(iters: int, train_iters: int) -> dict:
+    from omega0.data.keys import ACTION, IMAGE_EGO, STATE, TASK
+    from omega0.embodiment import get_embodiment
+    from omega0.models import Omega0Policy, get_config
+
+    cfg = get_config("sim")
+    emb = get_embodiment(cfg.embodiment)
+    torch.manual_seed(0)
+    policy = Omega0Policy(cfg, _norm_stats(emb)).eval()
+    size = cfg.encoders.vjepa.crop_size
+    g = torch.Generator().manual_seed(0)
+    obs = {IMAGE_EGO: torch.randint(0, 256, (1, size, size, 3), dtype=torch.uint8, generator=g),
+           STATE: torch.randn(1, emb.state_dim, generator=g), TASK: ["pick up the apple and place it into the basket"]}
+    out: dict = {"steps": {}}
+    with torch.no_grad():
+        feats = policy.encode_observation(obs)
+        state = torch.as_tensor(policy.norm_stats.normalize_state(obs[STATE])).float()
+        cond = policy.condition(feats, state, video=False)
+        enc_ms = _median_ms(lambda: policy.encode_observation(obs), iters)
+        pred_ms = _median_ms(lambda: policy.condition(feats, state, video=False), iters)
+        c, m, p, _ = cond
+        for steps in (5, 10, 20):
+            noise = torch.randn(1, cfg.horizon, emb.action_dim, generator=g)
+            dit_ms = _median_ms(lambda: policy.schedule.ddim_sample(
+                lambda z, t, clean: policy.dit(z, t, clean, c, m, p), noise, steps=steps), iters)
+            total_ms = _median_ms(lambda: policy.sample_actions(obs, noise=noise, steps=steps), iters)
+            out["steps"][steps] = {"encoders_ms": enc_ms, "predictor_ms": pred_ms, "dit_ms": dit_ms,
+                                   "update_ms": total_ms}
+    # training step on cached features, batch 32
+    B = 32
+    raw = {IMAGE_EGO: torch.randint(0, 256, (B, size, size, 3), dtype=torch.uint8, generator=g),
+           f"future.{IMAGE_EGO}": torch.randint(0, 256, (B, cfg.future_frames, size, size, 3), dtype=torch.uint8,
+                                                generator=g),
+           TASK: ["pick up the apple and place it into the basket"] * B}
+    with torch.no_grad():
+        batch = dict(policy.encode_observation(raw, future=True))
+    batch[STATE] = torch.randn(B, emb.state_dim, generator=g)
+    batch[ACTION] = torch.randn(B, cfg.horizon, emb.action_dim, generator=g)
+    policy.train()
+    opt = torch.optim.AdamW([q for q in policy.parameters() if q.requires_grad], lr=1e-4)
+
+    def step():
+        loss, _ = policy.compute_loss(batch)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    out["train_step_ms"] = _median_ms(step, train_iters, warmup=2)
+    out["trainable_params"] = sum(q.numel() for q in policy.parameters() if q.requires_grad)
+    return out
+
+
+def bench_full_flops() -> dict:
+    from omega0.models.summary import PAPER_FORWARD_S, implied_h100_seconds, summarize
+
+    s = summarize("full")
+    return {"gflops": s.gflops, "total_gflops": s.total_gflops, "trainable_params": s.trainable,
+            "implied_h100_ms": implied_h100_seconds(s.total_gflops) * 1e3, "paper_ms": PAPER_FORWARD_S * 1e3}
+
+
+def bench_full_device(device: str, iters: int) -> dict:
+    """The full preset at full size, random weights, bf16, on ``device`` (a GPU)."""
+    from omega0.data.keys import IMAGE_EGO, STATE, TASK
+    from omega0.embodiment import get_embodiment
+    from omega0.models import Omega0Policy, get_config
+    from omega0.models.summary import ShapeOnlyVLM, qwen3vl_2b_estimate
+
+    cfg = get_config("full", **{"encoders.vlm.source": "standin", "encoders.vlm.dim": 2048,
+                                "encoders.vlm.tokens": 64})
+    emb = get_embodiment(cfg.embodiment)
+    policy = Omega0Policy(cfg, _norm_stats(emb)).to(device=device, dtype=torch.bfloat16).eval()
+    del ShapeOnlyVLM, qwen3vl_2b_estimate
+    obs = {IMAGE_EGO: torch.randint(0, 256, (1, 256, 256, 3), dtype=torch.uint8), STATE: torch.randn(1, emb.state_dim),
+           TASK: ["pick up the apple and place it into the basket"]}
+
+    def run():
+        policy.sample_actions(obs)
+        torch.cuda.synchronize()
+
+    with torch.no_grad(), torch.autocast(device_type="cuda", dtype=torch.bfloat16):
+        ms = _median_ms(run, iters)
+    return {"device": torch.cuda.get_device_name(), "update_ms": ms,
+            "note": "VLM prefix = the random stand-in (the Qwen3-VL-2B forward is not included)"}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", action="store_true", help="last printed line = one JSON object")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--iters", type=int, default=50)
+    ap.add_argument("--train-iters", type=int, default=10)
+    ap.add_argument("--full-device", default=None, help="also time the full preset on this device (e.g. cuda)")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+
+    sim = bench_sim(args.iters, args.train_iters)
+    full = bench_full_flops()
+    print(f"sim preset, one policy update, {args.threads} CPU threads, median of {args.iters} (ms); no GPU used")
+    print(f"{'DDIM steps':>10} {'encoders':>10} {'predictor':>10} {'DiT x steps':>12} {'update':>10}")
+    for steps, r in sim["steps"].items():
+        print(f"{steps:>10} {r['encoders_ms']:>10.2f} {r['predictor_ms']:>10.2f} {r['dit_ms']:>12.2f} "
+              f"{r['update_ms']:>10.2f}")
+    u10 = sim["steps"][10]["update_ms"]
+    print(f"goal <= 50 ms at 10 steps: {'met' if u10 <= 50 else 'NOT met'} ({u10:.1f} ms)")
+    print(f"sim training step, batch 32, cached features (fwd+bwd+AdamW): {sim['train_step_ms']:.0f} ms "
+          f"(goal <= 500 ms); {sim['trainable_params']:,} trainable parameters")
+    print(f"full preset: {full['total_gflops']:.0f} GFLOP per update -> {full['implied_h100_ms']:.2f} ms on an H100 "
+          f"at 40% of 989 TFLOPS bf16 (paper: {full['paper_ms']:.0f} ms per forward pass)")
+    for k, v in full["gflops"].items():
+        print(f"    {k:<24}{v:>10.1f} GFLOP")
+    result = {"update_ms": u10, "full_gflops_per_update": full["total_gflops"],
+              "update_ms_by_steps": {str(k): v["update_ms"] for k, v in sim["steps"].items()},
+              "split_ms_10_steps": {k: sim["steps"][10][k] for k in ("encoders_ms", "predictor_ms", "dit_ms")},
+              "train_step_ms_b32": sim["train_step_ms"], "full_implied_h100_ms": full["implied_h100_ms"],
+              "paper_forward_ms": full["paper_ms"], "threads": args.threads}
+    if args.full_device:
+        dev = bench_full_device(args.full_device, args.iters)
+        print(f"full preset on {dev['device']}: {dev['update_ms']:.1f} ms per update (bf16; {dev['note']})")
+        result["full_device"] = dev
+    if args.json:
+        print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
