@@ -89,6 +89,9 @@ class TrainConfig:
     vlm_checkpoint: str | None = None  # stages 2-3: a Stage-1 action-VLM checkpoint directory
     lora: bool = False  # stage1: LoRA adapters instead of a full fine-tune
     lora_rank: int = 16
+    fast_tokenizer: str | None = None  # stage1: a fitted FAST tokenizer dir (None: fit one on the data)
+    vlm_backbone: str | None = None  # stage1: a local Qwen3-VL dir (None: the preset's random backbone)
+    val_generate_tokens: int = 0  # stage1: validate generated chunks' L1 (0 off, -1 no cap, N max tokens)
     # Objective.
     lambda_video: float = 1.0
     rtc: bool = True  # stage3 only: training-time RTC (clean random-length prefix)
@@ -183,9 +186,9 @@ _BASE: dict[str, dict] = {
 # Stage-specific departures from the base preset.
 _STAGE: dict[str, dict[str, dict]] = {
     "tiny": {"stage1": dict(lr=1e-3), "stage2": {}, "stage3": {}},
-    "sim": {"stage1": dict(lr=1e-4, steps=1000), "stage2": {}, "stage3": dict(steps=2000, lr=2e-4)},
+    "sim": {"stage1": dict(lr=1e-4, steps=1000, val_generate_tokens=256), "stage2": {}, "stage3": dict(steps=2000, lr=2e-4)},
     "full": {
-        "stage1": dict(lr=2e-5, steps=30_000, batch_size=128, lora=False),
+        "stage1": dict(lr=2e-5, steps=30_000, batch_size=128, lora=False, val_generate_tokens=-1),
         "stage2": dict(steps=100_000),
         "stage3": dict(steps=30_000, lr=5e-5),
     },

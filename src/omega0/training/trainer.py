@@ -268,6 +268,7 @@ class Trainer:
         else:
             full_model, opt_sd = None, self.optimizer.state_dict()
         if not env.is_main:
+            _barrier(env)  # the checkpoint exists on every rank's return
             return None
 
         def save_model(d: Path) -> None:
@@ -295,8 +296,10 @@ class Trainer:
             "val": val or {},
             **self.recipe.describe,
         }
-        return ckpt_io.save_checkpoint(self.out, self.step, save_model=save_model, trained=trained, ema=ema,
+        path = ckpt_io.save_checkpoint(self.out, self.step, save_model=save_model, trained=trained, ema=ema,
                                        optimizer_state=opt_sd, trainer_state=state, keep_last=self.cfg.keep_last)
+        _barrier(env)
+        return path
 
     # ------------------------------------------------------------------ validation
 
@@ -417,6 +420,13 @@ class Trainer:
         for name in ("loader", "optimizer", "scheduler", "ema", "wrapped", "model", "trained", "_cpu_copy"):
             if hasattr(self, name):
                 setattr(self, name, None)
+
+
+def _barrier(env: DistEnv) -> None:
+    if env.distributed:
+        import torch.distributed as dist
+
+        dist.barrier()
 
 
 class _nullcontext:

@@ -1,0 +1,62 @@
+"""2-process DDP on CPU (gloo) gives the 1-process result at the same global batch."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import sys
+from pathlib import Path
+
+import torch
+import torch.multiprocessing as mp
+from safetensors.torch import load_file
+
+sys.path.insert(0, str(Path(__file__).parent))
+from standin import standin_recipe  # noqa: E402
+
+from omega0.training.config import TrainConfig  # noqa: E402
+from omega0.training.distributed import cleanup_distributed, init_distributed  # noqa: E402
+from omega0.training.trainer import Trainer  # noqa: E402
+
+
+def _cfg(**kw):
+    base = dict(stage="stage2", batch_size=8, steps=6, lr=1e-2, warmup_steps=1, tensorboard=False,
+                deterministic=True, ema_decay=0.9)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def _worker(rank: int, world: int, port: int, out: str) -> None:
+    torch.set_num_threads(1)
+    os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank),
+                      MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+    env = init_distributed("cpu")
+    try:
+        # 3 steps on 2 ranks, stop (checkpoint), then resume the 2-rank run to 6 steps
+        for part, (steps, resume) in enumerate(((3, None), (None, out))):
+            trainer = Trainer(_cfg(), standin_recipe(noise=0.0), out, env)
+            res = trainer.fit(resume=resume, steps=steps)
+            if env.is_main:
+                Path(out, f"losses-{part}.json").write_text(json.dumps(res.losses))
+            del trainer
+    finally:
+        cleanup_distributed()
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_ddp_two_processes_match_one(tmp_path):
+    one = Trainer(_cfg(), standin_recipe(noise=0.0), tmp_path / "one").fit()
+    out = str(tmp_path / "two")
+    mp.spawn(_worker, args=(2, _free_port(), out), nprocs=2, join=True)
+    two = json.loads(Path(out, "losses-0.json").read_text()) + json.loads(Path(out, "losses-1.json").read_text())
+    torch.testing.assert_close(torch.tensor(two), torch.tensor(one.losses), atol=1e-5, rtol=0)
+    a = load_file(str(one.checkpoint / "train_model.safetensors"))
+    b = load_file(str(Path(out, "step-00000006", "train_model.safetensors")))
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], atol=1e-5, rtol=0)
