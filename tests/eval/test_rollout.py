@@ -10,7 +10,7 @@ pytest.importorskip("mujoco")
 
 def _args(out, policy, **kw):
     base = dict(policy=policy, checkpoint=None, tasks="pick_and_place", trials=1, seed=0, max_steps=20,
-                controller=None, execute=None, no_video=False, out=str(out), json=True)
+                controller=None, execute=None, no_video=False, out=str(out), json=True, workers=1)
     base.update(kw)
     return argparse.Namespace(**base)
 

@@ -80,6 +80,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--controller", default=None, help="motion codec checkpoint dir (default: shipped)")
     p.add_argument("--execute", type=int, default=None, help="executor: actions executed per plan (K)")
     p.add_argument("--no-video", action="store_true", help="do not write the MP4s")
+    p.add_argument("--workers", type=int, default=1, help="parallel processes (trials are split among them)")
     p.add_argument("--out", default=None, help="write the CSV, report, plots and videos here")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object (last line)")
     p.set_defaults(func=run_rollout)
@@ -190,54 +191,85 @@ def run_checkpoint(env, seed: int, policy, limit: int, frames: list | None, exec
 
 
 # ------------------------------------------------------------------------------- running
-def run_trials(cfg: RolloutConfig, progress: bool = True) -> tuple[list, dict]:
-    """Run every trial; returns (TrialResults, extras per task)."""
+def _run_job(job: tuple[RolloutConfig, str, list[int]]) -> list[dict]:
+    """Run some trials of one task (in this process); one record per trial."""
+    cfg, task, trials = job
+    import torch
+
+    from omega0.sim.collect import load_codec, make_env
+
+    torch.set_num_threads(1)
+    codec = load_codec(cfg.controller_dir)
+    policy = load_checkpoint_policy(cfg.checkpoint) if cfg.policy == "checkpoint" else None
+    # Images are rendered only where a policy or a video needs them (a second env for the video trial).
+    fast_env = make_env(task, codec=codec, max_steps=cfg.max_steps, render=cfg.policy == "checkpoint")
+    want_video = cfg.video and cfg.out and 0 in trials
+    video_env = make_env(task, codec=codec, max_steps=cfg.max_steps, render=True) if want_video else None
+    records = []
+    try:
+        for i in trials:
+            seed = cfg.seed + i
+            frames = [] if (video_env is not None and i == 0) else None
+            env = video_env if frames is not None else fast_env
+            limit = env.max_steps
+            t0 = time.time()
+            rec = {"task": task, "trial": i, "expert_stages": None, "video": None}
+            if cfg.policy == "expert":
+                stages, steps, _ = run_expert(env, seed, codec, limit, frames)
+            elif cfg.policy == "replay":
+                rec["expert_stages"], _, actions = run_expert(env, seed, codec, limit, None)
+                stages, steps = run_replay(env, seed, actions, limit, frames)
+            else:
+                stages, steps = run_checkpoint(env, seed, policy, limit, frames, cfg.execute)
+            rec.update(stages=stages, steps=steps, seconds=round(time.time() - t0, 2))
+            if frames:
+                from omega0.sim.env import render_video
+
+                rec["video"] = str(render_video(Path(cfg.out) / "videos" / f"{task}.mp4", frames, env.fps))
+            records.append(rec)
+    finally:
+        for e in (fast_env, video_env):
+            if e is not None:
+                e.close()
+    return records
+
+
+def run_trials(cfg: RolloutConfig, progress: bool = True, workers: int = 1) -> tuple[list, dict]:
+    """Run every trial (spread over `workers` processes); returns (TrialResults, extras per task)."""
+    import multiprocessing as mp
+
     from tqdm import tqdm
 
     from omega0.eval.metrics import TrialResult
-    from omega0.sim.collect import load_codec, make_env
 
-    codec = load_codec(cfg.controller_dir)
-    policy = load_checkpoint_policy(cfg.checkpoint) if cfg.policy == "checkpoint" else None
-    results, extras = [], {}
+    per_task = max(1, min(cfg.trials, -(-workers // len(cfg.tasks))))  # chunks per task
+    jobs = [(cfg, task, [int(i) for i in chunk]) for task in cfg.tasks
+            for chunk in np.array_split(np.arange(cfg.trials), per_task) if len(chunk)]
+    records: list[dict] = []
     bar = tqdm(total=len(cfg.tasks) * cfg.trials, desc=f"rollout {cfg.policy}", disable=not progress)
-    for task in cfg.tasks:
-        # Images are rendered only where a policy or a video needs them (a second env for the video trial).
-        need_images = cfg.policy == "checkpoint"
-        fast_env = make_env(task, codec=codec, max_steps=cfg.max_steps, render=need_images)
-        video_env = make_env(task, codec=codec, max_steps=cfg.max_steps, render=True) if cfg.video and cfg.out else None
-        t_extra = {"steps": [], "expert_stages": [], "seconds": []}
-        try:
-            for i in range(cfg.trials):
-                seed = cfg.seed + i
-                frames = [] if (video_env is not None and i == 0) else None
-                env = video_env if frames is not None else fast_env
-                limit = env.max_steps
-                t0 = time.time()
-                if cfg.policy == "expert":
-                    stages, steps, _ = run_expert(env, seed, codec, limit, frames)
-                elif cfg.policy == "replay":
-                    exp_stages, _, actions = run_expert(env, seed, codec, limit, None)
-                    t_extra["expert_stages"].append(exp_stages)
-                    stages, steps = run_replay(env, seed, actions, limit, frames)
-                else:
-                    stages, steps = run_checkpoint(env, seed, policy, limit, frames, cfg.execute)
-                t_extra["steps"].append(steps)
-                t_extra["seconds"].append(round(time.time() - t0, 2))
-                results.append(TrialResult(task, i, tuple(stages)))
-                if frames:
-                    from omega0.sim.env import render_video
-
-                    t_extra["video"] = str(render_video(Path(cfg.out) / "videos" / f"{task}.mp4", frames, env.fps))
-                bar.update(1)
-        finally:
-            for e in (fast_env, video_env):
-                if e is not None:
-                    e.close()
-        if t_extra["expert_stages"]:
-            t_extra["expert_success_rate"] = float(np.mean([all(s) for s in t_extra["expert_stages"]]))
-        extras[task] = t_extra
+    if workers <= 1:
+        for job in jobs:
+            for rec in _run_job(job):
+                records.append(rec)
+            bar.update(len(job[2]))
+    else:
+        with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
+            for job_records in pool.imap_unordered(_run_job, jobs):
+                records.extend(job_records)
+                bar.update(len(job_records))
     bar.close()
+    order = {t: k for k, t in enumerate(cfg.tasks)}
+    records.sort(key=lambda r: (order[r["task"]], r["trial"]))
+    results = [TrialResult(r["task"], r["trial"], tuple(r["stages"])) for r in records]
+    extras: dict = {}
+    for task in cfg.tasks:
+        recs = [r for r in records if r["task"] == task]
+        ex = {"steps": [r["steps"] for r in recs], "seconds": [r["seconds"] for r in recs],
+              "expert_stages": [r["expert_stages"] for r in recs if r["expert_stages"] is not None]}
+        ex.update({"video": r["video"] for r in recs if r["video"]})
+        if ex["expert_stages"]:
+            ex["expert_success_rate"] = float(np.mean([all(st) for st in ex["expert_stages"]]))
+        extras[task] = ex
     return results, extras
 
 
@@ -258,7 +290,7 @@ def run_rollout(args: argparse.Namespace) -> int:
     if cfg.checkpoint and not Path(cfg.checkpoint).is_dir():
         print(f"omega0 eval rollout: checkpoint {cfg.checkpoint} is not a directory", file=sys.stderr)
         return 2
-    results, extras = run_trials(cfg)
+    results, extras = run_trials(cfg, workers=max(1, getattr(args, "workers", 1)))
     report = score_trials(results)
     report["policy"] = cfg.policy
     report["seed"] = cfg.seed
