@@ -26,6 +26,7 @@ log = logging.getLogger(__name__)
 
 WINDOW = 10  # reference frames handed out per step (the motion codec's window)
 DOWN = np.array([0.0, 0.0, -1.0])  # palm facing down: top grasps
+REACH_Z = 1.13  # m: highest palm height the standing G1 reaches comfortably in front of it
 
 
 class ExpertFailure(RuntimeError):
@@ -127,6 +128,8 @@ class ScriptedExpert:
         fwd = np.array([np.cos(yaw), np.sin(yaw), 0.0])
         top = np.asarray(point_fn(), dtype=np.float64) + ahead * fwd
         h, pitch = self.height_for(top[2])
+        # High objects: keep the raise within the arm's reach (~1.13 m palm height standing).
+        approach = max(min(approach, REACH_Z - 0.04 - top[2]), clearance + 0.03)
         behind = top - back * fwd + np.array([0.0, 0.0, approach + 0.04])
         rise = self.planner.palm_world(side)
         rise[2] = max(rise[2], behind[2])  # first up beside the body, then forward at that height

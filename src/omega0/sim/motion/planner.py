@@ -20,6 +20,7 @@ real objects.
 
 from __future__ import annotations
 
+import logging
 from collections import deque
 from dataclasses import dataclass
 
@@ -29,6 +30,8 @@ from omega0.sim.motion.gait import DT, GaitConfig, GaitGenerator, min_jerk, wrap
 from omega0.sim.motion.ik import NOMINAL_POSTURE, IKTargets, WholeBodyIK
 from omega0.sim.motion.robot_model import foot_site_height
 from omega0.sim.types import WholeBodyTarget
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -151,6 +154,8 @@ class MotionPlanner:
                                       torso_pitch=self.torso_pitch), self.q)
         self.q = res.joints
         self.last_ik = res
+        if res.palm_error and max(res.palm_error.values()) > 0.03:
+            log.debug("IK misses a palm target by %.3f m (frame %d)", max(res.palm_error.values()), self.frames_emitted)
         self.frames_emitted += 1
         target = WholeBodyTarget(joints=self.q.copy(), base_velocity=v_cmd, yaw_rate=self.yaw_rate,
                                  base_height=self.height, hand=self.hand.copy())
@@ -308,10 +313,10 @@ def _along(points: list[np.ndarray], a: float) -> np.ndarray:
         return points[-1].copy()
     d = a * total
     for p, b, ln in zip(points[:-1], points[1:], seg):
-        if d <= ln or ln == seg[-1] and b is points[-1]:
-            return p + (b - p) * (min(d / ln, 1.0) if ln > 0 else 1.0)
+        if d <= ln:
+            return p + (b - p) * (d / ln if ln > 0 else 1.0)
         d -= ln
-    return points[-1].copy()
+    return points[-1].copy()  # a == 1 (up to rounding)
 
 
 class ReferenceStream:
