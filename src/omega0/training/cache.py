@@ -306,7 +306,16 @@ def policy_cache_spec(policy, encoder: str, views: tuple[str, ...]) -> CacheSpec
         if encoder == "wan":
             z, m = enc.future(img, batch[f"future.{key}"].to(dev), batch["future_is_pad"].to(dev))
             return {"features.future": z, "features.future_mask": m}
-        return {"features.vlm": enc.vlm(batch["view"].to(dev), img, list(batch["task"]))}
+        # One call per instruction: a VLM whose text padding is unmasked (the stand-in's) would
+        # otherwise give a row features that depend on the other rows' instructions.
+        tasks = list(batch["task"])
+        out = None
+        for task in dict.fromkeys(tasks):
+            idx = [i for i, t in enumerate(tasks) if t == task]
+            f = enc.vlm(batch["view"][idx].to(dev), img[idx], [task] * len(idx))
+            out = f.new_zeros(len(tasks), *f.shape[1:]) if out is None else out
+            out[idx] = f
+        return {"features.vlm": out}
 
     return CacheSpec(encoder=encoder, fingerprint=fps[name], views=tuple(views),
                      future_frames=int(policy.config.future_frames), encode=encode)

@@ -51,6 +51,8 @@ def cache_command_suffix(cfg: TrainConfig) -> str:
         s += f" --checkpoint {cfg.init_from}"
     if cfg.vlm_checkpoint:
         s += f" vlm_checkpoint={cfg.vlm_checkpoint}"
+    if cfg.init_seed:
+        s += f" init_seed={cfg.init_seed}"
     for kv in cfg.model_overrides:
         s += f" model.{kv}"
     return s
