@@ -143,6 +143,8 @@ class World:
         self._renderer = None
         self._robot_qpos = self.idx.robot_qpos
         self._robot_dof = self.idx.robot_dof
+        self._robot_qpos_ix = _as_slice(self._robot_qpos)  # the robot comes first: contiguous, a slice
+        self._robot_dof_ix = _as_slice(self._robot_dof)
         self.reset()
 
     # ------------------------------------------------------------------ reset / state
@@ -267,18 +269,22 @@ class World:
         vel = np.zeros(m.nv)
         mujoco.mj_differentiatePos(m, vel, dt, d.qpos, qfull1)
         v_robot = vel[self._robot_dof]
-        wipe_before = self._wiper_points()
+        wipe_before = self._wiper_points() if self.stains else None
+        # the robot's poses at the end of each substep: joints linear, base yaw linear (quaternion rebuilt)
         b = idx.base_qpos - self._robot_qpos[0]  # the free joint's offset within the robot's qpos
         yaw0 = _yaw_of(q0[b + 3 : b + 7])
         dyaw = np.arctan2(np.sin(self._yaw - yaw0), np.cos(self._yaw - yaw0))
-        for k in range(1, self.substeps + 1):
-            d.qvel[self._robot_dof] = v_robot
+        a = np.arange(1, self.substeps + 1)[:, None] / self.substeps  # (S, 1)
+        qs = q0[None, :] + a * (q1 - q0)[None, :]  # (S, nq_robot)
+        yk = yaw0 + a[:, 0] * dyaw  # (S,)
+        qs[:, b + 3] = np.cos(yk / 2)
+        qs[:, b + 4 : b + 6] = 0.0
+        qs[:, b + 6] = np.sin(yk / 2)
+        rq, rv = self._robot_qpos_ix, self._robot_dof_ix
+        for k in range(self.substeps):
+            d.qvel[rv] = v_robot
             mujoco.mj_step(m, d)
-            a = k / self.substeps
-            qk = q0 + a * (q1 - q0)
-            yk = yaw0 + a * dyaw
-            qk[b + 3 : b + 7] = (np.cos(yk / 2), 0.0, 0.0, np.sin(yk / 2))
-            d.qpos[self._robot_qpos] = qk
+            d.qpos[rq] = qs[k]
         d.qpos[self._robot_qpos] = q1
         d.qvel[self._robot_dof] = v_robot
         mujoco.mj_forward(m, d)
@@ -417,7 +423,7 @@ class World:
         return np.array(pts).reshape(-1, 3)
 
     def _wipe(self, before: np.ndarray) -> None:
-        if not self.stains or before.shape[0] == 0:
+        if before is None or before.shape[0] == 0:
             return
         after = self._wiper_points()
         moved = np.linalg.norm((after - before)[:, :2], axis=1) > self.config.wipe_min_motion
@@ -570,6 +576,13 @@ class World:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _as_slice(ix: np.ndarray):
+    """A slice when ``ix`` is a contiguous ascending range (faster numpy indexing), else ``ix``."""
+    if ix.size and np.array_equal(ix, np.arange(ix[0], ix[0] + ix.size)):
+        return slice(int(ix[0]), int(ix[0]) + ix.size)
+    return ix
 
 
 def _yaw_of(q: np.ndarray) -> float:
