@@ -9,3 +9,9 @@ experts), ``controller`` (the SONIC-shaped latent motion codec).
 Submodules are imported lazily (``from omega0.sim.world import World``): mujoco and GL load
 only when the simulator is used.
 """
+
+import os as _os
+
+# Headless by default: offscreen EGL (software llvmpipe where there is no GPU). Must be set before
+# mujoco picks its GL backend; export MUJOCO_GL=osmesa (or glfw) to choose another.
+_os.environ.setdefault("MUJOCO_GL", "egl")
