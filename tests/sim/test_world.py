@@ -265,13 +265,15 @@ def test_scene_primitives_regions_and_physics():
     bed = S.add_bed(spec, "bed", (-1.5, 1.5))
     washer = S.add_appliance(spec, "washer", "washer", (-1.5, -1.5))
     bin_ = S.add_bin(spec, "bin", (0.0, -1.5), size=(0.3, 0.3), height=0.35)
+    carry = S.add_basket(spec, "carry_bin", (0.8, -1.5), size=(0.2, 0.16), height=0.12, free=True)
     tools = [S.add_tool(spec, n, n, (0.3 * i - 0.6, 1.2, 0.05)) for i, n in enumerate(("brush", "mop", "cloth"))]
     cell = shelf.regions["closet_top_left"]
     assert set(shelf.regions) == {f"closet_{r}_{c}" for r in ("bottom", "middle", "top") for c in ("left", "right")}
     items = [S.add_item(spec, f"{k}_1", k, (0.0, 3.0 + 0.2 * i, 0.1)) for i, k in enumerate(S.item_kinds())]
     w = World(spec)
     try:
-        assert set(w.graspable) >= {"brush", "mop", "cloth", "washer_door"} | {it.body for it in items}
+        assert set(w.graspable) >= {"brush", "mop", "cloth", "washer_door", "carry_bin"} | {it.body for it in items}
+        assert "bin" not in w.graspable and carry.regions["inside"].body == "carry_bin"
         assert w.joint_pos(washer.joint) == 0.0 and washer.joint_range[1] > 1.0
         # drop an apple into a shelf cell, an orange onto the bed, a can into the bin: they stay there
         for name, region in (("apple_1", cell), ("orange_1", bed.top), ("can_1", bin_.regions["inside"])):

@@ -111,6 +111,16 @@ def _meta(spec: mujoco.MjSpec, kind: str, name: str, **data) -> None:
     spec.add_text(name=f"{META_PREFIX}:{kind}:{name}", data=json.dumps(data) if data else "{}")
 
 
+def mark_graspable(spec: mujoco.MjSpec, body: str) -> None:
+    """Let the hands weld ``body`` (a free object, or a door/drawer body: held by position only)."""
+    _meta(spec, "graspable", body)
+
+
+def mark_wiper(spec: mujoco.MjSpec, geom: str) -> None:
+    """Let ``geom`` clean stains it slides over (a cloth, a brush head, a mop head)."""
+    _meta(spec, "wiper", geom)
+
+
 def _box(body, name, pos, half, rgba, bits=STATIC, **kw):
     return body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, pos=list(pos), size=list(half),
                          rgba=list(rgba), **bits, **kw)
@@ -288,15 +298,31 @@ def add_bed(spec, name, pos, yaw=0.0, size=(2.0, 1.4), height=0.5) -> Furniture:
     return Furniture(name, name, top=top)
 
 
-def add_basket(spec, name, pos, size=(0.36, 0.28), height=0.22, base_z=0.0, rgba=(0.6, 0.45, 0.25, 1.0), yaw=0.0) -> Furniture:
-    """An open box (basket or bin) fixed in place; ``regions["inside"]`` is its volume."""
+def add_basket(spec, name, pos, size=(0.36, 0.28), height=0.22, base_z=0.0, rgba=(0.6, 0.45, 0.25, 1.0), yaw=0.0,
+               free: bool = False, mass: float = 0.4) -> Furniture:
+    """An open box (basket or bin); ``regions["inside"]`` is its volume (it moves with the body).
+
+    Fixed in place by default; ``free=True`` gives it a free joint, a handle bar across the top and
+    makes it graspable (a bin carried in one hand).
+    """
     sx, sy = size[0] / 2, size[1] / 2
     t = 0.01
     b = spec.worldbody.add_body(name=name, pos=[pos[0], pos[1], base_z], quat=_quat_yaw(yaw))
-    _box(b, f"{name}_bottom", (0, 0, t / 2), (sx, sy, t / 2), rgba)
+    kw = dict(bits=MOVABLE, mass=mass / 6.0) if free else {}
+    if free:
+        b.add_freejoint(name=f"{name}_free")
+    _box(b, f"{name}_bottom", (0, 0, t / 2), (sx, sy, t / 2), rgba, **kw)
     for s in (-1, 1):
-        _box(b, f"{name}_wallx{'ab'[s > 0]}", (s * (sx - t / 2), 0, height / 2), (t / 2, sy, height / 2), rgba)
-        _box(b, f"{name}_wally{'ab'[s > 0]}", (0, s * (sy - t / 2), height / 2), (sx, t / 2, height / 2), rgba)
+        _box(b, f"{name}_wallx{'ab'[s > 0]}", (s * (sx - t / 2), 0, height / 2), (t / 2, sy, height / 2), rgba, **kw)
+        _box(b, f"{name}_wally{'ab'[s > 0]}", (0, s * (sy - t / 2), height / 2), (sx, t / 2, height / 2), rgba, **kw)
+    if free:
+        b.add_geom(name=f"{name}_handle", type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=[0, -sy, height + 0.06, 0, sy, height + 0.06],
+                   size=[0.01, 0, 0], rgba=list(STEEL), mass=mass / 6.0, **MOVABLE)
+        for s in (-1, 1):
+            b.add_geom(name=f"{name}_post{'ab'[s > 0]}", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                       fromto=[0, s * (sy - t), height, 0, s * (sy - t), height + 0.06], size=[0.008, 0, 0],
+                       rgba=list(STEEL), mass=0.01, **MOVABLE)
+        mark_graspable(spec, name)
     inside = Region(f"{name}_inside", (0.0, 0.0, height / 2 + 0.02), (sx - t, sy - t, height / 2 + 0.02), body=name)
     return Furniture(name, name, top=inside, regions={"inside": inside})
 
