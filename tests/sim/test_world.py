@@ -44,6 +44,7 @@ def test_build_and_stand(world):
     np.testing.assert_allclose(world.robot_state()[-6:], [1, 0, 0, 0, 1, 0], atol=1e-6)
     # the apple settled on the table
     assert world.body_pos("apple")[2] == pytest.approx(0.79, abs=0.01)
+    assert world.touching("apple", "table") and not world.touching("apple", "basket")
 
 
 def test_joint_position_and_speed_limits(world):
@@ -122,18 +123,22 @@ def test_closed_hand_far_from_objects_grasps_nothing(world):
 
 def test_snapshot_restore_and_determinism(world):
     world.reset(joints=reach_pose())
+    world.set_body_pose("apple", world.palm_pos("right") - [0.0, 0.0, 0.03])
     tgt = WholeBodyTarget(reach_pose(), np.array([0.4, 0.1]), 0.2, 0.79, np.array([0.0, 1.0]))
+    world.apply_target(tgt)
+    assert world.held_object("right") == "apple"
     snap = world.snapshot()
-    for _ in range(10):
-        world.apply_target(tgt)
-    a = (world.robot_state(), world.body_pos("apple"), world.base_pose())
-    world.restore(snap)
-    for _ in range(10):
-        world.apply_target(tgt)
-    b = (world.robot_state(), world.body_pos("apple"), world.base_pose())
+    runs = []
+    for _ in range(2):
+        world.restore(snap)
+        assert world.held_object("right") == "apple"
+        for k in range(10):
+            world.apply_target(tgt if k < 5 else tgt.replace(hand=np.zeros(2)))  # carry, then let go
+        runs.append((world.robot_state(), world.body_pos("apple"), world.base_pose(), world.held_object("right")))
+    a, b = runs
     np.testing.assert_array_equal(a[0], b[0])
     np.testing.assert_array_equal(a[1], b[1])
-    assert a[2] == b[2]
+    assert a[2] == b[2] and a[3] is None and b[3] is None
 
 
 @pytest.fixture(scope="module")
