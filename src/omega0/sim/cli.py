@@ -40,6 +40,7 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--track-episodes", type=int, default=1, help="expert episodes per task for the tracking report")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    p.add_argument("--workers", type=int, default=1, help="parallel processes for the expert episodes")
     p.add_argument("--json", action="store_true", help="print the report as one JSON line at the end")
     p.set_defaults(func=_fit_controller)
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import math
+import tempfile
 import time
 from dataclasses import dataclass
 
@@ -347,37 +348,60 @@ def synthetic_tracking_error(codec: MotionCodec, num_motions: int, length: int, 
     }
 
 
-def expert_codec_samples(codec: MotionCodec, tasks: list[str], episodes: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """(reference window, proprio) pairs visited when the experts run through `codec` (DAgger-style)."""
+def _expert_job(job: tuple[str, int, str | None]) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """One expert episode -> (windows, proprio, stages): raw tracking, or through the codec saved at job[2]."""
+    task, seed, codec_dir = job
+    import torch
+
+    torch.set_num_threads(1)
+    if codec_dir is None:
+        from omega0.sim.collect import expert_reference_samples
+
+        r, p = expert_reference_samples(task, seed)
+        return r, p, []
     from omega0.sim.collect import make_env, run_expert_episode
 
-    refs, props = [], []
-    for task in tasks:
-        env = make_env(task, codec=codec, render=False)
-        try:
-            for i in range(episodes):
-                ep = run_expert_episode(env, seed + i, codec, record_images=False)
-                refs.append(ep.windows)
-                props.append(ep.proprios)
-                logger.info("closed-loop expert %s seed %d: stages %s, %d steps", task, seed + i, ep.stages, ep.length)
-        finally:
-            env.close()
-    return np.concatenate(refs), np.concatenate(props)
+    codec = MotionCodec.load(codec_dir)
+    env = make_env(task, codec=codec, render=False)
+    try:
+        ep = run_expert_episode(env, seed, codec, record_images=False)
+    finally:
+        env.close()
+    return ep.windows, ep.proprios, ep.stages
 
 
-def expert_samples(tasks: list[str], episodes: int, window: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+def _run_expert_jobs(jobs, workers: int, desc: str) -> list:
+    import multiprocessing as mp
+
+    from tqdm import tqdm
+
+    if workers <= 1:
+        return [_expert_job(j) for j in tqdm(jobs, desc=desc)]
+    with mp.get_context("spawn").Pool(workers) as pool:
+        return list(tqdm(pool.imap(_expert_job, jobs), total=len(jobs), desc=desc))
+
+
+def expert_codec_samples(
+    codec: MotionCodec, tasks: list[str], episodes: int, seed: int, workers: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
+    """(reference window, proprio) pairs visited when the experts run through `codec` (DAgger-style)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        codec.save(tmp)
+        jobs = [(t, seed + i, tmp) for t in tasks for i in range(episodes)]
+        out = _run_expert_jobs(jobs, workers, "experts through the codec")
+    for (task, s, _), (_, _, stages) in zip(jobs, out):
+        logger.info("closed-loop expert %s seed %d: stages %s", task, s, stages)
+    return np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out])
+
+
+def expert_samples(tasks: list[str], episodes: int, window: int, seed: int, workers: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """(reference window, proprio) pairs from the task experts, the world tracking their raw references."""
-    from omega0.sim.collect import expert_reference_samples
-
-    refs, props = [], []
-    for task in tasks:
-        for i in range(episodes):
-            r, p = expert_reference_samples(task, seed + i)
-            if r.shape[1] != window:
-                raise ValueError(f"expert {task!r} gives {r.shape[1]}-frame windows, the codec needs {window}")
-            refs.append(r)
-            props.append(p)
-    return np.concatenate(refs), np.concatenate(props)
+    jobs = [(t, seed + i, None) for t in tasks for i in range(episodes)]
+    out = _run_expert_jobs(jobs, workers, "expert motions")
+    for (task, _, _), (r, _, _) in zip(jobs, out):
+        if r.shape[1] != window:
+            raise ValueError(f"expert {task!r} gives {r.shape[1]}-frame windows, the codec needs {window}")
+    return np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out])
 
 
 def fit_controller_main(args) -> dict:
@@ -399,7 +423,7 @@ def fit_controller_main(args) -> dict:
             from omega0.sim.tasks import TASKS
 
             tasks = [t for t in args.tasks.split(",") if t] or sorted(TASKS)
-            r, p = expert_samples(tasks, args.expert_episodes, config.window, fit.seed + 1000)
+            r, p = expert_samples(tasks, args.expert_episodes, config.window, fit.seed + 1000, args.workers)
             # Expert motions are what the codec must carry; weight them up by repetition.
             reps = max(1, sources.get("synthetic", 0) // max(1, len(r)))
             parts_r.append(np.concatenate([r] * reps))
@@ -421,7 +445,7 @@ def fit_controller_main(args) -> dict:
             sources["closed_loop"] = int(len(r))
             ref, proprio = np.concatenate([ref, r]), np.concatenate([proprio, p])
         if tasks and args.expert_episodes > 0:
-            r, p = expert_codec_samples(codec, tasks, args.expert_episodes, fit.seed + 1000)
+            r, p = expert_codec_samples(codec, tasks, args.expert_episodes, fit.seed + 1000, args.workers)
             reps = max(1, sources.get("experts", 0) * sources.get("expert_repeat", 1) // max(1, len(r)))
             sources["closed_loop_experts"] = int(len(r))
             ref, proprio = np.concatenate([ref] + [r] * reps), np.concatenate([proprio] + [p] * reps)
