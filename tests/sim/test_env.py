@@ -72,7 +72,7 @@ def test_reset_determinism_and_obs():
         np.testing.assert_array_equal(x, y)
 
 
-def test_stages_latch_in_order_and_truncation():
+def test_stages_latch_and_truncation():
     env = HouseholdEnv(task=AppleTask(), render=False)
     try:
         obs = env.reset(seed=0)
@@ -98,6 +98,38 @@ def test_stages_latch_in_order_and_truncation():
             _, _, term, trunc, info = env.step_target(tgt.replace(hand=np.zeros(2)))
             steps += 1
         assert steps == env.max_steps == 15 and not term
+    finally:
+        env.close()
+
+
+class _DoorLikeTask(AppleTask):
+    """Stage 1 is true at reset (like a door that starts closed), stage 2 as AppleTask's."""
+
+    name = "test_door_like"
+
+    def check(self, world, layout):
+        return [bool(world.body_pos("apple")[0] < 1.0), super().check(world, layout)[1]]
+
+
+def test_later_stage_latches_without_earlier_and_true_at_reset_needs_a_rising_edge():
+    env = HouseholdEnv(task=_DoorLikeTask(), render=False)
+    try:
+        env.reset(seed=0)
+        w = env.world
+        hold = w.current_target(np.zeros(2))
+        _, _, _, _, info = env.step_target(hold)
+        assert info["stages"] == [0, 0]  # stage 1's condition holds since reset: not achieved yet
+        # the apple lands in the basket without being lifted: stage 2 counts (score is not a prefix)
+        w.set_body_pose("apple", w.region_pose(env.task.basket.regions["inside"])[0])
+        for _ in range(3):
+            _, _, _, _, info = env.step_target(hold)
+        assert info["stages"] == [0, 1]
+        # stage 1's condition becomes false, then true again: now it latches
+        w.set_body_pose("apple", (2.0, 2.0, 0.05))
+        env.step_target(hold)
+        w.set_body_pose("apple", (0.6, 0.15, 0.85))
+        _, _, term, _, info = env.step_target(hold)
+        assert info["stages"][0] == 1
     finally:
         env.close()
 

@@ -10,9 +10,13 @@
 
 Observations are keyed like the dataset: IMAGE_EGO, IMAGE_EXO (uint8 (H,W,3)), DEPTH_EXO
 (uint16 (H,W) mm), STATE (float32 (49,)) and "task" (the instruction). ``info["stages"]`` holds the
-latched 0/1 stage marks: a stage latches the first step its condition holds while every earlier
-stage is latched (stages are ordered), and stays latched. ``reward`` is the number of stages newly
-latched this step; ``terminated`` when all are latched; ``truncated`` at the time limit.
+latched 0/1 stage marks. Each stage latches on its own, the first step its condition becomes true,
+and stays latched, so that a later stage earns its mark even after an earlier one failed (the
+paper's score is not a prefix measure; its progress is, and is computed from these marks). A
+condition already true at reset (a fridge door that starts closed, for "close the door") counts
+only once it has been false and becomes true again: a mark means the policy achieved it.
+``reward`` is the number of stages newly latched this step; ``terminated`` when all are latched;
+``truncated`` at the time limit.
 The same seed gives the same layout, whatever the policy.
 """
 
@@ -153,13 +157,14 @@ class HouseholdEnv:
             on_reset(self.world, self.layout)
         self.instruction = str(self.task.instruction(self.layout))
         self.stages = [0] * len(self.task.stages)
+        self._armed = [True] * len(self.task.stages)  # False while a condition true at reset still holds
         self.steps = 0
         self.last_target = None
         if self._controller is not None and hasattr(self._controller, "reset"):
             if getattr(self._controller, "world", self.world) is not self.world and hasattr(self._controller, "world"):
                 self._controller.world = self.world  # the controller follows the env's rebuilt world
             self._controller.reset()
-        self._update_stages()  # conditions true at the start (rare) latch too
+        self._armed = [not ok for ok in self._conditions()]
         return self._observation()
 
     def step(self, action: np.ndarray):
@@ -212,19 +217,22 @@ class HouseholdEnv:
         truncated = (not terminated) and self.steps >= self.max_steps
         return self._observation(), float(newly), terminated, truncated, self.info()
 
-    def _update_stages(self) -> int:
-        cond = list(self.task.check(self.world, self.layout))
+    def _conditions(self) -> list[bool]:
+        cond = [bool(c) for c in self.task.check(self.world, self.layout)]
         if len(cond) != len(self.stages):
             raise ValueError(f"task {self.task.name!r}: check() returned {len(cond)} conditions for {len(self.stages)} stages")
+        return cond
+
+    def _update_stages(self) -> int:
         newly = 0
-        for i, ok in enumerate(cond):
+        for i, ok in enumerate(self._conditions()):
             if self.stages[i]:
                 continue
-            if ok and all(self.stages[:i]):
+            if ok and self._armed[i]:
                 self.stages[i] = 1
                 newly += 1
-            else:
-                break
+            elif not ok:
+                self._armed[i] = True
         return newly
 
     def info(self) -> dict:
