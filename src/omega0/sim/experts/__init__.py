@@ -11,10 +11,15 @@ from omega0.sim.experts.base import WINDOW, ExpertFailure, ScriptedExpert
 from omega0.sim.experts.pick_and_place import PickAndPlaceExpert
 from omega0.sim.experts.pick_garbage import PickGarbageExpert
 from omega0.sim.experts.put_apple_and_close_drawer import PutAppleAndCloseDrawerExpert
+from omega0.sim.experts.put_clothes_into_bucket import PutClothesIntoBucketExpert
 from omega0.sim.experts.retrieve_from_fridge import RetrieveFromFridgeExpert
 from omega0.sim.experts.wipe_table import WipeTableExpert
 
-EXPERTS: dict[str, type[ScriptedExpert]] = {cls.task_name: cls for cls in (PickAndPlaceExpert, ArrangeFruitExpert, PutAppleAndCloseDrawerExpert, WipeTableExpert, PickGarbageExpert, RetrieveFromFridgeExpert)}
+EXPERTS: dict[str, type[ScriptedExpert]] = {
+    cls.task_name: cls
+    for cls in (PickAndPlaceExpert, ArrangeFruitExpert, PutAppleAndCloseDrawerExpert, WipeTableExpert,
+                PickGarbageExpert, RetrieveFromFridgeExpert, PutClothesIntoBucketExpert)
+}
 
 
 def make_expert(task_name: str, world, layout, rng: np.random.Generator | None = None) -> ScriptedExpert:

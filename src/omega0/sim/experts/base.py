@@ -113,6 +113,19 @@ class ScriptedExpert:
             yield self.planner.emit(np.zeros(2), 0.0, sway=False)
         raise ExpertFailure(f"timed out waiting until {what}")
 
+    def servo(self, side: str, target, tolerance: float = 0.004, settle: int = WINDOW + 2):
+        """Wait until the world has caught up, then cancel the palm's measured tracking error.
+
+        Reference frames are made ~W steps ahead, so the palm is read after ``settle`` frames;
+        one correction step moves the target by the measured error (IK residual or, through the
+        latent controller, its tracking error).
+        """
+        target = np.asarray(target, dtype=np.float64)
+        yield from self.planner.stand(settle)
+        err = self.world.palm_pos(side) - target
+        if np.linalg.norm(err) > tolerance:
+            yield from self.planner.move(palms={side: self.planner.palms[side] - err}, frames=8)
+
     def grasp_top(self, side: str, body: str, point_fn, clearance: float = 0.025, approach: float = 0.08,
                   lift: float = 0.12, back: float = 0.12, ahead: float = -0.03):
         """Top-down grasp: raise the hand behind the object, over it, down to ``clearance`` above
@@ -138,6 +151,7 @@ class ScriptedExpert:
         yield from self.planner.move(palms={side: top + np.array([0.0, 0.0, approach])})
         top = np.asarray(point_fn(), dtype=np.float64) + ahead * fwd  # re-read: the object may have settled
         yield from self.planner.move(palms={side: top + np.array([0.0, 0.0, clearance])})
+        yield from self.servo(side, top + np.array([0.0, 0.0, clearance]))
         # Close at once: a slowly closing thumb would push the object away before the weld.
         yield from self.planner.set_hand(side, 1.0, frames=4)
         yield from self.wait_until(lambda: self.held(side) == body, 30, f"the {side} hand holds {body}")

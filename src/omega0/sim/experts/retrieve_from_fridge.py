@@ -53,6 +53,7 @@ class RetrieveFromFridgeExpert(ScriptedExpert):
         out = _rot(theta) @ np.array([-1.0, 0.0, 0.0])  # the door's outward normal
         yield from self.planner.move(palms={side: handle + 0.10 * out}, normals={side: -out}, hand={side: 0.0})
         yield from self.planner.move(palms={side: handle + 0.032 * out})
+        yield from self.servo(side, handle + 0.032 * out)
         yield from self.planner.set_hand(side, 1.0, frames=4)
         yield from self.wait_until(lambda: self.held(side) == self.rec["body"], 30, "the hand holds the door")
 

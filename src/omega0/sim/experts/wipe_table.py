@@ -19,8 +19,10 @@ class WipeTableExpert(ScriptedExpert):
         yield from self.stand_up()
         cloth = self.world.body_pos("cloth")
         yield from self.walk_to(self.stance_for(cloth, side, 0.0))
+        # Thin cloth: the palm site stops over the cloth's rear part so the thumb, which hangs
+        # below and behind the palm, comes down behind the cloth instead of dragging it.
         yield from self.grasp_top(side, "cloth", lambda: self.world.body_pos("cloth") + np.array([0, 0, CLOTH_HALF]),
-                                  clearance=0.036, lift=0.08, ahead=0.02)
+                                  clearance=0.03, lift=0.08, ahead=-0.055)
         # Marks nearest the cloth first.
         stains = sorted(self.layout.records["stains"], key=lambda s: abs(s["pos"][1] - cloth[1]))
         for st in stains:
