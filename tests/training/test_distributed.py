@@ -8,6 +8,7 @@ import socket
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 import torch.multiprocessing as mp
 from safetensors.torch import load_file
@@ -60,3 +61,51 @@ def test_ddp_two_processes_match_one(tmp_path):
     b = load_file(str(Path(out, "step-00000006", "train_model.safetensors")))
     for k in a:
         torch.testing.assert_close(a[k], b[k], atol=1e-5, rtol=0)
+
+
+def _fsdp_worker(rank: int, world: int, port: int, out: str, dataset: str) -> None:
+    torch.set_num_threads(1)
+    os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank),
+                      MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+    from omega0.training.recipes import make_recipe
+
+    env = init_distributed("cpu")
+    try:
+        cfg = _stage1_cfg(dataset)
+        trainer = Trainer(cfg, make_recipe(cfg), out, env)
+        res = trainer.fit()
+        if env.is_main:
+            Path(out, "losses.json").write_text(json.dumps(res.losses))
+        del trainer
+    finally:
+        cleanup_distributed()
+
+
+def _stage1_cfg(dataset):
+    from omega0.training.config import resolve_config
+
+    return resolve_config("tiny", "stage1", [f"datasets={dataset}", "steps=3", "batch_size=4", "tensorboard=false",
+                                             "val_batches=1", "ema=false"])
+
+
+@pytest.mark.slow
+def test_fsdp2_stage1_two_processes_match_one(tiny_dataset, tmp_path):
+    """Stage 1 under FSDP2 (fully_shard) on 2 gloo processes == 1 process; its checkpoint loads.
+
+    L_vlm is a mean over each rank's target tokens and the ranks' counts differ; the recipe's
+    loss_count reweights the ranks so the all-reduced gradient is the 1-process one (without
+    it the losses differed by ~5e-3 here).
+    """
+    from omega0.models.vlm import ActionVLM
+    from omega0.training.recipes import make_recipe
+
+    cfg = _stage1_cfg(tiny_dataset)
+    one = Trainer(cfg, make_recipe(cfg), tmp_path / "one").fit()
+    out = str(tmp_path / "two")
+    mp.spawn(_fsdp_worker, args=(2, _free_port(), out, str(tiny_dataset)), nprocs=2, join=True)
+    two = json.loads(Path(out, "losses.json").read_text())
+    torch.testing.assert_close(torch.tensor(two), torch.tensor(one.losses), atol=1e-5, rtol=0)
+    a = ActionVLM.from_pretrained(one.checkpoint).state_dict()
+    b = ActionVLM.from_pretrained(Path(out, "step-00000003")).state_dict()
+    for k in a:
+        torch.testing.assert_close(a[k].float(), b[k].float(), atol=1e-4, rtol=0, msg=k)

@@ -83,6 +83,8 @@ def stage1_recipe(cfg: TrainConfig) -> Recipe:
         train_dataset=mix.train, sizes=mix.sizes, weights=tuple(cfg.dataset_weights) or None,
         val_dataset=mix.val, collate=collate, validate_extra=validate_extra,
         frozen=cfg.spec.frozen, strategy="fsdp",
+        # L_vlm is a mean over the rank's target tokens: weight ranks by their token counts
+        loss_count=lambda metrics, batch: metrics["target_tokens"] * len(batch["task"]),
         describe={"norm_stats_fingerprint": norm.fingerprint(), "views": list(views),
                   "vlm_config": {k: getattr(vcfg, k) for k in ("image_size", "feature_tokens", "lora_rank")}},
     )

@@ -68,6 +68,10 @@ class Recipe:
     validate_extra: Callable | None = None
     frozen: tuple[str, ...] = ()
     strategy: str = "ddp"  # distributed strategy: "ddp" or "fsdp"
+    # How many terms the loss averages on this rank (e.g. target tokens), given (metrics, batch).
+    # Under DDP/FSDP each rank's loss is rescaled by count * world / global count, so that the
+    # all-reduced gradient is the gradient of the global mean (as on one process).
+    loss_count: Callable | None = None
     describe: dict = field(default_factory=dict)  # extra facts for the log/config (norm stats hash ...)
 
 
@@ -360,6 +364,10 @@ class Trainer:
                         loss, metrics = self.wrapped(batch)
                     if not torch.isfinite(loss):
                         raise FloatingPointError(f"non-finite loss {float(loss)} at step {self.step}")
+                    if self.recipe.loss_count is not None and env.distributed:
+                        n = float(self.recipe.loss_count(metrics, batch))
+                        n_all = all_mean([n], env)[0] * env.world_size
+                        loss = loss * (n * env.world_size / max(n_all, 1e-12))
                     loss.backward()
                     params = [p for _, p in self.trained]
                     gnorm = torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip if cfg.grad_clip > 0 else math.inf)
