@@ -104,6 +104,10 @@ def test_missing_and_stale_caches_print_the_command(tiny_cached, tmp_path):
     shutil.move(d, root / "cache" / f".tmp-{d.name}-123")
     with pytest.raises(CacheError, match="missing 'vjepa'"):
         make_recipe(cfg)
+    # build_caches=true builds what is missing or stale, then trains from the caches
+    recipe = make_recipe(resolve_config("tiny", "stage2", [f"datasets={root}", "build_caches=true"]))
+    assert "features.image" in recipe.train_dataset[0]
+    assert (d / "index.json").is_file()
 
 
 def test_cached_training_never_runs_frozen_encoders(tiny_cached, tmp_path):

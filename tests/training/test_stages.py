@@ -63,6 +63,19 @@ def test_stage1_train_save_resume(tiny_dataset, tmp_path):
                         ["pick"]).shape[:2] == (1, vlm.num_prefix_tokens)
 
 
+def test_stage1_lora_trains_only_adapters_and_new_rows(tiny_dataset, tmp_path):
+    cfg = resolve_config("tiny", "stage1", [f"datasets={tiny_dataset}", "steps=1", "batch_size=2", "lora=true",
+                                            "lora_rank=4", "tensorboard=false", "val_batches=1"])
+    recipe = make_recipe(cfg)
+    res = Trainer(cfg, recipe, tmp_path / "lora").fit()
+    from safetensors.torch import load_file
+
+    trained = load_file(str(res.checkpoint / "train_model.safetensors"))
+    total = sum(1 for _ in recipe.build_model().named_parameters())
+    assert trained and len(trained) < total
+    assert all("lora" in n or "embed" in n or "lm_head" in n or "new_rows" in n for n in trained), sorted(trained)[:5]
+
+
 def test_mixture_weights_and_merged_norm_stats(tiny_cached, tmp_path):
     import shutil
 

@@ -62,8 +62,13 @@ def _train(args) -> int:
     if args.print_config:
         print(json.dumps(cfg.to_dict(), indent=2))
         return 0
-    out = Path(args.out) if args.out else (Path(args.resume) if args.resume and not (Path(args.resume) / "trainer_state.json").exists()
-                                           else Path(args.resume).parent if args.resume else Path("outputs/train") / f"{args.stage}-{cfg.name}")
+    if args.out:
+        out = Path(args.out)
+    elif args.resume:  # continue in the run directory being resumed
+        r = Path(args.resume)
+        out = r.parent if (r / "trainer_state.json").is_file() else r
+    else:
+        out = Path("outputs/train") / f"{args.stage}-{cfg.name}"
     env = init_distributed(args.device)
     try:
         from omega0.training.recipes import make_recipe

@@ -83,6 +83,7 @@ class TrainConfig:
     views: tuple[str, ...] = ()
     val_episodes: int = 1  # the last N episodes of every dataset are held out for validation
     use_cache: bool = True  # stages 2-3: read frozen features from caches (never run encoders)
+    build_caches: bool = False  # stages 2-3: build missing caches before training (else: error + command)
     num_workers: int = 0
     # Initialization.
     init_from: str | None = None  # stage3: a Stage-2 checkpoint directory

@@ -149,6 +149,8 @@ def policy_recipe(cfg: TrainConfig) -> Recipe:
         caches = CacheSet({FINGERPRINT_TO_CACHE[k]: v for k, v in fps.items()}, mc.future_frames,
                           cache_command_suffix(cfg))
     views, task_view = resolve_views(cfg, mc)
+    if caches is not None and cfg.build_caches:
+        build_missing_caches(policy, roots, views, caches)
     mix = build_mixture(roots, views=views, horizon=mc.horizon, future_frames=mc.future_frames, norm_stats=norm,
                         val_episodes=cfg.val_episodes, caches=caches, load_future=mc.use_video_queries,
                         task_view=task_view)
@@ -172,6 +174,19 @@ def policy_recipe(cfg: TrainConfig) -> Recipe:
         describe={"norm_stats_fingerprint": norm.fingerprint(), "encoder_fingerprints": fps,
                   "model_config": mc.to_dict(), "views": list(views)},
     )
+
+
+def build_missing_caches(policy, roots, views, caches: CacheSet) -> None:
+    """Build every cache `caches` names that a dataset lacks (build_caches=true)."""
+    from omega0.training.cache import CacheError, FeatureCache, build_cache, policy_cache_spec
+
+    for root in roots:
+        for name, fp in caches.fingerprints.items():
+            try:
+                FeatureCache(root, name, fp, caches.future_frames)
+            except CacheError:
+                log.info("%s: building the missing '%s' cache", root, name)
+                build_cache(root, policy_cache_spec(policy, name, tuple(views)), overwrite=True)
 
 
 @torch.no_grad()

@@ -18,7 +18,6 @@ torch RNG. On CPU with deterministic settings, N steps + resume + N steps reprod
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 import math
@@ -443,7 +442,3 @@ class _nullcontext:
 
     def __exit__(self, *exc):
         return False
-
-
-def describe_config(cfg: TrainConfig) -> str:
-    return json.dumps(dataclasses.asdict(cfg), indent=2)
