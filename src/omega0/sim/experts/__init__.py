@@ -13,12 +13,14 @@ from omega0.sim.experts.pick_garbage import PickGarbageExpert
 from omega0.sim.experts.put_apple_and_close_drawer import PutAppleAndCloseDrawerExpert
 from omega0.sim.experts.put_clothes_into_bucket import PutClothesIntoBucketExpert
 from omega0.sim.experts.retrieve_from_fridge import RetrieveFromFridgeExpert
+from omega0.sim.experts.washing_machine import WashingMachineExpert
 from omega0.sim.experts.wipe_table import WipeTableExpert
 
 EXPERTS: dict[str, type[ScriptedExpert]] = {
     cls.task_name: cls
     for cls in (PickAndPlaceExpert, ArrangeFruitExpert, PutAppleAndCloseDrawerExpert, WipeTableExpert,
-                PickGarbageExpert, RetrieveFromFridgeExpert, PutClothesIntoBucketExpert)
+                PickGarbageExpert, RetrieveFromFridgeExpert, PutClothesIntoBucketExpert,
+                WashingMachineExpert)
 }
 
 

@@ -166,6 +166,8 @@ class ScriptedExpert:
         """
         point = np.asarray(point, dtype=np.float64)
         if body is not None:
+            if self.held(side) != body:
+                raise ExpertFailure(f"the {side} hand lost {body} before placing it")
             point = point - (self.world.body_pos(body) - self.world.palm_pos(side))
         h, pitch = self.height_for(point[2])
         yield from self.planner.move(palms={side: point}, normals={side: DOWN}, height=h, torso_pitch=pitch,

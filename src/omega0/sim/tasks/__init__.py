@@ -11,12 +11,13 @@ from omega0.sim.tasks.pick_garbage import PickGarbage
 from omega0.sim.tasks.put_apple_and_close_drawer import PutAppleAndCloseDrawer
 from omega0.sim.tasks.put_clothes_into_bucket import PutClothesIntoBucket
 from omega0.sim.tasks.retrieve_from_fridge import RetrieveFromFridge
+from omega0.sim.tasks.washing_machine import WashingMachine
 from omega0.sim.tasks.wipe_table import WipeTable
 
 TASKS: dict[str, type[Task]] = {
     cls.name: cls
     for cls in (PickAndPlace, ArrangeFruitInTheCloset, PutAppleAndCloseDrawer, WipeTable, PickGarbage,
-                RetrieveFromFridge, PutClothesIntoBucket)
+                RetrieveFromFridge, PutClothesIntoBucket, WashingMachine)
 }
 
 
