@@ -13,6 +13,7 @@ from omega0.sim.tasks.common import rest_height
 
 SIDE_CARRY = np.array([0.0, -0.30, 0.95])  # bin palm in the heading frame while walking / reaching
 FRONT_DROP = np.array([0.28, -0.08, 0.95])  # bin palm in the heading frame while dropping
+DROP_SPOTS = ((0.05, 0.055), (-0.05, -0.055), (-0.05, 0.055))  # bin-frame (x, y) of each item's drop
 
 
 class PickGarbageExpert(ScriptedExpert):
@@ -33,7 +34,7 @@ class PickGarbageExpert(ScriptedExpert):
         yield from self.grasp_top("right", "bin", lambda: self.world.geom_pos(rec["handle_geom"]) + np.array([0, 0, 0.008]),
                                   lift=0.12)
         yield from self._bin_to(SIDE_CARRY)
-        for item in self.layout.records["garbage"]:
+        for item, spot in zip(self.layout.records["garbage"], DROP_SPOTS):
             body, kind = item["body"], item["kind"]
             self.planner.carry("right")
             yield from self.walk_to(self.stance_for(self.world.body_pos(body), "left", 0.0), carry=("right",))
@@ -46,9 +47,11 @@ class PickGarbageExpert(ScriptedExpert):
                                     carry=("left", "right"))
             yield from self._bin_to(FRONT_DROP)
             yield from self.planner.stand(12)  # > W frames: the world has caught up with the bin's move
-            c = self.world.body_pos("bin")
+            c, rot = self.world.body_pos("bin"), self.world.body_mat("bin")
             rim = c[2] + rec["height"]
-            target = np.array([c[0], c[1] + 0.055, rim + rest_height(kind) + 0.05])  # beside the handle bar
+            # Each item to its own quarter of the bin, beside the handle bar (which runs along x).
+            target = c + rot @ np.array([spot[0], spot[1], 0.0])
+            target[2] = rim + rest_height(kind) + 0.05
             yield from self.release_over("left", target, body=body, lift_after=0.08)
             yield from self.relax(("left",))
             yield from self._bin_to(SIDE_CARRY)
