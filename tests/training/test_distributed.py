@@ -76,6 +76,7 @@ def _fsdp_worker(rank: int, world: int, port: int, out: str, dataset: str) -> No
         res = trainer.fit()
         if env.is_main:
             Path(out, "losses.json").write_text(json.dumps(res.losses))
+            Path(out, "val.json").write_text(json.dumps(res.val_history))
         del trainer
     finally:
         cleanup_distributed()
@@ -85,7 +86,7 @@ def _stage1_cfg(dataset):
     from omega0.training.config import resolve_config
 
     return resolve_config("tiny", "stage1", [f"datasets={dataset}", "steps=3", "batch_size=4", "tensorboard=false",
-                                             "val_batches=1", "ema=false"])
+                                             "val_batches=1", "ema=false", "val_generate_tokens=6"])
 
 
 @pytest.mark.slow
@@ -104,6 +105,10 @@ def test_fsdp2_stage1_two_processes_match_one(tiny_dataset, tmp_path):
     out = str(tmp_path / "two")
     mp.spawn(_fsdp_worker, args=(2, _free_port(), out, str(tiny_dataset)), nprocs=2, join=True)
     two = json.loads(Path(out, "losses.json").read_text())
+    # generation-based validation (constrained decoding) runs under FSDP too; greedy decoding of
+    # a random tiny VLM has near-ties, so weights equal to ~1e-5 may flip a token: loose bound
+    val2 = json.loads(Path(out, "val.json").read_text())[-1]
+    assert abs(val2["action_l1"] - one.val_history[-1]["action_l1"]) < 0.05
     torch.testing.assert_close(torch.tensor(two), torch.tensor(one.losses), atol=1e-5, rtol=0)
     a = ActionVLM.from_pretrained(one.checkpoint).state_dict()
     b = ActionVLM.from_pretrained(Path(out, "step-00000003")).state_dict()

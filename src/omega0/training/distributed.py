@@ -72,6 +72,10 @@ class LossModule(nn.Module):
         return self.model.compute_loss(batch)
 
 
+# Methods of an FSDP-sharded model that run its forward (and so need the root's unshard hooks).
+FSDP_METHODS = ("compute_loss", "evaluate_actions", "generate_actions", "features")
+
+
 def wrap(model: nn.Module, strategy: str, env: DistEnv) -> nn.Module:
     """A LossModule around `model`, wrapped for `strategy` ("none", "ddp" or "fsdp")."""
     loss_module = LossModule(model)
@@ -83,14 +87,18 @@ def wrap(model: nn.Module, strategy: str, env: DistEnv) -> nn.Module:
         ids = [env.device.index] if env.device.type == "cuda" else None
         return DDP(loss_module, device_ids=ids, find_unused_parameters=False)
     if strategy == "fsdp":
-        from torch.distributed.fsdp import fully_shard
+        from torch.distributed.fsdp import fully_shard, register_fsdp_forward_method
 
-        # Shard every transformer block, then the root; frozen parameters are sharded too
-        # (fully_shard handles requires_grad=False parameters; they receive no gradients).
+        # Shard every transformer block, then the model itself as the root; frozen parameters
+        # are sharded too (they receive no gradients). The root's hooks run around
+        # compute_loss and the evaluation verbs, so they see unsharded weights.
         blocks = [m for m in model.modules() if _is_block(m)]
         for m in blocks:
             fully_shard(m)
-        fully_shard(loss_module)
+        fully_shard(model)
+        for method in FSDP_METHODS:
+            if callable(getattr(model, method, None)):
+                register_fsdp_forward_method(model, method)
         log.info("FSDP2: sharded %d blocks + root", len(blocks))
         return loss_module
     raise ValueError(f"unknown distributed strategy {strategy!r} (none, ddp, fsdp)")

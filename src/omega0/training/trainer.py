@@ -330,7 +330,7 @@ class Trainer:
             for batch in loader:
                 batch = _to_device(batch, self.env.device)
                 with torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.use_amp):
-                    loss, metrics = self.wrapped(batch) if self.strategy == "fsdp" else self.model.compute_loss(batch)
+                    loss, metrics = self.model.compute_loss(batch)
                     extra = self.recipe.validate_extra(self.model, batch) if self.recipe.validate_extra else {}
                 vals = {"loss": float(loss), **{k: float(v) for k, v in metrics.items()}, **extra}
                 for k, v in vals.items():
