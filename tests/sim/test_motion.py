@@ -115,10 +115,11 @@ def test_planner_walk_and_turn_reach_goal_smoothly():
     pose = np.zeros(3)
     for f in frames:
         t = f.target
-        pose[2] += t.yaw_rate / 30
-        c, s = np.cos(pose[2]), np.sin(pose[2])
+        ym = pose[2] + 0.5 * t.yaw_rate / 30  # the World's midpoint rule
+        c, s = np.cos(ym), np.sin(ym)
         pose[:2] += np.array([c * t.base_velocity[0] - s * t.base_velocity[1],
                               s * t.base_velocity[0] + c * t.base_velocity[1]]) / 30
+        pose[2] += t.yaw_rate / 30
     np.testing.assert_allclose(pose, planner.pose, atol=1e-6)
 
 
@@ -133,3 +134,21 @@ def test_reference_stream_windows():
         stream.window(10)
     assert stream.done
     np.testing.assert_allclose(planner.palm_world("right"), [0.35, -0.15, 0.9], atol=0.01)
+
+
+def test_gait_steps_when_turning_in_place_and_side_stepping():
+    for vel, yaw_rate in ((np.zeros(2), 0.6), (np.array([0.0, 0.15]), 0.0)):
+        gait = GaitGenerator(np.zeros(3))
+        pose = np.zeros(3)
+        swings = []
+        for _ in range(90):
+            pose = pose + np.array([vel[0] / 30, vel[1] / 30, yaw_rate / 30])
+            feet = gait.tick(pose, vel, yaw_rate)
+            swings.append(gait.swing)
+        assert gait.steps_taken >= 4, (vel, yaw_rate)
+        started = [s for a, s in zip([None] + swings[:-1], swings) if s is not None and s != a]
+        assert all(a != b for a, b in zip(started[:-1], started[1:]))
+        # Feet follow the base: each foot ends near its home beside the turned/moved pelvis.
+        for side, sgn in (("left", 1.0), ("right", -1.0)):
+            home = pose[:2] + sgn * 0.119 * np.array([-np.sin(pose[2]), np.cos(pose[2])])
+            assert np.linalg.norm(feet[side][:2] - home) < 0.12
