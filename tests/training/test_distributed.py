@@ -41,6 +41,17 @@ def _worker(rank: int, world: int, port: int, out: str) -> None:
             if env.is_main:
                 Path(out, f"losses-{part}.json").write_text(json.dumps(res.losses))
             del trainer
+        # with a random loss (noise per rank): 6 straight == 3 + resume + 3 (per-rank RNG saved)
+        losses = {}
+        for name, parts in (("straight", ((None, None),)), ("resumed", ((3, None), (None, True)))):
+            d = str(Path(out, "noisy-" + name))
+            losses[name] = []
+            for steps, resume in parts:
+                trainer = Trainer(_cfg(), standin_recipe(noise=0.1), d, env)
+                losses[name] += trainer.fit(resume=d if resume else None, steps=steps).losses
+                del trainer
+        if env.is_main:
+            Path(out, "noisy.json").write_text(json.dumps(losses))
     finally:
         cleanup_distributed()
 
@@ -61,6 +72,9 @@ def test_ddp_two_processes_match_one(tmp_path):
     b = load_file(str(Path(out, "step-00000006", "train_model.safetensors")))
     for k in a:
         torch.testing.assert_close(a[k], b[k], atol=1e-5, rtol=0)
+    noisy = json.loads(Path(out, "noisy.json").read_text())
+    assert len(noisy["straight"]) == 6
+    torch.testing.assert_close(torch.tensor(noisy["resumed"]), torch.tensor(noisy["straight"]), atol=1e-6, rtol=0)
 
 
 def _fsdp_worker(rank: int, world: int, port: int, out: str, dataset: str) -> None:

@@ -150,10 +150,12 @@ def save_checkpoint(
     optimizer_state: dict,
     trainer_state: dict,
     keep_last: int,
+    rank_rng: dict[str, torch.Tensor] | None = None,
 ) -> Path:
     """Write RUN/step-XXXXXXXX atomically and prune to the newest `keep_last` checkpoints.
 
     `save_model(dir)` writes the policy files (model.safetensors, config.json, norm_stats.json).
+    `rank_rng`: every rank's torch generator state ("torch.rank{r}"), gathered by the trainer.
     """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -170,6 +172,7 @@ def save_checkpoint(
     save_tensors(tmp / "optimizer.safetensors", opt_tensors)
     write_json(tmp / "optimizer.json", opt_meta)
     rng_meta, rng_tensors = rng_state()
+    rng_tensors.update(rank_rng or {})
     save_tensors(tmp / "rng.safetensors", rng_tensors)
     write_json(tmp / STATE_FILE, {**trainer_state, "rng": rng_meta, "step": step})  # last: marks complete
     _fsync_dir(tmp)
@@ -207,5 +210,17 @@ def load_optimizer_state(ckpt: Path) -> dict:
     return optimizer_from_flat(load_tensors(ckpt / "optimizer.safetensors"), meta)
 
 
-def restore_rng(ckpt: Path, state: dict) -> None:
-    set_rng_state(state["rng"], load_tensors(ckpt / "rng.safetensors"))
+def restore_rng(ckpt: Path, state: dict, rank: int = 0, world_size: int = 1) -> bool:
+    """Restore the RNG states; under DDP/FSDP this rank's own torch state when it was saved
+    at the same world size. Returns whether the torch state is this rank's."""
+    tensors = load_tensors(ckpt / "rng.safetensors")
+    set_rng_state(state["rng"], tensors)
+    if world_size == 1:
+        return True
+    own = tensors.get(f"torch.rank{rank}")
+    if own is not None and int(state.get("world_size", 1)) == world_size:
+        torch.set_rng_state(own)
+        if f"cuda.rank{rank}" in tensors and torch.cuda.is_available():
+            torch.cuda.set_rng_state(tensors[f"cuda.rank{rank}"])
+        return True
+    return False

@@ -246,8 +246,9 @@ class Trainer:
             self.ema.load_state_dict({n: _like(named[n], t).float() for n, t in shadow.items() if n in named},
                                      state["ema_updates"])
         self.step = int(state["step"])
-        ckpt_io.restore_rng(ckpt, state)
-        if self.env.distributed:  # each rank continues its own stream
+        own = ckpt_io.restore_rng(ckpt, state, self.env.rank, self.env.world_size)
+        if not own:  # saved at another world size: a fresh, distinct stream per rank
+            log.warning("%s: saved with world size %s; reseeding the per-rank RNG", ckpt, state.get("world_size"))
             torch.manual_seed(int(state["rank_seed_offset"]) + self.env.rank + self.step)
         log.info("resumed from %s at step %d", ckpt, self.step)
 
@@ -270,6 +271,7 @@ class Trainer:
             opt_sd = get_optimizer_state_dict(self.wrapped, self.optimizer, options=opts)
         else:
             full_model, opt_sd = None, self.optimizer.state_dict()
+        rank_rng = _gather_rng(env)
         if not env.is_main:
             _barrier(env)  # the checkpoint exists on every rank's return
             return None
@@ -300,7 +302,8 @@ class Trainer:
             **self.recipe.describe,
         }
         path = ckpt_io.save_checkpoint(self.out, self.step, save_model=save_model, trained=trained, ema=ema,
-                                       optimizer_state=opt_sd, trainer_state=state, keep_last=self.cfg.keep_last)
+                                       optimizer_state=opt_sd, trainer_state=state, keep_last=self.cfg.keep_last,
+                                       rank_rng=rank_rng)
         _barrier(env)
         return path
 
@@ -427,6 +430,25 @@ class Trainer:
         for name in ("loader", "optimizer", "scheduler", "ema", "wrapped", "model", "trained", "_cpu_copy"):
             if hasattr(self, name):
                 setattr(self, name, None)
+
+
+def _gather_rng(env: DistEnv) -> dict[str, torch.Tensor] | None:
+    """Every rank's torch generator state (a uint8 tensor; all_gather, nothing pickled)."""
+    if not env.distributed:
+        return None
+    import torch.distributed as dist
+
+    out = {}
+    kinds = [("torch", torch.get_rng_state)]
+    if env.device.type == "cuda":
+        kinds.append(("cuda", lambda: torch.cuda.get_rng_state(env.device)))
+    for name, get in kinds:
+        mine = get()
+        dev = env.device if env.device.type == "cuda" else torch.device("cpu")
+        parts = [torch.empty_like(mine, device=dev) for _ in range(env.world_size)]
+        dist.all_gather(parts, mine.to(dev))
+        out.update({f"{name}.rank{r}": p.cpu() for r, p in enumerate(parts)})
+    return out
 
 
 def _barrier(env: DistEnv) -> None:
