@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import time
@@ -25,14 +26,18 @@ import numpy as np
 import torch
 
 
-def _median_ms(fn, iters: int, warmup: int = 5) -> float:
+def _median_ms(fn, iters: int, warmup: int = 5, cpu: list | None = None) -> float:
+    """Median wall-clock ms; appends the mean process CPU ms per call (all threads) to ``cpu``."""
     for _ in range(warmup):
         fn()
     ts = []
+    c0 = time.process_time()
     for _ in range(iters):
         t0 = time.perf_counter()
         fn()
         ts.append((time.perf_counter() - t0) * 1e3)
+    if cpu is not None:
+        cpu.append((time.process_time() - c0) / iters * 1e3)
     return statistics.median(ts)
 
 
@@ -69,9 +74,10 @@ def bench_sim(iters: int, train_iters: int) -> dict:
             noise = torch.randn(1, cfg.horizon, emb.action_dim, generator=g)
             dit_ms = _median_ms(lambda: policy.schedule.ddim_sample(
                 lambda z, t, clean: policy.dit(z, t, clean, c, m, p), noise, steps=steps), iters)
-            total_ms = _median_ms(lambda: policy.sample_actions(obs, noise=noise, steps=steps), iters)
+            cpu: list = []
+            total_ms = _median_ms(lambda: policy.sample_actions(obs, noise=noise, steps=steps), iters, cpu=cpu)
             out["steps"][steps] = {"encoders_ms": enc_ms, "predictor_ms": pred_ms, "dit_ms": dit_ms,
-                                   "update_ms": total_ms}
+                                   "update_ms": total_ms, "update_cpu_ms": cpu[0]}
     # training step on cached features, batch 32
     B = 32
     raw = {IMAGE_EGO: torch.randint(0, 256, (B, size, size, 3), dtype=torch.uint8, generator=g),
@@ -91,7 +97,9 @@ def bench_sim(iters: int, train_iters: int) -> dict:
         loss.backward()
         opt.step()
 
-    out["train_step_ms"] = _median_ms(step, train_iters, warmup=2)
+    cpu = []
+    out["train_step_ms"] = _median_ms(step, train_iters, warmup=2, cpu=cpu)
+    out["train_step_cpu_ms"] = cpu[0]
     out["trainable_params"] = sum(q.numel() for q in policy.parameters() if q.requires_grad)
     return out
 
@@ -109,13 +117,11 @@ def bench_full_device(device: str, iters: int) -> dict:
     from omega0.data.keys import IMAGE_EGO, STATE, TASK
     from omega0.embodiment import get_embodiment
     from omega0.models import Omega0Policy, get_config
-    from omega0.models.summary import ShapeOnlyVLM, qwen3vl_2b_estimate
 
     cfg = get_config("full", **{"encoders.vlm.source": "standin", "encoders.vlm.dim": 2048,
                                 "encoders.vlm.tokens": 64})
     emb = get_embodiment(cfg.embodiment)
     policy = Omega0Policy(cfg, _norm_stats(emb)).to(device=device, dtype=torch.bfloat16).eval()
-    del ShapeOnlyVLM, qwen3vl_2b_estimate
     obs = {IMAGE_EGO: torch.randint(0, 256, (1, 256, 256, 3), dtype=torch.uint8), STATE: torch.randn(1, emb.state_dim),
            TASK: ["pick up the apple and place it into the basket"]}
 
@@ -139,17 +145,21 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
 
+    load0 = os.getloadavg()[0]
     sim = bench_sim(args.iters, args.train_iters)
     full = bench_full_flops()
+    load1 = os.getloadavg()[0]
     print(f"sim preset, one policy update, {args.threads} CPU threads, median of {args.iters} (ms); no GPU used")
-    print(f"{'DDIM steps':>10} {'encoders':>10} {'predictor':>10} {'DiT x steps':>12} {'update':>10}")
+    print(f"machine load average {load0:.1f} -> {load1:.1f} on {os.cpu_count()} cores "
+          "(wall times are inflated when the load exceeds the cores; 'cpu' = process CPU ms per call)")
+    print(f"{'DDIM steps':>10} {'encoders':>10} {'predictor':>10} {'DiT x steps':>12} {'update':>10} {'cpu':>10}")
     for steps, r in sim["steps"].items():
         print(f"{steps:>10} {r['encoders_ms']:>10.2f} {r['predictor_ms']:>10.2f} {r['dit_ms']:>12.2f} "
-              f"{r['update_ms']:>10.2f}")
+              f"{r['update_ms']:>10.2f} {r['update_cpu_ms']:>10.2f}")
     u10 = sim["steps"][10]["update_ms"]
     print(f"goal <= 50 ms at 10 steps: {'met' if u10 <= 50 else 'NOT met'} ({u10:.1f} ms)")
     print(f"sim training step, batch 32, cached features (fwd+bwd+AdamW): {sim['train_step_ms']:.0f} ms "
-          f"(goal <= 500 ms); {sim['trainable_params']:,} trainable parameters")
+          f"(cpu {sim['train_step_cpu_ms']:.0f} ms; goal <= 500 ms); {sim['trainable_params']:,} trainable parameters")
     print(f"full preset: {full['total_gflops']:.0f} GFLOP per update -> {full['implied_h100_ms']:.2f} ms on an H100 "
           f"at 40% of 989 TFLOPS bf16 (paper: {full['paper_ms']:.0f} ms per forward pass)")
     for k, v in full["gflops"].items():
@@ -157,7 +167,9 @@ def main(argv=None) -> int:
     result = {"update_ms": u10, "full_gflops_per_update": full["total_gflops"],
               "update_ms_by_steps": {str(k): v["update_ms"] for k, v in sim["steps"].items()},
               "split_ms_10_steps": {k: sim["steps"][10][k] for k in ("encoders_ms", "predictor_ms", "dit_ms")},
-              "train_step_ms_b32": sim["train_step_ms"], "full_implied_h100_ms": full["implied_h100_ms"],
+              "update_cpu_ms": sim["steps"][10]["update_cpu_ms"],
+              "train_step_ms_b32": sim["train_step_ms"], "train_step_cpu_ms_b32": sim["train_step_cpu_ms"],
+              "load_average": [load0, load1], "full_implied_h100_ms": full["implied_h100_ms"],
               "paper_forward_ms": full["paper_ms"], "threads": args.threads}
     if args.full_device:
         dev = bench_full_device(args.full_device, args.iters)

@@ -103,3 +103,38 @@ def test_fingerprints_change_with_weights():
     with torch.no_grad():
         next(b.backbone.parameters()).add_(1e-3)
     assert a.fingerprint() != b.fingerprint()
+
+
+def test_fingerprints_are_stable_across_processes():
+    """Cache invalidation compares fingerprints written by another process (hash seed differs)."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np, torch\n"
+        "from omega0.data.normalize import NormStats\n"
+        "from omega0.models import Omega0Policy, get_config\n"
+        "rng = np.random.default_rng(0)\n"
+        "ns = NormStats.from_arrays(rng.normal(size=(20, 49)).astype(np.float32),"
+        " rng.normal(size=(20, 66)).astype(np.float32), 'g1_dex3')\n"
+        "torch.manual_seed(0)\n"
+        "print(sorted(Omega0Policy(get_config('tiny'), ns).encoder_fingerprints().items()))\n"
+    )
+    seed = "2" if os.environ.get("PYTHONHASHSEED") == "1" else "1"
+    env = {**os.environ, "PYTHONHASHSEED": seed}
+    other = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
+    here = {}
+    exec(code.replace("print(", "here['fp'] = ("), {"here": here})
+    assert other.strip() == str(here["fp"]) and "future" in other
+
+
+def test_text_cache_filled_under_inference_mode_is_usable_for_training():
+    torch.manual_seed(0)
+    enc = T5TextEncoder.tiny()
+    with torch.inference_mode():
+        enc(["wipe the table"])
+    f, _ = enc(["wipe the table"])
+    w = torch.nn.Parameter(torch.ones(f.shape[-1]))
+    (f * w).sum().backward()  # would raise if the cached tensor were still an inference tensor
+    assert w.grad is not None

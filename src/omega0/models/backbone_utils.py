@@ -49,6 +49,16 @@ def resize(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     return F.interpolate(x, size=size, mode="bilinear", align_corners=False)
 
 
+def stable_config(config: dict) -> dict:
+    """A backbone config without process- or location-dependent entries.
+
+    Drops private keys (diffusers' ``_use_default_values`` is a list built from a set, whose
+    order changes between processes; ``_name_or_path`` is where the weights happened to be)
+    and the library version stamp.
+    """
+    return {k: v for k, v in config.items() if not k.startswith("_") and k != "transformers_version"}
+
+
 def fingerprint(module: nn.Module | None, meta: dict) -> str:
     """sha256 over the adapter's description (class, config) and every weight tensor's bytes."""
     h = hashlib.sha256(json.dumps(meta, sort_keys=True, default=str).encode())

@@ -21,7 +21,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from omega0.models.backbone_utils import fingerprint, freeze, images_to_float, require_files, resize
+from omega0.models.backbone_utils import fingerprint, freeze, images_to_float, require_files, resize, stable_config
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -57,7 +57,7 @@ class VJEPAImageEncoder(nn.Module):
         self.cell = 16.0 * self.patch / self.crop  # token stride in units of 1/16 of the frame
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
-        self._meta = {"class": "VJEPA2Model.encoder", "config": hf.to_dict()}
+        self._meta = {"class": "VJEPA2Model.encoder", "config": stable_config(hf.to_dict())}
 
     @classmethod
     def build(cls, config: VJEPAConfig) -> VJEPAImageEncoder:
@@ -138,7 +138,7 @@ class WanVideoEncoder(nn.Module):
         self.cell = 16.0 * self.spatial / self.size  # latent token stride in units of 1/16 of the frame
         self.register_buffer("lat_mean", torch.tensor(vae.config.latents_mean).view(1, -1, 1, 1, 1), persistent=False)
         self.register_buffer("lat_std", torch.tensor(vae.config.latents_std).view(1, -1, 1, 1, 1), persistent=False)
-        self._meta = {"class": "AutoencoderKLWan.encoder", "config": dict(vae.config), "size": self.size}
+        self._meta = {"class": "AutoencoderKLWan.encoder", "config": stable_config(dict(vae.config)), "size": self.size}
 
     @classmethod
     def build(cls, config: WanConfig) -> WanVideoEncoder:

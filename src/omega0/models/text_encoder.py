@@ -14,7 +14,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from omega0.models.backbone_utils import fingerprint, freeze, require_files
+from omega0.models.backbone_utils import fingerprint, freeze, require_files, stable_config
 
 
 @dataclass(frozen=True)
@@ -60,7 +60,7 @@ class T5TextEncoder(nn.Module):
         self.dim = model.config.d_model
         self._cache: dict[str, torch.Tensor] = {}
         vocab = sorted(tokenizer.get_vocab().items())
-        self._meta = {"class": "T5EncoderModel", "config": model.config.to_dict(), "vocab": vocab,
+        self._meta = {"class": "T5EncoderModel", "config": stable_config(model.config.to_dict()), "vocab": vocab,
                       "max_length": config.max_length}
 
     @classmethod
@@ -107,6 +107,9 @@ class T5TextEncoder(nn.Module):
             raise TypeError(f"instruction must be a str, got {type(text).__name__}")
         hit = self._cache.get(text)
         if hit is not None:
+            if hit.is_inference() and not torch.is_inference_mode_enabled():
+                hit = hit.clone()  # made under inference_mode (e.g. by an executor); autograd may need it
+                self._cache[text] = hit
             return hit
         ids = self.tokenizer(text, truncation=True, max_length=self.config.max_length, return_tensors="pt")
         dev = next(self.model.parameters()).device
