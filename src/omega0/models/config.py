@@ -193,7 +193,7 @@ def _sim() -> Omega0Config:
         ),
         predictor=PredictorConfig(width=128, heads=4, prefix_depth=1, query_depth=1, cross_depth=1,
                                   motion_video_depth=1, mlp_ratio=2.0, video_patch=2),
-        dit=ActionDiTConfig(width=128, depth=4, heads=4, mlp_ratio=2.0, fusion_depth=1, state_hidden=128),
+        dit=ActionDiTConfig(width=128, depth=3, heads=4, mlp_ratio=2.0, fusion_depth=1, state_hidden=128),
     )
 
 
