@@ -177,7 +177,7 @@ _BASE: dict[str, dict] = {
                  ema_decay=0.9, log_every=1, keep_last=2),
     # the embedded benchmark on this CPU (the simulator's datasets, cached features).
     "sim": dict(model="sim", batch_size=32, steps=3000, lr=3e-4, warmup_steps=100, val_every=250,
-                val_batches=4, save_every=500, log_every=10, ema_decay=0.999, num_workers=1),
+                val_batches=4, save_every=500, log_every=10, ema_decay=0.999, num_workers=0),
     # the paper's scale: 8 GPUs (global batch split over ranks), bf16 autocast.
     "full": dict(model="full", batch_size=256, steps=100_000, lr=1e-4, warmup_steps=2000,
                  val_every=2000, val_batches=8, save_every=5000, log_every=50, ema_decay=0.9999,
