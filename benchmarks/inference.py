@@ -26,8 +26,9 @@ import numpy as np
 import torch
 
 
-def _median_ms(fn, iters: int, warmup: int = 5, cpu: list | None = None) -> float:
-    """Median wall-clock ms; appends the mean process CPU ms per call (all threads) to ``cpu``."""
+def _median_ms(fn, iters: int, warmup: int = 5, cpu: list | None = None, best: list | None = None) -> float:
+    """Median wall-clock ms; appends the mean process CPU ms per call (all threads) to ``cpu`` and
+    the fastest call (the least-preempted one on a shared machine) to ``best``."""
     for _ in range(warmup):
         fn()
     ts = []
@@ -38,6 +39,8 @@ def _median_ms(fn, iters: int, warmup: int = 5, cpu: list | None = None) -> floa
         ts.append((time.perf_counter() - t0) * 1e3)
     if cpu is not None:
         cpu.append((time.process_time() - c0) / iters * 1e3)
+    if best is not None:
+        best.append(min(ts))
     return statistics.median(ts)
 
 
@@ -75,9 +78,11 @@ def bench_sim(iters: int, train_iters: int) -> dict:
             dit_ms = _median_ms(lambda: policy.schedule.ddim_sample(
                 lambda z, t, clean: policy.dit(z, t, clean, c, m, p), noise, steps=steps), iters)
             cpu: list = []
-            total_ms = _median_ms(lambda: policy.sample_actions(obs, noise=noise, steps=steps), iters, cpu=cpu)
+            best: list = []
+            total_ms = _median_ms(lambda: policy.sample_actions(obs, noise=noise, steps=steps), iters, cpu=cpu,
+                                  best=best)
             out["steps"][steps] = {"encoders_ms": enc_ms, "predictor_ms": pred_ms, "dit_ms": dit_ms,
-                                   "update_ms": total_ms, "update_cpu_ms": cpu[0]}
+                                   "update_ms": total_ms, "update_cpu_ms": cpu[0], "update_min_ms": best[0]}
     # training step on cached features, batch 32
     B = 32
     raw = {IMAGE_EGO: torch.randint(0, 256, (B, size, size, 3), dtype=torch.uint8, generator=g),
@@ -152,10 +157,11 @@ def main(argv=None) -> int:
     print(f"sim preset, one policy update, {args.threads} CPU threads, median of {args.iters} (ms); no GPU used")
     print(f"machine load average {load0:.1f} -> {load1:.1f} on {os.cpu_count()} cores "
           "(wall times are inflated when the load exceeds the cores; 'cpu' = process CPU ms per call)")
-    print(f"{'DDIM steps':>10} {'encoders':>10} {'predictor':>10} {'DiT x steps':>12} {'update':>10} {'cpu':>10}")
+    print(f"{'DDIM steps':>10} {'encoders':>10} {'predictor':>10} {'DiT x steps':>12} {'update':>10} "
+          f"{'fastest':>10} {'cpu':>10}")
     for steps, r in sim["steps"].items():
         print(f"{steps:>10} {r['encoders_ms']:>10.2f} {r['predictor_ms']:>10.2f} {r['dit_ms']:>12.2f} "
-              f"{r['update_ms']:>10.2f} {r['update_cpu_ms']:>10.2f}")
+              f"{r['update_ms']:>10.2f} {r['update_min_ms']:>10.2f} {r['update_cpu_ms']:>10.2f}")
     u10 = sim["steps"][10]["update_ms"]
     print(f"goal <= 50 ms at 10 steps: {'met' if u10 <= 50 else 'NOT met'} ({u10:.1f} ms)")
     print(f"sim training step, batch 32, cached features (fwd+bwd+AdamW): {sim['train_step_ms']:.0f} ms "
@@ -167,7 +173,7 @@ def main(argv=None) -> int:
     result = {"update_ms": u10, "full_gflops_per_update": full["total_gflops"],
               "update_ms_by_steps": {str(k): v["update_ms"] for k, v in sim["steps"].items()},
               "split_ms_10_steps": {k: sim["steps"][10][k] for k in ("encoders_ms", "predictor_ms", "dit_ms")},
-              "update_cpu_ms": sim["steps"][10]["update_cpu_ms"],
+              "update_cpu_ms": sim["steps"][10]["update_cpu_ms"], "update_min_ms": sim["steps"][10]["update_min_ms"],
               "train_step_ms_b32": sim["train_step_ms"], "train_step_cpu_ms_b32": sim["train_step_cpu_ms"],
               "load_average": [load0, load1], "full_implied_h100_ms": full["implied_h100_ms"],
               "paper_forward_ms": full["paper_ms"], "threads": args.threads}

@@ -250,3 +250,25 @@ def test_config_presets_and_validation():
     from omega0.models.config import Omega0Config
 
     assert Omega0Config.from_dict(cfg.to_dict()) == cfg
+
+
+def test_with_the_stage1_action_vlm_as_prefix(norm_stats, tmp_path):
+    vlm_mod = pytest.importorskip("omega0.models.vlm")
+    torch.manual_seed(0)
+    vlm = vlm_mod.ActionVLM.tiny()
+    torch.manual_seed(0)
+    p = Omega0Policy(get_config("tiny", **{"encoders.vlm.source": "external"}), norm_stats, vlm=vlm)
+    feats = p.encode_observation(raw_batch())
+    assert feats["features.vlm"].shape == (2, vlm.num_prefix_tokens, vlm.feature_dim)
+    assert torch.isfinite(p.compute_loss(raw_batch())[0])
+    d = p.save_pretrained(tmp_path / "ckpt")  # the Stage-1 VLM is referenced, not copied
+    from safetensors.torch import load_file
+
+    assert not any(k.startswith("encoders.vlm_prefix.") for k in load_file(str(d / "model.safetensors")))
+    from omega0.models import CheckpointError
+
+    with pytest.raises(CheckpointError, match="needs the module"):
+        Omega0Policy.from_pretrained(d)
+    q = Omega0Policy.from_pretrained(d, vlm=vlm)
+    noise = torch.randn(1, 25, 66)
+    assert torch.equal(q.sample_actions(raw_observation(), noise=noise), p.sample_actions(raw_observation(), noise=noise))
