@@ -21,12 +21,16 @@ from omega0.training.trainer import Trainer  # noqa: E402
 
 out, steps, slow = Path(sys.argv[1]), int(sys.argv[2]), sys.argv[3] == "1"
 recipe = standin_recipe()
-if slow:  # pause inside every checkpoint write, after the model files, so a kill lands mid-write
+if slow:  # the third checkpoint write stops after the model files (and says so), so a kill lands mid-write
     inner = recipe.save_model
+    saves = []
 
     def save_model(m, d):
         inner(m, d)
-        time.sleep(0.5)
+        saves.append(d)
+        if len(saves) == 3:
+            (out / "writing").write_text(str(d))
+            time.sleep(120)
 
     recipe.save_model = save_model
 else:  # make steps slow enough that a signal arrives mid-run

@@ -132,16 +132,16 @@ def test_sigkill_during_checkpoint_write_keeps_previous(tmp_path):
     proc = subprocess.Popen([sys.executable, str(HERE / "_run_standin.py"), str(out), "50", "1"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
-        def half_written():
-            tmps = list(out.glob(".tmp-step-*")) if out.exists() else []
-            return bool(tmps) and (tmps[0] / "model.safetensors").exists() and len(ckpt_io.list_checkpoints(out)) >= 2
-        _wait_for(half_written, proc, 60)
+        _wait_for(lambda: (out / "writing").exists(), proc, 120)  # the child is inside its 3rd write
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30)
     finally:
         proc.kill()
-    assert list(out.glob(".tmp-step-*")), "the kill should have left a partial write behind"
+    partial = list(out.glob(".tmp-step-*"))
+    assert partial and (partial[0] / "model.safetensors").exists(), "the kill should leave a partial write"
+    assert not (partial[0] / "trainer_state.json").exists()
     ck = ckpt_io.latest_checkpoint(out)
+    assert ck.name == "step-00000002"  # the two complete ones survive; the third never appears
     StandInModel.from_pretrained(ck)  # loadable
     step = json.loads((ck / "trainer_state.json").read_text())["step"]
     res = Trainer(_cfg(steps=step + 2, save_every=1), standin_recipe(), out).fit(resume=out)
