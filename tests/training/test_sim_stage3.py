@@ -43,7 +43,8 @@ def test_sim_stage3_validation_action_mse_falls(tmp_path):
     root = _learnable_dataset(tmp_path / "ds")
     cfg = resolve_config("sim", "stage3", [f"datasets={root}", "batch_size=8", "steps=40", "val_every=10",
                                            "val_batches=2", "lr=1e-3", "warmup_steps=2", "save_every=0",
-                                           "num_workers=0", "tensorboard=false", "ema_decay=0.9", "val_episodes=2"])
+                                           "num_workers=0", "tensorboard=false", "ema_decay=0.9", "val_episodes=2",
+                                           "val_at_start=true"])
     policy = build_policy(cfg, NormStats.from_dataset(root))
     fps = cache_fingerprints(policy)
     for enc in ENCODERS:
@@ -52,6 +53,6 @@ def test_sim_stage3_validation_action_mse_falls(tmp_path):
     del policy
     res = Trainer(cfg, make_recipe(cfg), tmp_path / "run").fit()
     mse = [v["action_mse"] for v in res.val_history]
-    assert len(mse) == 4
+    assert [v["step"] for v in res.val_history] == [0, 10, 20, 30, 40]
     print("validation action MSE:", mse)
-    assert mse[-1] < 0.5 * mse[0], mse
+    assert mse[-1] < 0.5 * mse[0], mse  # step 40 against the initial weights

@@ -113,6 +113,7 @@ class TrainConfig:
     init_seed: int = 0  # seeds model construction, so random frozen encoders match their caches
     log_every: int = 1
     val_every: int = 0  # 0: validate only at the end
+    val_at_start: bool = False  # also validate the initial weights (step 0 baseline)
     val_batches: int = 2
     save_every: int = 0  # 0: save only at the end
     keep_last: int = 3

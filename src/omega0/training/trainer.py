@@ -358,6 +358,11 @@ class Trainer:
                        dynamic_ncols=True, leave=True)
             it = iter(self.loader)
             rate = None
+            if cfg.val_at_start and self.step == 0:
+                val = self.validate()
+                if val:
+                    val_history.append({"step": 0, **val})
+                    self._log_val(val)
             with _StopFlag() as stop:
                 while self.step < total:
                     t0 = time.perf_counter()
