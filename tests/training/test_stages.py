@@ -102,6 +102,19 @@ def test_mixture_weights_and_merged_norm_stats(tiny_cached, tmp_path):
     assert item["observation.images.ego"].shape == (32, 32, 3)
 
 
+def test_online_encoders_with_mixed_views(tiny_dataset, tmp_path):
+    """use_cache=false: raw frames of two views in one batch, the frozen encoders run online."""
+    cfg = resolve_config("tiny", "stage2", [f"datasets={tiny_dataset}", "use_cache=false", "steps=2",
+                                            "views=observation.images.ego,observation.images.exo",
+                                            "batch_size=4", "tensorboard=false"])
+    recipe = make_recipe(cfg)
+    batch = recipe.collate([recipe.train_dataset[i] for i in range(4)])  # (frame, view) pairs alternate views
+    assert batch["view"].tolist() == [0, 1, 0, 1]
+    assert batch["observation.images.exo"].shape == (4, 32, 32, 3)
+    res = Trainer(cfg, recipe, tmp_path / "online").fit()
+    assert res.step == 2 and all(np.isfinite(res.losses))
+
+
 def test_sampler_distributed_partition_and_resume():
     s = MixtureSampler([10, 7], None, seed=1)
     full = [next(it) for it in [iter(s)] for _ in range(40)]
