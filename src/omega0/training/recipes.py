@@ -150,6 +150,11 @@ def policy_recipe(cfg: TrainConfig) -> Recipe:
                           cache_command_suffix(cfg))
     views, task_view = resolve_views(cfg, mc)
     if caches is not None and cfg.build_caches:
+        import os
+
+        if int(os.environ.get("WORLD_SIZE", "1")) > 1:  # every rank would write the same cache
+            raise ValueError("build_caches=true is single-process only; build the caches first with "
+                             f"`omega0 cache build --dataset DIR --encoder all{cache_command_suffix(cfg)}`")
         build_missing_caches(policy, roots, views, caches)
     mix = build_mixture(roots, views=views, horizon=mc.horizon, future_frames=mc.future_frames, norm_stats=norm,
                         val_episodes=cfg.val_episodes, caches=caches, load_future=mc.use_video_queries,
