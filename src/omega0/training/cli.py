@@ -76,7 +76,7 @@ def _train(args) -> int:
 
         try:
             recipe = make_recipe(cfg)
-        except CacheError as exc:
+        except (CacheError, ValueError, FileNotFoundError, KeyError) as exc:  # bad data, cache or config
             print(f"omega0 train {args.stage}: {exc}", file=sys.stderr)
             return 2
         trainer = Trainer(cfg, recipe, out, env)

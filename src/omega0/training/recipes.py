@@ -139,6 +139,8 @@ def resolve_views(cfg: TrainConfig, mc) -> tuple[tuple[str, ...], object]:
 def policy_recipe(cfg: TrainConfig) -> Recipe:
     """Stages 2 and 3."""
     roots = [str(r) for r in cfg.datasets]
+    if not roots:
+        raise ValueError(f"{cfg.stage} needs a dataset: pass --dataset DIR (repeat to mix several)")
     norm = merged_norm_stats(roots)
     first = {"policy": build_policy(cfg, norm)}
     policy = first["policy"]
