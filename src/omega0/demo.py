@@ -64,8 +64,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m omega0.demo", description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="outputs/demo", help="working folder (replaced)")
     ap.add_argument("--tasks", default=",".join(DEFAULT_TASKS), help="comma-separated task names")
-    ap.add_argument("--episodes", type=int, default=12, help="expert demonstrations per task")
-    ap.add_argument("--steps", type=int, default=600, help="Stage-3 training steps (Stage 2 gets half)")
+    ap.add_argument("--episodes", type=int, default=8, help="expert demonstrations per task")
+    ap.add_argument("--steps", type=int, default=400, help="Stage-3 training steps (Stage 2 gets half)")
     ap.add_argument("--trials", type=int, default=3, help="closed-loop trials per task and policy")
     ap.add_argument("--workers", type=int, default=max(1, min(2, os.cpu_count() or 1)))
     ap.add_argument("--quick", action="store_true", help="a smoke run: 2 episodes, 20 steps, 1 trial")
@@ -112,16 +112,18 @@ def main(argv: list[str] | None = None) -> int:
     tok_report = _last_json(_run(["tokenizer", "eval", str(tok), str(data), "--json"], log, capture=True))
 
     # 4. Frozen features, computed once.
-    _run(["cache", "build", "--dataset", str(data), "--encoder", "all", "--config", "sim"], log)
+    # The demo trains ω-0_Ego (egocentric images only), so only the ego view is encoded.
+    view = "observation.images.ego"
+    _run(["cache", "build", "--dataset", str(data), "--encoder", "all", "--config", "sim", "--views", view], log)
 
     # 5. Stage 2, then Stage 3 (training-time RTC) initialized from it.
     from omega0.training.checkpoint import latest_checkpoint
 
     s2, s3 = out / "stage2", out / "stage3"
     _run(["train", "stage2", "--config", "sim", "--dataset", str(data), "--out", str(s2),
-          "--steps", str(max(2, args.steps // 2))], log)
+          "--steps", str(max(2, args.steps // 2)), f"views={view}"], log)
     _run(["train", "stage3", "--config", "sim", "--dataset", str(data), "--out", str(s3),
-          "--steps", str(args.steps), "--init-from", str(latest_checkpoint(s2))], log)
+          "--steps", str(args.steps), "--init-from", str(latest_checkpoint(s2)), f"views={view}"], log)
     checkpoint = latest_checkpoint(s3)
 
     # 6. Closed-loop evaluation with the paper's metrics.
