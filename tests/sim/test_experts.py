@@ -56,7 +56,7 @@ def test_expert_success_rate_sweep(name):
 
 
 def test_expert_through_env_stages_latch_in_order():
-    """The stage list only ever grows as a prefix (ordered latching) during an expert run."""
+    """A correct expert run completes the stages one after another, in their order."""
     with HouseholdEnv("wipe_table", render=False) as env:
         env.reset(seed=5)
         expert = make_expert("wipe_table", env.world, env.layout, np.random.default_rng(0))
