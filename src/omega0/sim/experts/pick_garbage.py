@@ -11,11 +11,11 @@ from omega0.sim.experts.base import DOWN, ScriptedExpert
 from omega0.sim.motion.planner import se2_compose
 from omega0.sim.tasks.common import rest_height
 
-SIDE_CARRY = np.array([0.0, -0.30, 0.95])  # bin palm in the heading frame while walking / reaching
+SIDE_CARRY = np.array([0.0, -0.28, 0.95])  # bin palm in the heading frame while walking / reaching
 FRONT_DROP = np.array([0.28, -0.08, 0.95])  # bin palm in the heading frame while dropping
 # Bin-frame (x, y) drop point of each item: along the left side of the handle bar (which runs
 # along x), 10 cm apart, all within the left hand's reach.
-DROP_SPOTS = ((0.10, 0.058), (-0.10, 0.058), (0.0, 0.058))
+DROP_SPOTS = ((0.10, 0.07), (-0.10, 0.07), (0.0, 0.07))
 
 
 class PickGarbageExpert(ScriptedExpert):

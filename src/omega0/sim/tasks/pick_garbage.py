@@ -26,7 +26,7 @@ STAGES = [
     "Place the third target object into the bin",
     "Keep all target objects inside the bin with no distractor object",
 ]
-BIN_HALF = (0.17, 0.12)  # outer half extents (x, y); the handle bar runs along x
+BIN_HALF = (0.17, 0.14)  # outer half extents (x, y); the handle bar runs along x
 BIN_HEIGHT = 0.16
 HANDLE_RISE = 0.06  # handle bar above the rim
 STAND_HEIGHTS = {"low": 0.48, "middle": 0.70, "high": 0.90}
