@@ -59,3 +59,25 @@ def test_bad_arguments_are_refused(tmp_path, capsys):
     assert "needs --checkpoint" in capsys.readouterr().err
     assert run_rollout(_args(tmp_path, "expert", tasks="pick_and_plice")) == 2
     assert "did you mean 'pick_and_place'" in capsys.readouterr().err
+
+
+def test_checkpoint_policy_runs_through_the_runtime_executor(tmp_path, capsys):
+    """A (tiny, untrained) Omega0Policy checkpoint is loaded and driven by RecedingHorizonExecutor."""
+    import numpy as np
+    import torch
+
+    from omega0.data import NormStats
+    from omega0.eval.metrics import read_trials_csv
+    from omega0.eval.rollout import run_rollout
+    from omega0.models import Omega0Policy, get_config
+
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    stats = NormStats.from_arrays(rng.normal(size=(64, 49)).astype(np.float32),
+                                  rng.normal(size=(64, 66)).astype(np.float32), "g1_dex3")
+    Omega0Policy(get_config("tiny"), stats).save_pretrained(tmp_path / "ckpt")
+    args = _args(tmp_path / "out", "checkpoint", checkpoint=str(tmp_path / "ckpt"), max_steps=10, no_video=True)
+    assert run_rollout(args) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["tasks"]["pick_and_place"]["mean_steps"] == 10.0  # ran to the step cap
+    assert len(read_trials_csv(tmp_path / "out" / "trials.csv")) == 1
