@@ -8,8 +8,9 @@ The action is the same for every embodiment: a 64-D whole-body controller latent
 
 from __future__ import annotations
 
-import difflib
 from dataclasses import dataclass
+
+from omega0.registry import lookup
 
 LATENT_TOKENS = 2
 LATENT_TOKEN_DIM = 32
@@ -112,9 +113,4 @@ EMBODIMENTS: dict[str, Embodiment] = {
 
 def get_embodiment(name: str) -> Embodiment:
     """Look an embodiment up by name; an unknown name suggests the closest one."""
-    try:
-        return EMBODIMENTS[name]
-    except KeyError:
-        close = difflib.get_close_matches(name, EMBODIMENTS, n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise KeyError(f"unknown embodiment {name!r}{hint}; known: {sorted(EMBODIMENTS)}") from None
+    return lookup(EMBODIMENTS, name, "embodiment")

@@ -18,10 +18,10 @@ Top-level fields are the ablation switches and the ones the trainer overrides
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import typing
 from dataclasses import dataclass, field
 
+from omega0.registry import lookup
 from omega0.data.keys import DEPTH_EXO, IMAGE_EGO, IMAGE_EXO, VIEW_KEYS
 from omega0.embodiment import EMBODIMENTS
 from omega0.models.diffusion import DiffusionConfig
@@ -223,11 +223,7 @@ PRESETS = {"tiny": _tiny, "sim": _sim, "full": _full}
 
 def get_config(preset: str, **overrides) -> Omega0Config:
     """A named preset, optionally with (dotted) field overrides; unknown names suggest the closest."""
-    if preset not in PRESETS:
-        close = difflib.get_close_matches(preset, PRESETS, n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise KeyError(f"unknown model preset {preset!r}{hint}; known: {sorted(PRESETS)}")
-    cfg = PRESETS[preset]()
+    cfg = lookup(PRESETS, preset, "model preset")()
     return cfg.replace(**overrides) if overrides else cfg
 
 

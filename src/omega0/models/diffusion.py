@@ -14,12 +14,13 @@ bit-exactly.
 
 from __future__ import annotations
 
-import difflib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
+
+from omega0.registry import unknown_name
 
 SCHEDULES = ("squaredcos_cap_v2", "linear", "scaled_linear")
 
@@ -35,9 +36,7 @@ class DiffusionConfig:
 
     def __post_init__(self) -> None:
         if self.schedule not in SCHEDULES:
-            close = difflib.get_close_matches(self.schedule, SCHEDULES, n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise ValueError(f"unknown beta schedule {self.schedule!r}{hint}; known: {list(SCHEDULES)}")
+            raise unknown_name("beta schedule", self.schedule, SCHEDULES, ValueError)
         if self.num_train_timesteps < 2:
             raise ValueError("num_train_timesteps must be >= 2")
         if not 1 <= self.sample_steps <= self.num_train_timesteps:

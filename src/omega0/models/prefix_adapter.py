@@ -12,7 +12,6 @@ when no Stage-1 checkpoint is available: its features carry no action semantics.
 
 from __future__ import annotations
 
-import difflib
 import inspect
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +19,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from omega0.registry import unknown_name
 from omega0.models.backbone_utils import fingerprint, freeze, images_to_float, resize
 from omega0.models.layers import CrossBlock, SelfBlock
 
@@ -37,9 +37,7 @@ class VLMPrefixConfig:
 
     def __post_init__(self) -> None:
         if self.source not in SOURCES:
-            close = difflib.get_close_matches(self.source, SOURCES, n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise ValueError(f"unknown VLM source {self.source!r}{hint}; known: {list(SOURCES)}")
+            raise unknown_name("VLM source", self.source, SOURCES, ValueError)
         if self.source == "action_vlm" and not self.path:
             raise ValueError("VLMPrefixConfig(source='action_vlm') needs path= (a Stage-1 checkpoint directory)")
         if self.standin_image % 8:

@@ -19,7 +19,6 @@ random config (`ActionVLM.tiny()`), for tests. LoRA (peft) is an option (`lora_r
 
 from __future__ import annotations
 
-import difflib
 import hashlib
 import json
 import logging
@@ -33,6 +32,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from omega0.registry import lookup
 from omega0.data.keys import ACTION, TASK, VIEW_KEYS, VIEW_NAMES
 from omega0.models.vlm_backbone import apply_lora, init_new_rows, tiny_backbone
 from omega0.models.vlm_processor import (
@@ -123,11 +123,7 @@ VLM_PRESETS: dict[str, ActionVLMConfig] = {
 
 def get_vlm_config(name: str, **overrides) -> ActionVLMConfig:
     """A preset by name ("tiny", "sim", "full", "full_lora"), with field overrides."""
-    if name not in VLM_PRESETS:
-        close = difflib.get_close_matches(name, VLM_PRESETS, n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else ""
-        raise KeyError(f"unknown action-VLM preset {name!r} (known: {sorted(VLM_PRESETS)}){hint}")
-    return replace(VLM_PRESETS[name], **overrides)
+    return replace(lookup(VLM_PRESETS, name, "action-VLM preset"), **overrides)
 
 
 @dataclass

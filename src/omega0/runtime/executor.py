@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import collections
 import concurrent.futures
-import difflib
 import logging
 import math
 import time
@@ -45,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+from omega0.registry import lookup
 from omega0.data.keys import FPS, STATE, TASK
 from omega0.embodiment import ACTION_DIM
 from omega0.runtime.safety import CommandGuard, SafetyConfig
@@ -100,11 +100,7 @@ EXECUTOR_PRESETS: dict[str, ExecutorConfig] = {
 
 def get_executor_config(name: str, **overrides: Any) -> ExecutorConfig:
     """A named preset, optionally with fields replaced."""
-    if name not in EXECUTOR_PRESETS:
-        close = difflib.get_close_matches(name, EXECUTOR_PRESETS, n=1)
-        hint = f" Did you mean {close[0]!r}?" if close else ""
-        raise KeyError(f"unknown executor preset {name!r}; known: {sorted(EXECUTOR_PRESETS)}.{hint}")
-    return replace(EXECUTOR_PRESETS[name], **overrides)
+    return replace(lookup(EXECUTOR_PRESETS, name, "executor preset"), **overrides)
 
 
 def check_async_timing(horizon: int, execute: int, delay: int) -> None:

@@ -35,7 +35,6 @@ the next frame.
 
 from __future__ import annotations
 
-import difflib
 import json
 import logging
 import os
@@ -48,6 +47,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from omega0.registry import lookup
 from omega0.embodiment import LATENT_DIM, LATENT_TOKEN_DIM, LATENT_TOKENS, get_embodiment
 
 logger = logging.getLogger(__name__)
@@ -98,12 +98,7 @@ CODEC_PRESETS: dict[str, MotionCodecConfig] = {
 
 def get_codec_config(name: str) -> MotionCodecConfig:
     """Look a codec preset up by name; an unknown name suggests the closest one."""
-    try:
-        return CODEC_PRESETS[name]
-    except KeyError:
-        close = difflib.get_close_matches(name, CODEC_PRESETS, n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise KeyError(f"unknown codec preset {name!r}{hint}; known: {sorted(CODEC_PRESETS)}") from None
+    return lookup(CODEC_PRESETS, name, "codec preset")
 
 
 def current_frame(proprio: torch.Tensor) -> torch.Tensor:

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from omega0.registry import lookup
 from omega0.data.keys import STATE, TASK, VIEW_KEYS
 from omega0.embodiment import ACTION_DIM, HAND_COMMAND_DIM, LATENT_DIM
 from omega0.sim.scene import SceneConfig, new_scene
@@ -58,14 +59,7 @@ ENV_PRESETS: dict[str, EnvConfig] = {
 
 def get_env_config(name: str) -> EnvConfig:
     """An env preset by name ("sim", "tiny"); an unknown name suggests the closest one."""
-    try:
-        return ENV_PRESETS[name]
-    except KeyError:
-        import difflib
-
-        close = difflib.get_close_matches(name, ENV_PRESETS, n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise KeyError(f"unknown env preset {name!r}{hint}; known: {sorted(ENV_PRESETS)}") from None
+    return lookup(ENV_PRESETS, name, "env preset")
 
 
 class HouseholdEnv:

@@ -26,7 +26,6 @@ Choices beyond Pertsch et al. (FAST), said here so they can be judged:
 
 from __future__ import annotations
 
-import difflib
 import json
 import logging
 import os
@@ -37,6 +36,7 @@ from typing import Sequence
 
 import numpy as np
 
+from omega0.registry import lookup
 from omega0.embodiment import ACTION_DIM
 
 logger = logging.getLogger(__name__)
@@ -87,11 +87,7 @@ TOKENIZER_PRESETS: dict[str, FastTokenizerConfig] = {
 
 def get_tokenizer_config(name: str) -> FastTokenizerConfig:
     """A preset by name ("tiny", "sim", "full"); a close miss suggests the intended name."""
-    if name not in TOKENIZER_PRESETS:
-        close = difflib.get_close_matches(name, TOKENIZER_PRESETS, n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else ""
-        raise KeyError(f"unknown tokenizer preset {name!r} (known: {sorted(TOKENIZER_PRESETS)}){hint}")
-    return TOKENIZER_PRESETS[name]
+    return lookup(TOKENIZER_PRESETS, name, "tokenizer preset")
 
 
 def dct_matrix(n: int) -> np.ndarray:

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import difflib
 
 import numpy as np
 
+from omega0.registry import lookup
 from omega0.sim.experts.arrange_fruit_in_the_closet import ArrangeFruitExpert
 from omega0.sim.experts.base import WINDOW, ExpertFailure, ScriptedExpert
 from omega0.sim.experts.pick_and_place import PickAndPlaceExpert
@@ -28,12 +28,7 @@ def make_expert(task_name: str, world, layout, rng: np.random.Generator | None =
     """The scripted expert of a task, bound to a freshly reset world and its layout."""
     from omega0.sim.tasks import make_task
 
-    try:
-        cls = EXPERTS[task_name]
-    except KeyError:
-        close = difflib.get_close_matches(task_name, EXPERTS, n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise KeyError(f"no expert for task {task_name!r}{hint}; known: {sorted(EXPERTS)}") from None
+    cls = lookup(EXPERTS, task_name, "expert task")
     return cls(make_task(task_name), world, layout, rng if rng is not None else np.random.default_rng(0))
 
 

@@ -18,13 +18,13 @@ keeps neither the centre of mass nor the ZMP over the support polygon.
 
 from __future__ import annotations
 
-import difflib
 import functools
 from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
 
+from omega0.registry import lookup
 from omega0.embodiment import G1_BODY_JOINTS
 from omega0.sim.motion.robot_model import PALM_SITES, FOOT_SITES, load_robot_model
 
@@ -79,12 +79,7 @@ IK_PRESETS: dict[str, IKConfig] = {
 
 
 def get_ik_config(name: str) -> IKConfig:
-    try:
-        return IK_PRESETS[name]
-    except KeyError:
-        close = difflib.get_close_matches(name, IK_PRESETS, n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise KeyError(f"unknown IK preset {name!r}{hint}; known: {sorted(IK_PRESETS)}") from None
+    return lookup(IK_PRESETS, name, "IK preset")
 
 
 def rot_z(yaw: float) -> np.ndarray:

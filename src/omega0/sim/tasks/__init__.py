@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import difflib
 
+from omega0.registry import lookup
 from omega0.sim.tasks.arrange_fruit_in_the_closet import ArrangeFruitInTheCloset
 from omega0.sim.tasks.base import Layout, Task
 from omega0.sim.tasks.pick_and_place import PickAndPlace
@@ -23,12 +23,7 @@ TASKS: dict[str, type[Task]] = {
 
 def make_task(name: str) -> Task:
     """A fresh task object by name; an unknown name suggests the closest one."""
-    try:
-        return TASKS[name]()
-    except KeyError:
-        close = difflib.get_close_matches(name, TASKS, n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise KeyError(f"unknown task {name!r}{hint}; known: {sorted(TASKS)}") from None
+    return lookup(TASKS, name, "task")()
 
 
 __all__ = ["Layout", "TASKS", "Task", "make_task"]
