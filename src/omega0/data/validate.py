@@ -231,7 +231,7 @@ def validate_dataset(
 
 
 def _check_frames(meta: DatasetMeta, rep: ValidationReport) -> None:
-    emb, fps, feats = meta.embodiment, float(meta.fps), meta.features
+    emb, feats = meta.embodiment, meta.features
     dims = {STATE: emb.state_dim, ACTION: emb.action_dim}
     if SMPL in feats:
         dims[SMPL] = SMPL_DIM

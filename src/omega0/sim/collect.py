@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from omega0.data.keys import ACTION, DEPTH_EXO, IMAGE_EGO, IMAGE_EXO, STATE, VIEW_KEYS
+from omega0.data.keys import ACTION, STATE, VIEW_KEYS
 
 logger = logging.getLogger(__name__)
 

@@ -309,7 +309,7 @@ class World:
 
     # ------------------------------------------------------------------ grasping
     def _update_grasps(self, command: np.ndarray) -> None:
-        m, d, thr = self.model, self.data, self.config.grasp_threshold
+        thr = self.config.grasp_threshold
         for side in range(2):
             g = self._grasps[side]
             closing = command[side] > thr
