@@ -32,7 +32,7 @@ def test_sim_preset_shapes(norm_stats):
     batch = raw_batch(B=1, size=96)
     feats = policy.encode_observation(batch, future=True)
     assert feats["features.image"].shape == (1, 36, 96)
-    assert feats["features.future"].shape == (1, 16, 2, 8, 8)
+    assert feats["features.future"].shape == (1, 16, 2, 12, 12)
     assert feats["features.vlm"].shape == (1, 8, 64)
     loss, _ = policy.compute_loss(batch)
     assert torch.isfinite(loss)

@@ -188,9 +188,7 @@ def _sim() -> Omega0Config:
         encoders=EncodersConfig(
             vjepa=VJEPAConfig(hidden_size=96, num_layers=2, heads=4, patch_size=16, crop_size=96),
             t5=T5Config(d_model=64, d_ff=128, num_layers=2, num_heads=4, d_kv=16, max_length=32),
-            # The future-window targets are cached once per (frame, view); 64 px keeps that
-            # pass ~2.5x cheaper than the 96 px camera frames on a 2-core CPU.
-            wan=WanConfig(base_dim=8, dim_mult=(1, 2, 2, 2), num_res_blocks=1, size=64, image_patch=2),
+            wan=WanConfig(base_dim=8, dim_mult=(1, 2, 2, 2), num_res_blocks=1, size=96, image_patch=2),
             vlm=VLMPrefixConfig(dim=64, tokens=8, standin_image=32),
         ),
         predictor=PredictorConfig(width=128, heads=4, prefix_depth=1, query_depth=1, cross_depth=1,
