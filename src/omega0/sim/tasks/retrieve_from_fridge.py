@@ -5,9 +5,8 @@ Layout: a fridge ahead of the robot (door hinged on its left edge, seen from the
 fruits on its middle shelf (kinds drawn), a fruit basket on a table behind-left of the
 robot, a distractor on the fridge shelf's back, and the robot's start pose.
 
-Note: :func:`omega0.sim.scene.add_appliance` hinges the door about +z, which swings it INTO
-the box for positive angles; this task sets the hinge axis to -z so that positive angles
-open the door outward (toward the room and the hinge side). A test checks the direction.
+The door opens outward for positive hinge angles (:func:`omega0.sim.scene.add_appliance`); a
+test checks the direction.
 """
 
 from __future__ import annotations
@@ -40,7 +39,6 @@ class RetrieveFromFridge(Task):
         fx, fy = float(1.0 + rng.uniform(-0.05, 0.05)), float(rng.uniform(-0.10, 0.10))
         fridge = scene.add_appliance(spec, "fridge", "fridge", pos=(fx, fy), yaw=0.0, size=FRIDGE_SIZE,
                                      door_range=(0.0, 1.75))
-        spec.joint(fridge.joint).axis = [0.0, 0.0, -1.0]  # open outward (see the module docstring)
         dx, dy, _ = (s / 2 for s in FRIDGE_SIZE)
         kinds = [str(k) for k in rng.choice(FRUITS, size=2, replace=False)]
         shelf_top = 0.85 + 0.01

@@ -2,8 +2,7 @@
 
 Layout: a front-loading washer ahead of the robot with its door open (opened in
 ``on_reset``), a basket on a stand to its right holding the towel (the target) and a
-distractor cloth, and the robot's start pose. The door hinge axis is set to -z so that
-positive angles swing it outward (see ``retrieve_from_fridge``).
+distractor cloth, and the robot's start pose.
 """
 
 from __future__ import annotations
@@ -34,7 +33,6 @@ class WashingMachine(Task):
         wx, wy = float(1.0 + rng.uniform(-0.05, 0.05)), float(rng.uniform(-0.05, 0.15))
         washer = scene.add_appliance(spec, "washer", "washer", pos=(wx, wy), yaw=0.0, size=WASHER_SIZE,
                                      door_range=(0.0, 1.75))
-        spec.joint(washer.joint).axis = [0.0, 0.0, -1.0]  # open outward
         dx, dy, dz = (s / 2 for s in WASHER_SIZE)
         # The whole drum above the bottom board (the primitive's region starts 5 cm above it).
         drum = Region("washer_drum", (0.0, 0.0, (0.1 + WASHER_SIZE[2] - 0.02) / 2),
