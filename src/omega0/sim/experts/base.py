@@ -104,14 +104,20 @@ class ScriptedExpert:
             yield from self.planner.walk_to(se2_compose(self.planner.corrected_pose(), np.array([-back, 0.0, 0.0])))
         yield from self.planner.walk_to(pose)
 
-    def wait_until(self, predicate, frames: int, what: str, hold: int = 0):
-        """Hold still until predicate() (read at generation time) is true; fail after ``frames``."""
+    def poll(self, predicate, frames: int, hold: int = 0):
+        """Hold still until predicate() (read at generation time) is true, at most ``frames``
+        frames; returns whether it became true (``ok = yield from self.poll(...)``)."""
         for _ in range(frames):
             if predicate():
                 yield from self.planner.stand(hold)
-                return
+                return True
             yield self.planner.emit(np.zeros(2), 0.0, sway=False)
-        raise ExpertFailure(f"timed out waiting until {what}")
+        return False
+
+    def wait_until(self, predicate, frames: int, what: str, hold: int = 0):
+        """Like :meth:`poll`, but the script fails if the predicate stays false."""
+        if not (yield from self.poll(predicate, frames, hold)):
+            raise ExpertFailure(f"timed out waiting until {what}")
 
     def servo(self, side: str, target, tolerance: float = 0.004, settle: int = WINDOW + 2):
         """Wait until the world has caught up, then cancel the palm's measured tracking error.
@@ -127,7 +133,8 @@ class ScriptedExpert:
             yield from self.planner.move(palms={side: self.planner.palms[side] - err}, frames=8)
 
     def grasp_top(self, side: str, body: str, point_fn, clearance: float = 0.025, approach: float = 0.08,
-                  lift: float = 0.12, back: float = 0.12, ahead: float = -0.03):
+                  lift: float = 0.12, back: float = 0.12, ahead: float = -0.03, attempts: int = 3,
+                  moved_tolerance: float = 0.015):
         """Top-down grasp: raise the hand behind the object, over it, down to ``clearance`` above
         its top, close, lift. point_fn() -> world point of the object's top (read when needed).
 
@@ -136,6 +143,10 @@ class ScriptedExpert:
         top along the heading (negative: behind it): the Dex3 thumb hangs ~6-8 cm below the palm,
         ~3-4 cm behind the palm site, so with the site ~3 cm behind the top the thumb passes behind
         the object and the fingers close over it.
+
+        If the descending hand pushed the object more than ``moved_tolerance`` away, or the grasp
+        does not close, the hand rises, re-reads the object and tries again (``attempts`` in all),
+        as a teleoperator would.
         """
         yaw = self.planner.corrected_pose()[2]
         fwd = np.array([np.cos(yaw), np.sin(yaw), 0.0])
@@ -148,23 +159,44 @@ class ScriptedExpert:
         rise[2] = max(rise[2], behind[2])  # first up beside the body, then forward at that height
         yield from self.planner.move(palms={side: behind}, via={side: rise}, normals={side: DOWN}, height=h,
                                      torso_pitch=pitch, hand={side: 0.0})
-        yield from self.planner.move(palms={side: top + np.array([0.0, 0.0, approach])})
-        top = np.asarray(point_fn(), dtype=np.float64) + ahead * fwd  # re-read: the object may have settled
-        yield from self.planner.move(palms={side: top + np.array([0.0, 0.0, clearance])})
-        yield from self.servo(side, top + np.array([0.0, 0.0, clearance]))
-        # Close at once: a slowly closing thumb would push the object away before the weld.
-        yield from self.planner.set_hand(side, 1.0, frames=4)
-        yield from self.wait_until(lambda: self.held(side) == body, 30, f"the {side} hand holds {body}")
-        yield from self.planner.move(palms={side: top + np.array([0.0, 0.0, clearance + lift])})
+        for attempt in range(attempts):
+            last = attempt == attempts - 1
+            if attempt:  # straight up first, clear of the object, then over it again
+                yield from self.planner.move(palms={side: self.planner.palm_world(side) + np.array([0.0, 0.0, approach])})
+            yield from self.planner.move(palms={side: top + np.array([0.0, 0.0, approach])})
+            top = np.asarray(point_fn(), dtype=np.float64) + ahead * fwd  # re-read: the object may have settled
+            yield from self.planner.move(palms={side: top + np.array([0.0, 0.0, clearance])})
+            yield from self.servo(side, top + np.array([0.0, 0.0, clearance]))
+            now = np.asarray(point_fn(), dtype=np.float64) + ahead * fwd
+            if np.linalg.norm((now - top)[:2]) > moved_tolerance and not last:
+                log.info("expert %s: %s moved %.3f m under the hand; trying again", self.task_name, body,
+                         float(np.linalg.norm((now - top)[:2])))
+                top = now
+                continue
+            # Close at once: a slowly closing thumb would push the object away before the weld.
+            yield from self.planner.set_hand(side, 1.0, frames=4)
+            if (yield from self.poll(lambda: self.held(side) == body, 30)):
+                yield from self.planner.move(palms={side: top + np.array([0.0, 0.0, clearance + lift])})
+                return
+            if last:
+                break
+            log.info("expert %s: the %s hand missed %s; trying again", self.task_name, side, body)
+            yield from self.planner.set_hand(side, 0.0, frames=4)
+            top = np.asarray(point_fn(), dtype=np.float64) + ahead * fwd
+        raise ExpertFailure(f"timed out waiting until the {side} hand holds {body}")
 
     def release_over(self, side: str, point, drop: float = 0.0, via=None, body: str | None = None,
-                     lift_after: float = 0.10):
+                     lift_after: float = 0.10, tolerance: float = 0.01):
         """Carry the held object over a world point, lower by ``drop``, open the hand, retract.
 
-        With ``body`` (the held object), ``point`` is where the OBJECT's centre should be: the
-        object's offset from the palm (fixed by the weld) is read from the world and undone.
+        With ``body`` (the held object), ``point`` is where the OBJECT's centre should be (a point,
+        or a callable giving it, re-read before the drop when the target moves, e.g. a carried
+        bin): the object's offset from the palm (fixed by the weld) is read from the world and
+        undone, and once the world has caught up the object's measured error is cancelled in one
+        correction step (as :meth:`servo` does for a palm).
         """
-        point = np.asarray(point, dtype=np.float64)
+        goal = point if callable(point) else (lambda p=np.asarray(point, dtype=np.float64): p)
+        point = np.asarray(goal(), dtype=np.float64)
         if body is not None:
             if self.held(side) != body:
                 raise ExpertFailure(f"the {side} hand lost {body} before placing it")
@@ -174,6 +206,11 @@ class ScriptedExpert:
                                      via={side: via} if via is not None else None)
         if drop:
             yield from self.planner.move(palms={side: point - np.array([0.0, 0.0, drop])})
+        if body is not None:
+            yield from self.planner.stand(WINDOW + 2)
+            err = self.world.body_pos(body) - (np.asarray(goal(), dtype=np.float64) - np.array([0.0, 0.0, drop]))
+            if np.linalg.norm(err) > tolerance:
+                yield from self.planner.move(palms={side: self.planner.palms[side] - err}, frames=8)
         yield from self.planner.set_hand(side, 0.0, frames=4)
         yield from self.wait_until(lambda: self.held(side) is None, 20, f"the {side} hand released")
         yield from self.planner.stand(6)

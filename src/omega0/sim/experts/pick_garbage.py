@@ -49,11 +49,14 @@ class PickGarbageExpert(ScriptedExpert):
                                     carry=("left", "right"))
             yield from self._bin_to(FRONT_DROP)
             yield from self.planner.stand(12)  # > W frames: the world has caught up with the bin's move
-            c, rot = self.world.body_pos("bin"), self.world.body_mat("bin")
-            rim = c[2] + rec["height"]
-            # Each item to its own quarter of the bin, beside the handle bar (which runs along x).
-            target = c + rot @ np.array([spot[0], spot[1], 0.0])
-            target[2] = rim + rest_height(kind) + 0.05
+            def target(spot=spot, kind=kind):
+                # Each item to its own part of the bin, beside the handle bar (which runs along x),
+                # from the bin's pose when read (the carried bin sways as the arms move).
+                c, rot = self.world.body_pos("bin"), self.world.body_mat("bin")
+                p = c + rot @ np.array([spot[0], spot[1], 0.0])
+                p[2] = c[2] + rec["height"] + rest_height(kind) + 0.05
+                return p
+
             yield from self.release_over("left", target, body=body, lift_after=0.08)
             yield from self.relax(("left",))
             yield from self._bin_to(SIDE_CARRY)

@@ -45,6 +45,7 @@ _NOMINAL = {
     "right_elbow_joint": 1.28,
 }
 NOMINAL_POSTURE = np.array([_NOMINAL.get(n, 0.0) for n in G1_BODY_JOINTS], dtype=np.float64)
+LEG_INDEX = np.array([i for i, n in enumerate(G1_BODY_JOINTS) if any(k in n for k in ("hip", "knee", "ankle"))])
 
 
 @dataclass(frozen=True)
@@ -62,6 +63,7 @@ class IKConfig:
     max_step: float = 0.35  # rad per iteration, per joint
     tolerance: float = 1e-4  # m; stop when every position error is below this
     step_tolerance: float = 3e-4  # rad; stop when no joint moves more than this in an iteration
+    retry_foot_error: float = 0.03  # m; a worse foot miss re-solves the legs from the nominal posture
 
     def __post_init__(self) -> None:
         if self.iterations < 1:
@@ -215,7 +217,23 @@ class WholeBodyIK:
         return rot[:, 1] * (-1.0 if side == "left" else 1.0)
 
     def solve(self, targets: IKTargets, q_init: np.ndarray | None = None) -> IKResult:
-        """Joints (29,) that best reach the targets, warm-started from q_init."""
+        """Joints (29,) that best reach the targets, warm-started from q_init.
+
+        A warm start can leave a leg stretched straight (a singularity the damped step cannot
+        leave) when a foot target is briefly out of reach; if a foot then misses by more than
+        ``retry_foot_error``, the legs are solved again from the nominal posture and the better
+        solution is kept.
+        """
+        res = self._solve(targets, q_init)
+        if q_init is not None and res.foot_error > self.config.retry_foot_error:
+            q_retry = np.array(q_init, dtype=np.float64)
+            q_retry[LEG_INDEX] = NOMINAL_POSTURE[LEG_INDEX]
+            alt = self._solve(targets, q_retry)
+            if alt.foot_error < res.foot_error:
+                return alt
+        return res
+
+    def _solve(self, targets: IKTargets, q_init: np.ndarray | None) -> IKResult:
         cfg = self.config
         q = np.clip(np.array(NOMINAL_POSTURE if q_init is None else q_init, dtype=np.float64), self.lower, self.upper)
         posture = np.asarray(targets.posture, dtype=np.float64)

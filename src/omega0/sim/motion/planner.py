@@ -282,11 +282,28 @@ class MotionPlanner:
             self.hand = hand0 + a * (hand1 - hand0)
             yield self.emit(vel, w, sway=False)
 
+    def frames_for_base_path(self, base_path, samples: int = 64) -> int:
+        """Fewest frames for a min-jerk traversal of base_path(a) -> (x, y, yaw) within the
+        walking limits (forward, backward, sideways, yaw); the min-jerk peak rate is 1.875x the mean."""
+        cfg = self.config
+        a = np.linspace(0.0, 1.0, samples + 1)
+        pts = np.array([np.asarray(base_path(x), dtype=np.float64)[:3] for x in a])
+        d = np.diff(pts, axis=0)
+        yaw = pts[:-1, 2]
+        fwd = np.cos(yaw) * d[:, 0] + np.sin(yaw) * d[:, 1]
+        side = -np.sin(yaw) * d[:, 0] + np.cos(yaw) * d[:, 1]
+        dyaw = np.array([wrap_angle(v) for v in d[:, 2]])
+        per_a = samples * np.stack([np.where(fwd >= 0, fwd / cfg.max_speed, -fwd / (0.6 * cfg.max_speed)),
+                                    np.abs(side) / cfg.max_side_speed, np.abs(dyaw) / cfg.max_yaw_rate])
+        return int(np.ceil(1.875 * float(per_a.max()) / DT))
+
     def move_along(self, frames: int, palm_paths: dict, base_path=None):
         """Follow parametric paths: palm_paths maps side -> f(a) world point, base_path f(a) -> (x, y, yaw),
-        with a = min-jerk(i / frames). For motions that are not straight lines (a door's arc)."""
+        with a = min-jerk(i / frames). For motions that are not straight lines (a door's arc).
+        With a base path, ``frames`` is raised to what the walking speed limits need."""
         b_plan = None
         if base_path is not None:
+            frames = max(int(frames), self.frames_for_base_path(base_path))
             inv = se2_inverse(self.drift)
             b_plan = lambda a: se2_compose(inv, np.asarray(base_path(a), dtype=np.float64))  # noqa: E731
         for side in palm_paths:
