@@ -72,3 +72,20 @@ def test_expert_through_env_stages_latch_in_order():
             k = sum(s)
             assert s == [1] * k + [0] * (len(s) - k)
         assert len(seen) >= 3  # stages completed at different steps, not all at once
+
+
+# Seeds on which earlier experts failed through the shipped latent controller (a door swung
+# faster than the gait could step, a grasp that pushed the cloth away, an item dropped on the
+# bin's rim); each exercises a recovery the experts now have.
+@pytest.mark.parametrize("name,seed", [("wipe_table", 105), ("pick_garbage", 112), ("retrieve_from_fridge", 102)])
+def test_expert_through_the_latent_controller(name, seed):
+    from omega0.sim.collect import load_codec, make_env, run_expert_episode
+
+    codec = load_codec()
+    env = make_env(name, codec=codec, render=False)
+    try:
+        ep = run_expert_episode(env, seed, codec, record_images=False)
+    finally:
+        env.close()
+    assert ep.failure is None, ep.failure
+    assert ep.success, ep.stages

@@ -152,3 +152,32 @@ def test_gait_steps_when_turning_in_place_and_side_stepping():
         for side, sgn in (("left", 1.0), ("right", -1.0)):
             home = pose[:2] + sgn * 0.119 * np.array([-np.sin(pose[2]), np.cos(pose[2])])
             assert np.linalg.norm(feet[side][:2] - home) < 0.12
+
+
+def test_ik_recovers_from_a_straight_leg_warm_start(ik):
+    """A warm start with a leg locked straight (a singularity) is re-solved from the nominal legs."""
+    from omega0.embodiment import G1_BODY_JOINTS
+
+    lf, rf = _feet()
+    stuck = NOMINAL_POSTURE.copy()
+    stuck[G1_BODY_JOINTS.index("right_hip_pitch_joint")] = ik.upper[G1_BODY_JOINTS.index("right_hip_pitch_joint")]
+    stuck[G1_BODY_JOINTS.index("right_knee_joint")] = ik.lower[G1_BODY_JOINTS.index("right_knee_joint")]
+    targets = IKTargets(0.75, lf, rf)
+    assert ik._solve(targets, stuck).foot_error > 0.1  # the warm start alone does not get out
+    assert ik.solve(targets, stuck).foot_error < 3e-3
+
+
+def test_move_along_a_fast_base_path_is_slowed_to_walking_limits():
+    planner = MotionPlanner([0.0, 0.0, 0.0])
+    cfg = planner.config
+    # Backwards and sideways 1 m around an arc with a quarter turn, asked for in 2 s.
+    path = lambda a: np.array([-0.8 * np.sin(a * np.pi / 2), 0.8 * (1 - np.cos(a * np.pi / 2)), -a * np.pi / 2])  # noqa: E731
+    need = planner.frames_for_base_path(path)
+    assert need > 60
+    frames = list(planner.move_along(60, {}, base_path=path))
+    assert len(frames) == need
+    v = np.array([f.target.base_velocity for f in frames])
+    w = np.array([f.target.yaw_rate for f in frames])
+    assert v[:, 0].max() <= cfg.max_speed * 1.05 and -v[:, 0].min() <= 0.6 * cfg.max_speed * 1.05
+    assert np.abs(v[:, 1]).max() <= cfg.max_side_speed * 1.05 and np.abs(w).max() <= cfg.max_yaw_rate * 1.05
+    np.testing.assert_allclose(planner.pose, path(1.0), atol=1e-6)
