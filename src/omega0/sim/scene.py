@@ -423,3 +423,32 @@ def add_marker(spec, name, pos, radius=0.05, rgba=(0.2, 0.8, 0.2, 0.6)) -> str:
     spec.worldbody.add_geom(name=geom, type=mujoco.mjtGeom.mjGEOM_CYLINDER, pos=[pos[0], pos[1], pos[2] + 0.001],
                             size=[radius, 0.001, 0], rgba=list(rgba), **VISUAL)
     return geom
+
+
+def add_block(spec, name, pos, half, yaw=0.0, rgba=WHITE) -> Furniture:
+    """A static box (a raised floor, a plinth): ``pos`` is its bottom centre, ``half`` its half extents.
+
+    ``top`` is a region just above its upper face.
+    """
+    b = spec.worldbody.add_body(name=name, pos=[pos[0], pos[1], pos[2] if len(pos) > 2 else 0.0], quat=_quat_yaw(yaw))
+    _box(b, f"{name}_geom", (0, 0, half[2]), half, rgba)
+    top = Region(f"{name}_top", (0.0, 0.0, 2 * half[2] + 0.1), (half[0], half[1], 0.1), body=name)
+    return Furniture(name, name, top=top)
+
+
+def add_tool_holder(spec, name, pos, yaw=0.0, height=0.75, gap=0.022, rgba=STEEL) -> Furniture:
+    """A floor stand for a long tool (a mop): a post behind (+x) and a U-clip at ``height`` open to -x.
+
+    A pole standing at ``pos`` inside the clip (``gap`` each side) stays upright; it leaves the clip
+    only toward -x of the holder's frame (pulled out toward the robot).
+    """
+    b = spec.worldbody.add_body(name=name, pos=[pos[0], pos[1], 0.0], quat=_quat_yaw(yaw))
+    t = 0.008
+    px = 0.10  # the post stands clear of a mop head (half length 0.06) resting at pos
+    _box(b, f"{name}_foot", (px, 0, 0.01), (0.03, 0.10, 0.01), rgba)
+    _box(b, f"{name}_post", (px, 0, height / 2), (0.012, 0.012, height / 2), rgba)
+    _box(b, f"{name}_back", (gap + t, 0, height), (t, gap + 2 * t, 0.015), rgba)
+    _box(b, f"{name}_link", ((gap + 2 * t + px) / 2, 0, height), ((px - gap - 2 * t) / 2, t, 0.015), rgba)
+    for s in (-1, 1):
+        _box(b, f"{name}_arm{'ab'[s > 0]}", (0.0, s * (gap + t), height), (gap, t, 0.015), rgba)
+    return Furniture(name, name)

@@ -9,6 +9,7 @@ from omega0.registry import lookup
 from omega0.sim.experts.arrange_fruit_in_the_closet import ArrangeFruitExpert
 from omega0.sim.experts.base import WINDOW, ExpertFailure, ScriptedExpert
 from omega0.sim.experts.pick_and_place import PickAndPlaceExpert
+from omega0.sim.experts.pick_clothes_from_washing_machine import PickClothesFromWashingMachineExpert
 from omega0.sim.experts.pick_garbage import PickGarbageExpert
 from omega0.sim.experts.put_apple_and_close_drawer import PutAppleAndCloseDrawerExpert
 from omega0.sim.experts.put_clothes_into_bucket import PutClothesIntoBucketExpert
@@ -20,7 +21,7 @@ EXPERTS: dict[str, type[ScriptedExpert]] = {
     cls.task_name: cls
     for cls in (PickAndPlaceExpert, ArrangeFruitExpert, PutAppleAndCloseDrawerExpert, WipeTableExpert,
                 PickGarbageExpert, RetrieveFromFridgeExpert, PutClothesIntoBucketExpert,
-                WashingMachineExpert)
+                WashingMachineExpert, PickClothesFromWashingMachineExpert)
 }
 
 
