@@ -436,19 +436,22 @@ def add_block(spec, name, pos, half, yaw=0.0, rgba=WHITE) -> Furniture:
     return Furniture(name, name, top=top)
 
 
-def add_tool_holder(spec, name, pos, yaw=0.0, height=0.75, gap=0.022, rgba=STEEL) -> Furniture:
-    """A floor stand for a long tool (a mop): a post behind (+x) and a U-clip at ``height`` open to -x.
+def add_tool_holder(spec, name, pos, yaw=0.0, clips=(0.45, 0.95), gap=0.022, rgba=STEEL) -> Furniture:
+    """A floor stand for a long tool (a mop): a post behind (+x) with U-clips at the ``clips`` heights,
+    open to -x.
 
-    A pole standing at ``pos`` inside the clip (``gap`` each side) stays upright; it leaves the clip
-    only toward -x of the holder's frame (pulled out toward the robot).
+    A pole standing at ``pos`` inside the clips (``gap`` from its axis to each side) stays upright; it
+    leaves them only toward -x of the holder's frame (pulled out toward the robot).
     """
     b = spec.worldbody.add_body(name=name, pos=[pos[0], pos[1], 0.0], quat=_quat_yaw(yaw))
     t = 0.008
     px = 0.10  # the post stands clear of a mop head (half length 0.06) resting at pos
+    top = max(clips) + 0.015
     _box(b, f"{name}_foot", (px, 0, 0.01), (0.03, 0.10, 0.01), rgba)
-    _box(b, f"{name}_post", (px, 0, height / 2), (0.012, 0.012, height / 2), rgba)
-    _box(b, f"{name}_back", (gap + t, 0, height), (t, gap + 2 * t, 0.015), rgba)
-    _box(b, f"{name}_link", ((gap + 2 * t + px) / 2, 0, height), ((px - gap - 2 * t) / 2, t, 0.015), rgba)
-    for s in (-1, 1):
-        _box(b, f"{name}_arm{'ab'[s > 0]}", (0.0, s * (gap + t), height), (gap, t, 0.015), rgba)
+    _box(b, f"{name}_post", (px, 0, top / 2), (0.012, 0.012, top / 2), rgba)
+    for k, z in enumerate(clips):
+        _box(b, f"{name}_back{k}", (gap + t, 0, z), (t, gap + 2 * t, 0.015), rgba)
+        _box(b, f"{name}_link{k}", ((gap + 2 * t + px) / 2, 0, z), ((px - gap - 2 * t) / 2, t, 0.015), rgba)
+        for s in (-1, 1):
+            _box(b, f"{name}_arm{k}{'ab'[s > 0]}", (0.0, s * (gap + t), z), (gap, t, 0.015), rgba)
     return Furniture(name, name)
