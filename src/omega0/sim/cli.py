@@ -26,18 +26,18 @@ def register(subparsers, name: str, help_text: str) -> None:
         "report reconstruction (and, with experts, closed-loop tracking) errors, and save the checkpoint.",
     )
     p.add_argument("--out", type=Path, default=None, help="checkpoint directory (default: the shipped asset dir)")
-    p.add_argument("--steps", type=int, default=4000, help="optimizer steps")
+    p.add_argument("--steps", type=int, default=3000, help="optimizer steps of the first round (the fine-tuning round adds half as many)")
     p.add_argument("--preset", default="sim", help="codec size preset (tiny, sim)")
     p.add_argument(
         "--source", choices=("synthetic", "experts", "mixed"), default="mixed",
         help="training motions: synthetic, the task experts' references, or both (experts need omega0.sim.experts)",
     )
     p.add_argument("--motions", type=int, default=400, help="number of synthetic motions (8 s each)")
-    p.add_argument("--closed-loop-motions", type=int, default=100,
+    p.add_argument("--closed-loop-motions", type=int, default=40,
                    help="synthetic motions tracked in the World through the first codec, added for a fine-tuning round")
     p.add_argument("--expert-episodes", type=int, default=4, help="expert episodes per task for expert motions")
     p.add_argument("--tasks", default="", help="comma-separated tasks for expert motions (default: all)")
-    p.add_argument("--track-episodes", type=int, default=1, help="expert episodes per task for the tracking report")
+    p.add_argument("--track-episodes", type=int, default=2, help="expert episodes per task for the tracking report")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     p.add_argument("--workers", type=int, default=1, help="parallel processes for the expert episodes")
