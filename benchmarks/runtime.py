@@ -14,12 +14,14 @@
      RTC + blend (prefix 5 = the paper's 0.14 s inference at 30 Hz; overlap 3). The policy is
      a STAND-IN: a smooth trajectory whose chunks disagree by a random smooth offset (as
      independently sampled chunks do) and which, given a prefix, continues from it and
-     converges to its own plan (as an RTC-trained policy does). Not a trained policy.
+     converges to its own plan (as an RTC-trained policy does). Not a trained policy; with
+     --jerk-checkpoint DIR the same ratios are measured for a trained checkpoint driving the
+     simulator closed loop (--jerk-task, default pick_and_place).
   3. concurrency: N clients (default 8) for --duration s (default 60) sending sim-size
      requests to one server whose stand-in policy takes --standin-ms (default 5 ms, sleep,
      like a GPU call releasing the GIL); p50/p99 round trip and errors (goal: 0).
 
-    python benchmarks/runtime.py [--json] [--duration 60] [--clients 8] [--updates 20]
+    python benchmarks/runtime.py [--json] [--duration 60] [--clients 8] [--updates 20] [--jerk-checkpoint DIR]
 """
 
 from __future__ import annotations
@@ -141,10 +143,33 @@ def bench_latency(policy, n: int) -> dict:
             "in_server_ms": float(np.median(inside)), "outside_server_ms": float(np.median(outside))}
 
 
+JERK_VARIANTS = {"no_rtc_no_blend": {}, "blend_only": {}, "rtc_only": {"prefix": 5}, "rtc_blend": {"prefix": 5}}
+
+
+def boundary_jerk(acts: np.ndarray, ex: RecedingHorizonExecutor, ns, overlap: int) -> dict:
+    """RMS second difference of the executed normalized latents at chunk boundaries vs inside chunks."""
+    z = np.asarray(ns.normalize_action(np.stack(acts)))[:, :LATENT_DIM]  # (T, 64) normalized latents
+    d2 = z[2:] - 2 * z[1:-1] + z[:-2]  # d2[i] is centred on step i + 1
+    boundary = np.zeros(len(d2), bool)
+    for u in ex.updates[1:]:
+        # every step where the executed source switches: old chunk -> new (t), prefix ->
+        # generated (t + M), blend -> new chunk alone (t + M + O); a jump between s-1 and s
+        # shows in the second differences centred on both
+        t = u.arrival_step
+        if t is None or u.dropped:
+            continue
+        for switch in {t, t + u.prefix_len, t + u.prefix_len + overlap}:
+            for c in (switch - 1, switch):
+                if 0 <= c - 1 < len(d2):
+                    boundary[c - 1] = True
+    rms_b = float(np.sqrt(np.mean(d2[boundary] ** 2)))
+    rms_i = float(np.sqrt(np.mean(d2[~boundary] ** 2)))
+    return {"boundary_rms": rms_b, "inside_rms": rms_i, "ratio": rms_b / rms_i}
+
+
 def bench_jerk(ns, steps: int, seed: int = 0) -> dict:
-    variants = {"no_rtc_no_blend": {}, "blend_only": {}, "rtc_only": {"prefix": 5}, "rtc_blend": {"prefix": 5}}
     out = {}
-    for name, extra in variants.items():
+    for name, extra in JERK_VARIANTS.items():
         cfg = get_executor_config(name, **extra)
         ex = RecedingHorizonExecutor(SmoothStandIn(ns), cfg, seed=seed)
         ex.reset("benchmark")
@@ -153,23 +178,33 @@ def bench_jerk(ns, steps: int, seed: int = 0) -> dict:
             obs = observation(t)
             obs[STATE][0] = t
             acts.append(ex.act(obs))
-        z = np.asarray(ns.normalize_action(np.stack(acts)))[:, :LATENT_DIM]  # (T, 64) normalized latents
-        d2 = z[2:] - 2 * z[1:-1] + z[:-2]  # d2[i] is centred on step i + 1
-        boundary = np.zeros(len(d2), bool)
-        for u in ex.updates[1:]:
-            # every step where the executed source switches: old chunk -> new (t), prefix ->
-            # generated (t + M), blend -> new chunk alone (t + M + O); a jump between s-1 and s
-            # shows in the second differences centred on both
-            t = u.arrival_step
-            if t is None or u.dropped:
-                continue
-            for switch in {t, t + u.prefix_len, t + u.prefix_len + cfg.overlap}:
-                for c in (switch - 1, switch):
-                    if 0 <= c - 1 < len(d2):
-                        boundary[c - 1] = True
-        rms_b = float(np.sqrt(np.mean(d2[boundary] ** 2)))
-        rms_i = float(np.sqrt(np.mean(d2[~boundary] ** 2)))
-        out[name] = {"boundary_rms": rms_b, "inside_rms": rms_i, "ratio": rms_b / rms_i}
+        out[name] = boundary_jerk(np.stack(acts), ex, ns, cfg.overlap)
+    return out
+
+
+def bench_jerk_checkpoint(checkpoint: str, task: str, steps: int, seed: int = 100) -> dict:
+    """The same ratios for a trained checkpoint driving the simulator closed loop (one trial per variant,
+    the same seed for all); executed actions are those the executor sent to the env."""
+    from omega0.eval.rollout import load_checkpoint_policy
+    from omega0.sim.env import HouseholdEnv
+
+    policy = load_checkpoint_policy(checkpoint)
+    out = {}
+    with HouseholdEnv(task) as env:
+        for name, extra in JERK_VARIANTS.items():
+            cfg = get_executor_config(name, **extra)
+            ex = RecedingHorizonExecutor(policy, cfg, seed=seed)
+            obs = env.reset(seed=seed)
+            ex.reset(obs[TASK])
+            acts = []
+            for _ in range(steps):
+                a = ex.act(obs)
+                acts.append(a)
+                obs, _, terminated, truncated, _ = env.step(a)
+                if terminated or truncated:
+                    break
+            ex.close()
+            out[name] = boundary_jerk(np.stack(acts), ex, policy.norm_stats, cfg.overlap)
     return out
 
 
@@ -218,6 +253,9 @@ def main() -> None:
     ap.add_argument("--updates", type=int, default=30, help="requests timed per latency measurement")
     ap.add_argument("--jerk-steps", type=int, default=400)
     ap.add_argument("--standin-ms", type=float, default=5.0, help="stand-in policy cost in the concurrency test")
+    ap.add_argument("--jerk-checkpoint", default=None,
+                    help="also measure boundary jerk with this trained checkpoint in the simulator")
+    ap.add_argument("--jerk-task", default="pick_and_place", help="simulator task for --jerk-checkpoint")
     ap.add_argument("--policy", choices=("auto", "standin"), default="auto",
                     help="latency test policy: the sim-preset Omega0Policy when available (auto) or the stand-in")
     args = ap.parse_args()
@@ -238,6 +276,8 @@ def main() -> None:
     lat = bench_latency(policy, args.updates)
     transport = bench_latency(SleepPolicy(ns, 0.0), max(args.updates, 50))  # what the server alone costs
     jerk = bench_jerk(ns, args.jerk_steps)
+    jerk_trained = bench_jerk_checkpoint(args.jerk_checkpoint, args.jerk_task, args.jerk_steps) \
+        if args.jerk_checkpoint else None
     conc = bench_concurrency(ns, args.clients, args.duration, args.standin_ms / 1e3)
 
     print(f"\n1. per-update latency, 127.0.0.1, policy: {kind}")
@@ -253,6 +293,10 @@ def main() -> None:
     print(f"   {'variant':<16} {'boundary':>9} {'inside':>9} {'ratio':>7}")
     for name, r in jerk.items():
         print(f"   {name:<16} {r['boundary_rms']:9.4f} {r['inside_rms']:9.4f} {r['ratio']:7.2f}")
+    if jerk_trained:
+        print(f"   trained checkpoint {args.jerk_checkpoint} closed loop in {args.jerk_task} (seed 100):")
+        for name, r in jerk_trained.items():
+            print(f"   {name:<16} {r['boundary_rms']:9.4f} {r['inside_rms']:9.4f} {r['ratio']:7.2f}")
     print(f"\n3. {conc['clients']} concurrent clients, {conc['duration_s']:.0f} s, stand-in policy {conc['standin_ms']:.0f} ms")
     print(f"   {'requests':>9} {'p50 ms':>8} {'p99 ms':>8} {'errors':>7}")
     print(f"   {conc['requests']:9d} {conc['p50_ms']:8.2f} {conc['p99_ms']:8.2f} {conc['errors']:7d}")
@@ -263,7 +307,9 @@ def main() -> None:
                           "requests": conc["requests"], "duration_s": conc["duration_s"],
                           "local_ms": lat["local_ms"], "remote_ms": lat["remote_ms"], "latency_policy": kind,
                           "load_average": os.getloadavg()[0],
-                          "jerk_ratio": {k: v["ratio"] for k, v in jerk.items()}}))
+                          "jerk_ratio": {k: v["ratio"] for k, v in jerk.items()},
+                          "jerk_ratio_trained": None if jerk_trained is None else
+                          {k: v["ratio"] for k, v in jerk_trained.items()}}))
 
 
 if __name__ == "__main__":
