@@ -42,12 +42,17 @@ class PickClothesFromWashingMachineExpert(DoorSkills, ScriptedExpert):
         for p in self.around_door_end(theta, WASHER_SIZE[1], wy - 0.10, -np.pi / 2):
             yield from self.walk_to(p)
         cloth = w.body_pos("cloth")
-        yield from self.walk_to(self.stance_for(cloth, "right", 0.0))
+        yield from self.walk_to(self.stance_for(cloth, "right", 0.0, lateral=0.10))  # the left arm clear of the open door
         # Thin cloth: the palm site stops over the cloth's rear part so the hanging thumb lands behind it.
         yield from self.grasp_top("right", "cloth", lambda: self.world.body_pos("cloth") + np.array([0, 0, CLOTH_HALF]),
                                   clearance=0.03, lift=0.06, ahead=-0.055)
         # Straight back out of the drum before stepping.
         yield from self.planner.move(palms={"right": self.planner.palm_world("right") + np.array([-0.28, 0.0, 0.04])})
+        # Stand up with the cloth above the box's rim before stepping (a rim in the way breaks the grasp).
+        up = self.planner.palm_world("right")
+        up[2] = 0.80
+        h, pitch = self.height_for(up[2])
+        yield from self.planner.move(palms={"right": up}, height=h, torso_pitch=pitch)
         # 3. A side step to the box on the right, drop the cloth into it.
         box = w.body_pos("box")
         yield from self.walk_to(self.stance_for(box, "right", 0.0, forward=0.28), carry=("right",), back=0.1)

@@ -57,7 +57,7 @@ class PickClothesFromWashingMachine(Task):
         drum = Region("washer_drum", (0.0, 0.0, (DRUM_FLOOR + WASHER_SIZE[2] - t) / 2),
                       (dx - t, dy - t, (WASHER_SIZE[2] - t - DRUM_FLOOR) / 2), body="washer_box")
         cx = wx - dx + float(rng.uniform(0.12, 0.17))
-        cy = wy + float(rng.uniform(-0.10, 0.06))
+        cy = wy + float(rng.uniform(-0.16, -0.06))  # right of centre: the crouching robot keeps clear of the door
         cloth = scene.add_item(spec, "cloth", "cloth", (cx, cy, DRUM_FLOOR + rest_height("cloth")),
                                yaw=float(rng.uniform(-0.3, 0.3)))
         bottle = scene.add_item(spec, "detergent", "bottle", (wx + float(rng.uniform(0.0, 0.12)),
