@@ -98,6 +98,22 @@ class DoorSkills:
         yield from self.planner.stand(10)
         yield from self.planner.move(palms={side: self.planner.palm_world(side) + np.array([-0.12, 0.0, 0.0])})
 
+    def open_and_go_around(self, width: float, front_y: float, open_to: float):
+        """Left hand on the handle, walk the arc while the door swings to ``open_to``, let go on the
+        door's outer side, walk around its free end to the box's front (heading -y, then +x at
+        ``front_y``). Returns (theta, the free end's world point)."""
+        handle = self.world.geom_pos(self.rec["handle_geom"])
+        yield from self.walk_to(self.stance_for(handle, "left", 0.0, forward=0.32, lateral=0.16))
+        yield from self.grasp_handle("left")
+        yield from self.swing_open("left", open_to)
+        theta = self.door_angle()
+        # Straight out along the door's normal before relaxing: the Dex3 thumb points at the door.
+        yield from self.let_go("left", door_rot(theta) @ np.array([-0.22, 0.0, 0.0]))
+        end = self.door_point(theta, [0.0, -width, 0.0])
+        for p in self.around_door_end(theta, width, front_y, -np.pi / 2):
+            yield from self.walk_to(p)
+        return theta, end
+
     def around_door_end(self, theta: float, width: float, front_y: float, heading: float):
         """Waypoints around the open door's free end (outer side -> front of the box)."""
         end = self.door_point(theta, [0.0, -width, 0.0])

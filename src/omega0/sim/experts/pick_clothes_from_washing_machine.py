@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from omega0.sim.experts.base import ScriptedExpert
-from omega0.sim.experts.doors import DoorSkills, door_rot
+from omega0.sim.experts.doors import DoorSkills
 from omega0.sim.tasks.common import rest_height
 from omega0.sim.tasks.pick_clothes_from_washing_machine import WASHER_SIZE
 
@@ -29,18 +29,9 @@ class PickClothesFromWashingMachineExpert(DoorSkills, ScriptedExpert):
         self.bind_door(self.layout.records["washer"])
         wy = self.layout.params["washer_xy"][1]
         yield from self.stand_up()
-        # 1. Open: left hand on the handle, walk the arc.
-        handle = w.geom_pos(self.rec["handle_geom"])
-        yield from self.walk_to(self.stance_for(handle, "left", 0.0, forward=0.32, lateral=0.16))
-        yield from self.grasp_handle("left")
-        yield from self.swing_open("left", OPEN_TO)
-        theta = self.door_angle()
-        # Straight out along the door's normal before relaxing: the Dex3 thumb points at the door.
-        yield from self.let_go("left", door_rot(theta) @ np.array([-0.22, 0.0, 0.0]))
-        # 2. Around the door's free end to the washer's front, then the cloth (right hand).
-        end = self.door_point(theta, [0.0, -WASHER_SIZE[1], 0.0])
-        for p in self.around_door_end(theta, WASHER_SIZE[1], wy - 0.10, -np.pi / 2):
-            yield from self.walk_to(p)
+        # 1. Open: left hand on the handle, walk the arc; 2. around the door's free end to the
+        #    washer's front, then the cloth (right hand).
+        _, end = yield from self.open_and_go_around(WASHER_SIZE[1], wy - 0.10, OPEN_TO)
         cloth = w.body_pos("cloth")
         yield from self.walk_to(self.stance_for(cloth, "right", 0.0, lateral=0.10))  # the left arm clear of the open door
         # Thin cloth: the palm site stops over the cloth's rear part so the hanging thumb lands behind it.

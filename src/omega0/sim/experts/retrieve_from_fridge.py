@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from omega0.sim.experts.base import ScriptedExpert
-from omega0.sim.experts.doors import DoorSkills, door_rot
+from omega0.sim.experts.doors import DoorSkills
 from omega0.sim.tasks.common import rest_height
 from omega0.sim.tasks.retrieve_from_fridge import FRIDGE_SIZE
 
@@ -24,22 +24,11 @@ class RetrieveFromFridgeExpert(DoorSkills, ScriptedExpert):
     task_name = "retrieve_from_fridge"
 
     def script(self):
-        w = self.world
         self.bind_door(self.layout.records["fridge"])
         fy = self.layout.params["fridge_xy"][1]
         yield from self.stand_up()
-        # 1. Open: left hand on the handle, walk the arc.
-        handle = w.geom_pos(self.rec["handle_geom"])
-        yield from self.walk_to(self.stance_for(handle, "left", 0.0, forward=0.32, lateral=0.16))
-        yield from self.grasp_handle("left")
-        yield from self.swing_open("left", OPEN_TO)
-        theta = self.door_angle()
-        # Straight out along the door's normal before relaxing: the Dex3 thumb points at the door.
-        yield from self.let_go("left", door_rot(theta) @ np.array([-0.22, 0.0, 0.0]))
-        # 2. Around the door's free end to the fridge front.
-        end = self.door_point(theta, [0.0, -FRIDGE_SIZE[1], 0.0])
-        for p in self.around_door_end(theta, FRIDGE_SIZE[1], fy - 0.05, -np.pi / 2):
-            yield from self.walk_to(p)
+        # 1. Open: left hand on the handle, walk the arc; 2. around the door's free end to the fridge front.
+        _, end = yield from self.open_and_go_around(FRIDGE_SIZE[1], fy - 0.05, OPEN_TO)
         fruits = [f["body"] for f in self.layout.records["fruits"]]  # fruit0 on the left, fruit1 on the right
         mid = 0.5 * (self.world.body_pos(fruits[0]) + self.world.body_pos(fruits[1]))
         yield from self.walk_to(np.array([mid[0] - 0.33, mid[1] - 0.07, 0.0]))  # away from the door: the arms stay clear of it
