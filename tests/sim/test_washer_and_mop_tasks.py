@@ -1,19 +1,7 @@
 """Checkers of pick_clothes_from_washing_machine and mop_floor read the simulation."""
 
 import numpy as np
-
-from omega0.sim.scene import new_scene
-from omega0.sim.tasks import make_task
-from omega0.sim.world import World
-
-
-def _world(name, seed):
-    task = make_task(name)
-    spec = new_scene()
-    layout = task.build(spec, np.random.default_rng(seed))
-    world = World(spec)
-    world.reset(base=layout.robot_start)
-    return task, layout, world
+from test_tasks import _world  # tests/sim is on sys.path (tests/conftest.py)
 
 
 def test_washer_checker_follows_door_and_cloth():
