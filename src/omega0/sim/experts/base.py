@@ -217,6 +217,18 @@ class ScriptedExpert:
         if lift_after:
             yield from self.planner.move(palms={side: self.planner.palm_world(side) + np.array([0.0, 0.0, lift_after])})
 
+    def scrub(self, side: str, a, b, stain: str, speed: float, pairs: int = 3, shift: float = 0.015):
+        """Wipe strokes with the palm (already at ``a``): a -> b -> a at ``speed`` m/s, each pair shifted
+        along x by ``shift``, until ``stain`` is clean or ``pairs`` stroke pairs are done."""
+        a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+        frames = int(np.ceil(float(np.linalg.norm(b - a)) / speed * 30))
+        for k in range(pairs):
+            dx = np.array([(k - 1) * shift, 0.0, 0.0])
+            for p in (b, a):
+                yield from self.planner.move(palms={side: p + dx}, frames=frames)
+            if self.world.stain(stain) <= 0.0:
+                break
+
     def relax(self, sides=("left", "right")):
         yield from self.planner.move(palms={s: None for s in sides}, normals={s: None for s in sides},
                                      height=self.stand_height, torso_pitch=0.0)

@@ -70,12 +70,6 @@ class MopFloorExpert(ScriptedExpert):
             yield from self.planner.move(palms={side: a - offset})
             yield from self.servo_head(side, a)
             pa = self.planner.palms[side].copy()  # the servoed palm target for the head at a
-            frames = int(np.ceil(2 * half / self.stroke_speed * 30))
-            for k in range(3):
-                for p in (pa + (b - a), pa):
-                    dx = np.array([(k - 1) * 0.015, 0.0, 0.0])  # shift each stroke pair slightly
-                    yield from self.planner.move(palms={side: p + dx}, frames=frames)
-                if self.world.stain(st["name"]) <= 0.0:
-                    break
+            yield from self.scrub(side, pa, pa + (b - a), st["name"], self.stroke_speed)
             yield from self.planner.move(palms={side: self.planner.palm_world(side) + np.array([0.0, 0.0, 0.04])})
         yield from self.planner.stand(10)

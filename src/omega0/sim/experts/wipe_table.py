@@ -37,12 +37,6 @@ class WipeTableExpert(ScriptedExpert):
             a, b = surface + np.array([0.0, half, 0.0]), surface - np.array([0.0, half, 0.0])
             yield from self.planner.move(palms={side: a + np.array([0.0, 0.0, 0.05])})
             yield from self.planner.move(palms={side: a})
-            frames = int(np.ceil(2 * half / self.stroke_speed * 30))
-            for k in range(3):
-                for p0, p1 in ((a, b), (b, a)):
-                    dx = np.array([(k - 1) * 0.015, 0.0, 0.0])  # shift each stroke pair slightly
-                    yield from self.planner.move(palms={side: p1 + dx}, frames=frames)
-                if self.world.stain(st["name"]) <= 0.0:
-                    break
+            yield from self.scrub(side, a, b, st["name"], self.stroke_speed)
             yield from self.planner.move(palms={side: self.planner.palm_world(side) + np.array([0.0, 0.0, 0.06])})
         yield from self.planner.stand(10)
