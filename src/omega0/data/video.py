@@ -57,6 +57,9 @@ VIDEO_PRESETS: dict[str, VideoConfig] = {
     "default": VideoConfig(),
     "lerobot": VideoConfig(crf=30, gop=2, preset=12),  # LeRobot's own AV1 settings
     "h264": VideoConfig(codec="libx264", crf=18, gop=8),
+    # Lossless RGB (FFV1, bgr0): decoded frames equal the rendered ones bit for bit. The
+    # simulator records with it so that a policy trains on exactly the images it sees live.
+    "lossless": VideoConfig(codec="ffv1", pix_fmt="bgr0", gop=1, fallback_codec="ffv1"),
 }
 
 DEPTH_CODEC = "ffv1"
@@ -104,7 +107,9 @@ def encode_video(path: str | Path, frames: np.ndarray, fps: int, depth: bool = F
         cfg = cfg or VideoConfig()
         codec, pix_fmt, in_fmt = resolve_codec(cfg), cfg.pix_fmt, "rgb24"
         options = {"g": str(cfg.gop), "crf": str(cfg.crf)}
-        if codec == "libsvtav1":
+        if codec == "ffv1":  # lossless: no rate control, every frame intra
+            options = {}
+        elif codec == "libsvtav1":
             options["preset"] = str(cfg.preset)
         elif codec == "libx264":
             options.update({"bf": "0", "preset": "veryfast"})
@@ -137,7 +142,8 @@ def encode_video(path: str | Path, frames: np.ndarray, fps: int, depth: bool = F
         "video.fps": int(fps),
         "video.channels": 1 if depth else 3,
         "has_audio": False,
-        **({"video.depth_unit": "mm", "video.lossless": True} if depth else {}),
+        **({"video.depth_unit": "mm"} if depth else {}),
+        **({"video.lossless": True} if depth or codec == "ffv1" else {}),
     }
 
 

@@ -65,6 +65,12 @@ _NUMERIC = (STATE, ACTION, SMPL)
 EPISODES_PER_FILE = 1000  # rows of one episode-table file (it is rewritten per episode)
 
 
+def video_config_from_info(info: dict) -> VideoConfig:
+    """The RGB encoding a dataset was written with (info.json's "video_encoding"), to append alike."""
+    keys = ("codec", "crf", "gop", "pix_fmt", "fallback_codec")
+    return VideoConfig(**{k: v for k, v in info.get("video_encoding", {}).items() if k in keys})
+
+
 class DatasetWriter:
     """Writes episodes; see the module docstring. Use `create` or `open`, not the constructor."""
 
@@ -133,7 +139,8 @@ class DatasetWriter:
                 "video.fps": fps,
                 "video.channels": 1 if depth else 3,
                 "has_audio": False,
-                **({"video.depth_unit": "mm", "video.lossless": True} if depth else {}),
+                **({"video.depth_unit": "mm"} if depth else {}),
+                **({"video.lossless": True} if depth or rgb_codec == "ffv1" else {}),
             }
         info = {
             "codebase_version": CODEBASE_VERSION,
@@ -155,7 +162,8 @@ class DatasetWriter:
             "omega0_format_version": OMEGA0_FORMAT_VERSION,
             "omega0_max_frames_per_file": int(max_frames_per_file),
             "depth_encoding": "FFV1 gray16le in MP4, lossless, uint16 millimetres (0 = no reading)",
-            "video_encoding": {"codec": video_config.codec, "crf": video_config.crf, "gop": video_config.gop},
+            "video_encoding": {"codec": video_config.codec, "crf": video_config.crf, "gop": video_config.gop,
+                               "pix_fmt": video_config.pix_fmt, "fallback_codec": video_config.fallback_codec},
             "cursor": {"data": [0, 0, 0], "videos": {v: [0, 0, 0] for v in views}, "episodes": [0, 0, 0]},
         }
         root.mkdir(parents=True, exist_ok=True)
@@ -174,7 +182,7 @@ class DatasetWriter:
         info = json.loads(info_path.read_text())
         if "cursor" not in info or "embodiment" not in info:
             raise DatasetError(f"{info_path}: not written by omega0's DatasetWriter; appending to it is not supported")
-        writer = cls(root, info, video_config or VideoConfig(**{k: v for k, v in info.get("video_encoding", {}).items() if k in ("codec", "crf", "gop")}))
+        writer = cls(root, info, video_config or video_config_from_info(info))
         writer._recover()
         return writer
 

@@ -284,11 +284,13 @@ def _close(env) -> None:
 
 # ------------------------------------------------------------------------------- writing
 def _writer_create(root: Path, image_size: tuple[int, int]):
+    """RGB is recorded losslessly (FFV1): a policy trains on exactly the frames it is shown live."""
     from omega0.data import DatasetWriter
+    from omega0.data.video import VIDEO_PRESETS
 
     return DatasetWriter.create(
         root, embodiment=EMBODIMENT, fps=30, views=VIEW_KEYS, image_size=image_size, has_smpl=False,
-        robot_type="unitree_g1_dex3_sim",
+        robot_type="unitree_g1_dex3_sim", video_config=VIDEO_PRESETS["lossless"],
     )
 
 
@@ -447,6 +449,7 @@ def merge_datasets(out: str | os.PathLike, inputs, progress: bool = True) -> int
     from tqdm import tqdm
 
     from omega0.data import DatasetMeta, DatasetWriter, OmegaDataset
+    from omega0.data.writer import video_config_from_info
     from omega0.data.keys import SMPL
 
     out = Path(out)
@@ -476,7 +479,7 @@ def merge_datasets(out: str | os.PathLike, inputs, progress: bool = True) -> int
         writer = DatasetWriter.create(
             root, embodiment=first.embodiment.name, fps=first.fps, views=tuple(first.views),
             image_size=tuple(first.image_size or (96, 96)), has_smpl=has_smpl,
-            robot_type=first.info.get("robot_type"),
+            robot_type=first.info.get("robot_type"), video_config=video_config_from_info(first.info),
         )
         with writer:
             total = sum(m.num_episodes for m in metas)
