@@ -233,3 +233,54 @@ def test_metadata_lists_every_view_of_an_omni_policy(real_norm_stats):
     assert IMAGE_EGO in views and IMAGE_EXO in views
     ego = SimpleNamespace(config=models.get_config("tiny"), norm_stats=real_norm_stats)
     assert policy_metadata(ego)["views"] == [IMAGE_EGO]
+
+
+@pytest.mark.parametrize("state, problem", [
+    (np.full(STATE_DIM, 1e300, np.float64), "float32 range"),  # finite in float64, inf after the cast
+    (np.full(STATE_DIM, np.inf, np.float16), "NaN or inf"),
+])
+def test_state_is_checked_after_the_float32_cast(client, state, problem):
+    obs = observation(0)
+    obs[STATE] = state
+    with pytest.raises(RemoteError, match=problem):
+        client.infer(obs)
+    noise = np.full((1, 25, 66), 1e300)
+    with pytest.raises(RemoteError, match="'noise' contains values beyond the float32 range"):
+        client.request({"type": "infer", "observation": observation(0), "noise": noise})
+
+
+def test_non_finite_actions_from_the_model_are_an_error_reply(real_norm_stats):
+    policy = ScriptedPolicy(norm_stats=real_norm_stats)
+    policy.poison[0] = (3, float("nan"))
+    with PolicyServer(policy, ServerConfig(port=0)) as srv, PolicyClient(srv.url) as c:
+        with pytest.raises(RemoteError, match="non-finite actions"):
+            c.infer(observation(0))
+        assert np.all(np.isfinite(c.infer(observation(1))))  # the next call is served normally
+
+
+@pytest.fixture(scope="module")
+def overflowing_server():
+    """A policy that overflows float32 on a large state (as normalization inside a model does)."""
+    policy = ScriptedPolicy(ramp=1e10, norm_stats=make_real_norm_stats())
+    srv = PolicyServer(policy, ServerConfig(port=0)).start()
+    yield srv
+    srv.stop()
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(value=st.floats(allow_nan=True, allow_infinity=True) | st.sampled_from([1e30, -1e38, 1e300, 3e38]),
+       dtype=st.sampled_from([np.float16, np.float32, np.float64]), kind=st.sampled_from(["infer", "act"]))
+def test_every_infer_and_act_reply_is_finite_actions_or_an_error(overflowing_server, value, dtype, kind):
+    with np.errstate(over="ignore"):
+        state = np.full(STATE_DIM, value).astype(dtype)
+    obs = {**observation(0), STATE: state}
+    with PolicyClient(overflowing_server.url) as c:
+        try:
+            if kind == "infer":
+                out, shape = c.infer(obs), (1, 25, 66)
+            else:
+                c.reset("t")
+                out, shape = c.act(obs), (66,)
+        except RemoteError:
+            return
+        assert out.shape == shape and np.all(np.isfinite(out)), (value, dtype, kind)

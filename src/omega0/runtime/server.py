@@ -346,7 +346,10 @@ class PolicyServer:
         decode_ms = 1e3 * (time.perf_counter() - received)
         step = session.executor.step
         action, queue_ms, infer_ms = await self._run(session.executor.act, obs)
-        return {"type": "action", "action": np.asarray(action, dtype=np.float32), "step": step,
+        action = np.asarray(action, dtype=np.float32)
+        if not np.all(np.isfinite(action)):
+            raise ProtocolError(f"step {step}: the executor produced a non-finite action; not sent")
+        return {"type": "action", "action": action, "step": step,
                 "timing": {"decode_ms": decode_ms, "queue_ms": queue_ms, "infer_ms": infer_ms}}
 
     # ------------------------------------------------------------------ validation and inference
@@ -383,9 +386,7 @@ class PolicyServer:
             raise ProtocolError(f"observation[{STATE!r}]: float array (..., {meta['state_dim']}) expected, "
                                 f"got {state.dtype} {tuple(state.shape)}")
         lead(STATE, state, 1)
-        if not np.all(np.isfinite(state)):
-            raise ProtocolError(f"observation[{STATE!r}] contains NaN or inf")
-        out[STATE] = state.astype(np.float32)
+        out[STATE] = _finite_float32(state, f"observation[{STATE!r}]")
         task = obs.get(TASK)
         n = batch or 1
         if isinstance(task, str):
@@ -435,9 +436,9 @@ class PolicyServer:
         tobs = {k: (torch.from_numpy(np.array(v)) if isinstance(v, np.ndarray) else v) for k, v in obs.items()}
         kwargs: dict[str, Any] = {}
         if prefix is not None:
-            kwargs["prefix"] = torch.from_numpy(prefix.astype(np.float32))
+            kwargs["prefix"] = torch.from_numpy(prefix)
         if noise is not None:
-            kwargs["noise"] = torch.from_numpy(noise.astype(np.float32))
+            kwargs["noise"] = torch.from_numpy(noise)
         if steps is not None:
             kwargs["steps"] = steps
         with torch.inference_mode():
@@ -448,7 +449,24 @@ class PolicyServer:
         want = (batch, self.metadata["horizon"], ACTION_DIM)
         if out.shape != want:
             raise RuntimeError(f"policy returned actions of shape {out.shape}, expected {want}")
+        bad = ~np.isfinite(out)
+        if bad.any():  # a non-finite chunk is an error reply, never data
+            logger.warning("policy returned %d non-finite action values of %d; replying with an error",
+                           bad.sum(), bad.size)
+            raise ProtocolError(f"the policy returned non-finite actions ({int(bad.sum())} of {bad.size} values "
+                                "NaN or inf); the observation is probably far outside the training range")
         return out
+
+
+def _finite_float32(arr: np.ndarray, name: str) -> np.ndarray:
+    """`arr` as float32, refused if it holds NaN or inf before or after the cast
+    (a float64 1e300 is finite but becomes inf in float32)."""
+    with np.errstate(over="ignore"):
+        out = arr.astype(np.float32)
+    if not np.all(np.isfinite(out)):
+        what = "NaN or inf" if not np.all(np.isfinite(arr)) else "values beyond the float32 range (inf after the cast)"
+        raise ProtocolError(f"{name} contains {what}")
+    return out
 
 
 def _optional_array(msg: dict[str, Any], name: str, shape: tuple[int | None, ...], max_len: int | None = None):
@@ -463,6 +481,4 @@ def _optional_array(msg: dict[str, Any], name: str, shape: tuple[int | None, ...
         raise ProtocolError(f"'{name}': shape {tuple(arr.shape)}, expected {tuple('M' if w is None else w for w in shape)}")
     if max_len is not None and arr.shape[1] > max_len:
         raise ProtocolError(f"'{name}': length {arr.shape[1]} exceeds the horizon {max_len}")
-    if not np.all(np.isfinite(arr)):
-        raise ProtocolError(f"'{name}' contains NaN or inf")
-    return arr
+    return _finite_float32(arr, f"'{name}'")
