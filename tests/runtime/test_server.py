@@ -284,3 +284,12 @@ def test_every_infer_and_act_reply_is_finite_actions_or_an_error(overflowing_ser
         except RemoteError:
             return
         assert out.shape == shape and np.all(np.isfinite(out)), (value, dtype, kind)
+
+
+def test_oversize_task_strings_are_refused(server, client):
+    long_task = "x" * (server.config.max_task_chars + 1)
+    with pytest.raises(RemoteError, match="longer than the limit of 4096"):
+        client.infer({**observation(0), "task": long_task})
+    with pytest.raises(RemoteError, match="'task': 4097 characters"):
+        client.reset(long_task)
+    assert client.infer({**observation(0), "task": "y" * server.config.max_task_chars}).shape == (1, 25, 66)

@@ -1,13 +1,15 @@
 """Frozen T5 text encoder with per-instruction caching.
 
 Instructions are encoded once and kept in memory (an instruction is fixed for an episode,
-paper App. B.1). Real weights load from a local dir with the T5 tokenizer files; the tiny
-and random-init configurations use a byte-level tokenizer built offline with the
-``tokenizers`` library (every UTF-8 byte is one token, then ``</s>``).
+paper App. B.1); the cache keeps the `cache_size` most recently used ones, so a server fed
+endless distinct task strings stays bounded. Real weights load from a local dir with the T5
+tokenizer files; the tiny and random-init configurations use a byte-level tokenizer built
+offline with the ``tokenizers`` library (every UTF-8 byte is one token, then ``</s>``).
 """
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -52,13 +54,16 @@ def byte_tokenizer():
 class T5TextEncoder(nn.Module):
     """list[str] -> features (B, L, D) and mask (B, L) bool (True = real token)."""
 
-    def __init__(self, model, tokenizer, config: T5Config) -> None:
+    def __init__(self, model, tokenizer, config: T5Config, cache_size: int = 4096) -> None:
         super().__init__()
+        if cache_size < 1:
+            raise ValueError(f"T5TextEncoder cache_size must be >= 1, got {cache_size}")
         self.model = freeze(model)
         self.tokenizer = tokenizer
         self.config = config
         self.dim = model.config.d_model
-        self._cache: dict[str, torch.Tensor] = {}
+        self.cache_size = cache_size
+        self._cache: OrderedDict[str, torch.Tensor] = OrderedDict()  # least recently used first
         vocab = sorted(tokenizer.get_vocab().items())
         self._meta = {"class": "T5EncoderModel", "config": stable_config(model.config.to_dict()), "vocab": vocab,
                       "max_length": config.max_length}
@@ -107,6 +112,7 @@ class T5TextEncoder(nn.Module):
             raise TypeError(f"instruction must be a str, got {type(text).__name__}")
         hit = self._cache.get(text)
         if hit is not None:
+            self._cache.move_to_end(text)
             if hit.is_inference() and not torch.is_inference_mode_enabled():
                 hit = hit.clone()  # made under inference_mode (e.g. by an executor); autograd may need it
                 self._cache[text] = hit
@@ -116,6 +122,8 @@ class T5TextEncoder(nn.Module):
         out = self.model(input_ids=ids["input_ids"].to(dev))  # one unpadded sequence: no attention mask needed
         feats = out.last_hidden_state[0].float()  # (L_i, D)
         self._cache[text] = feats
+        if len(self._cache) > self.cache_size:
+            self._cache.popitem(last=False)
         return feats
 
     def forward(self, texts: list[str] | str) -> tuple[torch.Tensor, torch.Tensor]:

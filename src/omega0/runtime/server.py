@@ -60,6 +60,7 @@ class ServerConfig:
     max_batch: int = 8
     max_clients: int = 64
     max_steps: int = 1000  # largest denoising `steps` a client may ask for
+    max_task_chars: int = 4096  # longest task instruction (the text encoder's cache keys on it)
     executor: ExecutorConfig = dataclasses.field(default_factory=ExecutorConfig)  # for "act" sessions
 
     def __post_init__(self) -> None:
@@ -67,8 +68,8 @@ class ServerConfig:
             raise ValueError(f"ServerConfig.port must be in [0, 65535], got {self.port}")
         if self.max_message_bytes < 1024:
             raise ValueError(f"ServerConfig.max_message_bytes must be >= 1024, got {self.max_message_bytes}")
-        if self.max_batch < 1 or self.max_clients < 1:
-            raise ValueError("ServerConfig.max_batch and max_clients must be >= 1")
+        if self.max_batch < 1 or self.max_clients < 1 or self.max_task_chars < 1:
+            raise ValueError("ServerConfig.max_batch, max_clients and max_task_chars must be >= 1")
         if self.api_key is not None and not self.api_key:
             raise ValueError("ServerConfig.api_key must be a non-empty string or None")
 
@@ -316,6 +317,7 @@ class PolicyServer:
         task = msg.get("task")
         if not isinstance(task, str) or not task:
             raise ProtocolError("'task' must be a non-empty string")
+        self._check_task_length("'task'", task)
         seed = msg.get("seed", 0)
         if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**63:
             raise ProtocolError(f"'seed' must be a non-negative integer, got {seed!r}")
@@ -393,6 +395,8 @@ class PolicyServer:
             task = [task] * n
         if not (isinstance(task, list) and len(task) == n and all(isinstance(s, str) for s in task)):
             raise ProtocolError(f"observation[{TASK!r}] must be a string or a list of {n} strings")
+        for t in set(task):
+            self._check_task_length(f"observation[{TASK!r}]", t)
         required = self._required_views(task)
         for key in meta["views"]:
             img = obs.get(key)
@@ -423,6 +427,11 @@ class PolicyServer:
             out = {k: v[None] for k, v in out.items()}
         out[TASK] = task
         return out, n
+
+    def _check_task_length(self, name: str, task: str) -> None:
+        if len(task) > self.config.max_task_chars:
+            raise ProtocolError(f"{name}: {len(task)} characters, longer than the limit of "
+                                f"{self.config.max_task_chars} (ServerConfig.max_task_chars)")
 
     def _required_views(self, tasks: list[str]) -> set[str]:
         cfg = getattr(self.policy, "config", None)
