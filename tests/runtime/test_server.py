@@ -293,3 +293,11 @@ def test_oversize_task_strings_are_refused(server, client):
     with pytest.raises(RemoteError, match="'task': 4097 characters"):
         client.reset(long_task)
     assert client.infer({**observation(0), "task": "y" * server.config.max_task_chars}).shape == (1, 25, 66)
+
+
+@pytest.mark.parametrize("steps", [10**9, -5, 0])
+def test_reset_bounds_executor_steps_as_infer_does(client, steps):
+    with pytest.raises(RemoteError, match=r"'executor.steps' must be an integer in \[1, 1000\]"):
+        client.request({"type": "reset", "task": "t", "executor": {"steps": steps}})
+    client.request({"type": "reset", "task": "t", "executor": {"steps": 4}})
+    assert client.act(observation(0)).shape == (66,)

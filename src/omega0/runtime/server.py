@@ -331,6 +331,10 @@ class PolicyServer:
         for k, v in overrides.items():
             if not (v is None or (isinstance(v, int) and not isinstance(v, bool))):
                 raise ProtocolError(f"'executor.{k}' must be an integer or null, got {v!r}")
+        steps = overrides.get("steps")
+        if steps is not None and not 1 <= steps <= self.config.max_steps:  # the bound "infer" applies
+            raise ProtocolError(f"'executor.steps' must be an integer in [1, {self.config.max_steps}] or null, "
+                                f"got {steps!r}")
         try:
             config = dataclasses.replace(self.config.executor, horizon=self.metadata["horizon"], **overrides)
         except (TypeError, ValueError) as exc:
