@@ -54,3 +54,15 @@ def test_rtc_prefix_lengths_and_loss_mask():
     loss.backward()
     assert torch.equal(pred.grad[1, :3], torch.zeros(3, 3)) and (pred.grad[1, 3:] != 0).all()
     assert loss.item() == pytest.approx(1.0)
+
+
+def test_training_timesteps_put_the_high_noise_share_at_the_top():
+    from omega0.models.diffusion import DiffusionConfig, NoiseSchedule
+
+    g = torch.Generator().manual_seed(0)
+    t = NoiseSchedule(DiffusionConfig(high_noise_share=0.5, high_noise_from=0.8)).sample_timesteps(20000, generator=g)
+    assert 0 <= int(t.min()) and int(t.max()) <= 999
+    top = float((t >= 800).float().mean())  # 0.5 + 0.5 * 0.2 = 0.6 expected
+    assert abs(top - 0.6) < 0.02
+    u = NoiseSchedule(DiffusionConfig(high_noise_share=0.0)).sample_timesteps(20000, generator=g)
+    assert abs(float((u >= 800).float().mean()) - 0.2) < 0.02

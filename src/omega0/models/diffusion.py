@@ -33,6 +33,11 @@ class DiffusionConfig:
     beta_end: float = 0.02
     sample_steps: int = 10
     eta: float = 0.0
+    # Training timesteps: a share drawn from the top of the schedule, the rest uniform. At high
+    # noise x0 can only come from the condition, so that is where the observation is learned;
+    # uniform sampling spends ~80 % of steps where copying z_tau is nearly enough.
+    high_noise_share: float = 0.5
+    high_noise_from: float = 0.8  # "high" = t >= high_noise_from * num_train_timesteps
 
     def __post_init__(self) -> None:
         if self.schedule not in SCHEDULES:
@@ -43,6 +48,9 @@ class DiffusionConfig:
             raise ValueError(f"sample_steps must be in [1, {self.num_train_timesteps}], got {self.sample_steps}")
         if self.eta < 0:
             raise ValueError(f"eta must be >= 0, got {self.eta}")
+        if not 0 <= self.high_noise_share <= 1 or not 0 <= self.high_noise_from < 1:
+            raise ValueError(f"need 0 <= high_noise_share <= 1 and 0 <= high_noise_from < 1, got "
+                             f"{self.high_noise_share}, {self.high_noise_from}")
 
 
 def make_betas(config: DiffusionConfig) -> torch.Tensor:
@@ -74,7 +82,16 @@ class NoiseSchedule:
         return self.config.num_train_timesteps
 
     def sample_timesteps(self, batch: int, generator: torch.Generator | None = None, device=None) -> torch.Tensor:
-        return torch.randint(0, self.num_train_timesteps, (batch,), generator=generator, device=device)
+        """Training timesteps (B,): U{0..T-1}, with a `high_noise_share` drawn from U{T_hi..T-1}."""
+        T = self.num_train_timesteps
+        t = torch.randint(0, T, (batch,), generator=generator, device=device)
+        share = self.config.high_noise_share
+        if share > 0:
+            lo = int(self.config.high_noise_from * T)
+            hi = torch.randint(lo, T, (batch,), generator=generator, device=device)
+            pick = torch.rand(batch, generator=generator, device=device) < share
+            t = torch.where(pick, hi, t)
+        return t
 
     def add_noise(self, z0: torch.Tensor, noise: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         """z_tau = sqrt(abar) z_0 + sqrt(1 - abar) eps, with t (B,) long."""

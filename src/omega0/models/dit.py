@@ -7,6 +7,7 @@ nothing about the noise schedule (see omega0.models.diffusion).
     c      = t_emb(tau) + pool(c_dit)                    adaLN-Zero modulation
     x      = in(z_tau) + clean_flag_emb                  per-frame "this frame is clean" (RTC)
     x     += pos_emb                                     learned positions over the horizon
+    x     += frame(c_dit[:, :H])                         frame-aligned condition (frame_condition)
     block: x += g1 * SelfAttn(mod(LN(x)))
            x += g2 * CrossAttn(mod(LN(x)), c_dit)
            x += g3 * MLP(mod(LN(x)))                    (shift, scale, gate) from c, zero-init
@@ -33,6 +34,12 @@ class ActionDiTConfig:
     mlp_ratio: float = 4.0
     fusion_depth: int = 1  # self-attention layers of the condition fusion
     state_hidden: int = 256
+    # Add the fused motion query of frame j to the DiT token of frame j (motion queries are
+    # matched 1:1 to the chunk's frames). Without this direct path the DiT learns the
+    # observation-dependent part of x0 only through cross-attention from noisy tokens and
+    # the pooled adaLN vector, which plateaus at the mean for ~850 high-noise steps on one
+    # episode (measurements: the learning notes in the README).
+    frame_condition: bool = True
 
     def __post_init__(self) -> None:
         if self.width % self.heads:
@@ -143,6 +150,7 @@ class ActionDiT(nn.Module):
         # Learned absolute positions over the horizon, added once (cheaper per denoising step than RoPE
         # in every block; the chunk always has exactly H frames).
         self.pos_emb = nn.Parameter(torch.randn(horizon, W) * 0.02)
+        self.frame_proj = nn.Linear(W, W) if config.frame_condition else None
         self.blocks = nn.ModuleList(DiTBlock(W, config.heads, config.mlp_ratio) for _ in range(config.depth))
         self.final_norm = nn.LayerNorm(W, elementwise_affine=False, eps=1e-6)
         self.final_ada = nn.Sequential(nn.SiLU(), nn.Linear(W, 2 * W))
@@ -155,9 +163,18 @@ class ActionDiT(nn.Module):
         """Everything that depends on the condition only, computed once per sampled chunk:
         the cross-attention keys/values of every block and the pooled projection."""
         return {
-            "cond": cond, "cond_mask": cond_mask, "pool": self.pool_proj(pooled),
+            "cond": cond, "cond_mask": cond_mask, "pool": self.pool_proj(pooled), "frame": self._frame(cond),
             "kv": [blk.cross.keys_values(cond) for blk in self.blocks],
         }
+
+    def _frame(self, cond: torch.Tensor) -> torch.Tensor | float:
+        """The frame-aligned condition (B, H, W): the first H condition tokens are the motion tokens."""
+        if self.frame_proj is None:
+            return 0.0
+        if cond.shape[1] < self.horizon:
+            raise ValueError(f"frame_condition needs >= {self.horizon} condition tokens (the motion queries first), "
+                             f"got {cond.shape[1]}")
+        return self.frame_proj(cond[:, : self.horizon])
 
     def forward(self, z: torch.Tensor, t: torch.Tensor, clean: torch.Tensor, cond: torch.Tensor | None = None,
                 cond_mask: torch.Tensor | None = None, pooled: torch.Tensor | None = None,
@@ -166,10 +183,10 @@ class ActionDiT(nn.Module):
         B, H, _ = z.shape
         if prepared is None:
             prepared = {"cond": cond, "cond_mask": cond_mask, "pool": self.pool_proj(pooled),
-                        "kv": [None] * len(self.blocks)}
+                        "frame": self._frame(cond), "kv": [None] * len(self.blocks)}
         if H != self.horizon:
             raise ValueError(f"the DiT was built for horizon {self.horizon}, got a chunk of {H}")
-        x = self.inp(z) + self.clean_emb(clean.long()) + self.pos_emb  # (B, H, W)
+        x = self.inp(z) + self.clean_emb(clean.long()) + self.pos_emb + prepared["frame"]  # (B, H, W)
         c = self.t_mlp(timestep_embedding(t, x.shape[-1])) + prepared["pool"]  # (B, W)
         cond, cond_mask = prepared["cond"], prepared["cond_mask"]
         for blk, kv in zip(self.blocks, prepared["kv"]):

@@ -37,6 +37,10 @@ class PredictorConfig:
     mlp_ratio: float = 4.0
     video_patch: int = 1  # video queries per p x p Wan latent cells (1 = one query per latent token)
     rope_theta: float = 100.0
+    # A learned absolute position per image token, added to its projection. 2-D RoPE makes
+    # attention *weights* depend on where a token is, but values carry no position, so "where
+    # is the apple" would reach the motion queries only indirectly; this puts it in the values.
+    image_abs_pos: bool = True
 
     def __post_init__(self) -> None:
         if self.width % self.heads:
@@ -80,6 +84,7 @@ class JointPredictor(nn.Module):
         self.segment = nn.Parameter(torch.randn(4, W) * 0.02)  # vlm, text, view, image
         gh, gw = shapes.img_grid
         self.register_buffer("img_pos", grid_positions(1, gh, gw, cell=shapes.img_cell), persistent=False)
+        self.img_abs_pos = nn.Parameter(torch.randn(gh * gw, W) * 0.02) if c.image_abs_pos else None
         self.prefix_blocks = nn.ModuleList(SelfBlock(W, c.heads, self.rope, c.mlp_ratio) for _ in range(c.prefix_depth))
         self.prefix_norm = nn.LayerNorm(W)
 
@@ -132,7 +137,8 @@ class JointPredictor(nn.Module):
         n_free += f_text.shape[1] + 1
         if f_img.shape[1] != self.img_pos.shape[0]:
             raise ValueError(f"'features.image' has {f_img.shape[1]} tokens; this predictor expects {self.img_pos.shape[0]}")
-        tokens.append(self.img_proj(f_img) + self.segment[3])
+        img = self.img_proj(f_img) + self.segment[3]  # (B, N_img, W)
+        tokens.append(img if self.img_abs_pos is None else img + self.img_abs_pos)
         masks.append(torch.ones(B, f_img.shape[1], dtype=torch.bool, device=dev))
         pos = torch.cat([self.img_pos.new_zeros(n_free, 3), self.img_pos], 0)  # (Np, 3)
         return torch.cat(tokens, 1), pos, torch.cat(masks, 1)
