@@ -89,3 +89,23 @@ def test_cli_score_reports_bad_file_and_exits_1(tmp_path, capsys):
     p = _write(tmp_path, "task,trial,stage,completed\nx,0,1,7\n")
     assert main(["eval", "score", str(p)]) == 1
     assert "completed must be 0 or 1" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("stage", [101, 50_000_000])
+def test_a_stage_number_above_the_cap_is_one_error_not_one_per_missing_stage(tmp_path, stage):
+    p = _write(tmp_path, f"task,trial,stage,completed\nA,0,1,1\nA,0,{stage},1\n")
+    with pytest.raises(TrialsFileError) as e:
+        read_trials_csv(p)
+    assert str(e.value) == f"{p}:3: stage must be in [1, 100] (stages are numbered from 1), got {stage}"
+
+
+def test_missing_stages_are_summarized_as_ranges_and_long_error_lists_are_cut(tmp_path):
+    rows = [f"x,0,{s},1" for s in range(1, 11)] + [f"x,1,{s},1" for s in (1, 2, 9)]
+    p = _write(tmp_path, "task,trial,stage,completed\n" + "\n".join(rows) + "\n")
+    with pytest.raises(TrialsFileError, match=r"^\S+: task 'x' trial 1 is missing stages 3-8, 10 \(of 10\)$"):
+        read_trials_csv(p)
+    rows = [f"x,0,{s},7" for s in range(1, 31)]
+    with pytest.raises(TrialsFileError) as e:
+        read_trials_csv(_write(tmp_path, "task,trial,stage,completed\n" + "\n".join(rows) + "\n"))
+    lines = str(e.value).splitlines()
+    assert len(lines) == 21 and lines[-1] == "... and 10 more problems"

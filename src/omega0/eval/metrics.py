@@ -27,6 +27,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 CSV_HEADER = ("task", "trial", "stage", "completed")
+MAX_STAGES = 100  # far above any task's stage count: a larger stage number is a typo
+MAX_ERRORS = 20  # problems listed one per line; the rest are counted
 
 
 class TrialsFileError(ValueError):
@@ -143,8 +145,9 @@ def read_trials_csv(path: str | Path) -> list[TrialResult]:
         except ValueError:
             errors.append(f"{path}:{lineno}: trial and stage must be integers, got {trial_s!r}, {stage_s!r}")
             continue
-        if stage < 1:
-            errors.append(f"{path}:{lineno}: stages are numbered from 1, got {stage}")
+        if not 1 <= stage <= MAX_STAGES:
+            errors.append(f"{path}:{lineno}: stage must be in [1, {MAX_STAGES}] (stages are numbered from 1), "
+                          f"got {stage}")
             continue
         if value_s not in ("0", "1"):
             errors.append(f"{path}:{lineno}: completed must be 0 or 1, got {value_s!r}")
@@ -162,15 +165,29 @@ def read_trials_csv(path: str | Path) -> list[TrialResult]:
     results = []
     for (task, trial), stages in sorted(marks.items()):
         missing = [s for s in range(1, n_stages[task] + 1) if s not in stages]
-        for s in missing:
-            errors.append(f"{path}: task {task!r} trial {trial} is missing stage {s}")
-        if not missing:
+        if missing:
+            plural = "s" if len(missing) > 1 else ""
+            errors.append(f"{path}: task {task!r} trial {trial} is missing stage{plural} {_ranges(missing)} "
+                          f"(of {n_stages[task]})")
+        else:
             results.append(TrialResult(task, trial, tuple(stages[s] for s in range(1, n_stages[task] + 1))))
     if errors:
-        raise TrialsFileError("\n".join(errors))
+        more = len(errors) - MAX_ERRORS
+        raise TrialsFileError("\n".join(errors[:MAX_ERRORS] + ([f"... and {more} more problems"] if more > 0 else [])))
     if not results:
         raise TrialsFileError(f"{path}: no trial rows")
     return results
+
+
+def _ranges(numbers: list[int]) -> str:
+    """[1, 2, 3, 5] -> '1-3, 5' (sorted input)."""
+    spans: list[list[int]] = []
+    for n in numbers:
+        if spans and n == spans[-1][1] + 1:
+            spans[-1][1] = n
+        else:
+            spans.append([n, n])
+    return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in spans)
 
 
 def format_table(report: dict) -> str:
