@@ -1,4 +1,5 @@
-"""`omega0 eval`: score per-trial annotations; run closed-loop rollouts in the simulator."""
+"""`omega0 eval`: score per-trial annotations; run closed-loop rollouts in the simulator; offline
+diagnostics of a checkpoint on a dataset."""
 
 from __future__ import annotations
 
@@ -21,6 +22,9 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     p.add_argument("--plot", metavar="DIR", help="write bar charts (PNG) and a markdown table into DIR")
     p.set_defaults(func=_score)
+    from omega0.eval import offline
+
+    offline.add_parser(sub)
     try:
         from omega0.eval import rollout
     except ImportError as exc:  # the simulator's extra may be missing

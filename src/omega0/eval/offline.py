@@ -1,0 +1,218 @@
+"""`omega0 eval offline`: does a checkpoint use its observation? Diagnostics on a dataset's frames.
+
+    omega0 eval offline --checkpoint RUN/step-00004000 --dataset data/pick --samples 4 --json
+
+On the training episodes and on the held-out ones (the trainer holds out the LAST
+`val_episodes` of the dataset, read from the checkpoint's trainer_state.json, default 1), or
+on the episodes `--episodes` names (still reported by group), for the latent and the hand
+dims separately: the x0 error by timestep, the x0 error at high noise (the part that can
+only come from the observation), the sampled-chunk and mean-of-N-samples MSE, and the
+predict-the-mean and hold-last baselines (see omega0.models.diagnostics). Features come
+from the dataset's caches when they match the checkpoint's encoders, else the encoders run
+on the raw frames. Each frame is seen through the view the policy uses for its task.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+GROUP_NAMES = {"train": "train", "held_out": "held-out"}
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Add `offline` to the `omega0 eval` group."""
+    p = subparsers.add_parser(
+        "offline",
+        help="x0 / sampled-chunk errors and baselines of a checkpoint on a dataset's train and held-out episodes",
+        description=__doc__.split("\n\n")[0] + "\n\n" + __doc__.split("\n\n")[2],
+    )
+    p.add_argument("--checkpoint", required=True, help="policy checkpoint dir (or a training run dir: its latest step)")
+    p.add_argument("--dataset", required=True, help="the ω-HOME dataset directory")
+    p.add_argument("--episodes", default=None, help="comma-separated episode indices (default: all)")
+    p.add_argument("--val-episodes", type=int, default=None,
+                   help="held-out episodes at the end of the dataset "
+                   "(default: the checkpoint's training config, else 1)")
+    p.add_argument("--batches", type=int, default=4, help="batches per group (0: every frame; default 4)")
+    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--samples", type=int, default=4, help="sampled chunks per frame (0: skip sampling; default 4)")
+    p.add_argument("--timesteps", default=None, help="comma-separated timesteps of the x0 curve "
+                   "(default 0,100,300,500,700,900,999)")
+    p.add_argument("--seed", type=int, default=0, help="frames, noise and timesteps are drawn from this seed")
+    p.add_argument("--no-cache", action="store_true", help="run the encoders on raw frames even when caches exist")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--json", action="store_true", help="print the report as one JSON object (last line)")
+    p.set_defaults(func=run_offline)
+    return p
+
+
+# ------------------------------------------------------------------------------ inputs
+def resolve_checkpoint(path: str | Path) -> Path:
+    """`path` if it holds a policy (config.json), else the latest complete checkpoint of the run `path`."""
+    from omega0.training.checkpoint import latest_checkpoint
+
+    path = Path(path)
+    return path if (path / "config.json").is_file() else latest_checkpoint(path)
+
+
+def checkpoint_val_episodes(ckpt: Path, default: int = 1) -> int:
+    """The `val_episodes` the checkpoint was trained with (trainer_state.json or the run's train_config.json)."""
+    for f in (ckpt / "trainer_state.json", ckpt.parent / "train_config.json"):
+        try:
+            cfg = json.loads(f.read_text()).get("train_config", {})
+        except (OSError, json.JSONDecodeError):
+            continue
+        if "val_episodes" in cfg:
+            return int(cfg["val_episodes"])
+    return default
+
+
+def episode_groups(num_episodes: int, val_episodes: int, episodes: list[int] | None) -> dict[str, list[int]]:
+    """{"train": [...], "held_out": [...]}: the trainer's split, restricted to `episodes` if given."""
+    from omega0.training.data import split_episodes
+
+    train, held = split_episodes(num_episodes, val_episodes, "dataset")
+    if episodes is not None:
+        bad = [e for e in episodes if not 0 <= e < num_episodes]
+        if bad:
+            raise ValueError(f"episodes {bad} are not in the dataset (it has {num_episodes}: 0..{num_episodes - 1})")
+        train = [e for e in train if e in episodes]
+        held = [e for e in held if e in episodes]
+    return {k: v for k, v in (("train", train), ("held_out", held)) if v}
+
+
+def open_caches(policy, root: Path):
+    """The dataset's caches of the features the diagnostics read (image, text, vlm), or None."""
+    from omega0.training.cache import CacheError, cache_fingerprints
+    from omega0.training.data import FINGERPRINT_TO_CACHE, CacheSet
+
+    fps = {FINGERPRINT_TO_CACHE[k]: v for k, v in cache_fingerprints(policy).items() if k != "future"}
+    try:
+        return CacheSet(fps, policy.config.future_frames).open(root)
+    except CacheError as exc:
+        log.info("no usable caches, the encoders run on raw frames: %s", str(exc).splitlines()[0])
+        return None
+
+
+def group_dataset(policy, root: Path, episodes: list[int], caches):
+    """The frames of `episodes`, each through the view the policy uses for its task."""
+    from omega0.data import DatasetMeta
+    from omega0.training.data import FrameViewDataset, episode_frames
+
+    mc = policy.config
+    meta = DatasetMeta.load(root)
+    views = tuple(sorted({mc.view_for_task(str(meta.episodes[e]["task"])) for e in episodes}))
+    return FrameViewDataset(root, episode_frames(meta, episodes), views, horizon=mc.horizon,
+                            future_frames=mc.future_frames, norm_stats=policy.norm_stats, caches=caches,
+                            load_future=False, task_view=mc.view_for_task)
+
+
+def group_batches(dataset, batches: int, batch_size: int, seed: int):
+    """`batches` batches of distinct frames drawn with `seed` (all frames for batches=0), in frame order."""
+    from torch.utils.data import DataLoader, Subset
+
+    from omega0.training.data import collate
+
+    n = len(dataset)
+    take = n if batches <= 0 else min(n, batches * batch_size)
+    idx = np.sort(np.random.default_rng(seed).permutation(n)[:take])
+    return DataLoader(Subset(dataset, idx.tolist()), batch_size=batch_size, shuffle=False, collate_fn=collate)
+
+
+# ------------------------------------------------------------------------------ the report
+def offline_report(policy, root: str | Path, groups: dict[str, list[int]], *, batches: int = 4,
+                   batch_size: int = 32, samples: int = 4, seed: int = 0, timesteps=None,
+                   use_cache: bool = True) -> dict:
+    """{"features": "cache" | "raw", "groups": {group: {"episodes", **diagnostics.evaluate(...)}}}."""
+    from omega0.models.diagnostics import evaluate
+
+    root = Path(root)
+    caches = open_caches(policy, root) if use_cache else None
+    out = {"features": "cache" if caches is not None else "raw", "groups": {}}
+    for name, eps in groups.items():
+        ds = group_dataset(policy, root, eps, caches)
+        res = evaluate(policy, group_batches(ds, batches, batch_size, seed), seed=seed, timesteps=timesteps,
+                       samples=samples)
+        res["x0_by_timestep"] = {str(t): v for t, v in res.get("x0_by_timestep", {}).items()}
+        out["groups"][name] = {"episodes": eps, **res}
+    return out
+
+
+ROWS = (("x0_high_noise", "x0 at high noise (t >= 0.9 T)"), ("sampled_chunk", "sampled chunk"),
+        ("mean_of_samples", "mean of N samples"), ("baseline_mean", "baseline: predict the mean"),
+        ("baseline_hold_last", "baseline: hold a_t"))
+
+
+def format_table(report: dict) -> str:
+    groups = report["groups"]
+    cols = [(g, d) for g in groups for d in ("latent", "hand")]
+    head = ["metric (MSE, normalized)"] + [f"{GROUP_NAMES.get(g, g)} {d}" for g, d in cols]
+    rows = []
+    ts = next(iter(groups.values())).get("x0_by_timestep", {}) if groups else {}
+    for t in ts:
+        rows.append([f"x0 at t={t}"] + [f"{groups[g]['x0_by_timestep'][t][d]:.4f}" for g, d in cols])
+    for key, label in ROWS:
+        if all(key in groups[g] for g in groups):
+            rows.append([label] + [f"{groups[g][key][d]:.4f}" for g, d in cols])
+    rows.append(["valid frames"] + [str(groups[g]["frames"]) for g, _ in cols])
+    widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
+
+    def line(r):
+        return "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
+
+    eps = "; ".join(f"{GROUP_NAMES.get(g, g)} episodes {_ranges(groups[g]['episodes'])}" for g in groups)
+    title = (f"{report['checkpoint']} on {report['dataset']} ({eps}; features from {report['features']}, "
+             f"{report['samples']} samples, seed {report['seed']})")
+    return "\n".join([title, line(head), line(["-" * w for w in widths]), *map(line, rows)])
+
+
+def _ranges(eps: list[int]) -> str:
+    if len(eps) > 2 and eps == list(range(eps[0], eps[-1] + 1)):
+        return f"{eps[0]}-{eps[-1]}"
+    return ",".join(map(str, eps))
+
+
+def _int_list(spec: str | None, what: str) -> list[int] | None:
+    if spec is None:
+        return None
+    try:
+        return [int(x) for x in spec.split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"{what} must be comma-separated integers, got {spec!r}") from None
+
+
+def run_offline(args) -> int:
+    from omega0.data import DatasetMeta
+    from omega0.models import CheckpointError
+    from omega0.training.cache import CacheError
+    from omega0.training.checkpoint import CheckpointError as RunError
+    from omega0.training.recipes import load_policy
+
+    try:
+        episodes = _int_list(args.episodes, "--episodes")
+        timesteps = _int_list(args.timesteps, "--timesteps")
+        ckpt = resolve_checkpoint(args.checkpoint)
+        policy = load_policy(ckpt).to(args.device)
+        val = args.val_episodes if args.val_episodes is not None else checkpoint_val_episodes(ckpt)
+        meta = DatasetMeta.load(args.dataset)
+        groups = episode_groups(meta.num_episodes, val, episodes)
+        if not groups:
+            raise ValueError("no episode to evaluate")
+        report = {"checkpoint": str(ckpt), "dataset": str(args.dataset), "val_episodes": val,
+                  "seed": args.seed, "samples": args.samples}
+        report.update(offline_report(policy, args.dataset, groups, batches=args.batches,
+                                     batch_size=args.batch_size, samples=args.samples, seed=args.seed,
+                                     timesteps=timesteps, use_cache=not args.no_cache))
+    except (CheckpointError, RunError, CacheError, FileNotFoundError, ValueError, KeyError) as exc:
+        print(f"omega0 eval offline: {exc}", file=sys.stderr)
+        return 1
+    print(json.dumps(report) if args.json else format_table(report))
+    return 0
+
