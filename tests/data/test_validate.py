@@ -144,3 +144,37 @@ def test_every_problem_is_reported_together(tiny_copy):
 def test_not_a_dataset(tmp_path):
     rep = validate_dataset(tmp_path)
     assert not rep.ok and "info.json" in str(rep.errors[0])
+
+
+def _overwrite_mid_file(path, n=2000):
+    data = bytearray(path.read_bytes())
+    mid = len(data) // 2
+    data[mid : mid + n] = np.random.default_rng(0).integers(0, 256, n, dtype=np.uint8).tobytes()
+    path.write_bytes(bytes(data))
+
+
+def test_default_validation_decodes_a_sample_and_catches_a_corrupt_video(tiny_copy, capsys):
+    path = tiny_copy / f"videos/{IMAGE_EGO}/chunk-000/file-000.mp4"
+    _overwrite_mid_file(path)  # the packet index still reads: only decoding finds it
+    assert validate_dataset(tiny_copy, sample_groups=0).ok
+    rep = validate_dataset(tiny_copy)
+    errs = _errors(rep)
+    assert len(errs) == 1 and "does not decode" in errs[0], errs
+    assert f"videos/{IMAGE_EGO}/chunk-000/file-000.mp4, episode 1, frames" in errs[0] and IMAGE_EGO in errs[0]
+    assert rep.video_check.startswith("24 of 90 keyframe groups decoded (up to 8 per file")
+    assert main(["data", "validate", str(tiny_copy)]) == 1
+    assert "keyframe groups decoded" in capsys.readouterr().out
+
+
+def test_loader_names_file_episode_and_frame_of_a_corrupt_video(tiny_copy):
+    import pytest
+
+    from omega0.data.dataset import OmegaDataset
+    from omega0.data.format import DatasetError
+
+    path = tiny_copy / f"videos/{IMAGE_EGO}/chunk-000/file-000.mp4"
+    _overwrite_mid_file(path)
+    ds = OmegaDataset(tiny_copy, views=(IMAGE_EGO,), load_future=False)
+    with pytest.raises(DatasetError, match=rf"{path}: episode 1, frames? \d+(-\d+)?, view {IMAGE_EGO}: the video does not decode"):
+        for e in range(ds.meta.num_episodes):
+            ds.read_episode(e, [IMAGE_EGO])

@@ -27,7 +27,10 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("root", metavar="DIR")
     p.add_argument("--embodiment", help="embodiment, for datasets whose info.json lacks one")
     p.add_argument("--no-videos", action="store_true", help="skip the video frame checks")
-    p.add_argument("--decode", action="store_true", help="decode every video frame (slower; default reads the packet index)")
+    p.add_argument("--decode", action="store_true",
+                   help="decode every video frame (slower; by default a sample of keyframe groups per file is decoded)")
+    p.add_argument("--sample-groups", type=int, default=8, metavar="N",
+                   help="keyframe groups decoded per video file without --decode (default 8; 0: read only the packet index)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=_validate)
 
@@ -79,7 +82,8 @@ def _validate(args) -> int:
     and field; the exit status is 1 if there is any error."""
     from omega0.data.validate import validate_dataset
 
-    rep = validate_dataset(args.root, embodiment=args.embodiment, check_videos=not args.no_videos, decode=args.decode)
+    rep = validate_dataset(args.root, embodiment=args.embodiment, check_videos=not args.no_videos, decode=args.decode,
+                           sample_groups=args.sample_groups)
     print(json.dumps(rep.to_dict(), indent=2) if args.json else rep.format())
     return 0 if rep.ok else 1
 

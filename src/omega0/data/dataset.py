@@ -27,6 +27,7 @@ from collections import OrderedDict
 from pathlib import Path
 from typing import Iterator
 
+import av
 import numpy as np
 import pyarrow as pa
 import torch
@@ -214,10 +215,18 @@ class OmegaDataset(Dataset):
         path, from_ts = self.meta.episode_video(episode, key)
         ts = self._table["timestamp"][rows].astype(np.float64)
         numbers = np.round((from_ts + ts) * self.meta.fps).astype(np.int64)
+        reader = self._reader(path, self.meta.is_depth(key))
         try:
-            return self._reader(path, self.meta.is_depth(key)).get(numbers)
+            return reader.get(numbers)
         except (IndexError, FileNotFoundError) as exc:
             raise DatasetError(f"episode {episode}, view {key}: {exc}") from exc
+        except av.error.FFmpegError as exc:  # a corrupt file: name where, not just FFmpeg's words
+            reader.close()  # the decoder may be left in a bad state; reopen on the next read
+            lo, hi = int(numbers.min()), int(numbers.max())
+            first = int(round(from_ts * self.meta.fps))  # the episode's first frame in the file
+            where = f"frame {lo - first}" if lo == hi else f"frames {lo - first}-{hi - first}"
+            raise DatasetError(f"{path}: episode {episode}, {where}, view {key}: the video does not decode ({exc}); "
+                               f"`omega0 data validate --decode {self.meta.root}` lists every bad file") from exc
 
     def _episode_of(self, i: int) -> int:
         return int(np.searchsorted(self._ep_to, i, side="right"))

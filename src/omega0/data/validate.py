@@ -5,6 +5,8 @@ action dimensions, the episode and task tables, every data file (readable, colum
 vector dimensions per row, NaN/inf per field, hand commands in [0, 1], frame_index/index/
 episode_index consistent, timestamps monotonic at the declared fps), and every view's frames
 per episode (file present, one frame at each expected timestamp, frame size and pixel format).
+Videos are decoded in part by default: `SAMPLED_GROUPS` evenly spaced keyframe groups per file
+(a corrupt packet outside them is missed; `decode=True`, `--decode`, decodes every frame).
 Each problem names the file, episode, frame(s) and field; nothing stops at the first one.
 """
 
@@ -35,6 +37,7 @@ from omega0.data.keys import ACTION, SMPL, SMPL_DIM, STATE
 from omega0.embodiment import HAND_COMMAND_DIM, LATENT_DIM, Embodiment
 
 TIMESTAMP_TOLERANCE_S = 1e-4  # as LeRobot's default tolerance_s
+SAMPLED_GROUPS = 8  # keyframe groups (keyframe up to the next one) decoded per video file by default
 
 
 @dataclass
@@ -65,6 +68,7 @@ class ValidationReport:
     problems: list[Problem] = field(default_factory=list)
     checked_episodes: int = 0
     checked_frames: int = 0
+    video_check: str | None = None  # how much of the videos was decoded
 
     @property
     def errors(self) -> list[Problem]:
@@ -87,10 +91,13 @@ class ValidationReport:
     def to_dict(self) -> dict:
         return {"root": self.root, "ok": self.ok, "errors": len(self.errors), "warnings": len(self.warnings),
                 "checked_episodes": self.checked_episodes, "checked_frames": self.checked_frames,
+                "video_check": self.video_check,
                 "problems": [asdict(p) for p in self.problems]}
 
     def format(self) -> str:
         lines = [str(p) for p in self.problems]
+        if self.video_check:
+            lines.append(f"videos: {self.video_check}")
         verdict = "OK" if self.ok else "INVALID"
         lines.append(
             f"{verdict}: {self.root}: {self.checked_episodes} episodes, {self.checked_frames} frames checked; "
@@ -147,10 +154,12 @@ def _vector_column(table: pa.Table, key: str, dim: int, rep: ValidationReport, r
 
 
 def validate_dataset(
-    root: str | Path, embodiment: str | Embodiment | None = None, check_videos: bool = True, decode: bool = False
+    root: str | Path, embodiment: str | Embodiment | None = None, check_videos: bool = True, decode: bool = False,
+    sample_groups: int = SAMPLED_GROUPS,
 ) -> ValidationReport:
-    """Check everything listed in the module docstring; `decode` decodes every video frame
-    instead of only reading the packet index."""
+    """Check everything listed in the module docstring. Videos: the packet index of every file,
+    and `sample_groups` evenly spaced keyframe groups per file decoded (0: none); `decode`
+    decodes every frame instead."""
     root = Path(root)
     rep = ValidationReport(str(root))
     info_path = root / INFO_PATH
@@ -225,7 +234,7 @@ def validate_dataset(
     meta = DatasetMeta(root=root, info=info, episodes=episodes, tasks=tasks, embodiment=emb)
     _check_frames(meta, rep)
     if check_videos:
-        _check_videos(meta, rep, decode=decode)
+        _check_videos(meta, rep, decode=decode, sample_groups=sample_groups)
     rep.checked_episodes = len(episodes)
     return rep
 
@@ -335,13 +344,45 @@ def _decoded_timestamps(path: Path) -> np.ndarray:
     return np.array(out, dtype=np.float64)
 
 
-def _check_videos(meta: DatasetMeta, rep: ValidationReport, decode: bool = False) -> None:
+def _decode_sample(path: Path, fps: float, groups: int) -> tuple[int, int, tuple[int, int, str] | None]:
+    """Decode `groups` evenly spaced keyframe groups of a video (each from its keyframe to the
+    frame before the next keyframe). Returns (groups decoded, groups in the file, failure),
+    failure = (first frame, last frame, FFmpeg's message) of the group that does not decode."""
+    import av
+
+    with av.open(str(path)) as c:
+        s = c.streams.video[0]
+        packets = sorted((p.pts, bool(p.is_keyframe)) for p in c.demux(s) if p.pts is not None)
+        tb = s.time_base
+    starts = [i for i, (_, key) in enumerate(packets) if key]
+    pick = np.unique(np.linspace(0, len(starts) - 1, min(len(starts), groups)).round().astype(int)) if starts else []
+    with av.open(str(path)) as c:
+        s = c.streams.video[0]
+        s.codec_context.thread_count = 1
+        for g in pick:
+            first_pts = packets[starts[g]][0]
+            last_pts = packets[(starts[g + 1] if g + 1 < len(starts) else len(packets)) - 1][0]
+            try:
+                c.seek(first_pts, stream=s, backward=True, any_frame=False)
+                for frame in c.decode(s):
+                    if frame.pts is not None and frame.pts >= last_pts:
+                        break
+            except av.error.FFmpegError as exc:
+                lo, hi = (int(round(float(p * tb) * fps)) for p in (first_pts, last_pts))
+                return len(pick), len(starts), (lo, hi, str(exc))
+    return len(pick), len(starts), None
+
+
+def _check_videos(meta: DatasetMeta, rep: ValidationReport, decode: bool = False,
+                  sample_groups: int = SAMPLED_GROUPS) -> None:
     import av
 
     from omega0.data.video import frame_timestamps
 
     fps = meta.fps
     file_ts: dict[Path, np.ndarray | None] = {}
+    broken: dict[Path, tuple[int, int, str]] = {}  # a sampled group that does not decode: file frames lo..hi
+    groups = [0, 0]  # keyframe groups decoded, in all
     for key in meta.video_keys:
         ft = meta.features[key]
         h, w = int(ft["shape"][0]), int(ft["shape"][1])
@@ -368,12 +409,27 @@ def _check_videos(meta: DatasetMeta, rep: ValidationReport, decode: bool = False
                             rep.error(f"frames are {s.codec_context.width}x{s.codec_context.height}, info.json says {w}x{h}", file=rel, field=key)
                         if depth and fmt not in ("gray16le", "gray16be"):
                             rep.error(f"depth video has pixel format {fmt}, expected gray16le (lossless uint16)", file=rel, field=key)
+                    if not decode and sample_groups > 0:
+                        done, total, failure = _decode_sample(path, fps, sample_groups)
+                        groups[0] += done
+                        groups[1] += total
+                        if failure is not None:
+                            broken[path] = failure
+                            lo, hi, msg = failure
+                            if not any(_overlaps(meta, ep, key, path, lo, hi) for ep in meta.episodes):
+                                rep.error(f"frames {lo}-{hi} of the file do not decode ({msg})", file=rel, field=key)
                 except (av.error.FFmpegError, OSError, ValueError) as exc:
                     rep.error(f"unreadable video ({exc})", file=rel, field=key)
                     file_ts[path] = None
             ts = file_ts[path]
             if ts is None:
                 continue
+            if path in broken and _overlaps(meta, ep, key, path, *broken[path][:2]):
+                lo, hi, msg = broken[path]
+                first = int(round(from_ts * fps))
+                lo, hi = max(lo - first, 0), min(hi - first, int(ep["length"]) - 1)
+                rep.error(f"the video does not decode ({msg})", file=rel, episode=e,
+                          frames=str(lo) if lo == hi else f"{lo}-{hi}", field=key)
             n = int(ep["length"])
             expected = np.round((from_ts + np.arange(n) / fps) * fps).astype(np.int64)
             present = np.round(ts * fps).astype(np.int64)
@@ -381,3 +437,20 @@ def _check_videos(meta: DatasetMeta, rep: ValidationReport, decode: bool = False
             if not have.all():
                 rep.error(f"{int((~have).sum())} of {n} frames missing from the video", file=rel, episode=e,
                           frames=_ranges(np.flatnonzero(~have)), field=key)
+    if decode:
+        rep.video_check = "every frame decoded"
+    elif sample_groups > 0 and meta.video_keys:
+        rep.video_check = (f"{groups[0]} of {groups[1]} keyframe groups decoded (up to {sample_groups} per file, "
+                           "evenly spaced; `--decode` decodes every frame)")
+
+
+def _overlaps(meta: DatasetMeta, ep: dict, key: str, path: Path, lo: int, hi: int) -> bool:
+    """Whether episode `ep`'s frames of view `key` overlap frames lo..hi of video file `path`."""
+    try:
+        ep_path, from_ts = meta.episode_video(int(ep["episode_index"]), key)
+    except DatasetError:
+        return False
+    if ep_path != path:
+        return False
+    first = int(round(from_ts * meta.fps))
+    return first <= hi and lo < first + int(ep["length"])
