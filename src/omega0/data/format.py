@@ -259,12 +259,10 @@ class DatasetMeta:
             info = json.loads(info_path.read_text())
         except json.JSONDecodeError as exc:
             raise DatasetError(f"{info_path}: invalid JSON ({exc})") from exc
-        version = str(info.get("codebase_version", ""))
-        if not version.startswith("v3."):
-            raise DatasetError(f"{info_path}: codebase_version {version!r} is not v3.x (convert it with LeRobot first)")
-        for req in ("fps", "features", "data_path", "total_episodes", "total_frames"):
-            if req not in info:
-                raise DatasetError(f"{info_path}: missing {req!r}")
+        problems = info_problems(info)
+        if problems:
+            raise DatasetError(f"{info_path}: {problems[0]}" + (f" (and {len(problems) - 1} more problems; "
+                               "`omega0 data validate` lists them)" if len(problems) > 1 else ""))
         emb = _resolve_embodiment(info, embodiment, info_path)
         tasks = read_tasks(root / TASKS_PATH) if (root / TASKS_PATH).exists() else []
         episodes = _read_episodes(root, info)
@@ -382,14 +380,71 @@ class DatasetMeta:
         return "\n".join(lines)
 
 
+def info_problems(info: Any) -> list[str]:
+    """What is wrong with the values of a parsed meta/info.json, one message per field
+    (empty when nothing is); values are checked before anything divides by or formats with them."""
+    if not isinstance(info, dict):
+        return [f"must be a JSON object, got a JSON {type(info).__name__}"]
+    version = str(info.get("codebase_version", ""))
+    problems = []
+    if not version.startswith("v3."):
+        problems.append(f"codebase_version {version!r} is not v3.x (convert it with LeRobot first)")
+    for req in ("fps", "features", "data_path", "total_episodes", "total_frames"):
+        if req not in info:
+            problems.append(f"missing {req!r}")
+    fps = info.get("fps", 1)
+    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not 0 < fps < float("inf"):
+        problems.append(f"field 'fps': must be a positive number, got {fps!r}")
+    for key in ("total_episodes", "total_frames", "total_tasks", "chunks_size"):
+        v = info.get(key, 0)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            problems.append(f"field {key!r}: must be a non-negative integer, got {v!r}")
+    for key, fields in (("data_path", {"chunk_index": 0, "file_index": 0}),
+                        ("video_path", {"video_key": "k", "chunk_index": 0, "file_index": 0})):
+        template = info.get(key)
+        if template is None:
+            continue
+        try:
+            if not isinstance(template, str):
+                raise TypeError(f"must be a string, got {template!r}")
+            template.format(**fields)
+        except (KeyError, IndexError, ValueError, TypeError, AttributeError) as exc:
+            detail = f"unknown placeholder {exc}" if isinstance(exc, (KeyError, IndexError)) else str(exc)
+            problems.append(f"field {key!r}: {template!r} is not a path template with {sorted(fields)} "
+                            f"placeholders ({detail})")
+    feats = info.get("features", {})
+    if not isinstance(feats, dict):
+        problems.append(f"field 'features': must be an object of features, got {type(feats).__name__}")
+        feats = {}
+    for key, ft in feats.items():
+        if not isinstance(ft, dict) or not isinstance(ft.get("dtype"), str) or "shape" not in ft:
+            problems.append(f"field 'features.{key}': needs a dtype (string) and a shape")
+            continue
+        shape = ft["shape"]
+        if not (isinstance(shape, list) and all(isinstance(d, int) and not isinstance(d, bool) and d >= 0
+                                               for d in shape)):
+            problems.append(f"field 'features.{key}.shape': must be a list of non-negative integers, got {shape!r}")
+    emb = info.get("embodiment")
+    if emb is not None and not isinstance(emb, str):
+        problems.append(f"field 'embodiment': must be a string, got {emb!r}")
+    return problems
+
+
 def _resolve_embodiment(info: dict, embodiment: str | Embodiment | None, info_path: Path) -> Embodiment:
     name = info.get("embodiment")
-    if embodiment is not None:
-        emb = embodiment if isinstance(embodiment, Embodiment) else get_embodiment(embodiment)
+    try:
+        given = embodiment if embodiment is None or isinstance(embodiment, Embodiment) else get_embodiment(embodiment)
+    except KeyError as exc:
+        raise DatasetError(f"embodiment {embodiment!r} (given): {exc.args[0] if exc.args else exc}") from None
+    if given is not None:
+        emb = given
         if name and name != emb.name:
             raise DatasetError(f"{info_path}: dataset embodiment is {name!r}, but {emb.name!r} was given")
     elif name:
-        emb = get_embodiment(name)
+        try:
+            emb = get_embodiment(name)
+        except KeyError as exc:
+            raise DatasetError(f"{info_path}: field 'embodiment': {exc.args[0] if exc.args else exc}") from None
     else:
         raise DatasetError(
             f"{info_path}: info.json names no embodiment (a dataset written by another tool); "

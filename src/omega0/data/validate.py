@@ -30,6 +30,7 @@ from omega0.data.format import (
     DatasetMeta,
     _read_episodes,
     _resolve_embodiment,
+    info_problems,
     read_parquet,
     read_tasks,
 )
@@ -172,22 +173,8 @@ def validate_dataset(
         rep.error(f"invalid JSON: {exc}", file=INFO_PATH)
         return rep
     # ---- schema
-    if not str(info.get("codebase_version", "")).startswith("v3."):
-        rep.error(f"codebase_version is {info.get('codebase_version')!r}, expected 'v3.0'", file=INFO_PATH)
-    fps = info.get("fps")
-    if not isinstance(fps, (int, float)) or fps <= 0:
-        rep.error(f"fps must be a positive number, got {fps!r}", file=INFO_PATH)
-        return rep
-    feats = info.get("features")
-    if not isinstance(feats, dict):
-        rep.error("features missing or not an object", file=INFO_PATH)
-        return rep
-    for key, ft in feats.items():
-        if not isinstance(ft, dict) or "dtype" not in ft or "shape" not in ft:
-            rep.error("feature needs dtype and shape", file=INFO_PATH, field=key)
-    for req in ("data_path", "total_episodes", "total_frames"):
-        if req not in info:
-            rep.error(f"missing {req!r}", file=INFO_PATH)
+    for problem in info_problems(info):
+        rep.error(problem, file=INFO_PATH)
     if rep.errors:
         return rep
     try:
