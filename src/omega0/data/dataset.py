@@ -83,19 +83,28 @@ def _data_files(meta: DatasetMeta) -> list[tuple[int, int]]:
     return seen
 
 
-def iter_frame_tables(meta: DatasetMeta, keys: list[str]) -> Iterator[tuple[str, np.ndarray]]:
-    """Yield (key, array) per data file, for committed episodes only."""
+def iter_data_files(meta: DatasetMeta, keys: list[str]) -> Iterator[tuple[Path, dict[str, np.ndarray]]]:
+    """Yield (path, {key: array}) per data file, for committed episodes only; the arrays
+    always include "episode_index" and "frame_index" (to name where a problem is)."""
     total = meta.num_episodes
+    index_ft = {"dtype": "int64", "shape": [1]}
     for ci, fi in _data_files(meta):
         path = meta.data_file(ci, fi)
         table = read_parquet(path)
-        missing = [k for k in list(keys) + ["episode_index"] if k not in table.column_names]
+        want = list(dict.fromkeys(list(keys) + ["episode_index", "frame_index"]))
+        missing = [k for k in want if k not in table.column_names]
         if missing:
             raise DatasetError(f"{path}: columns {missing} missing")
-        ep = column_to_numpy(table, "episode_index", meta.features.get("episode_index", {"dtype": "int64", "shape": [1]}))
-        keep = ep < total
+        cols = {k: column_to_numpy(table, k, meta.features.get(k, index_ft)) for k in want}
+        keep = cols["episode_index"] < total
+        yield path, {k: v[keep] for k, v in cols.items()}
+
+
+def iter_frame_tables(meta: DatasetMeta, keys: list[str]) -> Iterator[tuple[str, np.ndarray]]:
+    """Yield (key, array) per data file, for committed episodes only."""
+    for _, cols in iter_data_files(meta, keys):
         for key in keys:
-            yield key, column_to_numpy(table, key, meta.features[key])[keep]
+            yield key, cols[key]
 
 
 # Frame tables already read in this process, shared (read-only) by every OmegaDataset over the

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from omega0.data.format import QUANTILES, STATS_PATH, atomic_write_json
+from omega0.data.format import QUANTILES, STATS_PATH, DatasetError, atomic_write_json
 
 log = logging.getLogger(__name__)
 
@@ -152,20 +152,32 @@ def compute_stats(root: str | Path, reservoir: int = 100_000, image_frames_per_e
     Image statistics are per channel on [0, 1] pixel values (shape (C, 1, 1), as LeRobot's);
     depth statistics are in millimetres. They use `image_frames_per_episode` evenly spaced frames.
     """
-    from omega0.data.dataset import iter_frame_tables  # local: dataset imports this module's users
+    from omega0.data.dataset import iter_data_files  # local: dataset imports this module's users
     from omega0.data.format import DatasetMeta
 
     meta = DatasetMeta.load(root, embodiment=embodiment)
     numeric = [k for k, ft in meta.features.items() if ft["dtype"] not in ("video", "image", "string")]
     run: dict[str, RunningStats] = {}
     res: dict[str, Reservoir] = {}
-    for key, arr in iter_frame_tables(meta, numeric):
-        arr = arr.reshape(len(arr), -1).astype(np.float64)
-        if key not in run:
-            run[key] = RunningStats(arr.shape[1])
-            res[key] = Reservoir(arr.shape[1], reservoir, seed=len(run))
-        run[key].update(arr)
-        res[key].update(arr)
+    rows = np.zeros(meta.num_episodes, np.int64)  # frames found per episode
+    for path, cols in iter_data_files(meta, numeric):
+        ep = cols["episode_index"]
+        rows += np.bincount(ep[ep >= 0], minlength=meta.num_episodes)[: meta.num_episodes]
+        for key in numeric:
+            arr = cols[key].reshape(len(cols[key]), -1).astype(np.float64)
+            _refuse_non_finite(path, key, arr, cols["episode_index"], cols["frame_index"])
+            if key not in run:
+                run[key] = RunningStats(arr.shape[1])
+                res[key] = Reservoir(arr.shape[1], reservoir, seed=len(run))
+            run[key].update(arr)
+            res[key].update(arr)
+    short = [(int(ep["episode_index"]), int(n), int(ep["length"])) for ep, n in zip(meta.episodes, rows)
+             if n != int(ep["length"])]
+    if short:
+        e, n, length = short[0]
+        more = f" (and {len(short) - 1} more episodes)" if len(short) > 1 else ""
+        raise DatasetError(f"{meta.root}: episode {e}: the data files hold {n} of its {length} frames{more}; "
+                           "statistics over part of the data are refused (`omega0 data validate` lists the problems)")
     out: dict[str, dict] = {}
     for key, r in run.items():
         out[key] = {"min": r.min.tolist(), "max": r.max.tolist(), "mean": r.mean.tolist(), "std": r.std.tolist(), "count": [int(r.count)]}
@@ -173,6 +185,20 @@ def compute_stats(root: str | Path, reservoir: int = 100_000, image_frames_per_e
     if image_frames_per_episode > 0 and meta.views:
         out.update(_view_stats(meta, image_frames_per_episode))
     return out
+
+
+def _refuse_non_finite(path: Path, key: str, arr: np.ndarray, episode: np.ndarray, frame: np.ndarray) -> None:
+    """A NaN or inf would make every statistic of `key` NaN/inf: refuse, naming where the first is."""
+    bad = ~np.isfinite(arr)  # (N, D)
+    if not bad.any():
+        return
+    row, dim = (int(i) for i in np.argwhere(bad)[0])
+    e = int(episode[row])
+    frames = np.flatnonzero(bad.any(1) & (episode == e))
+    kind = "NaN" if np.isnan(arr[row, dim]) else "inf"
+    raise DatasetError(f"{path}: episode {e}, frame {int(frame[row])}, field {key}[{dim}]: {kind} value "
+                       f"({len(frames)} bad frames in this episode, {int(bad.any(1).sum())} in the file); statistics "
+                       "would be NaN/inf, refused (`omega0 data validate` lists every bad value)")
 
 
 def _view_stats(meta, per_episode: int) -> dict:
