@@ -26,10 +26,20 @@ its first d actions lie in the past and are skipped, never replayed:
 This needs d <= K (a result before the next update) and K <= H - d (the chunk lasts
 until the next result arrives); other configurations are refused.
 
+Where d comes from. On the robot (`simulated_delay=None`): measured wall-clock latency
+(sync: ceil(latency * fps), the steps that would pass while the robot waits; async: the
+steps between observation and arrival). In simulation, `simulated_delay` fixes d in control
+steps and no clock enters any decision, so a rollout depends only on the policy, the seed
+and the settings, never on the machine's load:
+
+    automatic prefix  M = min(max_prefix, max(1, d))        (sync and async)
+    async arrival     chunk observed at s is taken up at exactly s + d (inference inline)
+    deadline_s        dropped iff d / fps > deadline_s, while a chunk runs (no timeout)
+
 Everything is done in NORMALIZED action space (the policy's output); each command is
-denormalized exactly once, in `CommandGuard.filter`, with `policy.norm_stats`. With a
-fixed `prefix` the executor is deterministic given its seed (the noise of every update
-comes from one seeded generator); the automatic prefix follows measured wall-clock delay.
+denormalized exactly once, in `CommandGuard.filter`, with `policy.norm_stats`. The noise of
+every update comes from one seeded generator, so with a fixed `prefix` or a
+`simulated_delay` the executor is deterministic given its seed.
 """
 
 from __future__ import annotations
@@ -63,6 +73,8 @@ class ExecutorConfig:
     expected_delay: int | None = None  # d in steps before any measurement (async validation uses it)
     delay_window: int = 10  # the delay estimate is the max over this many recent updates
     deadline_s: float | None = None  # an inference slower than this is dropped; the chunk continues
+    # d in control steps, fixed (simulation); None = measured wall-clock latency (the real robot)
+    simulated_delay: int | None = None
     steps: int | None = None  # denoising steps passed to sample_actions (None: the policy's default)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
 
@@ -86,6 +98,8 @@ class ExecutorConfig:
             raise ValueError(f"ExecutorConfig.delay_window must be >= 1, got {self.delay_window}")
         if self.deadline_s is not None and not self.deadline_s > 0:
             raise ValueError(f"ExecutorConfig.deadline_s must be positive or None, got {self.deadline_s}")
+        if self.simulated_delay is not None and self.simulated_delay < 0:
+            raise ValueError(f"ExecutorConfig.simulated_delay must be None or >= 0, got {self.simulated_delay}")
 
 
 # Named presets; the last four are the boundary-smoothness ablation of benchmarks/runtime.py.
@@ -141,6 +155,7 @@ class RecedingHorizonExecutor:
 
     Synchronous: at every K-th step the call blocks on inference (at most `deadline_s`
     once a chunk is running; a late result is dropped and the current chunk continues).
+    With `simulated_delay` set, d is that many steps whatever inference really takes.
     Any object with `sample_actions(observation, prefix=None, noise=None, steps=None)` and
     `norm_stats` works as policy (a local `Omega0Policy`, or `RemotePolicy` for a server).
     """
@@ -181,8 +196,16 @@ class RecedingHorizonExecutor:
         return action
 
     @property
+    def simulated(self) -> bool:
+        """Latency is simulated (`simulated_delay`): no wall-clock time enters any decision."""
+        return self.config.simulated_delay is not None
+
+    @property
     def delay_estimate(self) -> int:
-        """Control steps that pass during inference (max over recent updates)."""
+        """Control steps that pass during inference: `simulated_delay` when set, else the
+        max over recent measured updates."""
+        if self.simulated:
+            return self.config.simulated_delay
         if self._delays:
             return max(self._delays)
         return self.config.expected_delay if self.config.expected_delay is not None else 0
@@ -231,7 +254,13 @@ class RecedingHorizonExecutor:
         self._delays: collections.deque[int] = collections.deque(maxlen=self.config.delay_window)
 
     def _needs_worker(self) -> bool:
+        if self.simulated:  # inline: the result is taken up at a step fixed by simulated_delay
+            return False
         return self.asynchronous or self.config.deadline_s is not None
+
+    def _latency_for_decisions(self, measured_s: float) -> float:
+        """Seconds an inference counts as having taken (simulated, or the measured wall clock)."""
+        return self.config.simulated_delay / self.config.fps if self.simulated else measured_s
 
     def _launch(self, observation: dict[str, Any], t: int) -> None:
         H = self.config.horizon
@@ -257,14 +286,16 @@ class RecedingHorizonExecutor:
 
     def _wait(self, t: int) -> None:
         p = self._pending
-        if p is None or p.future is None:
-            self._poll(t)
+        if p is None:
             return
         covered = self._plan is not None and t - self._plan_start < self.config.horizon
+        p.blocking = not covered
+        if p.future is None:
+            self._poll(t)
+            return
         if self.asynchronous and covered:
             return  # the current chunk keeps running; the result is picked up when ready
         timeout = None
-        p.blocking = not covered
         if covered and self.config.deadline_s is not None:
             timeout = max(0.0, self.config.deadline_s - (time.perf_counter() - p.launched))
         concurrent.futures.wait([p.future], timeout=timeout)
@@ -279,6 +310,9 @@ class RecedingHorizonExecutor:
                 return
             result = p.future.result()  # re-raises an inference error here, with its traceback
         else:
+            if (self.asynchronous and self.simulated and not p.blocking
+                    and t - p.obs_step < self.config.simulated_delay):
+                return  # computed already, but in simulated time it arrives at obs_step + d
             result = p.result
         self._pending = None
         chunk, finished = result
@@ -286,20 +320,24 @@ class RecedingHorizonExecutor:
         rec.latency_s = finished - p.launched
         rec.arrival_step = t
         d = t - p.obs_step  # control steps that passed during inference
-        if not self.asynchronous:  # the robot waited: the steps that WOULD pass during inference
+        if self.simulated:
+            self._delays.append(self.config.simulated_delay)
+        elif not self.asynchronous:  # the robot waited: the steps that WOULD pass during inference
             self._delays.append(math.ceil(rec.latency_s * self.config.fps - 1e-9))
         elif not p.blocking:  # a start-up wait says nothing about the delay while running
             self._delays.append(d)
         if self.asynchronous and d > self.config.execute:
             logger.warning("update at step %d: delay of %d steps exceeds execute K=%d; updates fall behind",
                            p.obs_step, d, self.config.execute)
-        late = self.config.deadline_s is not None and rec.latency_s > self.config.deadline_s
+        latency_s = self._latency_for_decisions(rec.latency_s)
+        late = self.config.deadline_s is not None and latency_s > self.config.deadline_s
         running = self._plan is not None and 0 <= t - self._plan_start < self.config.horizon
         if (late and running) or d >= self.config.horizon:  # late with nothing to continue: still used
             rec.dropped = True
             logger.warning(
-                "update at step %d: inference took %.1f ms (%d steps), past its deadline; "
-                "the current chunk continues", p.obs_step, 1e3 * rec.latency_s, d,
+                "update at step %d: inference took %.1f ms%s (%d steps), past its deadline; "
+                "the current chunk continues", p.obs_step, 1e3 * latency_s,
+                " (simulated)" if self.simulated else "", d,
             )
             self._next_update = min(self._next_update, t)  # replan from a fresh observation now
             return
@@ -378,14 +416,16 @@ class AsyncExecutor(RecedingHorizonExecutor):
     The delay d is measured in control steps (steps between an update's observation and
     the step its result is first used) and tracked over recent updates; it sets the
     automatic prefix. Actions of a new chunk whose time has passed are skipped. The
-    configuration is checked against d <= K <= H - d with d = `expected_delay` (or
-    `max_prefix` when unset) and refused with a clear error otherwise.
+    configuration is checked against d <= K <= H - d with d = `simulated_delay`, else
+    `expected_delay` (or `max_prefix` when both are unset), and refused with a clear error
+    otherwise. With `simulated_delay` inference runs inline and its result is used from
+    exactly d steps after its observation (the simulated clock, not the wall clock).
     """
 
     asynchronous = True
 
     def __init__(self, policy, config: ExecutorConfig | None = None, seed: int = 0) -> None:
         config = config or ExecutorConfig()
-        d = config.expected_delay if config.expected_delay is not None else config.max_prefix
+        d = next(v for v in (config.simulated_delay, config.expected_delay, config.max_prefix) if v is not None)
         check_async_timing(config.horizon, config.execute, d)
         super().__init__(policy, config, seed)
