@@ -8,6 +8,9 @@ Policies:
   actions alone (does the latent carry the task?);
 - ``checkpoint``: an Omega0Policy checkpoint driven by the runtime's
   RecedingHorizonExecutor (omega0.runtime.executor), which returns unnormalized actions.
+  Its latency is simulated: ``--delay N`` control steps (default 0), whatever inference
+  really takes, so a rollout depends only on the checkpoint, the seed and the settings,
+  not on the machine's load.
 
 Trial i of every task uses seed S+i, so every policy sees the same layouts. Results are
 scored by omega0.eval.metrics (the code `omega0 eval score` uses); with --out the per-trial
@@ -50,6 +53,7 @@ class RolloutConfig:
     controller_dir: str | None = None
     video: bool = True
     execute: int | None = None  # executor's K (default: the executor's own)
+    delay: int = 0  # simulated inference latency in control steps (ExecutorConfig.simulated_delay)
 
     def __post_init__(self) -> None:
         if self.policy not in POLICIES:
@@ -62,6 +66,8 @@ class RolloutConfig:
             raise ValueError(f"rollout: --trials must be >= 1, got {self.trials}")
         if self.max_steps is not None and self.max_steps < 1:
             raise ValueError(f"rollout: --max-steps must be >= 1, got {self.max_steps}")
+        if self.delay < 0:
+            raise ValueError(f"rollout: --delay must be >= 0 control steps, got {self.delay}")
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -79,6 +85,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--max-steps", type=int, default=None, help="cap on control steps per trial (default: the task's time limit)")
     p.add_argument("--controller", default=None, help="motion codec checkpoint dir (default: shipped)")
     p.add_argument("--execute", type=int, default=None, help="executor: actions executed per plan (K)")
+    p.add_argument("--delay", type=int, default=0,
+                   help="executor: simulated inference latency in control steps (sets the RTC prefix; "
+                        "no wall-clock time enters a rollout)")
     p.add_argument("--no-video", action="store_true", help="do not write the MP4s")
     p.add_argument("--workers", type=int, default=1, help="parallel processes (trials are split among them)")
     p.add_argument("--out", default=None, help="write the CSV, report, plots and videos here")
@@ -163,13 +172,18 @@ def load_checkpoint_policy(directory: str):
     return policy
 
 
-def run_checkpoint(env, seed: int, policy, limit: int, frames: list | None, execute: int | None):
-    """The policy through the runtime's receding-horizon executor (never a second executor here)."""
+def run_checkpoint(env, seed: int, policy, limit: int, frames: list | None, execute: int | None,
+                   delay: int | None = 0):
+    """The policy through the runtime's receding-horizon executor (never a second executor here).
+
+    `delay` is the simulated inference latency in control steps (ExecutorConfig.simulated_delay);
+    None measures wall-clock latency as on the robot, which makes the rollout depend on load.
+    """
     from omega0.runtime.executor import ExecutorConfig, RecedingHorizonExecutor
 
     from omega0.runtime.safety import SafetyStop
 
-    cfg = ExecutorConfig() if execute is None else ExecutorConfig(execute=execute)
+    cfg = ExecutorConfig(simulated_delay=delay, **({} if execute is None else {"execute": execute}))
     executor = RecedingHorizonExecutor(policy, config=cfg, seed=seed)
     state = {"reset": False, "stopped": None}
 
@@ -220,7 +234,7 @@ def _run_job(job: tuple[RolloutConfig, str, list[int]]) -> list[dict]:
                 rec["expert_stages"], _, actions = run_expert(env, seed, codec, limit, None)
                 stages, steps = run_replay(env, seed, actions, limit, frames)
             else:
-                stages, steps = run_checkpoint(env, seed, policy, limit, frames, cfg.execute)
+                stages, steps = run_checkpoint(env, seed, policy, limit, frames, cfg.execute, cfg.delay)
             rec.update(stages=stages, steps=steps, seconds=round(time.time() - t0, 2))
             if frames:
                 from omega0.sim.env import render_video
@@ -283,6 +297,7 @@ def run_rollout(args: argparse.Namespace) -> int:
             policy=args.policy, tasks=_parse_tasks(args.tasks), trials=args.trials, seed=args.seed,
             checkpoint=args.checkpoint, out=args.out, max_steps=args.max_steps,
             controller_dir=args.controller, video=not args.no_video, execute=args.execute,
+            delay=getattr(args, "delay", 0),
         )
     except (ValueError, KeyError) as exc:
         print(f"omega0 eval rollout: {exc}", file=sys.stderr)
