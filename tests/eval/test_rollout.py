@@ -52,11 +52,14 @@ def test_replay_reproduces_the_expert_trajectory():
     assert steps == rsteps == len(actions) == 15
 
 
-def test_bad_arguments_are_refused(tmp_path, capsys):
+def test_bad_arguments_are_refused(tmp_path, capsys, monkeypatch):
     from omega0.eval.rollout import run_rollout
 
-    assert run_rollout(_args(tmp_path, "checkpoint")) == 2  # no --checkpoint
-    assert "needs --checkpoint" in capsys.readouterr().err
+    monkeypatch.setattr("omega0.sim.assets.shipped_policy_dir", lambda: tmp_path / "no-policy")
+    assert run_rollout(_args(tmp_path, "checkpoint")) == 2  # no --checkpoint, and none shipped
+    assert "no policy is shipped yet" in capsys.readouterr().err
+    assert run_rollout(_args(tmp_path, "expert", delay=-1)) == 2
+    assert "--delay" in capsys.readouterr().err
     assert run_rollout(_args(tmp_path, "expert", tasks="pick_and_plice")) == 2
     assert "did you mean 'pick_and_place'" in capsys.readouterr().err
 

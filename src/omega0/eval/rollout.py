@@ -6,11 +6,11 @@ Policies:
 - ``replay``: the expert runs on the trial's seed through the codec and its [latent, hand]
   actions are recorded; the env is reset to the same seed and driven open-loop by those
   actions alone (does the latent carry the task?);
-- ``checkpoint``: an Omega0Policy checkpoint driven by the runtime's
-  RecedingHorizonExecutor (omega0.runtime.executor), which returns unnormalized actions.
-  Its latency is simulated: ``--delay N`` control steps (default 0), whatever inference
-  really takes, so a rollout depends only on the checkpoint, the seed and the settings,
-  not on the machine's load.
+- ``checkpoint``: an Omega0Policy checkpoint (``--checkpoint DIR``; default the shipped one,
+  omega0/sim/assets/policy) driven by the runtime's RecedingHorizonExecutor
+  (omega0.runtime.executor), which returns unnormalized actions. Its latency is simulated:
+  ``--delay N`` control steps (default 0), whatever inference really takes, so a rollout
+  depends only on the checkpoint, the seed and the settings, not on the machine's load.
 
 Trial i of every task uses seed S+i, so every policy sees the same layouts. Results are
 scored by omega0.eval.metrics (the code `omega0 eval score` uses); with --out the per-trial
@@ -78,7 +78,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         description=__doc__.split("\n\n")[0],
     )
     p.add_argument("--policy", choices=POLICIES, required=True)
-    p.add_argument("--checkpoint", default=None, help="policy checkpoint directory (for --policy checkpoint)")
+    p.add_argument("--checkpoint", default=None,
+                   help="policy checkpoint directory (for --policy checkpoint; default: the shipped one)")
     p.add_argument("--tasks", required=True, help="comma-separated task names, or 'all'")
     p.add_argument("--trials", type=int, default=10, help="trials per task (trial i uses seed SEED+i)")
     p.add_argument("--seed", type=int, default=0)
@@ -293,13 +294,16 @@ def run_rollout(args: argparse.Namespace) -> int:
     from omega0.eval.metrics import format_table, score_trials, write_trials_csv
 
     try:
+        checkpoint = args.checkpoint
+        if args.policy == "checkpoint" and not checkpoint:
+            checkpoint = str(_shipped_checkpoint())
         cfg = RolloutConfig(
             policy=args.policy, tasks=_parse_tasks(args.tasks), trials=args.trials, seed=args.seed,
-            checkpoint=args.checkpoint, out=args.out, max_steps=args.max_steps,
+            checkpoint=checkpoint, out=args.out, max_steps=args.max_steps,
             controller_dir=args.controller, video=not args.no_video, execute=args.execute,
             delay=getattr(args, "delay", 0),
         )
-    except (ValueError, KeyError) as exc:
+    except (ValueError, KeyError, FileNotFoundError) as exc:
         print(f"omega0 eval rollout: {exc}", file=sys.stderr)
         return 2
     if cfg.checkpoint and not Path(cfg.checkpoint).is_dir():
@@ -334,6 +338,21 @@ def run_rollout(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(report))
     return 0
+
+
+def _shipped_checkpoint() -> Path:
+    """The policy shipped with omega0, or a clear error saying it is not there yet."""
+    from omega0.sim.assets import shipped_policy_dir
+
+    directory = shipped_policy_dir()
+    if not directory.is_dir():
+        raise FileNotFoundError(
+            f"no --checkpoint given and no policy is shipped yet ({directory} does not exist); pass "
+            "--checkpoint DIR, or train one (`make demo`, or `omega0 sim collect ... --out DATA` then "
+            "`omega0 train stage2/stage3 --config sim --dataset DATA --out RUN`) and copy its "
+            f"RUN/step-XXXXXXXX directory to {directory}"
+        )
+    return directory
 
 
 def _replay_table(report: dict) -> str:

@@ -92,6 +92,12 @@ def notice_text() -> str:
     )
 
 
+def shipped_policy_dir() -> Path:
+    """Where the ω-0 `sim` policy shipped with omega0 lives (omega0/sim/assets/policy), the default
+    of `omega0 eval rollout --policy checkpoint`; it may not exist (no policy shipped yet)."""
+    return Path(__file__).resolve().parent / "assets" / "policy"
+
+
 def cache_root() -> Path:
     return Path(os.environ.get("OMEGA0_CACHE", Path.home() / ".cache" / "omega0"))
 
