@@ -301,3 +301,32 @@ def test_reset_bounds_executor_steps_as_infer_does(client, steps):
         client.request({"type": "reset", "task": "t", "executor": {"steps": steps}})
     client.request({"type": "reset", "task": "t", "executor": {"steps": 4}})
     assert client.act(observation(0)).shape == (66,)
+
+
+def test_idle_connections_are_closed_and_free_their_slot(real_norm_stats):
+    import time
+
+    policy = ScriptedPolicy(norm_stats=real_norm_stats)
+    with PolicyServer(policy, ServerConfig(port=0, max_clients=1, idle_timeout_s=0.5)) as srv:
+        idle = raw_connect(srv)
+        with pytest.raises(InvalidStatus) as err:
+            PolicyClient(srv.url)
+        assert err.value.response.status_code == 503
+        with pytest.raises(ConnectionClosed) as closed:
+            idle.recv(timeout=5)
+        assert closed.value.rcvd.code == 1001 and "idle" in closed.value.rcvd.reason
+        with PolicyClient(srv.url) as c:  # the slot is free again; a busy client is not idle
+            for _ in range(4):
+                assert c.ping() >= 0
+                time.sleep(0.3)
+
+
+def test_serving_beyond_loopback_without_a_key_warns(real_norm_stats, caplog):
+    policy = ScriptedPolicy(norm_stats=real_norm_stats)
+    with caplog.at_level("WARNING", logger="omega0.runtime.server"):
+        with PolicyServer(policy, ServerConfig(host="127.0.0.1", port=0)):
+            pass
+        assert not [r for r in caplog.records if "NO API key" in r.getMessage()]
+        with PolicyServer(policy, ServerConfig(host="0.0.0.0", port=0)):
+            pass
+    assert [r for r in caplog.records if r.levelname == "WARNING" and "NO API key" in r.getMessage()]

@@ -24,7 +24,9 @@ every reply: decode_ms (parse + validate), queue_ms (waiting for the worker), in
 server_ms (receipt to reply). GET /healthz answers "ok". With an API key, connections must
 send `Authorization: Bearer <key>` (or `X-API-Key: <key>`); /healthz stays open.
 Messages above `max_message_bytes` get an error reply; above twice that the WebSocket
-layer closes the connection with code 1009 (message too big) before reading it.
+layer closes the connection with code 1009 (message too big) before reading it. A connection
+that sends nothing for `idle_timeout_s` is closed (code 1001), so idle clients cannot hold
+every one of the `max_clients` slots. Serving beyond loopback without an API key logs a warning.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ import concurrent.futures
 import dataclasses
 import hmac
 import http
+import ipaddress
 import itertools
 import logging
 import threading
@@ -61,6 +64,7 @@ class ServerConfig:
     max_clients: int = 64
     max_steps: int = 1000  # largest denoising `steps` a client may ask for
     max_task_chars: int = 4096  # longest task instruction (the text encoder's cache keys on it)
+    idle_timeout_s: float | None = 300.0  # close a connection silent this long (None: never)
     executor: ExecutorConfig = dataclasses.field(default_factory=ExecutorConfig)  # for "act" sessions
 
     def __post_init__(self) -> None:
@@ -70,6 +74,8 @@ class ServerConfig:
             raise ValueError(f"ServerConfig.max_message_bytes must be >= 1024, got {self.max_message_bytes}")
         if self.max_batch < 1 or self.max_clients < 1 or self.max_task_chars < 1:
             raise ValueError("ServerConfig.max_batch, max_clients and max_task_chars must be >= 1")
+        if self.idle_timeout_s is not None and not self.idle_timeout_s > 0:
+            raise ValueError(f"ServerConfig.idle_timeout_s must be positive or None, got {self.idle_timeout_s}")
         if self.api_key is not None and not self.api_key:
             raise ValueError("ServerConfig.api_key must be a non-empty string or None")
 
@@ -215,6 +221,9 @@ class PolicyServer:
             self.port = server.sockets[0].getsockname()[1]
             logger.info("policy server listening on %s (%s, horizon %s)", self.url,
                         self.metadata["embodiment"], self.metadata["horizon"])
+            if self.config.api_key is None and not _is_loopback(self.config.host):
+                logger.warning("policy server on %s has NO API key: anyone who can reach this port can drive the "
+                               "policy; set an API key, or bind 127.0.0.1", self.url)
             if ready is not None:
                 ready.set()
             await self._stop_event.wait()
@@ -242,7 +251,13 @@ class PolicyServer:
         logger.info("client %d connected from %s", session.id, ws.remote_address)
         try:
             await ws.send(self._metadata_bytes)
-            async for raw in ws:
+            while True:
+                try:
+                    raw = await asyncio.wait_for(ws.recv(), self.config.idle_timeout_s)
+                except asyncio.TimeoutError:
+                    logger.info("client %d: idle for %s s; closing", session.id, self.config.idle_timeout_s)
+                    await ws.close(code=1001, reason=f"idle for {self.config.idle_timeout_s} s")
+                    break
                 received = time.perf_counter()
                 reply = await self._reply(raw, session, received)
                 await ws.send(pack(reply))
@@ -469,6 +484,15 @@ class PolicyServer:
             raise ProtocolError(f"the policy returned non-finite actions ({int(bad.sum())} of {bad.size} values "
                                 "NaN or inf); the observation is probably far outside the training range")
         return out
+
+
+def _is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:  # a host name: it may resolve to anything
+        return False
 
 
 def _finite_float32(arr: np.ndarray, name: str) -> np.ndarray:
