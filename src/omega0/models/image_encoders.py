@@ -50,6 +50,7 @@ class VJEPAImageEncoder(nn.Module):
         super().__init__()
         self.config = config
         self.backbone = freeze(model.encoder)  # the V-JEPA predictor is not needed
+        object.__setattr__(self, "backbone_model", model)  # the whole VJEPA2Model (save_pretrained), not a submodule
         hf = model.config
         self.crop, self.patch = hf.crop_size, hf.patch_size
         self.dim = hf.hidden_size
@@ -92,12 +93,15 @@ class VJEPAImageEncoder(nn.Module):
     def train(self, mode: bool = True):  # frozen: always eval
         return super().train(False)
 
-    @torch.no_grad()
-    def forward(self, images: torch.Tensor) -> torch.Tensor:
+    def pixels(self, images: torch.Tensor) -> torch.Tensor:
+        """The backbone's input: (B, 1, 3, crop, crop) normalized, a one-frame clip."""
         x = resize(images_to_float(images.to(self.mean.device)), (self.crop, self.crop))
         x = (x - self.mean) / self.std
-        x = x.unsqueeze(1).to(next(self.backbone.parameters()).dtype)  # (B, 1, 3, crop, crop): a one-frame clip
-        return self.backbone(pixel_values_videos=x).last_hidden_state  # (B, N, D)
+        return x.unsqueeze(1).to(next(self.backbone.parameters()).dtype)
+
+    @torch.no_grad()
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return self.backbone(pixel_values_videos=self.pixels(images)).last_hidden_state  # (B, N, D)
 
     def fingerprint(self) -> str:
         return fingerprint(self.backbone, self._meta)

@@ -1,4 +1,5 @@
-"""`omega0 train {stage1,stage2,stage3}`: run a training stage (one process, or under torchrun)."""
+"""`omega0 train {stage1,stage2,stage3}`: run a training stage (one process, or under torchrun);
+`omega0 train vision`: self-supervised pretraining of the sim preset's image encoder."""
 
 from __future__ import annotations
 
@@ -39,6 +40,36 @@ def register(subparsers, name: str, help_text: str) -> None:
         p.add_argument("--print-config", action="store_true", help="print the resolved config as JSON and exit")
         p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides")
         p.set_defaults(func=_train, stage=stage)
+    v = sub.add_parser("vision", help="pretrain the sim preset's V-JEPA encoder on a dataset's images (masked patches)",
+                       description="Self-supervised pretraining (masked-patch pixel prediction) of the sim "
+                       "preset's random-init V-JEPA 2 encoder on a dataset's own images; use the result with "
+                       "vision_init=DIR in `omega0 train stage2/stage3` and `omega0 cache build`.")
+    v.add_argument("--dataset", action="append", required=True, metavar="DIR", help="an ω-HOME dataset (repeatable)")
+    v.add_argument("--out", required=True, help="output directory (a VJEPA2Model save_pretrained dir); replaced")
+    v.add_argument("--model", default="sim", help="model preset whose encoder is pretrained (default sim)")
+    v.add_argument("--views", default=None, help="comma-separated view keys (default: the ego camera)")
+    v.add_argument("--steps", type=int, default=3000)
+    v.add_argument("--batch-size", type=int, default=64)
+    v.add_argument("--lr", type=float, default=1e-3)
+    v.add_argument("--frame-stride", type=int, default=2, help="use every n-th frame")
+    v.add_argument("--seed", type=int, default=0)
+    v.set_defaults(func=_vision)
+
+
+def _vision(args) -> int:
+    from omega0.training.vision import VisionSSLConfig, pretrain_vision
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    kw = {"views": tuple(v for v in args.views.split(",") if v)} if args.views else {}
+    try:
+        cfg = VisionSSLConfig(model=args.model, steps=args.steps, batch_size=args.batch_size, lr=args.lr,
+                              frame_stride=args.frame_stride, seed=args.seed, **kw)
+        out = pretrain_vision(args.dataset, args.out, cfg)
+    except (ValueError, FileNotFoundError, KeyError) as exc:
+        print(f"omega0 train vision: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(json.loads((Path(out) / "vision_ssl.json").read_text())))
+    return 0
 
 
 def _train(args) -> int:

@@ -88,6 +88,7 @@ class TrainConfig:
     # Initialization.
     init_from: str | None = None  # stage3: a Stage-2 checkpoint directory
     vlm_checkpoint: str | None = None  # stages 2-3: a Stage-1 action-VLM checkpoint directory
+    vision_init: str | None = None  # stages 2-3: random-init V-JEPA weights from `omega0 train vision` (sim)
     lora: bool = False  # stage1: LoRA adapters instead of a full fine-tune
     lora_rank: int = 16
     fast_tokenizer: str | None = None  # stage1: a fitted FAST tokenizer dir (None: fit one on the data)

@@ -51,6 +51,8 @@ def cache_command_suffix(cfg: TrainConfig) -> str:
         s += f" --checkpoint {cfg.init_from}"
     if cfg.vlm_checkpoint:
         s += f" vlm_checkpoint={cfg.vlm_checkpoint}"
+    if cfg.vision_init:
+        s += f" vision_init={cfg.vision_init}"
     if cfg.init_seed:
         s += f" init_seed={cfg.init_seed}"
     for kv in cfg.model_overrides:
@@ -124,7 +126,15 @@ def build_policy(cfg: TrainConfig, norm_stats):
         return policy
     if cfg.stage == "stage3":
         log.warning("stage3 without init_from (a Stage-2 checkpoint): the policy starts from random weights")
-    return Omega0Policy(model_config(cfg), norm_stats)
+    policy = Omega0Policy(model_config(cfg), norm_stats)
+    if cfg.vision_init:
+        if policy.encoders.vjepa is None or policy.config.encoders.vjepa.path:
+            raise ValueError("vision_init= needs a random-init V-JEPA image encoder (image_encoder='vjepa', no vjepa.path)")
+        from omega0.training.vision import load_vision_init
+
+        load_vision_init(policy.encoders.vjepa, cfg.vision_init)
+        log.info("V-JEPA weights from %s", cfg.vision_init)
+    return policy
 
 
 def resolve_views(cfg: TrainConfig, mc) -> tuple[tuple[str, ...], object]:

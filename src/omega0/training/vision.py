@@ -1,0 +1,173 @@
+"""Self-supervised pretraining of the `sim` preset's image encoder on a benchmark's own images.
+
+The paper's V-JEPA encoder is frozen because it is *pretrained*. No pretrained weights can
+be downloaded here, and a random-init encoder gives the policy little to work with, so the
+embedded benchmark pretrains its (small) V-JEPA 2 encoder on the demonstrations' images
+and then freezes it, exactly as the paper freezes its encoder: caches stay valid and the
+policy's recipe is unchanged.
+
+Objective (masked image modelling, in the spirit of V-JEPA's mask-and-predict): random
+patches of the input are blanked, the encoder sees the whole corrupted image, and a linear
+head predicts the blanked patches' pixels (per-patch normalized, as MAE/SimMIM do).
+SIMPLIFICATION: V-JEPA predicts the masked patches' *features* of an EMA target encoder;
+that needs far more training than a 2-core CPU allows before it stops collapsing, so the
+targets here are pixels. The encoder is the same `VJEPA2Model` class the `full` preset
+loads; the result is written with `save_pretrained` and applied with `vision_init=DIR`
+(training and `omega0 cache build`), so the policy checkpoint carries the weights.
+
+    omega0 train vision --dataset DATA [--dataset ...] --out DIR [--steps 3000]
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from omega0.data.keys import IMAGE_EGO
+from omega0.training.optim import WarmupCosine
+
+log = logging.getLogger(__name__)
+
+RECORD = "vision_ssl.json"
+
+
+@dataclass(frozen=True)
+class VisionSSLConfig:
+    model: str = "sim"  # the omega0.models preset whose V-JEPA encoder is pretrained
+    views: tuple[str, ...] = (IMAGE_EGO,)
+    frame_stride: int = 2  # every n-th frame of every episode
+    steps: int = 3000
+    batch_size: int = 64
+    lr: float = 1e-3
+    weight_decay: float = 0.05
+    mask_ratio: float = 0.5
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.steps < 1 or self.batch_size < 1 or self.frame_stride < 1:
+            raise ValueError("steps, batch_size and frame_stride must be >= 1")
+        if not 0 < self.mask_ratio < 1:
+            raise ValueError(f"mask_ratio must be in (0, 1), got {self.mask_ratio}")
+
+
+def load_images(roots: list[str], views: tuple[str, ...], stride: int) -> np.ndarray:
+    """Every `stride`-th frame of every episode's views, (N, H, W, 3) uint8."""
+    from tqdm import tqdm
+
+    from omega0.data import OmegaDataset
+
+    out = []
+    for root in roots:
+        ds = OmegaDataset(root, views=views, load_future=False)
+        for e in tqdm(range(ds.meta.num_episodes), desc=f"images {Path(root).name}"):
+            ep = ds.read_episode(e, keys=list(views))
+            out += [np.asarray(ep[v])[::stride] for v in views]
+    if not out:
+        raise ValueError(f"no images in {roots}")
+    return np.concatenate(out)
+
+
+def patchify(x: torch.Tensor, p: int) -> torch.Tensor:
+    """(B, 3, H, W) -> (B, N, 3*p*p), row-major patches (the encoder's token order)."""
+    B, C, H, W = x.shape
+    x = x.view(B, C, H // p, p, W // p, p)  # (B, C, gh, p, gw, p)
+    return x.permute(0, 2, 4, 1, 3, 5).reshape(B, (H // p) * (W // p), C * p * p)
+
+
+def masked_pixel_loss(encoder, head: nn.Module, images: torch.Tensor, mask_ratio: float,
+                      generator: torch.Generator) -> torch.Tensor:
+    """Blank a random `mask_ratio` of patches, predict their per-patch-normalized pixels."""
+    x = encoder.pixels(images)[:, 0]  # (B, 3, crop, crop), normalized
+    p = encoder.patch
+    target = patchify(x, p)  # (B, N, 3pp)
+    target = (target - target.mean(-1, keepdim=True)) / (target.var(-1, keepdim=True) + 1e-6).sqrt()
+    B, N = target.shape[:2]
+    masked = torch.rand(B, N, generator=generator) < mask_ratio  # (B, N)
+    g = encoder.grid
+    pix_mask = masked.view(B, 1, g[0], 1, g[1], 1).expand(-1, 3, -1, p, -1, p).reshape_as(x)
+    tokens = encoder.backbone(pixel_values_videos=torch.where(pix_mask, 0.0, x).unsqueeze(1)).last_hidden_state
+    err = ((head(tokens) - target) ** 2).mean(-1)  # (B, N)
+    return (err * masked).sum() / masked.sum().clamp(min=1)
+
+
+def pretrain_vision(roots: list[str], out: str | Path, cfg: VisionSSLConfig, progress: bool = True) -> Path:
+    """Train the preset's V-JEPA encoder on the datasets' images; write it to `out` atomically."""
+    from tqdm import tqdm
+
+    from omega0.models import get_config
+    from omega0.models.image_encoders import VJEPAImageEncoder
+
+    out = Path(out)
+    torch.manual_seed(cfg.seed)
+    enc_cfg = get_config(cfg.model).encoders.vjepa
+    if enc_cfg.path is not None:
+        raise ValueError(f"model preset {cfg.model!r} loads a pretrained V-JEPA from {enc_cfg.path}; nothing to pretrain")
+    images = load_images(roots, cfg.views, cfg.frame_stride)
+    encoder = VJEPAImageEncoder.build(enc_cfg)
+    for prm in encoder.backbone.parameters():
+        prm.requires_grad_(True)
+    encoder.backbone.train()
+    head = nn.Linear(encoder.dim, 3 * encoder.patch**2)
+    params = list(encoder.backbone.parameters()) + list(head.parameters())
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, WarmupCosine(max(1, cfg.steps // 20), cfg.steps, 0.05))
+    gen = torch.Generator().manual_seed(cfg.seed)
+    losses: list[float] = []
+    t0 = time.perf_counter()
+    bar = tqdm(range(cfg.steps), desc="vision ssl", disable=not progress)
+    for _ in bar:
+        idx = torch.randint(0, len(images), (cfg.batch_size,), generator=gen)
+        batch = torch.from_numpy(images[idx.numpy()])
+        flip = torch.rand(cfg.batch_size, generator=gen) < 0.5  # mirrored layouts exist (either hand)
+        batch = torch.where(flip[:, None, None, None], batch.flip(2), batch)
+        loss = masked_pixel_loss(encoder, head, batch, cfg.mask_ratio, gen)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        sched.step()
+        losses.append(float(loss))
+        if len(losses) % 50 == 0:
+            bar.set_postfix(loss=f"{np.mean(losses[-50:]):.4f}")
+    encoder.backbone.eval()
+    model = encoder.backbone_model
+    tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"
+    tmp.mkdir(parents=True, exist_ok=True)
+    model.save_pretrained(str(tmp), safe_serialization=True)
+    record = {"config": asdict(cfg), "datasets": [str(r) for r in roots], "images": int(len(images)),
+              "loss_first_100": float(np.mean(losses[:100])), "loss_last_100": float(np.mean(losses[-100:])),
+              "seconds": round(time.perf_counter() - t0, 1)}
+    (tmp / RECORD).write_text(json.dumps(record, indent=2))
+    if out.exists():
+        import shutil
+
+        shutil.rmtree(out)
+    os.replace(tmp, out)
+    log.info("wrote %s (masked-pixel loss %.4f -> %.4f)", out, record["loss_first_100"], record["loss_last_100"])
+    return out
+
+
+def load_vision_init(encoder, directory: str | Path) -> None:
+    """Copy a `pretrain_vision` encoder's weights into a (random-init) VJEPAImageEncoder, in place."""
+    from transformers import VJEPA2Model
+
+    from omega0.models.backbone_utils import require_files
+
+    root = require_files(directory, "vision_init (an `omega0 train vision` output)", ("config.json",),
+                         ("model.safetensors",))
+    src = VJEPA2Model.from_pretrained(str(root), local_files_only=True).encoder
+    want = {k: tuple(v.shape) for k, v in encoder.backbone.state_dict().items()}
+    have = {k: tuple(v.shape) for k, v in src.state_dict().items()}
+    if want != have:
+        diff = sorted(k for k in set(want) | set(have) if want.get(k) != have.get(k))[:4]
+        raise ValueError(f"{root}: its encoder does not fit this policy's V-JEPA config (differs at {diff})")
+    with torch.no_grad():
+        encoder.backbone.load_state_dict(src.state_dict())
