@@ -156,3 +156,27 @@ def _wait_for(cond, proc, timeout):
         if time.time() - t0 > timeout:
             raise AssertionError("timed out waiting for the child")
         time.sleep(0.002)
+
+
+def _lr_at(run: Path, step: int) -> float:
+    return json.loads((run / ckpt_io.step_dir_name(step) / "trainer_state.json").read_text())["scheduler"]["_last_lr"][0]
+
+
+def test_resume_with_more_steps_extends_the_schedule(tmp_path, caplog):
+    """--steps 3, then --steps 6 --resume: steps 4-6 follow a 6-step run's lr, not the 3-step floor (issue 15 #7)."""
+    torch.set_num_threads(1)
+    cfg = dict(save_every=1, keep_last=10, warmup_steps=1)
+    Trainer(_cfg(steps=3, **cfg), standin_recipe(), tmp_path / "a").fit()
+    with caplog.at_level("WARNING", logger="omega0.training.trainer"):
+        Trainer(_cfg(steps=6, **cfg), standin_recipe(), tmp_path / "a").fit(resume=tmp_path / "a")
+    assert "steps 3 -> 6" in caplog.text
+    Trainer(_cfg(steps=6, **cfg), standin_recipe(), tmp_path / "b").fit()
+    for step in (4, 5, 6):
+        assert _lr_at(tmp_path / "a", step) == pytest.approx(_lr_at(tmp_path / "b", step), rel=1e-9), step
+    assert _lr_at(tmp_path / "a", 4) > 2 * _lr_at(tmp_path / "a", 3 + 3)  # not stuck at the floor
+    # resuming with the config it was saved with changes nothing and says nothing
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="omega0.training.trainer"):
+        Trainer(_cfg(steps=6, **cfg), standin_recipe(), tmp_path / "b").fit(resume=tmp_path / "b" / "step-00000004")
+    assert "laid out again" not in caplog.text
+    assert _lr_at(tmp_path / "b", 5) == pytest.approx(_lr_at(tmp_path / "a", 5), rel=1e-9)

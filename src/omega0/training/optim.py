@@ -43,6 +43,37 @@ def build_scheduler(optimizer: torch.optim.Optimizer, cfg: TrainConfig) -> torch
     return torch.optim.lr_scheduler.LambdaLR(optimizer, WarmupCosine(cfg.warmup_steps, cfg.steps, cfg.min_lr_ratio))
 
 
+def relay_schedule(scheduler: torch.optim.lr_scheduler.LambdaLR, cfg: TrainConfig) -> list[str]:
+    """Lay a restored scheduler's schedule out again from `cfg`; return what changed ("steps 3 -> 6").
+
+    LambdaLR.load_state_dict restores the saved WarmupCosine (its warm-up, total and floor) and
+    base lr, so a resume with a larger `steps` would otherwise keep the old, finished schedule
+    and train on at the floor. After this the resumed run follows the schedule a fresh run with
+    `cfg` would follow, from the resumed step on (the lr may jump at that step).
+    """
+    changes = []
+    want = {"warmup": cfg.warmup_steps, "total": max(cfg.steps, 1), "min_ratio": cfg.min_lr_ratio}
+    names = {"warmup": "warmup_steps", "total": "steps", "min_ratio": "min_lr_ratio"}
+    for fn in scheduler.lr_lambdas:
+        for key, value in want.items():
+            if getattr(fn, key) != value:
+                change = f"{names[key]} {getattr(fn, key)} -> {value}"
+                if change not in changes:
+                    changes.append(change)
+                setattr(fn, key, value)
+    if any(b != cfg.lr for b in scheduler.base_lrs):
+        changes.append(f"lr {scheduler.base_lrs[0]:g} -> {cfg.lr:g}")
+        scheduler.base_lrs = [cfg.lr for _ in scheduler.base_lrs]
+        for group in scheduler.optimizer.param_groups:
+            group["initial_lr"] = cfg.lr
+    if changes:
+        lrs = [base * fn(scheduler.last_epoch) for base, fn in zip(scheduler.base_lrs, scheduler.lr_lambdas)]
+        for group, lr in zip(scheduler.optimizer.param_groups, lrs):
+            group["lr"] = lr
+        scheduler._last_lr = list(lrs)
+    return changes
+
+
 class EMA:
     """Exponential moving average of named parameters (the trained ones: predictor, fusion, DiT ...).
 

@@ -14,6 +14,8 @@ Exact resume: a checkpoint stores the raw weights, the optimizer, the scheduler,
 the python/numpy/torch RNG states and the data position (= steps x per-rank batch); the
 DataLoader gets its own generator so that creating an iterator never draws from the global
 torch RNG. On CPU with deterministic settings, N steps + resume + N steps reproduce 2N steps.
+Resuming with another `steps`, `lr`, `warmup_steps` or `min_lr_ratio` lays the schedule out
+again from the new config (with a warning): from the resumed step on, the lr is a fresh run's.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ from torch.utils.data import DataLoader, Dataset
 from omega0.training import checkpoint as ckpt_io
 from omega0.training.config import TrainConfig
 from omega0.training.distributed import DistEnv, all_mean, any_rank, unwrap, wrap
-from omega0.training.optim import EMA, build_optimizer, build_scheduler
+from omega0.training.optim import EMA, build_optimizer, build_scheduler, relay_schedule
 from omega0.training.sampler import MixtureSampler
 
 log = logging.getLogger(__name__)
@@ -240,6 +242,13 @@ class Trainer:
         else:
             self.optimizer.load_state_dict(opt)
         self.scheduler.load_state_dict(state["scheduler"])
+        before = self.scheduler.get_last_lr()[0]
+        changes = relay_schedule(self.scheduler, self.cfg)
+        if changes and self.env.is_main:
+            log.warning("%s: the learning-rate schedule is laid out again for this run (%s): from step %d "
+                        "on the lr follows a fresh run with these settings (lr at step %d: %.3g -> %.3g)",
+                        ckpt, ", ".join(changes), int(state["step"]), int(state["step"]), before,
+                        self.scheduler.get_last_lr()[0])
         if self.ema is not None:
             shadow = ckpt_io.load_tensors(ckpt / "ema.safetensors")
             named = dict(self.trained)
