@@ -180,3 +180,36 @@ def test_resume_with_more_steps_extends_the_schedule(tmp_path, caplog):
         Trainer(_cfg(steps=6, **cfg), standin_recipe(), tmp_path / "b").fit(resume=tmp_path / "b" / "step-00000004")
     assert "laid out again" not in caplog.text
     assert _lr_at(tmp_path / "b", 5) == pytest.approx(_lr_at(tmp_path / "a", 5), rel=1e-9)
+
+
+@pytest.mark.parametrize("killed_after", [1, 0], ids=["between-renames", "before-renames"])
+def test_resave_killed_between_renames_keeps_the_step(tmp_path, monkeypatch, killed_after):
+    """A re-save of step N killed after `step-N -> .tmp-old-*` keeps step N resumable, and the
+    next save puts it back under `step-N` and leaves no `.tmp-*` behind (issue 15 #8)."""
+    torch.set_num_threads(1)
+    run = tmp_path / "run"
+    Trainer(_cfg(steps=2, save_every=1), standin_recipe(), run).fit()
+    trainer = Trainer(_cfg(steps=2, save_every=1), standin_recipe(), run)
+    trainer._setup(run)  # resumed at step 2: saving now re-saves step-00000002
+    real_replace, calls = os.replace, []
+
+    def dying_replace(src, dst):  # the process "dies" at the rename after `killed_after` of them
+        if len(calls) == killed_after:
+            raise SystemExit("killed")
+        calls.append((src, dst))
+        real_replace(src, dst)
+
+    monkeypatch.setattr(ckpt_io.os, "replace", dying_replace)
+    with pytest.raises(SystemExit):
+        trainer.save()
+    monkeypatch.setattr(ckpt_io.os, "replace", real_replace)
+    trainer.close()
+    if killed_after == 1:
+        assert not (run / "step-00000002").exists() and list(run.glob(".tmp-old-step-00000002-*"))
+    ck = ckpt_io.latest_checkpoint(run)
+    assert json.loads((ck / "trainer_state.json").read_text())["step"] == 2
+    StandInModel.from_pretrained(ck)
+    res = Trainer(_cfg(steps=3, save_every=1), standin_recipe(), run).fit(resume=run)
+    assert res.step == 3
+    assert sorted(p.name for p in run.iterdir() if p.name.startswith(("step-", ".tmp"))) == [
+        "step-00000002", "step-00000003"]

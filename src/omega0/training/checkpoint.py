@@ -13,6 +13,15 @@
 Nothing is pickled: tensors go to safetensors, everything else to JSON. A SIGKILL during a
 write leaves only a `.tmp-*` directory beside the previous complete checkpoints, which
 `latest_checkpoint` ignores (and the next save sweeps away).
+
+Re-saving a step that exists swaps two directories in two renames:
+
+    step-N -> .tmp-old-step-N-PID      (1)
+    .tmp-step-N-PID -> step-N          (2)
+
+A kill between (1) and (2) leaves step-N only under `.tmp-*` names, both complete. Neither
+copy is lost: `list_checkpoints` counts the newer complete one as step N (the new write, else
+the old one), and the next save puts it back under its name (`recover_swaps`).
 """
 
 from __future__ import annotations
@@ -32,6 +41,8 @@ from safetensors.torch import load_file, save_file
 log = logging.getLogger(__name__)
 
 STEP_RE = re.compile(r"^step-(\d{8})$")
+NEW_RE = re.compile(r"^\.tmp-step-(\d{8})-\d+$")  # a write in progress (complete once STATE_FILE exists)
+OLD_RE = re.compile(r"^\.tmp-old-step-(\d{8})-\d+$")  # a checkpoint moved aside to be replaced
 STATE_FILE = "trainer_state.json"
 
 
@@ -43,13 +54,65 @@ def step_dir_name(step: int) -> str:
     return f"step-{step:08d}"
 
 
+def _complete(p: Path) -> bool:
+    return p.is_dir() and (p / STATE_FILE).is_file()
+
+
+def _by_step(run_dir: Path, pattern: re.Pattern) -> dict[int, Path]:
+    """Complete directories whose name matches `pattern`, by step (the newest-modified per step)."""
+    out: dict[int, Path] = {}
+    for p in run_dir.iterdir():
+        m = pattern.match(p.name)
+        if m and _complete(p):
+            step = int(m.group(1))
+            if step not in out or p.stat().st_mtime > out[step].stat().st_mtime:
+                out[step] = p
+    return out
+
+
 def list_checkpoints(run_dir: str | Path) -> list[Path]:
-    """Complete checkpoints of a run, oldest first."""
+    """Complete checkpoints of a run, oldest first.
+
+    A step whose `step-N` directory is missing because a re-save was killed between its two
+    renames is listed under its `.tmp-*` name: the finished new write, else the old copy.
+    """
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         return []
-    out = [p for p in run_dir.iterdir() if p.is_dir() and STEP_RE.match(p.name) and (p / STATE_FILE).is_file()]
-    return sorted(out, key=lambda p: int(STEP_RE.match(p.name).group(1)))
+    found = _by_step(run_dir, STEP_RE)
+    new, old = _by_step(run_dir, NEW_RE), _by_step(run_dir, OLD_RE)
+    for step in old:  # only a swap cut short leaves an old copy behind
+        if step not in found:
+            found[step] = new.get(step, old[step])
+    return [found[s] for s in sorted(found)]
+
+
+def recover_swaps(run_dir: str | Path) -> list[Path]:
+    """Finish re-saves cut short between their two renames: put the complete copy (the new write,
+    else the old one) back under `step-N`, drop the other. Returns the checkpoints recovered."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        return []
+    recovered = []
+    new = _by_step(run_dir, NEW_RE)
+    for p in sorted(run_dir.iterdir()):
+        m = OLD_RE.match(p.name)
+        if not m:
+            continue
+        step = int(m.group(1))
+        final = run_dir / step_dir_name(step)
+        if not _complete(final) and _complete(p):
+            source = new.pop(step, p)
+            if final.exists():
+                shutil.rmtree(final, ignore_errors=True)
+            os.replace(source, final)
+            log.warning("recovered checkpoint %s from %s (a re-save was cut short)", final, source.name)
+            recovered.append(final)
+        if p.exists():
+            shutil.rmtree(p, ignore_errors=True)
+    if recovered:
+        _fsync_dir(run_dir)
+    return recovered
 
 
 def latest_checkpoint(path: str | Path) -> Path:
@@ -159,6 +222,7 @@ def save_checkpoint(
     """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
+    recover_swaps(run_dir)  # a re-save killed between its renames: its complete copy back under step-N
     for stale in run_dir.glob(".tmp-step-*"):  # leftovers of a killed write
         shutil.rmtree(stale, ignore_errors=True)
     final = run_dir / step_dir_name(step)
