@@ -20,6 +20,15 @@ def register(subparsers, name: str, help_text: str) -> None:
     _, sub = add_group(subparsers, name, help_text)
 
     p = sub.add_parser(
+        "tasks",
+        help="list the simulator's tasks with their stages and time limits",
+        description="List every registered task: its name (for --task), time limit and numbered stages "
+        "(the stage numbers of `omega0 eval score`).",
+    )
+    p.add_argument("--json", action="store_true", help="print the list as one JSON array")
+    p.set_defaults(func=_tasks)
+
+    p = sub.add_parser(
         "fit-controller",
         help="train the motion codec (the simulator's SONIC-shaped latent controller)",
         description="Train the motion codec on synthetic whole-body motions and/or expert motions, "
@@ -50,7 +59,7 @@ def register(subparsers, name: str, help_text: str) -> None:
         description="The expert's reference goes encoder -> latent -> decoder -> robot; the recorded action is "
         "[latent 64, hand 2] and states/images are those of the motion the decoder produced.",
     )
-    p.add_argument("--task", required=True, help="task name (see omega0.sim.tasks.TASKS)")
+    p.add_argument("--task", required=True, help="task name (`omega0 sim tasks` lists them)")
     p.add_argument("--episodes", type=int, required=True)
     p.add_argument("--out", type=Path, required=True, help="dataset directory (created; must not exist)")
     p.add_argument("--workers", type=int, default=1, help="parallel workers (one renderer each)")
@@ -83,6 +92,22 @@ def register(subparsers, name: str, help_text: str) -> None:
 
 def _setup_logging() -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+
+
+def _tasks(args: argparse.Namespace) -> int:
+    from omega0.data.keys import FPS
+    from omega0.sim.tasks import TASKS
+
+    rows = [{"name": name, "time_limit_s": cls.time_limit_s, "max_steps": cls().max_steps(FPS),
+             "stages": list(cls.stages)} for name, cls in TASKS.items()]
+    if args.json:
+        print(json.dumps(rows))
+        return 0
+    for row in rows:
+        print(f"{row['name']}  (time limit {row['time_limit_s']:g} s = {row['max_steps']} steps at {FPS} fps)")
+        for i, stage in enumerate(row["stages"], 1):
+            print(f"  {i}. {stage}")
+    return 0
 
 
 def _fit_controller(args: argparse.Namespace) -> int:
