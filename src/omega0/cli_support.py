@@ -5,6 +5,11 @@ from __future__ import annotations
 import argparse
 
 
+class UsageError(ValueError):
+    """A mistake in the command line or its inputs. `omega0` prints the message as one line
+    (`omega0 CMD: message`) and exits 2; a message says what is wrong and how to fix it."""
+
+
 def add_group(subparsers, name: str, help_text: str) -> tuple[argparse.ArgumentParser, object]:
     """Add a command group (`omega0 NAME ...`) and return (its parser, its subparsers).
 

@@ -5,6 +5,14 @@ from __future__ import annotations
 import logging
 import os
 import sys
+from pathlib import Path
+
+from omega0.cli_support import UsageError
+
+logger = logging.getLogger(__name__)
+
+
+KEY_ENV = "OMEGA0_API_KEY"
 
 
 def register(subparsers, name: str, help_text: str) -> None:
@@ -17,16 +25,66 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--checkpoint", required=True, metavar="DIR", help="checkpoint directory")
     p.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1; 0.0.0.0 exposes it)")
     p.add_argument("--port", type=int, default=8765, help="TCP port (default 8765; 0 picks a free one)")
-    p.add_argument("--api-key", default=os.environ.get("OMEGA0_API_KEY"),
-                   help="require 'Authorization: Bearer KEY' (default: $OMEGA0_API_KEY, else none)")
+    key = p.add_mutually_exclusive_group()
+    key.add_argument("--api-key-file", metavar="FILE",
+                     help="require 'Authorization: Bearer KEY' with KEY the first line of FILE (keep it 0600)")
+    key.add_argument("--api-key", default=None,
+                     help=f"the key itself (visible to every user in `ps`: prefer ${KEY_ENV} or --api-key-file); "
+                     f"default ${KEY_ENV}, else none")
+    p.add_argument("--insecure", action="store_true",
+                   help="allow serving beyond loopback (e.g. --host 0.0.0.0) without an API key")
+    p.add_argument("--idle-timeout", type=float, default=300.0, metavar="S",
+                   help="close a connection silent this many seconds (default 300; 0: never)")
     p.add_argument("--max-message-mb", type=float, default=16.0, help="largest accepted message (MiB)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads for inference")
     p.set_defaults(func=_serve)
 
 
+def api_key(args) -> str | None:
+    """The key from --api-key-file, --api-key or $OMEGA0_API_KEY (in that order), or None."""
+    if args.api_key_file:
+        path = Path(args.api_key_file)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise UsageError(f"cannot read the API key file {path}: {exc.strerror or exc}") from None
+        key = text.splitlines()[0].strip() if text.strip() else ""
+        if not key:
+            raise UsageError(f"the API key file {path} is empty")
+        if os.name == "posix" and path.stat().st_mode & 0o077:
+            logger.warning("API key file %s is readable by other users (chmod 600 %s)", path, path)
+        return key
+    if args.api_key is not None:
+        if not args.api_key.strip():
+            raise UsageError("--api-key is empty")
+        logger.warning("--api-key on the command line is visible to every user of this machine (ps); "
+                       "pass it in $%s or --api-key-file", KEY_ENV)
+        return args.api_key.strip()
+    return os.environ.get(KEY_ENV, "").strip() or None
+
+
+def check_exposure(host: str, key: str | None, insecure: bool) -> None:
+    """Refuse to serve beyond loopback without a key unless --insecure says it is meant."""
+    from omega0.runtime.server import _is_loopback
+
+    if key is None and not _is_loopback(host):
+        if not insecure:
+            raise UsageError(f"--host {host} serves beyond this machine and no API key is set: anyone who can reach "
+                             f"the port could drive the robot; set ${KEY_ENV} or --api-key-file FILE, or pass "
+                             f"--insecure if that is really meant")
+        logger.warning("serving on %s WITHOUT an API key (--insecure)", host)
+
+
 def _serve(args) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     from omega0.runtime.server import PolicyServer, ServerConfig
+
+    try:
+        key = api_key(args)
+        check_exposure(args.host, key, args.insecure)
+    except UsageError as exc:
+        print(f"omega0 serve: {exc}", file=sys.stderr)
+        return 2
 
     try:
         from omega0.models import CheckpointError, Omega0Policy
@@ -44,8 +102,9 @@ def _serve(args) -> int:
         policy = Omega0Policy.from_pretrained(args.checkpoint)
         if hasattr(policy, "eval"):
             policy.eval()
-        config = ServerConfig(host=args.host, port=args.port, api_key=args.api_key or None,
-                              max_message_bytes=int(args.max_message_mb * 2**20))
+        config = ServerConfig(host=args.host, port=args.port, api_key=key,
+                              max_message_bytes=int(args.max_message_mb * 2**20),
+                              idle_timeout_s=args.idle_timeout if args.idle_timeout > 0 else None)
     except (CheckpointError, FileNotFoundError, ValueError, KeyError) as exc:
         print(f"omega0 serve: cannot load {args.checkpoint}: {exc}", file=sys.stderr)
         return 2
