@@ -11,6 +11,27 @@ targets are the remaining T' = K / 4 latent frames; latent j covers o_{t+4(j-1)+
 (K = 8: T' = 2, frames t+1..t+4 and t+5..t+8). Latent frame j is valid (mask True) only if
 none of its 4 frames is padding past the episode end. Latents are the posterior mean,
 normalized per channel with the VAE's ``latents_mean`` / ``latents_std``.
+
+Streamed targets (``encode_episode``, the cache's default ``wan_mode="stream"``)
+--------------------------------------------------------------------------------
+The per-row window above encodes every frame ~9 times (once in each window it falls in).
+The encoder is a stack of causal convolutions, so it can instead run once over a whole
+episode. Its temporal downsamplings are stride-2 convolutions; run at stride 1 ("a trous":
+the later layers see the phases stacked in the batch, each an ordinary causal stream), they
+give a latent at EVERY frame f, covering o_{f-3..f}, in the chunk grid whose boundaries fall
+just after f - 4, f - 8, ... Row t then takes the latents at frames t+4 and t+8: exactly the
+frames o_{t+1..t+4}, o_{t+5..t+8} of the per-row targets (same alignment, same masks), but
+
+    per-row:   causal context starts at o_t            [o_t][o_t+1..t+4][o_t+5..t+8]
+    streamed:  full-rate layers see o_0 .. o_{t+8};    ...[o_t-3..t][o_t+1..t+4][o_t+5..t+8]
+               the half-rate layers start at frame t mod 2, the quarter-rate ones at t mod 4
+
+so a streamed target also depends on up to ``stream_context()`` frames before o_t. Row 0
+of an episode is the per-row target exactly (the stream starts at o_0 like the window);
+other rows differ by a relative L2 that ``benchmarks/cache.py`` measures. Every layer runs
+once per frame (the half- and quarter-rate ones at full rate), ~7x fewer operations than
+the per-row windows. Targets past the episode end are masked exactly as in the per-row
+path, and hold zeros (the per-row path encodes the clamped, repeated last frame there).
 """
 
 from __future__ import annotations
@@ -173,16 +194,19 @@ class WanVideoEncoder(nn.Module):
     def train(self, mode: bool = True):
         return super().train(False)
 
+    def _pixels(self, flat: torch.Tensor) -> torch.Tensor:
+        """uint8 (N, H, W, 3) or depth (N, H, W) -> (N, 3, s, s) in [-1, 1], the VAE's dtype."""
+        x = resize(images_to_float(flat.to(self.lat_mean.device)), (self.size, self.size)) * 2 - 1
+        return x.to(next(self.vae.parameters()).dtype)
+
     @torch.no_grad()
     def encode_frames(self, frames: torch.Tensor) -> torch.Tensor:
         """uint8 (B, T, H, W, 3) or depth (B, T, H, W) with T = 1 + 4n -> latents (B, 16, 1 + n, h, w)."""
         B, T = frames.shape[:2]
         if (T - 1) % self.temporal:
             raise ValueError(f"Wan encodes 1 + 4n frames; got {T}")
-        flat = frames.reshape(B * T, *frames.shape[2:]).to(self.lat_mean.device)
-        x = resize(images_to_float(flat), (self.size, self.size)) * 2 - 1  # (B*T, 3, s, s) in [-1, 1]
+        x = self._pixels(frames.reshape(B * T, *frames.shape[2:]))  # (B*T, 3, s, s)
         x = x.view(B, T, 3, self.size, self.size).transpose(1, 2)  # (B, 3, T, s, s)
-        x = x.to(next(self.vae.parameters()).dtype)
         z = self.vae.encode(x).latent_dist.mode()  # (B, 16, 1 + n, h, w)
         return (z.float() - self.lat_mean) / self.lat_std
 
@@ -204,8 +228,136 @@ class WanVideoEncoder(nn.Module):
             mask = ~future_is_pad.to(z.device).bool().view(B, K // self.temporal, self.temporal).any(-1)
         return z, mask
 
+    # ------------------------------------------------------------------ streamed (one pass per episode)
+    def stream_context(self) -> int:
+        """Frames before f that the streamed latent at frame f can depend on (its causal receptive
+        field, a multiple of 4): the sum over the causal convolutions of (kernel - 1) x the
+        frame stride of their layer."""
+        from diffusers.models.autoencoders.autoencoder_kl_wan import WanCausalConv3d, WanResample
+
+        reach, stride = 0, 1
+        for m in self.vae.encoder.modules():
+            if isinstance(m, WanResample) and m.mode == "downsample3d":
+                reach += (m.time_conv.kernel_size[0] - 1) * stride
+                stride *= 2
+            elif isinstance(m, WanCausalConv3d) and not any(m is r.time_conv for r in self._downsamples()):
+                reach += (m.kernel_size[0] - 1) * stride
+        return -(-reach // self.temporal) * self.temporal
+
+    def _downsamples(self):
+        from diffusers.models.autoencoders.autoencoder_kl_wan import WanResample
+
+        return [m for m in self.vae.encoder.down_blocks if isinstance(m, WanResample) and m.mode == "downsample3d"]
+
+    def _stream(self, x: torch.Tensor) -> torch.Tensor:
+        """Pixels (1, 3, T, s, s), T a multiple of 4 -> normalized latents (16, T, h, w), one per frame.
+
+        diffusers' modules called without a feature cache run as whole-sequence causal streams
+        (equal to its chunk-by-chunk ``_encode``) but skip the temporal downsampling; here each
+        downsampling is a stride-1 causal conv whose outputs are split by phase into the batch.
+        """
+        vae, enc = self.vae, self.vae.encoder
+        if getattr(vae.config, "patch_size", None) is not None or getattr(vae.config, "is_residual", False):
+            raise ValueError("streamed Wan encoding supports the Wan 2.1 VAE only (no patchify, no residual blocks)")
+        downsamples = self._downsamples()
+        x = enc.conv_in(x)
+        for layer in enc.down_blocks:
+            x = _residual(layer, x) if hasattr(layer, "conv_shortcut") else layer(x)  # downsample3d: spatial only
+            if any(layer is d for d in downsamples):
+                tc = layer.time_conv  # (3, 1, 1) kernel, stride 2, no padding
+                c = torch.nn.functional.conv3d(x, tc.weight, tc.bias)  # (B, C, T - 2, h, w): frames 2..T-1
+                x = torch.cat([x[:, :, :2], c], 2)  # each phase's stream starts with its first element alone
+                B, C, T, h, w = x.shape
+                x = x.view(B, C, T // 2, 2, h, w).permute(0, 3, 1, 2, 4, 5)  # (B, 2, C, T/2, h, w)
+                x = x.reshape(B * 2, C, T // 2, h, w)  # phases into the batch: b' = 2 b + phase
+        mid = enc.mid_block
+        x = _residual(mid.resnets[0], x)
+        for attn, res in zip(mid.attentions, mid.resnets[1:]):
+            x = _residual(res, attn(x))
+        x = _causal_conv(enc.conv_out, torch.nn.functional.silu(_rms_norm(enc.norm_out, x), inplace=True))
+        z = vae.quant_conv(x)[:, : self.channels]  # the posterior mean (B', 16, T/4, h, w)
+        n = len(downsamples)
+        P, T4 = 2 ** n, z.shape[2]
+        # batch b' = 2^(n-1) p1 + ... + p_n (p_i: the parity at the i-th downsampling); the frame is
+        # 4 m + r with r = p1 + 2 p2 + ... : reverse the bits
+        bits = z.view(*([2] * n), *z.shape[1:])  # (2[p1], ..., 2[p_n], 16, T/P, h, w)
+        z = bits.permute(*range(n - 1, -1, -1), *range(n, n + 4)).reshape(P, *z.shape[1:])  # (r, 16, T/P, h, w)
+        z = z.permute(1, 2, 0, 3, 4).reshape(self.channels, T4 * P, *z.shape[3:])  # (16, T, h, w): frame 4m + r
+        return (z.float() - self.lat_mean[0]) / self.lat_std[0]
+
+    @torch.no_grad()
+    def encode_stream(self, frames: torch.Tensor, window: int | None = None) -> torch.Tensor:
+        """One episode, uint8 (T, H, W, 3) or depth (T, H, W) -> latents (16, T, h, w).
+
+        Latent f covers o_{f-3..f} (see the module docstring). Long episodes go in windows of
+        `window` frames, each preceded by ``stream_context()`` frames that are encoded and
+        dropped, so the result does not depend on the window.
+        """
+        T = frames.shape[0]
+        ctx = self.stream_context()
+        if window is None:  # keep one full-resolution activation near 256 MiB
+            per_frame = 4 * self.vae.config.base_dim * self.size * self.size
+            window = max(2 * ctx, (2 ** 28 // per_frame) // self.temporal * self.temporal)
+        window = max(self.temporal, window // self.temporal * self.temporal)
+        out = []
+        for w0 in range(0, T, window):
+            a, b = max(0, w0 - ctx), min(T, w0 + window)
+            clip = frames[a:b]
+            pad = -(b - a) % self.temporal
+            if pad:  # the stream needs whole 4-frame groups; these trailing latents are dropped
+                clip = torch.cat([clip, clip[-1:].expand(pad, *clip.shape[1:])])
+            x = self._pixels(clip).transpose(0, 1).unsqueeze(0)  # (1, 3, T_w, s, s)
+            out.append(self._stream(x)[:, w0 - a: b - a])
+        return torch.cat(out, 1)
+
+    @torch.no_grad()
+    def encode_episode(self, frames: torch.Tensor, future_frames: int,
+                       window: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """One episode's frames (T, H, W, 3) -> every row's streamed targets (T, 16, K/4, h, w), mask (T, K/4).
+
+        Row t's target j (0-based) is the streamed latent at frame t + 4 (j + 1); a target
+        touching a frame past the end is masked, as in ``encode_future``, and zero (the per-row
+        path encodes the repeated last frame there; no frame past the end is encoded here).
+        """
+        K, T = int(future_frames), frames.shape[0]
+        if K % self.temporal or K <= 0:
+            raise ValueError(f"future_frames K={K} must be a positive multiple of Wan's temporal factor {self.temporal}")
+        z = self.encode_stream(frames, window)  # (16, T, h, w)
+        ends = torch.arange(T, device=z.device)[:, None] + self.temporal * torch.arange(1, K // self.temporal + 1,
+                                                                                        device=z.device)
+        mask = ends < T  # (T, K/4): none of o_{t+4j+1 .. t+4j+4} is past the end
+        targets = z[:, ends.clamp(max=T - 1)].permute(1, 0, 2, 3, 4)  # (16, T, K/4, h, w) -> (T, 16, K/4, h, w)
+        return targets.masked_fill(~mask[:, None, :, None, None], 0.0).contiguous(), mask
+
     def fingerprint(self) -> str:
         return fingerprint(self.vae, self._meta)
+
+
+def _rms_norm(norm, x: torch.Tensor) -> torch.Tensor:
+    """diffusers' WanRMS_norm (channel-first, float32) as x / max(|x|_2, 1e-12) over channels,
+    with the norm as a plain sum of squares: ~3x faster on CPU than ``F.normalize`` over dim 1."""
+    inv = torch.rsqrt(x.square().sum(1, keepdim=True).clamp_min_(1e-24))  # (B, 1, T, h, w)
+    out = (x * inv).mul_(norm.scale * norm.gamma)
+    return out.add_(norm.bias) if torch.is_tensor(norm.bias) else out
+
+
+def _causal_conv(conv, x: torch.Tensor) -> torch.Tensor:
+    """diffusers' WanCausalConv3d without a cache, for kernel-3 convs over >= 8 channels: padded in
+    time on both sides by the conv itself and the first T outputs kept (the causal ones), which
+    saves the padded copy; other convs (the 3-channel input one is slow so) go through the module."""
+    kt, T = conv.kernel_size[0], x.shape[2]
+    if kt == 1 or conv.in_channels < 8:
+        return conv(x)
+    pad = (kt - 1, conv._padding[2], conv._padding[0])  # (time, h, w)
+    return torch.nn.functional.conv3d(x, conv.weight, conv.bias, 1, pad)[:, :, :T]
+
+
+def _residual(block, x: torch.Tensor) -> torch.Tensor:
+    """diffusers' WanResidualBlock.forward without a feature cache (eval: no dropout), leaner on memory."""
+    h = x if isinstance(block.conv_shortcut, torch.nn.Identity) else block.conv_shortcut(x)
+    y = torch.nn.functional.silu(_rms_norm(block.norm1, x), inplace=True)
+    y = torch.nn.functional.silu(_rms_norm(block.norm2, _causal_conv(block.conv1, y)), inplace=True)
+    return _causal_conv(block.conv2, y) + h
 
 
 class WanImageEncoder:

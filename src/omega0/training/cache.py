@@ -7,7 +7,8 @@
 
 `<key>` is a hash of the encoder's fingerprint (its config and weights, from the policy's
 `encoder_fingerprints()` or `ActionVLM.fingerprint()`) and of what else shapes the features
-(the future window), so a changed encoder looks for a different directory. What is cached:
+(the future window; for wan, the mode), so a changed encoder looks for a different directory.
+What is cached:
 
     vjepa  per (frame, view)     "features.image"  (N, D)    the current-image tokens
     wan    per (frame, view)     "features.future" (16, T', h, w), "features.future_mask" (T',)
@@ -15,6 +16,14 @@
     t5     per instruction       "features.text"   (L, D), "features.text_mask" (L,)
 
 Rows of per-frame caches are ordered frame-major: row = frame * len(views) + view position.
+
+The wan cache has two modes (`omega0 cache build --encoder wan --wan-mode stream|reference`):
+`stream` (the default, and what training reads) encodes each episode once through the causal
+VAE and gives every row its K/4 targets from that one pass; `reference` encodes each row's
+own window [o_t .. o_t+K] as `WanVideoEncoder.encode_future` does, ~K+1 frame encodings per
+row. The targets cover the same frames with the same masks; the streamed ones also see up
+to `stream_context()` frames before o_t (omega0.models.image_encoders explains the
+difference). Their keys differ, so neither is ever read as the other.
 A cache is built in `DIR/cache/.tmp-<name>-<pid>` and renamed into place when complete, so
 a killed build never leaves a cache that looks valid. Reading memory-maps the shards
 (safetensors `safe_open`), one row at a time.
@@ -50,21 +59,27 @@ FEATURE_KEYS = {
 }
 CACHE_VERSION = 1
 VIEW_INDEX = {"ego": 0, "exo": 1, "exo_depth": 2}
+WAN_MODES = ("stream", "reference")
 
 
 class CacheError(RuntimeError):
     """A missing or stale cache; the message says which command builds it."""
 
 
-def cache_key(encoder: str, fingerprint: str, future_frames: int) -> str:
+def cache_key(encoder: str, fingerprint: str, future_frames: int, wan_mode: str = "stream") -> str:
     """The directory key: encoder fingerprint + the settings that shape the cached rows.
 
     The views are not part of the key: a cache holds the views it was built for (all of the
-    dataset's by default) and a reader asking for another view gets an error saying so.
+    dataset's by default) and a reader asking for another view gets an error saying so. The
+    reference wan key is the one caches had before the streamed mode existed.
     """
+    if wan_mode not in WAN_MODES:
+        raise ValueError(f"unknown wan_mode {wan_mode!r}; known: {WAN_MODES}")
     desc = {"v": CACHE_VERSION, "encoder": encoder, "fingerprint": fingerprint}
     if encoder == "wan":
         desc["future_frames"] = int(future_frames)
+        if wan_mode == "stream":
+            desc["wan_mode"] = "stream"
     return hashlib.sha256(json.dumps(desc, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -81,13 +96,27 @@ def view_index(view_key: str) -> int:
 
 @dataclass(frozen=True)
 class CacheSpec:
-    """What to build: `encode(batch) -> {feature key: (B, ...) tensor}` over dataset items."""
+    """What to build: `encode(batch) -> {feature key: (B, ...) tensor}` over dataset items, or
+    (wan_mode="stream") `encode_episode(frames (T, ...)) -> {feature key: (T, ...) tensor}`
+    over whole episodes of one view."""
 
     encoder: str
     fingerprint: str
     views: tuple[str, ...]
     future_frames: int
     encode: Callable[[dict], dict[str, torch.Tensor]]
+    wan_mode: str = "stream"
+    encode_episode: Callable[[torch.Tensor], dict[str, torch.Tensor]] | None = None
+
+    def __post_init__(self) -> None:
+        if self.wan_mode not in WAN_MODES:
+            raise ValueError(f"unknown wan_mode {self.wan_mode!r}; known: {WAN_MODES}")
+        if self.streamed and self.encode_episode is None:
+            raise ValueError("a streamed wan CacheSpec needs encode_episode")
+
+    @property
+    def streamed(self) -> bool:
+        return self.encoder == "wan" and self.wan_mode == "stream"
 
 
 def build_cache(
@@ -108,7 +137,7 @@ def build_cache(
         raise ValueError(f"unknown encoder {spec.encoder!r}; known: {ENCODERS}")
     root = Path(dataset_root)
     meta = DatasetMeta.load(root)
-    key = cache_key(spec.encoder, spec.fingerprint, spec.future_frames)
+    key = cache_key(spec.encoder, spec.fingerprint, spec.future_frames, spec.wan_mode)
     final = cache_dir(root, spec.encoder, key)
     if final.is_dir() and (final / "index.json").is_file() and not overwrite:
         log.info("cache %s exists; nothing to do", final)
@@ -132,6 +161,9 @@ def build_cache(
         shards.append({"file": "shard-00000.safetensors", "start": 0, "stop": len(tasks)})
         info_keys = {k: {"shape": list(v.shape[1:]), "dtype": str(v.dtype)} for k, v in tensors.items()}
         extra = {"tasks": tasks}
+    elif spec.streamed:
+        shards, info_keys = _build_streamed(root, meta, spec, tmp, shard_rows, progress)
+        extra = {"wan_mode": "stream"}
     else:
         need_future = spec.encoder == "wan"
         bases = [OmegaDataset(root, horizon=horizon, future_frames=spec.future_frames if need_future else 0,
@@ -166,7 +198,7 @@ def build_cache(
                 start += buffered
                 buf, buffered = {}, 0
         bar.close()
-        extra = {}
+        extra = {"wan_mode": "reference"} if spec.encoder == "wan" else {}
     info = {
         "version": CACHE_VERSION, "encoder": spec.encoder, "fingerprint": spec.fingerprint, "key": key,
         "views": list(spec.views), "future_frames": spec.future_frames, "features": info_keys,
@@ -186,6 +218,47 @@ def build_cache(
         os.replace(tmp, final)
     log.info("wrote cache %s (%s rows)", final, shards[-1]["stop"] if shards else 0)
     return final
+
+
+def _build_streamed(root: Path, meta, spec: CacheSpec, tmp: Path, shard_rows: int,
+                    progress: bool) -> tuple[list[dict], dict]:
+    """The streamed wan cache: each episode x view decoded and encoded once, rows frame-major."""
+    from tqdm import tqdm
+
+    from omega0.data import OmegaDataset
+
+    ds = OmegaDataset(root, horizon=1, future_frames=0, views=tuple(spec.views), load_future=False)
+    keys = FEATURE_KEYS["wan"]
+    V = len(spec.views)
+    shards, info_keys, buf, buffered, start, expect = [], {}, {k: [] for k in keys}, 0, 0, 0
+    bar = tqdm(total=meta.num_frames * V, desc="cache wan (stream)", unit="row", disable=not progress)
+    order = sorted(range(meta.num_episodes), key=lambda e: int(meta.episodes[e]["dataset_from_index"]))
+    for n, e in enumerate(order):
+        ep = meta.episodes[e]
+        if int(ep["dataset_from_index"]) != expect:
+            raise ValueError(f"{root}: episode {e} starts at frame {ep['dataset_from_index']}, expected {expect} "
+                             "(the episodes must tile the frame table)")
+        expect = int(ep["dataset_to_index"])
+        frames = ds.read_episode(e, list(spec.views))
+        per_view = [spec.encode_episode(torch.from_numpy(frames[v])) for v in spec.views]
+        for k in keys:
+            stacked = torch.stack([pv[k].detach().cpu() for pv in per_view], dim=1)  # (T, V, ...)
+            buf[k].append(stacked.reshape(-1, *stacked.shape[2:]))  # (T*V, ...) frame-major
+        rows = (expect - int(ep["dataset_from_index"])) * V
+        buffered += rows
+        bar.update(rows)
+        if buffered >= shard_rows or n == len(order) - 1:
+            name = f"shard-{len(shards):05d}.safetensors"
+            tensors = {k: torch.cat(v).contiguous() for k, v in buf.items()}
+            save_file(tensors, str(tmp / name))
+            shards.append({"file": name, "start": start, "stop": start + buffered})
+            info_keys = info_keys or {k: {"shape": list(v.shape[1:]), "dtype": str(v.dtype)} for k, v in tensors.items()}
+            start += buffered
+            buf, buffered = {k: [] for k in keys}, 0
+    bar.close()
+    if expect != meta.num_frames:
+        raise ValueError(f"{root}: the episodes cover {expect} of {meta.num_frames} frames")
+    return shards, info_keys
 
 
 def _pad_cat(rows: dict[str, list[torch.Tensor]]) -> dict[str, torch.Tensor]:
@@ -210,12 +283,12 @@ class FeatureCache:
     """Reads one built cache. `row(frame, view)` / `text(task)` -> {feature key: tensor}."""
 
     def __init__(self, dataset_root: str | Path, encoder: str, fingerprint: str, future_frames: int,
-                 command_suffix: str = "") -> None:
+                 command_suffix: str = "", wan_mode: str = "stream") -> None:
         from omega0.data import DatasetMeta
 
         self.root = Path(dataset_root)
         self.encoder = encoder
-        key = cache_key(encoder, fingerprint, future_frames)
+        key = cache_key(encoder, fingerprint, future_frames, wan_mode)
         self.dir = cache_dir(self.root, encoder, key)
         self.command = cmd = f"omega0 cache build --dataset {self.root} --encoder {encoder}{command_suffix}"
         if not (self.dir / "index.json").is_file():
@@ -279,11 +352,12 @@ class FeatureCache:
 FINGERPRINT_NAME = {"vjepa": "image", "t5": "text", "wan": "future", "vlm": "vlm"}
 
 
-def policy_cache_spec(policy, encoder: str, views: tuple[str, ...]) -> CacheSpec:
+def policy_cache_spec(policy, encoder: str, views: tuple[str, ...], wan_mode: str = "stream") -> CacheSpec:
     """A CacheSpec computing `encoder`'s features with the policy's own frozen encoders.
 
     `vjepa` is the current-image encoder whichever it is (V-JEPA, or Wan in the
-    image_encoder="wan" ablation); its fingerprint says which.
+    image_encoder="wan" ablation); its fingerprint says which. `wan_mode` picks the streamed
+    or the per-row (reference) future targets; other encoders ignore it.
     """
     if encoder not in ENCODERS:
         raise ValueError(f"unknown encoder {encoder!r}; known: {ENCODERS}")
@@ -317,8 +391,16 @@ def policy_cache_spec(policy, encoder: str, views: tuple[str, ...]) -> CacheSpec
             out[idx] = f
         return {"features.vlm": out}
 
-    return CacheSpec(encoder=encoder, fingerprint=fps[name], views=tuple(views),
-                     future_frames=int(policy.config.future_frames), encode=encode)
+    K = int(policy.config.future_frames)
+
+    def encode_episode(frames: torch.Tensor) -> dict[str, torch.Tensor]:
+        z, m = enc.wan.encode_episode(frames.to(dev), K)
+        return {"features.future": z, "features.future_mask": m}
+
+    streamed = encoder == "wan" and wan_mode == "stream"
+    return CacheSpec(encoder=encoder, fingerprint=fps[name], views=tuple(views), future_frames=K, encode=encode,
+                     wan_mode=wan_mode if encoder == "wan" else "stream",
+                     encode_episode=encode_episode if streamed else None)
 
 
 def cache_fingerprints(policy) -> dict[str, str]:

@@ -23,6 +23,9 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--checkpoint", metavar="DIR", help="take the encoders from this policy checkpoint instead")
     p.add_argument("--views", help="comma-separated view keys (default: every view of the dataset)")
     p.add_argument("--batch-size", type=int, default=16)
+    p.add_argument("--wan-mode", choices=("stream", "reference"), default="stream",
+                   help="wan only. stream (default, what training reads): encode each episode once and take "
+                   "every row's targets from that pass; reference: encode each row's own window (~7x slower)")
     p.add_argument("--overwrite", action="store_true", help="rebuild even if the cache exists")
     p.add_argument("--device", choices=("cpu", "cuda"), default=None)
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
@@ -59,7 +62,7 @@ def _build(args) -> int:
     encoders = [e for e in ENCODERS if FINGERPRINT_NAME[e] in fps] if args.encoder == "all" else [args.encoder]
     try:
         for enc in encoders:
-            spec = policy_cache_spec(policy, enc, views)
+            spec = policy_cache_spec(policy, enc, views, wan_mode=args.wan_mode)
             path = build_cache(args.dataset, spec, batch_size=args.batch_size, overwrite=args.overwrite)
             print(path)
     except ValueError as exc:
