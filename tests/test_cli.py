@@ -32,3 +32,92 @@ def test_help_on_every_subcommand(capsys):
         out = capsys.readouterr().out
         assert "usage: omega0 " + " ".join(cmd) in out, cmd
         assert "unavailable" not in out, cmd
+
+
+# ---------------------------------------------------------------- one error rule (issue 15 #9)
+
+X = "/nonexistent/omega0-bad"
+
+# Every leaf subcommand with arguments a user gets wrong. Each must answer with one line
+# `omega0 CMD: ...` on stderr and exit 2 (`data validate` reports problems and exits 1),
+# never a traceback. A new subcommand must be added here.
+BAD_INVOCATIONS = {
+    ("data", "synth"): [["--out", "{tmp}/o", "--episodes", "1", "--embodiment", "bogus"]],
+    ("data", "validate"): [[X]],
+    ("data", "stats"): [[X]],
+    ("data", "info"): [[X]],
+    ("tokenizer", "fit"): [[X, "--out", "{tmp}/tok"]],
+    ("tokenizer", "eval"): [[X, X]],
+    ("model", "summary"): [["bogus"]],
+    ("model", "presets"): [],
+    ("cache", "build"): [["--dataset", X, "--encoder", "t5"], ["--dataset", X, "--encoder", "t5", "--config", "bogus"]],
+    ("cache", "ls"): [["--dataset", X]],
+    ("train", "stage1"): [["--dataset", X]],
+    ("train", "stage2"): [["--dataset", X], ["--dataset", X, "--resume", X], ["--resume", "{tmp}"], ["bogus=1"]],
+    ("train", "stage3"): [["--dataset", X]],
+    ("train", "vision"): [["--dataset", X, "--out", "{tmp}/v"]],
+    ("serve",): [["--checkpoint", X], ["--checkpoint", "{tmp}"], ["--checkpoint", "{tmp}", "--host", "0.0.0.0"]],
+    ("sim", "tasks"): [],
+    ("sim", "fit-controller"): [["--preset", "bogus", "--steps", "1"]],
+    ("sim", "collect"): [["--task", "bogus", "--episodes", "1", "--out", "{tmp}/c"]],
+    ("sim", "task-images"): [["--tasks", "bogus", "--out", "{tmp}/img"]],
+    ("sim", "merge"): [["{tmp}/m", X]],
+    ("eval", "score"): [[X], ["{csv}", "--plot", "{csv}"]],
+    ("eval", "offline"): [["--checkpoint", X, "--dataset", X]],
+    ("eval", "rollout"): [["--policy", "expert", "--tasks", "bogus"]],
+}
+
+
+def _leaves(parser, prefix=()):
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                if any(isinstance(a, argparse._SubParsersAction) for a in sub._actions):
+                    yield from _leaves(sub, prefix + (name,))
+                else:
+                    yield prefix + (name,)
+
+
+def test_every_subcommand_has_bad_invocations():
+    assert set(_leaves(build_parser())) == set(BAD_INVOCATIONS)
+
+
+@pytest.mark.parametrize("cmd", sorted(BAD_INVOCATIONS), ids=" ".join)
+def test_user_errors_are_one_line_and_exit_2(cmd, tmp_path, capsys, monkeypatch):
+    import torch
+
+    torch.set_num_threads(1)
+    monkeypatch.delenv("OMEGA0_API_KEY", raising=False)
+    monkeypatch.delenv("OMEGA0_DEBUG", raising=False)
+    csv = tmp_path / "t.csv"
+    csv.write_text("task,trial,stage,completed\nA,0,1,1\n")
+    for argv in BAD_INVOCATIONS[cmd]:
+        argv = [a.format(tmp=tmp_path, csv=csv) for a in argv]
+        rc = main([*cmd, *argv])
+        err = capsys.readouterr().err
+        assert "Traceback" not in err, (cmd, argv, err)
+        want = 1 if cmd == ("data", "validate") else 2
+        assert rc == want, (cmd, argv, rc, err)
+        if cmd != ("data", "validate"):
+            lines = [ln for ln in err.splitlines() if ln.startswith("omega0 ")]
+            assert len(lines) == 1 and lines[0].startswith("omega0 " + " ".join(cmd) + ": "), (cmd, argv, err)
+
+
+def test_debug_shows_the_traceback_and_internal_errors_say_so(monkeypatch, capsys):
+    import omega0.cli_support
+
+    from omega0.sim import cli as sim_cli
+
+    def broken(args):
+        raise TypeError("a bug")
+
+    monkeypatch.setattr(sim_cli, "_tasks", broken)
+    assert main(["sim", "tasks"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("omega0 sim tasks: internal error: TypeError: a bug") and "--debug" in err
+    with pytest.raises(TypeError):
+        main(["sim", "tasks", "--debug"])
+    monkeypatch.setenv("OMEGA0_DEBUG", "1")
+    with pytest.raises(TypeError):
+        main(["sim", "tasks"])
+    assert omega0.cli_support.is_user_error(FileNotFoundError()) and not omega0.cli_support.is_user_error(TypeError())

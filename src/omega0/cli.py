@@ -4,13 +4,24 @@ Each command group lives beside the code it drives, in a module `omega0.<pkg>.cl
 with a `register(subparsers)` function; this file only lists them, so that a group
 can be added without touching the others. A group whose module fails to import
 is shown with the import error rather than hiding it.
+
+One error rule for every command: a user error (a bad argument, a missing or malformed
+file, an unknown name, a checkpoint that does not fit) prints one line, `omega0 CMD:
+what is wrong`, and exits 2; any other exception prints one line saying it is an
+internal error and exits 1. The traceback is shown only with `--debug` (anywhere on the
+command line) or OMEGA0_DEBUG=1.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+
+from omega0.cli_support import error_line, is_user_error
+
+DEBUG_ENV = "OMEGA0_DEBUG"
 
 # (command name, module providing register(), one-line help)
 COMMAND_GROUPS: list[tuple[str, str, str]] = [
@@ -28,6 +39,8 @@ COMMAND_GROUPS: list[tuple[str, str, str]] = [
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="omega0", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"omega0 {_version()}")
+    parser.add_argument("--debug", action="store_true",
+                        help=f"show the traceback of an error (also anywhere after the command, or {DEBUG_ENV}=1)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, module_name, help_text in COMMAND_GROUPS:
         try:
@@ -53,6 +66,9 @@ def _unavailable(name: str, exc: Exception) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv or os.environ.get(DEBUG_ENV, "").strip() not in ("", "0")
+    argv = [a for a in argv if a != "--debug"]
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
@@ -60,7 +76,29 @@ def main(argv: list[str] | None = None) -> int:
         target = getattr(args, "_parser", parser)
         target.print_help()
         return 0 if args.command is None else 2
-    rc = args.func(args)
+    command = " ".join(str(c) for c in (args.command, getattr(args, f"{args.command}_command", None)) if c)
+    try:
+        rc = args.func(args)
+    except KeyboardInterrupt:
+        if debug:
+            raise
+        print(f"omega0 {command}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # `omega0 ... | head`: the reader left; nothing to report
+        try:
+            sys.stdout = open(os.devnull, "w")  # no second error when Python flushes stdout at exit
+        except OSError:
+            pass
+        return 1
+    except Exception as exc:  # noqa: BLE001 - the one place every command's errors end up
+        if debug:
+            raise
+        if is_user_error(exc):
+            print(f"omega0 {command}: {error_line(exc)}", file=sys.stderr)
+            return 2
+        print(f"omega0 {command}: internal error: {type(exc).__name__}: {error_line(exc)} "
+              f"(rerun with --debug for the traceback, and please report it)", file=sys.stderr)
+        return 1
     return int(rc or 0)
 
 

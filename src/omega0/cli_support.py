@@ -4,6 +4,26 @@ from __future__ import annotations
 
 import argparse
 
+# Exceptions that mean the user's input is wrong (matched by class name anywhere in the MRO, so
+# that no heavy module is imported to name them): bad values and names, files that are missing,
+# unreadable or malformed, checkpoints and caches that do not fit. `omega0` exits 2 on these.
+USER_ERRORS = ("UsageError", "ValueError", "KeyError", "OSError", "CheckpointError", "CacheError",
+               "SafetensorError", "RemoteError")
+
+
+def is_user_error(exc: BaseException) -> bool:
+    return any(cls.__name__ in USER_ERRORS for cls in type(exc).__mro__)
+
+
+def error_line(exc: BaseException) -> str:
+    """The exception's message on one line (a KeyError's without the quotes its str() adds)."""
+    if isinstance(exc, KeyError) and len(exc.args) == 1 and isinstance(exc.args[0], str):
+        msg = exc.args[0]
+    else:
+        msg = str(exc)
+    lines = [line.strip() for line in msg.strip().splitlines() if line.strip()]
+    return "; ".join(lines) or type(exc).__name__
+
 
 class UsageError(ValueError):
     """A mistake in the command line or its inputs. `omega0` prints the message as one line

@@ -38,7 +38,7 @@ def test_synth_views_subset_and_bad_input(tmp_path, capsys):
     assert main(["data", "synth", "--out", str(tmp_path / "x"), "--episodes", "1", "--views", "side"]) == 2
     assert "unknown views" in capsys.readouterr().err
     assert main(["data", "synth", "--out", str(out), "--episodes", "1"]) == 2  # exists already
-    assert main(["data", "info", str(tmp_path / "nothing")]) == 1
+    assert main(["data", "info", str(tmp_path / "nothing")]) == 2  # a user error (issue 15 #9)
 
 
 @pytest.mark.parametrize("sub", ["synth", "validate", "stats", "info"])

@@ -24,7 +24,7 @@ def _edit_vector(root, key, row, dim, value):
 
 def _stats_fails(root, capsys, *expected):
     before = (root / "meta/stats.json").read_bytes()
-    assert main(["data", "stats", str(root)]) == 1
+    assert main(["data", "stats", str(root)]) == 2
     err = capsys.readouterr().err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     for text in expected:

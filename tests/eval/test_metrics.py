@@ -85,9 +85,9 @@ def test_cli_score_json_and_plot(tmp_path, capsys):
         assert (tmp_path / "plots" / name).stat().st_size > 0
 
 
-def test_cli_score_reports_bad_file_and_exits_1(tmp_path, capsys):
+def test_cli_score_reports_bad_file_and_exits_2(tmp_path, capsys):
     p = _write(tmp_path, "task,trial,stage,completed\nx,0,1,7\n")
-    assert main(["eval", "score", str(p)]) == 1
+    assert main(["eval", "score", str(p)]) == 2
     assert "completed must be 0 or 1" in capsys.readouterr().err
 
 
@@ -109,3 +109,14 @@ def test_missing_stages_are_summarized_as_ranges_and_long_error_lists_are_cut(tm
         read_trials_csv(_write(tmp_path, "task,trial,stage,completed\n" + "\n".join(rows) + "\n"))
     lines = str(e.value).splitlines()
     assert len(lines) == 21 and lines[-1] == "... and 10 more problems"
+
+
+def test_cli_score_plot_to_a_file_or_with_dollar_task_names(tmp_path, capsys):
+    """--plot onto a file is one line and exit 2; `$` in a task name is plotted as text (issue 15 #9)."""
+    p = _write(tmp_path, "task,trial,stage,completed\n$x^$,0,1,1\ncost $5,0,1,0\n")
+    (tmp_path / "file").write_text("x")
+    assert main(["eval", "score", str(p), "--plot", str(tmp_path / "file")]) == 2
+    err = capsys.readouterr().err
+    assert "is a file; give a directory" in err and "Traceback" not in err
+    assert main(["eval", "score", str(p), "--plot", str(tmp_path / "plots")]) == 0
+    assert (tmp_path / "plots" / "report.md").is_file()

@@ -105,7 +105,7 @@ def test_episodes_and_val_episodes_pick_the_groups(capsys, checkpoint, dataset):
     assert {k: v["episodes"] for k, v in r["groups"].items()} == {"train": [0], "held_out": [1, 2]}
     from omega0.cli import main
 
-    assert main(["eval", "offline", *map(str, _args(checkpoint, dataset, "--episodes", "7"))]) == 1
+    assert main(["eval", "offline", *map(str, _args(checkpoint, dataset, "--episodes", "7"))]) == 2
     assert "not in the dataset" in capsys.readouterr().err
 
 

@@ -75,3 +75,23 @@ def test_idle_timeout_flag(fake_serving):
     assert seen["config"].idle_timeout_s is None
     assert main(["serve", "--checkpoint", ckpt, "--idle-timeout", "12"]) == 0
     assert seen["config"].idle_timeout_s == 12
+
+
+def test_truncated_weights_are_one_line(tmp_path, monkeypatch, capsys):
+    """`omega0 serve` on a checkpoint whose model.safetensors was cut short (issue 15 #9)."""
+    models = pytest.importorskip("omega0.models")
+    import torch
+
+    from .conftest import make_real_norm_stats
+
+    torch.set_num_threads(1)
+    import omega0.runtime.server as server
+
+    monkeypatch.setattr(server, "PolicyServer", lambda policy, config: pytest.fail("served a broken checkpoint"))
+    policy = models.Omega0Policy(models.get_config("tiny"), make_real_norm_stats("g1_dex3"))
+    policy.save_pretrained(tmp_path / "ckpt")
+    weights = tmp_path / "ckpt" / "model.safetensors"
+    weights.write_bytes(weights.read_bytes()[: weights.stat().st_size // 2])
+    assert main(["serve", "--checkpoint", str(tmp_path / "ckpt")]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and err.startswith("omega0 serve: ") and err.count("\n") == 1

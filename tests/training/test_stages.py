@@ -145,3 +145,11 @@ def test_cli_train_and_missing_cache(tiny_cached, tmp_path, capsys):
     shutil.copytree(tiny_cached, empty, ignore=shutil.ignore_patterns("cache"))
     assert main(["train", "stage3", "--config", "tiny", "--dataset", str(empty), "--out", str(tmp_path / "r2")]) == 2
     assert f"omega0 cache build --dataset {empty} --encoder" in capsys.readouterr().err
+    # resuming with a changed batch size, or from a run with no complete checkpoint: one line, exit 2
+    base = ["train", "stage2", "--config", "tiny", "--dataset", str(tiny_cached), "--set", "tensorboard=false"]
+    assert main([*base, "--resume", str(tmp_path / "run"), "--steps", "2", "batch_size=4"]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "omega0 train stage2: cannot resume" in err and "batch_size" in err
+    assert main([*base, "--resume", str(empty)]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "--resume: no complete checkpoint" in err

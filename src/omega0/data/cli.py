@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 
-from omega0.cli_support import add_group
+from omega0.cli_support import add_group, error_line
 
 
 def register(subparsers, name: str, help_text: str) -> None:
@@ -67,7 +67,7 @@ def _synth(args) -> int:
             vary_length=not args.fixed_length,
         )
     except (ValueError, KeyError, FileExistsError) as exc:
-        print(f"omega0 data synth: {exc}", file=sys.stderr)
+        print(f"omega0 data synth: {error_line(exc)}", file=sys.stderr)
         return 2
     from omega0.data.format import DatasetMeta
 
@@ -102,9 +102,9 @@ def _stats(args) -> int:
             ns = NormStats.from_dataset(args.root, embodiment=args.embodiment)
             ns.save(args.norm_stats)
             print(f"wrote {args.norm_stats} (fingerprint {ns.fingerprint()[:16]})")
-    except (DatasetError, FileNotFoundError, ValueError) as exc:
-        print(f"omega0 data stats: {exc}", file=sys.stderr)
-        return 1
+    except (DatasetError, OSError, ValueError) as exc:
+        print(f"omega0 data stats: {error_line(exc)}", file=sys.stderr)
+        return 2
     return 0
 
 
@@ -114,9 +114,9 @@ def _info(args) -> int:
 
     try:
         meta = DatasetMeta.load(args.root, embodiment=args.embodiment)
-    except (DatasetError, FileNotFoundError, KeyError) as exc:
-        print(f"omega0 data info: {exc}", file=sys.stderr)
-        return 1
+    except (DatasetError, OSError, KeyError) as exc:
+        print(f"omega0 data info: {error_line(exc)}", file=sys.stderr)
+        return 2
     if args.json:
         print(json.dumps({
             "root": str(meta.root), "codebase_version": meta.info.get("codebase_version"), "embodiment": meta.embodiment.name,

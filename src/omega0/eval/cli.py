@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
-from omega0.cli_support import add_group
+from omega0.cli_support import UsageError, add_group, error_line
 
 
 def register(subparsers, name: str, help_text: str) -> None:
@@ -42,11 +43,13 @@ def _unavailable(exc: Exception) -> int:
 def _score(args) -> int:
     from omega0.eval.metrics import TrialsFileError, format_table, read_trials_csv, score_trials
 
+    if args.plot and Path(args.plot).exists() and not Path(args.plot).is_dir():
+        raise UsageError(f"--plot {args.plot} is a file; give a directory (created if missing)")
     try:
         report = score_trials(read_trials_csv(args.file))
     except (TrialsFileError, ValueError) as exc:
-        print(f"omega0 eval score: {exc}", file=sys.stderr)
-        return 1
+        print(f"omega0 eval score: {error_line(exc)}", file=sys.stderr)
+        return 2
     if args.plot:
         from omega0.eval.report import write_report
 

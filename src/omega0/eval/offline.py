@@ -212,7 +212,7 @@ def run_offline(args) -> int:
                                      timesteps=timesteps, use_cache=not args.no_cache))
     except (CheckpointError, RunError, CacheError, FileNotFoundError, ValueError, KeyError) as exc:
         print(f"omega0 eval offline: {exc}", file=sys.stderr)
-        return 1
+        return 2
     print(json.dumps(report) if args.json else format_table(report))
     return 0
 

@@ -36,11 +36,12 @@ def write_report(report: dict, out_dir: str | Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     written = []
     names = list(report["tasks"])
+    shown = [n.replace("$", r"\$") for n in names]  # a task name is text, never mathtext
     for key, label, ymax in METRICS:
         values = [report["tasks"][n][key] for n in names]
         fig, ax = plt.subplots(figsize=(max(4.0, 0.9 * len(names) + 2), 3.6), dpi=100)
         bars = ax.bar(range(len(names)), values, color="#3a6ea5")
-        ax.set_xticks(range(len(names)), names, rotation=30, ha="right", fontsize=8)
+        ax.set_xticks(range(len(names)), shown, rotation=30, ha="right", fontsize=8)
         ax.set_ylabel(label)
         if key == "score":
             ymax = max([report["tasks"][n]["stages"] for n in names] + [1])

@@ -9,7 +9,7 @@ import os
 import sys
 from pathlib import Path
 
-from omega0.cli_support import add_group
+from omega0.cli_support import UsageError, add_group
 
 logger = logging.getLogger(__name__)
 # Headless rendering (software EGL) unless the user chose a backend; must precede `import mujoco`.
@@ -122,7 +122,12 @@ def _fit_controller(args: argparse.Namespace) -> int:
 
 def _collect(args: argparse.Namespace) -> int:
     _setup_logging()
+    from omega0.registry import unknown_name
     from omega0.sim.collect import CollectConfig, collect
+    from omega0.sim.tasks import TASKS
+
+    if args.task not in TASKS:
+        raise UsageError(f"{unknown_name('task', args.task, TASKS).args[0]} (`omega0 sim tasks` lists them)")
 
     cfg = CollectConfig(
         task=args.task, episodes=args.episodes, workers=args.workers, seed=args.seed,
@@ -165,9 +170,13 @@ def _task_images(args: argparse.Namespace) -> int:
     from omega0.data.keys import DEPTH_EXO, IMAGE_EGO, IMAGE_EXO
     from omega0.sim.collect import load_codec, make_env, run_expert_episode
     from omega0.sim.render import contact_sheet, depth_to_rgb
+    from omega0.registry import unknown_name
     from omega0.sim.tasks import TASKS
 
     tasks = sorted(TASKS) if args.tasks == "all" else [t for t in args.tasks.split(",") if t]
+    for task in tasks:
+        if task not in TASKS:
+            raise UsageError(f"{unknown_name('task', task, TASKS).args[0]} (`omega0 sim tasks` lists them)")
     codec = load_codec() if args.from_datasets is None else None
     args.out.mkdir(parents=True, exist_ok=True)
     for task in tasks:

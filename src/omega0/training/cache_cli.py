@@ -7,7 +7,7 @@ import logging
 import sys
 from pathlib import Path
 
-from omega0.cli_support import add_group
+from omega0.cli_support import UsageError, add_group, error_line
 
 
 def register(subparsers, name: str, help_text: str) -> None:
@@ -52,7 +52,7 @@ def _build(args) -> int:
         cfg = resolve_config(args.config, "stage2", overrides)
         meta = DatasetMeta.load(args.dataset)
     except (KeyError, ValueError) as exc:
-        print(f"omega0 cache build: {exc.args[0] if exc.args else exc}", file=sys.stderr)
+        print(f"omega0 cache build: {error_line(exc)}", file=sys.stderr)
         return 2
     policy = build_policy(cfg, NormStats.from_dataset(args.dataset))
     dev = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
@@ -66,12 +66,14 @@ def _build(args) -> int:
             path = build_cache(args.dataset, spec, batch_size=args.batch_size, overwrite=args.overwrite)
             print(path)
     except ValueError as exc:
-        print(f"omega0 cache build: {exc}", file=sys.stderr)
+        print(f"omega0 cache build: {error_line(exc)}", file=sys.stderr)
         return 2
     return 0
 
 
 def _ls(args) -> int:
+    if not Path(args.dataset).is_dir():
+        raise UsageError(f"dataset directory {args.dataset} does not exist")
     root = Path(args.dataset) / "cache"
     if not root.is_dir():
         print(f"{args.dataset}: no caches")

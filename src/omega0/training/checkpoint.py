@@ -120,6 +120,8 @@ def latest_checkpoint(path: str | Path) -> Path:
     path = Path(path)
     if (path / STATE_FILE).is_file():
         return path
+    if not path.exists():
+        raise CheckpointError(f"{path} does not exist (give a run directory or one of its step-XXXXXXXX checkpoints)")
     found = list_checkpoints(path)
     if not found:
         raise CheckpointError(f"no complete checkpoint (a step-XXXXXXXX dir with {STATE_FILE}) in {path}")

@@ -9,7 +9,7 @@ import logging
 import sys
 from pathlib import Path
 
-from omega0.cli_support import add_group
+from omega0.cli_support import add_group, error_line
 
 STAGE_HELP = {
     "stage1": "Stage 1: the whole-body action VLM on FAST action tokens",
@@ -65,8 +65,8 @@ def _vision(args) -> int:
         cfg = VisionSSLConfig(model=args.model, steps=args.steps, batch_size=args.batch_size, lr=args.lr,
                               frame_stride=args.frame_stride, seed=args.seed, **kw)
         out = pretrain_vision(args.dataset, args.out, cfg)
-    except (ValueError, FileNotFoundError, KeyError) as exc:
-        print(f"omega0 train vision: {exc}", file=sys.stderr)
+    except (ValueError, OSError, KeyError) as exc:
+        print(f"omega0 train vision: {error_line(exc)}", file=sys.stderr)
         return 2
     print(json.dumps(json.loads((Path(out) / "vision_ssl.json").read_text())))
     return 0
@@ -88,11 +88,19 @@ def _train(args) -> int:
     try:
         cfg = resolve_config(args.config, args.stage, overrides)
     except (KeyError, ValueError) as exc:
-        print(f"omega0 train {args.stage}: {exc.args[0] if exc.args else exc}", file=sys.stderr)
+        print(f"omega0 train {args.stage}: {error_line(exc)}", file=sys.stderr)
         return 2
     if args.print_config:
         print(json.dumps(cfg.to_dict(), indent=2))
         return 0
+    if args.resume:  # before any data is read: a run without a complete checkpoint is one line
+        from omega0.training.checkpoint import CheckpointError, latest_checkpoint
+
+        try:
+            latest_checkpoint(args.resume)
+        except CheckpointError as exc:
+            print(f"omega0 train {args.stage}: --resume: {error_line(exc)}", file=sys.stderr)
+            return 2
     if args.out:
         out = Path(args.out)
     elif args.resume:  # continue in the run directory being resumed
@@ -102,16 +110,21 @@ def _train(args) -> int:
         out = Path("outputs/train") / f"{args.stage}-{cfg.name}"
     env = init_distributed(args.device)
     try:
+        from omega0.training import checkpoint as ckpt_io
         from omega0.training.recipes import make_recipe
         from omega0.training.trainer import Trainer
 
         try:
             recipe = make_recipe(cfg)
-        except (CacheError, ValueError, FileNotFoundError, KeyError) as exc:  # bad data, cache or config
-            print(f"omega0 train {args.stage}: {exc}", file=sys.stderr)
+        except (CacheError, ValueError, OSError, KeyError) as exc:  # bad data, cache or config
+            print(f"omega0 train {args.stage}: {error_line(exc)}", file=sys.stderr)
             return 2
         trainer = Trainer(cfg, recipe, out, env)
-        res = trainer.fit(resume=args.resume)
+        try:
+            res = trainer.fit(resume=args.resume)
+        except ckpt_io.CheckpointError as exc:  # e.g. resuming with another batch size or dataset
+            print(f"omega0 train {args.stage}: {error_line(exc)}", file=sys.stderr)
+            return 2
         if env.is_main:
             summary = {"step": res.step, "checkpoint": str(res.checkpoint) if res.checkpoint else None,
                        "final_loss": res.losses[-1] if res.losses else None,
