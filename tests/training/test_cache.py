@@ -31,7 +31,7 @@ def _items(root, policy, frames, cached: bool):
 
 def test_cached_features_equal_online(tiny_cached):
     policy = build_policy(get_train_config("tiny", "stage2"), NormStats.from_dataset(tiny_cached))
-    frames = torch.tensor([0, 5, 13, 20, 27])  # episode starts, middles and ends (future padding)
+    frames = torch.tensor([0, 5, 13, 14, 20, 27])  # episode starts, middles and ends (future padding)
     cached = _items(tiny_cached, policy, frames.numpy(), cached=True)
     raw = _items(tiny_cached, policy, frames.numpy(), cached=False)
     assert "features.image" in cached and IMAGE_EGO not in cached  # nothing decoded on the cached path
@@ -41,8 +41,14 @@ def test_cached_features_equal_online(tiny_cached):
         policy.encode_observation({k: (v[i: i + 1] if torch.is_tensor(v) else v[i: i + 1]) for k, v in raw.items()
                                    if k not in ("episode_index", "frame_index", "index")})["features.vlm"]
         for i in range(len(raw["task"]))])
-    for key in ("features.image", "features.vlm", "features.future", "features.future_mask", "features.text_mask"):
+    for key in ("features.image", "features.vlm", "features.future_mask", "features.text_mask"):
         torch.testing.assert_close(cached[key], online[key].cpu(), atol=1e-5, rtol=0, msg=key)
+    # The streamed Wan cache sees the episode's earlier frames as causal context, so it equals the
+    # per-row window only at an episode's first row (how far it is elsewhere: benchmarks/cache.py).
+    starts = torch.as_tensor(raw["frame_index"]) == 0
+    assert int(starts.sum()) >= 1
+    torch.testing.assert_close(cached["features.future"][starts], online["features.future"][starts].cpu(),
+                               atol=1e-4, rtol=0)
     m = cached["features.text_mask"]
     torch.testing.assert_close(cached["features.text"][m], online["features.text"][m], atol=1e-5, rtol=0)
     assert not cached["features.future_mask"].all()  # the episode end pads the future window

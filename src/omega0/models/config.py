@@ -2,9 +2,9 @@
 
     get_config("tiny")   tests: the full architecture at toy sizes, builds in well under 2 s
     get_config("sim")    the embedded MuJoCo benchmark on a 2-core CPU; frozen encoders are
-                         random-init small configs of the real classes (SIMPLIFICATION: no
-                         pretrained weights can be downloaded here) and the VLM prefix is the
-                         frozen random stand-in until a Stage-1 checkpoint is given
+                         small configs of the real classes (SIMPLIFICATION: no pretrained
+                         weights can be downloaded here; the V-JEPA encoder is pretrained on the
+                         benchmark's images by `omega0 train vision`), and no VLM prefix
     get_config("full")   the paper's backbones: Qwen3-VL-2B action VLM (external module or
                          checkpoint), V-JEPA 2 ViT-L/16 at 256 px, T5-v1.1-base, Wan 2.1 VAE at
                          256 px; predictor width 1024 (4 + 4 + 4 + 2 layers) and a 12-block,
@@ -183,8 +183,13 @@ def _tiny() -> Omega0Config:
 
 
 def _sim() -> Omega0Config:
+    # No VLM prefix: with no pretrained VLM here, the prefix would be the frozen random stand-in,
+    # whose features vary by 6 % across frames (a constant the policy cannot use). A Stage-1
+    # action VLM trained on the benchmark can still be plugged in (vlm_checkpoint=DIR,
+    # model.use_vlm_prefix=true).
     return Omega0Config(
         name="sim",
+        use_vlm_prefix=False,
         encoders=EncodersConfig(
             vjepa=VJEPAConfig(hidden_size=96, num_layers=2, heads=4, patch_size=16, crop_size=96),
             t5=T5Config(d_model=64, d_ff=128, num_layers=2, num_heads=4, d_kv=16, max_length=32),

@@ -98,6 +98,12 @@ def shipped_policy_dir() -> Path:
     return Path(__file__).resolve().parent / "assets" / "policy"
 
 
+def shipped_vision_dir() -> Path:
+    """The sim preset's self-supervised V-JEPA encoder shipped with omega0 (omega0/sim/assets/vision,
+    made by `omega0 train vision`), used with `vision_init=DIR`; it may not exist."""
+    return Path(__file__).resolve().parent / "assets" / "vision"
+
+
 def cache_root() -> Path:
     return Path(os.environ.get("OMEGA0_CACHE", Path.home() / ".cache" / "omega0"))
 

@@ -175,10 +175,16 @@ def policy_recipe(cfg: TrainConfig) -> Recipe:
     def build():
         return first.pop("policy") if "policy" in first else build_policy(cfg, norm)
 
-    validate_extra = None
-    if cfg.stage == "stage3":
-        def validate_extra(model, batch):
-            return {"action_mse": sampled_action_mse(model, batch)}
+    def validate_extra(model, batch):
+        """The conditional part, visible from the first validation: x0 at high noise (latent dims)
+        against predicting the mean; a DiT that ignores its observation scores the baseline."""
+        from omega0.models.diagnostics import mean_baseline, x0_error_high_noise
+
+        out = {"x0_high_noise": x0_error_high_noise(model, batch, generator=torch.Generator().manual_seed(0))["latent"],
+               "baseline_mean": mean_baseline(model, batch)["latent"]}
+        if cfg.stage == "stage3":
+            out["action_mse"] = sampled_action_mse(model, batch)
+        return out
 
     return Recipe(
         build_model=build,
