@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 # Debian packages for offscreen MuJoCo rendering (EGL through Mesa's llvmpipe; OSMesa as fallback).
 DEB_PACKAGES := libegl1 libgl1 libosmesa6
 
-.PHONY: setup test demo bench clean system-deps
+.PHONY: setup test demo bench clean system-deps sim-policy
 
 setup: $(STAMP)
 
@@ -33,6 +33,10 @@ test: setup
 
 demo: setup
 	$(PY) -m omega0.demo
+
+# Retrain the shipped ω-0_Ego sim policy from nothing (collection included) and install it.
+sim-policy: setup
+	$(PY) scripts/train_sim_policy.py --install
 
 bench: setup
 	@for b in benchmarks/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

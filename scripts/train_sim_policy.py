@@ -1,0 +1,90 @@
+"""Train the ω-0_Ego `sim` policy that omega0 ships, from nothing: `make sim-policy`.
+
+    .venv/bin/python scripts/train_sim_policy.py [--out outputs/sim_policy] [--steps 14000] [--install]
+
+Every step is an `omega0` command, printed before it runs (the same commands work by hand):
+
+ 1. record expert demonstrations through the latent controller, one dataset per task
+    (`omega0 sim collect`; seeds 20000.. for pick_and_place, 30000.. for the others);
+ 2. pretrain the sim preset's V-JEPA encoder on their ego images (`omega0 train vision`);
+ 3. build the frozen-feature caches (`omega0 cache build`: V-JEPA, T5, streamed Wan);
+ 4. train Stage 3 on the four datasets, one multi-task model (`omega0 train stage3`);
+ 5. with --install, copy the final checkpoint and the vision encoder into
+    src/omega0/sim/assets/{policy,vision}, where `omega0 eval rollout --policy checkpoint`
+    finds them by default.
+
+Evaluation seeds (README) start at 7000 and never overlap the training seeds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shlex
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+EGO = "observation.images.ego"
+# (task, episodes, first seed)
+DATA = (("pick_and_place", 60, 20_000), ("wipe_table", 30, 30_000),
+        ("put_apple_and_close_drawer", 30, 30_000), ("put_clothes_into_bucket", 30, 30_000))
+TRAIN = ("lr=5e-4", "warmup_steps=300", "batch_size=32", "val_every=2000", "save_every=2000")
+
+
+def run(*args: str) -> None:
+    print("\n$ omega0 " + " ".join(shlex.quote(a) for a in args), flush=True)
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "omega0.cli", *args], check=True)
+    print(f"  ({time.perf_counter() - t0:.0f} s)", flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="outputs/sim_policy")
+    ap.add_argument("--steps", type=int, default=14_000)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--install", action="store_true", help="copy the result into src/omega0/sim/assets")
+    args = ap.parse_args(argv)
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    out = Path(args.out)
+    data = out / "data"
+    roots = []
+    for task, episodes, seed in DATA:
+        root = data / task
+        if not root.exists():
+            run("sim", "collect", "--task", task, "--episodes", str(episodes), "--seed", str(seed), "--out", str(root),
+                "--workers", str(args.workers), "--no-replay-check")
+        roots.append(str(root))
+    vision = out / "vision"
+    if not vision.exists():
+        run("train", "vision", *[a for r in roots for a in ("--dataset", r)], "--out", str(vision),
+            "--steps", "3000", "--frame-stride", "3")
+    init = f"vision_init={vision.resolve()}"
+    for r in roots:
+        run("cache", "build", "--dataset", r, "--encoder", "all", "--config", "sim", "--views", EGO, init)
+    run_dir = out / "stage3"
+    run("train", "stage3", "--config", "sim", *[a for r in roots for a in ("--dataset", r)], "--out", str(run_dir),
+        "--steps", str(args.steps), init, *TRAIN, *(["--resume", str(run_dir)] if run_dir.exists() else []))
+    if args.install:
+        from omega0.training.checkpoint import latest_checkpoint
+
+        ckpt = latest_checkpoint(run_dir)
+        assets = ROOT / "src" / "omega0" / "sim" / "assets"
+        for src, name in ((ckpt, "policy"), (vision, "vision")):
+            dst = assets / name
+            tmp = assets / f".{name}.tmp"
+            shutil.rmtree(tmp, ignore_errors=True)
+            shutil.copytree(src, tmp, ignore=shutil.ignore_patterns("optimizer*", "ema*", "rng*", "trainer_state*",
+                                                                     "scheduler*", "train_model*"))
+            shutil.rmtree(dst, ignore_errors=True)
+            os.replace(tmp, dst)
+            print(f"installed {src} -> {dst}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
