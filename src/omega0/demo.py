@@ -9,13 +9,15 @@ walk-through of the CLI:
  3. fit and evaluate the whole-body FAST tokenizer (`omega0 tokenizer ...`);
  4. precompute the frozen encoders' features (`omega0 cache build`);
  5. train Stage 2, then Stage 3 from it (`omega0 train ...`);
- 6. evaluate closed-loop: the expert, open-loop replay of its latents, and the trained
-    checkpoint through the receding-horizon executor (`omega0 eval rollout`), and score
-    the checkpoint's per-trial CSV (`omega0 eval score`).
+ 6. evaluate closed-loop: the expert, open-loop replay of its latents, the checkpoint just
+    trained and the policy omega0 ships, through the receding-horizon executor (`omega0 eval
+    rollout`, seeds 7000.., unseen in training), and score the checkpoint's per-trial CSV
+    (`omega0 eval score`).
 
 Every number printed was computed by this run. The sizes are small so that the demo
-finishes in minutes on 2 cores: a policy trained this briefly is far from the expert,
-and the report says what it measured, not what a longer run would reach.
+finishes in minutes on 2 cores: a policy trained this briefly is far from the expert (the
+shipped policy row shows what the full recipe, `make sim-policy`, reaches), and the report
+says what it measured.
 `--quick` shrinks it further (a smoke run); `--episodes`, `--steps` and `--trials` grow it.
 """
 
@@ -113,29 +115,37 @@ def main(argv: list[str] | None = None) -> int:
 
     # 4. Frozen features, computed once.
     # The demo trains ω-0_Ego (egocentric images only), so only the ego view is encoded.
+    # The V-JEPA encoder is the sim preset's self-supervised one that ships with omega0 (omega0 train vision).
+    from omega0.sim.assets import shipped_policy_dir, shipped_vision_dir
+
     view = "observation.images.ego"
-    _run(["cache", "build", "--dataset", str(data), "--encoder", "all", "--config", "sim", "--views", view], log)
+    init = [f"vision_init={shipped_vision_dir()}"] if shipped_vision_dir().is_dir() else []
+    _run(["cache", "build", "--dataset", str(data), "--encoder", "all", "--config", "sim", "--views", view, *init], log)
 
     # 5. Stage 2, then Stage 3 (training-time RTC) initialized from it.
     from omega0.training.checkpoint import latest_checkpoint
 
     s2, s3 = out / "stage2", out / "stage3"
     _run(["train", "stage2", "--config", "sim", "--dataset", str(data), "--out", str(s2),
-          "--steps", str(max(2, args.steps // 2)), f"views={view}"], log)
+          "--steps", str(max(2, args.steps // 2)), f"views={view}", *init], log)
     _run(["train", "stage3", "--config", "sim", "--dataset", str(data), "--out", str(s3),
           "--steps", str(args.steps), "--init-from", str(latest_checkpoint(s2)), f"views={view}"], log)
     checkpoint = latest_checkpoint(s3)
 
     # 6. Closed-loop evaluation with the paper's metrics.
+    # The demo's briefly trained checkpoint, and the policy omega0 ships (`make sim-policy` trains it)
+    # through the same command (--policy checkpoint without --checkpoint loads the shipped one).
     reports = {}
-    for policy in ("expert", "replay", "checkpoint"):
+    runs = [("expert", []), ("replay", []), ("checkpoint", ["--checkpoint", str(checkpoint)])]
+    if shipped_policy_dir().is_dir():
+        runs.append(("shipped", []))
+    for name, extra in runs:
+        policy = "checkpoint" if name == "shipped" else name
         cmd = ["eval", "rollout", "--policy", policy, "--tasks", ",".join(tasks), "--trials", str(args.trials),
-               "--seed", "7", "--out", str(out / f"eval_{policy}"), "--json"]
-        if policy == "checkpoint":
-            cmd += ["--checkpoint", str(checkpoint)]
+               "--seed", "7000", "--out", str(out / f"eval_{name}"), "--json", *extra]
         if policy != "checkpoint":
             cmd.append("--no-video")
-        reports[policy] = _last_json(_run(cmd, log, capture=True))
+        reports[name] = _last_json(_run(cmd, log, capture=True))
     _run(["eval", "score", str(out / "eval_checkpoint" / "trials.csv"), "--plot", str(out / "eval_checkpoint" / "plots")], log)
 
     print("\n== summary (all computed by this run)")
