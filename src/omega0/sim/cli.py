@@ -69,6 +69,9 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--controller", type=Path, default=None, help="motion codec checkpoint dir (default: shipped)")
     p.add_argument("--no-replay-check", action="store_true",
                    help="skip replaying each episode's recorded latents open-loop (reported as replay success)")
+    p.add_argument("--action-noise", type=float, default=0.0, metavar="SIGMA",
+                   help="DART-style: add N(0, SIGMA^2) to the EXECUTED latent (raw units, recorded latents have "
+                        "std ~0.23); the recorded latent stays the expert's clean one (implies --no-replay-check)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON line at the end")
     p.set_defaults(func=_collect)
 
@@ -132,7 +135,8 @@ def _collect(args: argparse.Namespace) -> int:
     cfg = CollectConfig(
         task=args.task, episodes=args.episodes, workers=args.workers, seed=args.seed,
         keep_failed=args.keep_failed, max_steps=args.max_steps,
-        controller_dir=str(args.controller) if args.controller else None, replay_check=not args.no_replay_check,
+        controller_dir=str(args.controller) if args.controller else None, replay_check=not args.no_replay_check and not args.action_noise,
+        action_noise=args.action_noise,
     )
     summary = collect(args.out, cfg)
     print(

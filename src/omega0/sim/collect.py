@@ -46,6 +46,11 @@ class CollectConfig:
     image_size: tuple[int, int] = (96, 96)
     progress: bool = True
     replay_check: bool = True  # also replay each episode's recorded actions open-loop and report its success
+    # DART-style noise injection: the latent the controller EXECUTES gets N(0, action_noise²) per dim
+    # (raw latent units; recorded latents have std ~0.23 per dim), the latent RECORDED is the
+    # expert's clean, corrective one for the state it is in. The demonstrations then cover states
+    # off the expert's path, which a policy's own errors lead it to (compounding error).
+    action_noise: float = 0.0
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -54,6 +59,8 @@ class CollectConfig:
             raise ValueError(f"collect: --workers must be >= 1, got {self.workers}")
         if self.max_steps is not None and self.max_steps < 1:
             raise ValueError(f"collect: --max-steps must be >= 1, got {self.max_steps}")
+        if not 0 <= self.action_noise < 1:
+            raise ValueError(f"collect: --action-noise must be in [0, 1), got {self.action_noise}")
 
 
 # --------------------------------------------------------------------------- env plumbing
@@ -138,11 +145,13 @@ def run_expert_episode(
     record_images: bool = True,
     through_codec: bool = True,
     max_steps: int | None = None,
+    action_noise: float = 0.0,
 ) -> Episode:
     """Run the task expert on `seed`; its reference goes through the codec unless through_codec=False.
 
     With through_codec=False the world tracks the raw reference (env.step_target), which gives
-    codec-independent training motions and a baseline for tracking error.
+    codec-independent training motions and a baseline for tracking error. With action_noise > 0
+    the executed latent is perturbed (seeded by `seed`), the recorded one is the clean latent.
     """
     from omega0.sim.controller import proprio_to_frame
     import torch
@@ -155,11 +164,16 @@ def run_expert_episode(
     frames: dict[str, list[np.ndarray]] = {k: [] for k in VIEW_KEYS} if record_images else {}
     info: dict = env.info()
     watch = _EndWatch()
+    noise_rng = np.random.default_rng([seed, 7])
     for _ in range(limit):
         window, hand = reference_window(expert, world)
         proprio = np.asarray(world.proprio(), dtype=np.float32)
         latent = codec.encode_numpy(window, proprio)
         action = np.concatenate([latent, hand]).astype(np.float32)
+        executed = action
+        if action_noise > 0:
+            executed = action.copy()
+            executed[: len(latent)] = np.clip(latent + action_noise * noise_rng.standard_normal(len(latent)), -1, 1)
         states.append(np.asarray(obs[STATE], dtype=np.float32))
         for k in frames:
             frames[k].append(obs[k])
@@ -169,7 +183,7 @@ def run_expert_episode(
         proprios.append(proprio)
         x0, y0, yaw0, _ = world.base_pose()
         if through_codec:
-            obs, _, terminated, truncated, info = env.step(action)
+            obs, _, terminated, truncated, info = env.step(executed)
         else:
             from omega0.sim.types import WholeBodyTarget
 
@@ -308,7 +322,7 @@ def _worker(cfg: CollectConfig, seeds: list[int], shard: str, queue) -> None:
         try:
             for seed in seeds:
                 t0 = time.time()
-                ep = run_expert_episode(env, seed, codec, max_steps=cfg.max_steps)
+                ep = run_expert_episode(env, seed, codec, max_steps=cfg.max_steps, action_noise=cfg.action_noise)
                 kept = ep.success or cfg.keep_failed
                 if kept:
                     if writer is None:
