@@ -71,3 +71,25 @@ def test_merge_appends_episodes_in_order(dataset, tmp_path):
     assert n == 2 and meta.num_episodes == 2 and meta.num_frames == 24
     with pytest.raises(FileExistsError):
         merge_datasets(tmp_path / "merged", [out])
+
+
+def test_action_noise_perturbs_what_runs_and_records_the_clean_corrective_latent():
+    """DART-style collection: states leave the expert's path, labels are the expert's own latents."""
+    import numpy as np
+
+    from omega0.sim.collect import load_codec, make_env, run_expert_episode
+
+    codec = load_codec()
+    env = make_env("pick_and_place", codec=codec, render=False)
+    try:
+        clean = run_expert_episode(env, 3, codec, record_images=False, max_steps=40)
+        noisy = run_expert_episode(env, 3, codec, record_images=False, max_steps=40, action_noise=0.08)
+        again = run_expert_episode(env, 3, codec, record_images=False, max_steps=40, action_noise=0.08)
+    finally:
+        env.close()
+    np.testing.assert_array_equal(noisy.states, again.states)  # seeded by the episode's seed
+    assert np.abs(noisy.states[-1] - clean.states[-1]).max() > 1e-3  # the executed motion was perturbed
+    # the recorded latent is what the codec encodes for the (perturbed) state: clean, not noisy
+    for t in (5, 20, 39):
+        want = codec.encode_numpy(noisy.windows[t], noisy.proprios[t])
+        np.testing.assert_allclose(noisy.actions[t, :64], want, atol=1e-6)
