@@ -33,7 +33,7 @@ def test_sim_preset_shapes(norm_stats):
     feats = policy.encode_observation(batch, future=True)
     assert feats["features.image"].shape == (1, 36, 96)
     assert feats["features.future"].shape == (1, 16, 2, 12, 12)
-    assert feats["features.vlm"].shape == (1, 8, 64)
+    assert "features.vlm" not in feats  # the sim preset runs without the VLM prefix (see its config)
     loss, _ = policy.compute_loss(batch)
     assert torch.isfinite(loss)
     assert policy.sample_actions(raw_observation(size=96), steps=2).shape == (1, 25, 66)

@@ -134,7 +134,7 @@ def pretrain_vision(roots: list[str], out: str | Path, cfg: VisionSSLConfig, pro
         torch.nn.utils.clip_grad_norm_(params, 1.0)
         opt.step()
         sched.step()
-        losses.append(float(loss))
+        losses.append(float(loss.detach()))
         if len(losses) % 50 == 0:
             bar.set_postfix(loss=f"{np.mean(losses[-50:]):.4f}")
     encoder.backbone.eval()
