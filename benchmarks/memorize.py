@@ -1,10 +1,11 @@
 """The memorization gate: can the `sim` recipe learn ONE pick_and_place episode, conditionally?
 
-    .venv/bin/python benchmarks/memorize.py [--seed 20000] [--steps 1500] [--json]
+    .venv/bin/python benchmarks/memorize.py [--seed 20000] [--steps 1500] [--action-noise 0.08] [--json]
 
 A policy that cannot memorize one demonstration cannot learn a benchmark. This records one
-expert episode (seed S), builds its frozen-feature caches, trains Stage 3 on it with the
-shipped recipe's settings, then checks
+expert episode (seed S; with the shipped recipe's DART noise on the executed latent, so the
+episode also shows how to come back to its path), builds its frozen-feature caches, trains
+Stage 3 on it, then checks
   - the x0 error at high noise (t in [900, 999]) on the episode's own frames, the part of
     x0 that can only come from the condition (`omega0.models.diagnostics`), against the
     predict-the-mean baseline: the gate asks for < 0.1 (normalized latent units);
@@ -42,6 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=20_000, help="the episode's layout seed (also the rollout's)")
     ap.add_argument("--steps", type=int, default=1500)
     ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--action-noise", type=float, default=0.08, help="collect's DART noise (0: a clean episode)")
     ap.add_argument("--vision-init", default=None, help="V-JEPA weights from `omega0 train vision` (default: shipped)")
     ap.add_argument("--out", default=None, help="working folder (default: a temporary one)")
     ap.add_argument("--json", action="store_true")
@@ -55,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     data, run = work / "data", work / "run"
     if not data.exists():
         omega0("sim", "collect", "--task", TASK, "--episodes", "1", "--seed", str(args.seed), "--out", str(data),
-               "--workers", "1", "--no-replay-check")
+               "--workers", "1", "--no-replay-check", "--action-noise", str(args.action_noise))
     overrides = [f"vision_init={vision}"] if vision else []
     omega0("cache", "build", "--dataset", str(data), "--encoder", "all", "--config", "sim", "--views", EGO, *overrides)
     t0 = time.perf_counter()
@@ -75,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     results, extras = run_trials(RolloutConfig(policy="checkpoint", tasks=(TASK,), trials=1, seed=args.seed,
                                                checkpoint=str(ckpt), video=False), progress=False)
     stages = list(results[0].stages)
-    out = {"seed": args.seed, "steps": args.steps, "train_seconds": round(train_s, 1),
+    out = {"seed": args.seed, "steps": args.steps, "action_noise": args.action_noise, "train_seconds": round(train_s, 1),
            "x0_error_high_noise": rep["x0_high_noise"]["latent"], "baseline_mean": rep["baseline_mean"]["latent"],
            "sampled_chunk_mse": rep["sampled_chunk"]["latent"], "success": bool(all(stages)), "stages": stages,
            "rollout_steps": extras[TASK]["steps"][0], "checkpoint": str(ckpt)}

@@ -4,8 +4,9 @@
 
 Every step is an `omega0` command, printed before it runs (the same commands work by hand):
 
- 1. record expert demonstrations through the latent controller, one dataset per task
-    (`omega0 sim collect`; seeds 20000.. for pick_and_place, 30000.. for the others);
+ 1. record expert demonstrations through the latent controller, one dataset per task, with
+    DART noise on the executed latent (`omega0 sim collect --action-noise 0.08`; seeds 20000..
+    for pick_and_place, 30000.. for the others);
  2. pretrain the sim preset's V-JEPA encoder on their ego images (`omega0 train vision`);
  3. build the frozen-feature caches (`omega0 cache build`: V-JEPA, T5, streamed Wan);
  4. train Stage 3 on the four datasets, one multi-task model (`omega0 train stage3`);
@@ -13,7 +14,8 @@ Every step is an `omega0` command, printed before it runs (the same commands wor
     src/omega0/sim/assets/{policy,vision}, where `omega0 eval rollout --policy checkpoint`
     finds them by default.
 
-Evaluation seeds (README) start at 7000 and never overlap the training seeds.
+Evaluation seeds (README) start at 7000 and never overlap the training seeds. What this recipe
+reached when it was run (0 of 40 trials: underfit) is in the README, "Learning on the benchmark".
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ EGO = "observation.images.ego"
 # (task, episodes, first seed)
 DATA = (("pick_and_place", 60, 20_000), ("wipe_table", 30, 30_000),
         ("put_apple_and_close_drawer", 30, 30_000), ("put_clothes_into_bucket", 30, 30_000))
+ACTION_NOISE = 0.08  # DART: noise on the executed latent, the clean corrective latent recorded
 TRAIN = ("lr=5e-4", "warmup_steps=300", "batch_size=32", "val_every=2000", "save_every=2000")
 
 
@@ -45,7 +48,7 @@ def run(*args: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="outputs/sim_policy")
-    ap.add_argument("--steps", type=int, default=14_000)
+    ap.add_argument("--steps", type=int, default=10_000)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--install", action="store_true", help="copy the result into src/omega0/sim/assets")
     args = ap.parse_args(argv)
@@ -57,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         root = data / task
         if not root.exists():
             run("sim", "collect", "--task", task, "--episodes", str(episodes), "--seed", str(seed), "--out", str(root),
-                "--workers", str(args.workers), "--no-replay-check")
+                "--workers", str(args.workers), "--no-replay-check", "--action-noise", str(ACTION_NOISE))
         roots.append(str(root))
     vision = out / "vision"
     if not vision.exists():
