@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -146,11 +147,11 @@ def pretrain_vision(roots: list[str], out: str | Path, cfg: VisionSSLConfig, pro
               "loss_first_100": float(np.mean(losses[:100])), "loss_last_100": float(np.mean(losses[-100:])),
               "seconds": round(time.perf_counter() - t0, 1)}
     (tmp / RECORD).write_text(json.dumps(record, indent=2))
-    if out.exists():
-        import shutil
-
-        shutil.rmtree(out)
+    old = out.parent / f".{out.name}.old-{os.getpid()}"
+    if out.exists():  # swap, so that a complete encoder is in place at every moment but the rename
+        os.replace(out, old)
     os.replace(tmp, out)
+    shutil.rmtree(old, ignore_errors=True)
     log.info("wrote %s (masked-pixel loss %.4f -> %.4f)", out, record["loss_first_100"], record["loss_last_100"])
     return out
 
