@@ -13,7 +13,8 @@ latent dim over the dataset):
   - range: the largest |z| (the safety guard's latent limit must admit it);
   - tolerance: each episode's recorded actions replayed open loop through the codec, with
     white Gaussian noise of standard deviation sigma added to the normalized latent dims at
-    every step; success rate per sigma. A policy's latent errors must stay below the sigma
+    every step, the last action held 1.5 s more (the recording ends on the frame its last
+    stage latched; a perturbed replay may need a few frames longer); success rate per sigma. A policy's latent errors must stay below the sigma
     at which replay starts failing.
 
 JSON keys: first_diff_rms, second_diff_rms, lag8_mse, max_abs, replay_success (sigma -> rate),
@@ -31,6 +32,7 @@ import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 SIGMAS = (0.0, 0.1, 0.2, 0.3, 0.5)
+HOLD_STEPS = 45  # 1.5 s after the recorded actions
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -38,6 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dataset", required=True, help="a dataset recorded by `omega0 sim collect` (one task)")
     ap.add_argument("--episodes", type=int, default=8, help="episodes replayed per sigma")
     ap.add_argument("--seed", type=int, required=True, help="the collection's --seed (episode i: seed S+i)")
+    ap.add_argument("--controller", default=None, help="the motion codec the dataset was recorded with (default: shipped)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     from omega0.data import NormStats, OmegaDataset
@@ -60,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     report["task"] = task
     n = min(args.episodes, len(episodes))
     report["episodes"] = n
-    env = make_env(task, codec=load_codec(), render=False)
+    env = make_env(task, codec=load_codec(args.controller), render=False)
     rng = np.random.default_rng(0)
     try:
         for sigma in SIGMAS:
@@ -69,6 +72,9 @@ def main(argv: list[str] | None = None) -> int:
                 a = np.asarray(episodes[e]["action"], np.float64)
                 zn = norm.normalize_action(a)
                 zn[:, :64] += sigma * rng.standard_normal(zn[:, :64].shape)
+                # Hold the last action for HOLD_STEPS more steps: the recording stops on the frame
+                # its last stage latched, and a perturbed replay may latch it a few frames later.
+                zn = np.concatenate([zn, np.repeat(zn[-1:], HOLD_STEPS, axis=0)])
                 stages, _ = run_replay(env, seeds[e], norm.unnormalize_action(zn).astype(np.float32), env.max_steps, None)
                 ok += bool(all(stages))
             if sigma == 0 and ok < n:

@@ -7,7 +7,8 @@ Every step is an `omega0` command, printed before it runs (the same commands wor
  1. record expert demonstrations through the latent controller, one dataset per task, with
     DART noise on the executed latent (`omega0 sim collect --action-noise 0.08`; seeds 20000..
     for pick_and_place, 30000.. for the others);
- 2. pretrain the sim preset's V-JEPA encoder on their ego images (`omega0 train vision`);
+ 2. pretrain the sim preset's V-JEPA encoder on their ego images (`omega0 train vision`), or,
+    with --vision DIR (e.g. the shipped src/omega0/sim/assets/vision), use that encoder;
  3. build the frozen-feature caches (`omega0 cache build`: V-JEPA, T5, streamed Wan);
  4. train Stage 3 on the four datasets, one multi-task model (`omega0 train stage3`);
  5. with --install, copy the final checkpoint and the vision encoder into
@@ -35,7 +36,7 @@ EGO = "observation.images.ego"
 DATA = (("pick_and_place", 60, 20_000), ("wipe_table", 30, 30_000),
         ("put_apple_and_close_drawer", 30, 30_000), ("put_clothes_into_bucket", 30, 30_000))
 ACTION_NOISE = 0.08  # DART: noise on the executed latent, the clean corrective latent recorded
-TRAIN = ("lr=5e-4", "warmup_steps=300", "batch_size=32", "val_every=2000", "save_every=2000")
+TRAIN = ("lr=1e-3", "warmup_steps=300", "batch_size=32", "val_every=2000", "save_every=2000")
 
 
 def run(*args: str) -> None:
@@ -50,6 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="outputs/sim_policy")
     ap.add_argument("--steps", type=int, default=10_000)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--vision", default=None, help="a pretrained sim V-JEPA encoder to use instead of training one")
     ap.add_argument("--install", action="store_true", help="copy the result into src/omega0/sim/assets")
     args = ap.parse_args(argv)
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -62,10 +64,12 @@ def main(argv: list[str] | None = None) -> int:
             run("sim", "collect", "--task", task, "--episodes", str(episodes), "--seed", str(seed), "--out", str(root),
                 "--workers", str(args.workers), "--no-replay-check", "--action-noise", str(ACTION_NOISE))
         roots.append(str(root))
-    vision = out / "vision"
+    vision = Path(args.vision) if args.vision else out / "vision"
     if not vision.exists():
         run("train", "vision", *[a for r in roots for a in ("--dataset", r)], "--out", str(vision),
             "--steps", "3000", "--frame-stride", "3")
+    if not any(vision.glob("*.safetensors")):
+        raise SystemExit(f"train_sim_policy: {vision} holds no vision encoder weights")
     init = f"vision_init={vision.resolve()}"
     for r in roots:
         run("cache", "build", "--dataset", r, "--encoder", "all", "--config", "sim", "--views", EGO, init)
@@ -79,6 +83,8 @@ def main(argv: list[str] | None = None) -> int:
         assets = ROOT / "src" / "omega0" / "sim" / "assets"
         for src, name in ((ckpt, "policy"), (vision, "vision")):
             dst = assets / name
+            if dst.resolve() == Path(src).resolve():
+                continue
             tmp = assets / f".{name}.tmp"
             shutil.rmtree(tmp, ignore_errors=True)
             shutil.copytree(src, tmp, ignore=shutil.ignore_patterns("optimizer*", "ema*", "rng*", "trainer_state*",

@@ -73,6 +73,61 @@ def test_save_load_roundtrip_and_loud_failures(tmp_path):
         MotionCodec.load(tmp_path / "c")
 
 
+def test_absolute_joints_make_the_latent_independent_of_the_current_joints_offset():
+    """relative_joints=False: the encoded reference is absolute, so the anchor is zero and
+    decode(latent, proprio) is the normalized output alone, not current joints + offset."""
+    rel = MotionCodec(MotionCodecConfig(hidden=32, depth=1))
+    ab = MotionCodec(MotionCodecConfig(hidden=32, depth=1, relative_joints=False))
+    pro = torch.randn(4, PROPRIO_DIM)
+    assert torch.equal(rel.anchor(pro)[:, :29], pro[:, :29]) and torch.all(rel.anchor(pro)[:, 29:] == 0)
+    assert torch.all(ab.anchor(pro) == 0)
+    ab.load_state_dict(rel.state_dict())
+    z = torch.zeros(4, LATENT_DIM)
+    diff = rel.decode(z, pro) - ab.decode(z, pro)
+    assert torch.allclose(diff[:, :29], pro[:, :29], atol=1e-6) and torch.allclose(diff[:, 29:], torch.zeros(4, 4))
+
+
+def test_latent_noise_and_temporal_term_in_the_codec_loss():
+    torch.manual_seed(0)
+    ref, pro = torch.randn(8, 10, FRAME_DIM), torch.randn(8, PROPRIO_DIM)
+    plain = MotionCodec(MotionCodecConfig(hidden=32, depth=1))
+    noisy = MotionCodec(MotionCodecConfig(hidden=32, depth=1, latent_noise=0.5, temporal_weight=2.0))
+    noisy.load_state_dict(plain.state_dict())
+    a, _ = plain.compute_loss(ref, pro)
+    assert torch.equal(a, plain.compute_loss(ref, pro)[0])  # no noise: deterministic
+    b1, b2 = noisy.compute_loss(ref, pro)[0], noisy.compute_loss(ref, pro)[0]
+    assert not torch.equal(b1, b2)  # the decoder sees a freshly perturbed latent each time
+    nref, npro = ref + 0.3 * torch.randn_like(ref), pro
+    torch.manual_seed(1)
+    with_next, m = noisy.compute_loss(ref, pro, nref, npro)
+    torch.manual_seed(1)
+    without, _ = noisy.compute_loss(ref, pro)
+    u0 = torch.tanh(noisy.encode_continuous(ref, pro))
+    u1 = torch.tanh(noisy.encode_continuous(nref, npro))
+    expected = (u1 - u0).square().sum(-1).mean()
+    assert m["latent_diff_sq"] == pytest.approx(float(expected), rel=1e-5)
+    assert float(with_next - without) == pytest.approx(2.0 * float(expected), rel=1e-4)
+    with pytest.raises(ValueError, match="latent_noise"):
+        MotionCodecConfig(latent_noise=-0.1)
+
+
+def test_consecutive_samples_finds_motion_boundaries():
+    from omega0.sim.codec_train import consecutive_samples, fit_codec, FitConfig, windows_from_motion
+
+    rng = np.random.default_rng(0)
+    t = np.linspace(0, 2, 40)[:, None]
+    motions = [np.repeat(np.sin(t) * 0.5 + 0.3 * k, FRAME_DIM, axis=1).astype(np.float32) for k in range(3)]
+    parts = [windows_from_motion(m, 10, rng, far_fraction=0.0) for m in motions]
+    ref, pro = (np.concatenate(x) for x in zip(*parts))
+    ok = consecutive_samples(ref)
+    assert ok.shape == (len(ref) - 1,)
+    boundaries = np.flatnonzero(~ok)
+    assert boundaries.tolist() == [38, 77]  # 39 samples per 40-frame motion; the jump between motions
+    codec, report = fit_codec(ref, pro, MotionCodecConfig(hidden=16, depth=1, temporal_weight=0.1),
+                              FitConfig(steps=3, batch_size=8), progress=False)
+    assert "latent_diff_sq" in report["final_train_metrics"]
+
+
 def test_proprio_reorder():
     p = torch.arange(33.0)
     f = proprio_to_frame(p)
@@ -90,8 +145,10 @@ def test_shipped_checkpoint_reconstructs_held_out_motions():
                for _ in range(8)]
     ref, pro = (np.concatenate(x) for x in zip(*samples))
     err = reconstruction_error(codec, ref, pro)
-    # measured with the shipped checkpoint: joints ~0.003 rad, base velocity ~0.009 m/s, height ~0.004 m
-    assert err["joint_mae_rad"] < 0.006
+    # measured with the shipped (absolute-joint) checkpoint: joints ~0.0096 rad, base velocity
+    # ~0.007 m/s, height ~0.003 m (the relative-joint codec before it: 0.003 rad)
+    assert codec.config.relative_joints is False
+    assert err["joint_mae_rad"] < 0.015
     assert err["base_velocity_mae_mps"] < 0.02
     assert err["height_mae_m"] < 0.01
     # the decoder must actually use the latent: a zero latent is far worse

@@ -48,6 +48,13 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--tasks", default="", help="comma-separated tasks for expert motions (default: all)")
     p.add_argument("--track-episodes", type=int, default=2, help="expert episodes per task for the tracking report")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--joints", choices=("absolute", "relative"), default="absolute",
+                   help="encode absolute joint targets (smooth; errors do not carry over) or targets relative to "
+                   "the current joints (the codec before 2026-12-15)")
+    p.add_argument("--latent-noise", type=float, default=0.05,
+                   help="std of the noise added to the latent the decoder sees in training (robustness to policy errors)")
+    p.add_argument("--temporal-weight", type=float, default=0.005,
+                   help="weight of the consecutive-frame latent difference (a smoother latent)")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     p.add_argument("--workers", type=int, default=1, help="parallel processes for the expert episodes")
     p.add_argument("--json", action="store_true", help="print the report as one JSON line at the end")

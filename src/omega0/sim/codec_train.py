@@ -16,6 +16,7 @@ the first step of an episode.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import tempfile
@@ -172,8 +173,8 @@ def synthetic_samples(num_motions: int, length: int, window: int, seed: int) -> 
 
 
 def fit_normalization(codec: MotionCodec, ref: np.ndarray, proprio: np.ndarray) -> None:
-    """Statistics of the relative reference (per window position) and proprio, stored in the codec."""
-    cur = np.concatenate([proprio[:, :J], np.zeros((len(proprio), FRAME_DIM - J))], axis=1)[:, None]  # (N, 1, 33)
+    """Statistics of the encoded reference (per window position; relative to the codec's anchor) and proprio."""
+    cur = codec.anchor(torch.as_tensor(proprio)).numpy()[:, None]  # (N, 1, 33)
     rel = ref - cur
     codec.set_normalization(rel.mean(0), rel.std(0), proprio.mean(0), proprio.std(0))
 
@@ -201,6 +202,19 @@ class FitConfig:
             raise ValueError(f"steps, batch_size and lr must be positive: {self}")
         if not 0.0 < self.holdout_fraction < 1.0:
             raise ValueError(f"holdout_fraction must be in (0, 1), got {self.holdout_fraction}")
+
+
+def consecutive_samples(ref: np.ndarray, tol: float = 0.05) -> np.ndarray:
+    """(N-1,) bool: sample i+1 is the frame after sample i of the same motion.
+
+    Samples are stored motion after motion, frame after frame; at a boundary the next
+    sample's window does not continue this one (its first joint frame is not this window's
+    second, within `tol` rad: the experts replan a little from frame to frame).
+    """
+    if len(ref) < 2:
+        return np.zeros(0, dtype=bool)
+    step = np.abs(ref[1:, 0, :J] - ref[:-1, 1, :J]).max(-1)
+    return step < tol
 
 
 def reconstruction_error(codec: MotionCodec, ref: np.ndarray, proprio: np.ndarray) -> dict[str, float]:
@@ -246,7 +260,15 @@ def fit_codec(
         fit_normalization(codec, ref[train], proprio[train])
     else:
         codec = init
-    r_t, p_t = torch.as_tensor(ref[train]), torch.as_tensor(proprio[train])
+    r_t, p_t = torch.as_tensor(ref), torch.as_tensor(proprio)
+    train_mask = np.zeros(n, dtype=bool)
+    train_mask[train] = True
+    temporal = codec.config.temporal_weight > 0
+    # With the temporal term, draw samples whose next frame is also a training sample.
+    pool = np.flatnonzero(train_mask[:-1] & train_mask[1:] & consecutive_samples(ref)) if temporal else train
+    if len(pool) == 0:
+        raise ValueError("fit_codec: temporal_weight > 0 but no two consecutive samples of one motion were found")
+    pool_t = torch.as_tensor(pool)
     opt = torch.optim.AdamW(codec.parameters(), lr=fit.lr, weight_decay=fit.weight_decay)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=fit.lr, total_steps=fit.steps, pct_start=0.05)
     codec.train()
@@ -254,8 +276,9 @@ def fit_codec(
     bar = tqdm(range(fit.steps), desc="fit-controller", disable=not progress)
     metrics = {}
     for step in bar:
-        idx = torch.randint(0, len(r_t), (fit.batch_size,))
-        loss, metrics = codec.compute_loss(r_t[idx], p_t[idx])
+        idx = pool_t[torch.randint(0, len(pool_t), (fit.batch_size,))]
+        nxt = (r_t[idx + 1], p_t[idx + 1]) if temporal else (None, None)
+        loss, metrics = codec.compute_loss(r_t[idx], p_t[idx], *nxt)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(codec.parameters(), 1.0)
@@ -409,7 +432,9 @@ def fit_controller_main(args) -> dict:
     from omega0.sim.controller import DEFAULT_DIR, get_codec_config
 
     torch.set_num_threads(max(1, getattr(args, "threads", 1)))
-    config = get_codec_config(args.preset)
+    config = dataclasses.replace(get_codec_config(args.preset), latent_noise=getattr(args, "latent_noise", 0.0),
+                                 temporal_weight=getattr(args, "temporal_weight", 0.0),
+                                 relative_joints=getattr(args, "joints", "relative") == "relative")
     fit = FitConfig(steps=args.steps, seed=args.seed, num_motions=args.motions)
     parts_r, parts_p, sources = [], [], {}
     if args.source in ("synthetic", "mixed"):

@@ -74,6 +74,17 @@ class MotionCodecConfig:
     hidden: int = 256
     depth: int = 2
     aux_window_weight: float = 0.1
+    # Robustness and smoothness (training only; 0 = the original codec). latent_noise: std of
+    # Gaussian noise added to the quantized latent the decoder sees, in latent units (the FSQ
+    # step is 2 / (levels - 1) = 0.065), so that a policy's small errors decode to nearly the
+    # intended motion. temporal_weight: weight of the squared difference between the
+    # pre-quantization latents of consecutive frames, so that the latent changes slowly.
+    latent_noise: float = 0.0
+    temporal_weight: float = 0.0
+    # True: the joint reference is encoded relative to the current joints (a motion command,
+    # whose errors integrate when latents are replayed open loop). False: absolute joint
+    # targets (each latent says where the joints should be; an error does not carry over).
+    relative_joints: bool = True
 
     def __post_init__(self) -> None:
         if self.tokens * self.token_dim != LATENT_DIM:
@@ -82,6 +93,8 @@ class MotionCodecConfig:
             raise ValueError(f"FSQ needs at least 2 levels, got {self.levels}")
         if self.window < 1 or self.hidden < 1 or self.depth < 1:
             raise ValueError(f"window, hidden and depth must be positive: {self}")
+        if self.latent_noise < 0 or self.temporal_weight < 0:
+            raise ValueError(f"latent_noise and temporal_weight must be >= 0: {self}")
         if self.frame_dim != FRAME_DIM or self.proprio_dim != PROPRIO_DIM:
             raise ValueError(f"frame_dim and proprio_dim are fixed at {FRAME_DIM}/{PROPRIO_DIM}")
 
@@ -188,10 +201,15 @@ class MotionCodec(nn.Module):
                 f"reference window must be (..., {c.window}, {c.frame_dim}), got shape {tuple(reference.shape)}"
             )
 
+    def anchor(self, proprio: torch.Tensor) -> torch.Tensor:
+        """What the reference is encoded relative to: the current joints (relative_joints), else zero."""
+        cur = current_frame(proprio)
+        return cur if self.config.relative_joints else torch.zeros_like(cur)
+
     def encode_continuous(self, reference: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
         """Pre-quantization latent: (B, W, 33), (B, 33) -> (B, 64) unbounded."""
         self._check(reference, proprio)
-        cur = current_frame(proprio).unsqueeze(-2)  # (B, 1, 33)
+        cur = self.anchor(proprio).unsqueeze(-2)  # (B, 1, 33)
         rel = (reference - cur - self.rel_mean) / self.rel_std  # (B, W, 33)
         p = (proprio - self.proprio_mean) / self.proprio_std  # (B, 33)
         x = torch.cat([rel.flatten(-2), p], dim=-1)  # (B, W*33 + 33)
@@ -208,27 +226,49 @@ class MotionCodec(nn.Module):
             raise ValueError(f"latent must end in {self.config.latent_dim} dims, got {tuple(latent.shape)}")
         p = (proprio - self.proprio_mean) / self.proprio_std
         rel0 = self.decoder(torch.cat([latent, p], dim=-1)) * self.rel_std[0] + self.rel_mean[0]
-        return current_frame(proprio) + rel0
+        return self.anchor(proprio) + rel0
 
     def decode_window(self, latent: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
         """Auxiliary: (B, 64), (B, 33) -> (B, W, 33) the whole reference window as seen from proprio."""
         W, F = self.config.window, self.config.frame_dim
         rel = self.window_head(latent).view(*latent.shape[:-1], W, F)  # (B, W, 33)
-        return current_frame(proprio).unsqueeze(-2) + rel * self.rel_std + self.rel_mean
+        return self.anchor(proprio).unsqueeze(-2) + rel * self.rel_std + self.rel_mean
 
-    def compute_loss(self, reference: torch.Tensor, proprio: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
-        """Normalized MSE of the next frame plus the weighted auxiliary window loss."""
-        z = self.encode(reference, proprio)
+    def compute_loss(
+        self,
+        reference: torch.Tensor,
+        proprio: torch.Tensor,
+        next_reference: torch.Tensor | None = None,
+        next_proprio: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        """Normalized MSE of the next frame, the weighted auxiliary window loss and, given the
+        following frame's sample (next_reference, next_proprio), the weighted temporal term.
+
+        With `config.latent_noise` > 0 the decoder and window head see the quantized latent
+        plus Gaussian noise (the encoder still gets its straight-through gradient).
+        """
+        c = self.config
+        h = self.encode_continuous(reference, proprio)
+        z = self.fsq(h)
+        if c.latent_noise > 0:
+            z = z + c.latent_noise * torch.randn_like(z)
         p = (proprio - self.proprio_mean) / self.proprio_std
-        cur = current_frame(proprio).unsqueeze(-2)
+        cur = self.anchor(proprio).unsqueeze(-2)
         target = (reference - cur - self.rel_mean) / self.rel_std  # (B, W, 33)
         pred0 = self.decoder(torch.cat([z, p], dim=-1))  # (B, 33)
-        W, F = self.config.window, self.config.frame_dim
+        W, F = c.window, c.frame_dim
         pred_w = self.window_head(z).view(-1, W, F)  # (B, W, 33)
         next_loss = (pred0 - target[:, 0]).square().mean()
         win_loss = (pred_w - target).square().mean()
-        loss = next_loss + self.config.aux_window_weight * win_loss
-        return loss, {"loss": loss.detach().item(), "next_mse": next_loss.detach().item(), "window_mse": win_loss.detach().item()}
+        loss = next_loss + c.aux_window_weight * win_loss
+        metrics = {"next_mse": next_loss.detach().item(), "window_mse": win_loss.detach().item()}
+        if next_reference is not None and next_proprio is not None:
+            u_next = torch.tanh(self.encode_continuous(next_reference, next_proprio))
+            diff = (u_next - torch.tanh(h)).square().sum(-1).mean()  # per-frame latent change, squared
+            loss = loss + c.temporal_weight * diff
+            metrics["latent_diff_sq"] = diff.detach().item()
+        metrics["loss"] = loss.detach().item()
+        return loss, metrics
 
     # ------------------------------------------------------------- bounds and numpy helpers
     def latent_bounds(self) -> tuple[np.ndarray, np.ndarray]:
