@@ -193,7 +193,9 @@ def test_resave_killed_between_renames_keeps_the_step(tmp_path, monkeypatch, kil
     trainer._setup(run)  # resumed at step 2: saving now re-saves step-00000002
     real_replace, calls = os.replace, []
 
-    def dying_replace(src, dst):  # the process "dies" at the rename after `killed_after` of them
+    def dying_replace(src, dst):  # the process "dies" at the directory rename after `killed_after` of them
+        if not os.path.isdir(src):  # a file's atomic write inside the new checkpoint
+            return real_replace(src, dst)
         if len(calls) == killed_after:
             raise SystemExit("killed")
         calls.append((src, dst))

@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from omega0.data.format import atomic_write_json
 from omega0.data.stats import RunningStats
 from omega0.embodiment import ACTION_DIM, HAND_COMMAND_DIM, LATENT_DIM, Embodiment, get_embodiment
+from omega0.fileio import atomic_write_json
 
 NORM_STATS_VERSION = 1
 EPS = 1e-6

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from omega0.data.format import QUANTILES, STATS_PATH, DatasetError, atomic_write_json
+from omega0.data.format import QUANTILES, STATS_PATH, DatasetError
+from omega0.fileio import atomic_write_json
 
 log = logging.getLogger(__name__)
 

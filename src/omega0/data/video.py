@@ -29,6 +29,8 @@ from pathlib import Path
 import av
 import numpy as np
 
+from omega0.fileio import atomic_write
+
 os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1 prints its banner to stderr unless told not to
 
 log = logging.getLogger(__name__)
@@ -186,9 +188,7 @@ def append_video(dst: Path, episode_file: Path, dst_frames: int, fps: int) -> fl
     if not dst.exists() or dst_frames == 0:
         os.replace(episode_file, dst)
         return 0.0
-    tmp = dst.with_name(dst.name + ".tmp.mp4")
-    _remux(tmp, dst, [(dst, 0.0, from_ts), (episode_file, from_ts, None)])
-    os.replace(tmp, dst)
+    atomic_write(dst, lambda tmp: _remux(tmp, dst, [(dst, 0.0, from_ts), (episode_file, from_ts, None)]), suffix=".mp4")
     os.unlink(episode_file)
     return from_ts
 
@@ -199,9 +199,7 @@ def truncate_video(path: Path, n_frames: int, fps: int) -> None:
     if n_frames <= 0:
         path.unlink(missing_ok=True)
         return
-    tmp = path.with_name(path.name + ".tmp.mp4")
-    _remux(tmp, path, [(path, 0.0, n_frames / fps)])
-    os.replace(tmp, path)
+    atomic_write(path, lambda tmp: _remux(tmp, path, [(path, 0.0, n_frames / fps)]), suffix=".mp4")
 
 
 def count_frames(path: str | Path) -> int:

@@ -45,7 +45,6 @@ from omega0.data.format import (
     VIDEO_PATH,
     DatasetError,
     arrow_type,
-    atomic_write_json,
     atomic_write_parquet,
     build_features,
     hf_features_metadata,
@@ -58,6 +57,7 @@ from omega0.data.keys import ACTION, DEPTH_EXO, IMAGE_EGO, IMAGE_EXO, SMPL, SMPL
 from omega0.data.stats import episode_stats_columns
 from omega0.data.video import VideoConfig, append_video, count_frames, encode_video, truncate_video
 from omega0.embodiment import HAND_COMMAND_DIM, LATENT_DIM, get_embodiment
+from omega0.fileio import atomic_write_json
 
 log = logging.getLogger(__name__)
 

@@ -26,6 +26,8 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from omega0.fileio import atomic_write_text
+
 CSV_HEADER = ("task", "trial", "stage", "completed")
 MAX_STAGES = 100  # far above any task's stage count: a larger stage number is a typo
 MAX_ERRORS = 20  # problems listed one per line; the rest are counted
@@ -97,17 +99,13 @@ def score_trials(results: Iterable[TrialResult]) -> dict:
 
 def write_trials_csv(path: str | Path, results: Sequence[TrialResult]) -> None:
     """Write the long per-trial CSV atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(CSV_HEADER)
     for r in results:
         for stage, v in enumerate(r.completed, start=1):
             w.writerow((r.task, r.trial, stage, int(v)))
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(buf.getvalue())
-    tmp.replace(path)
+    atomic_write_text(path, buf.getvalue())
 
 
 def read_trials_csv(path: str | Path) -> list[TrialResult]:

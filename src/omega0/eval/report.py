@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
+
+from omega0.fileio import atomic_write, atomic_write_json, atomic_write_text
 
 METRICS = (
     ("success_rate", "Success rate (%)", 100.0),
@@ -51,12 +52,9 @@ def write_report(report: dict, out_dir: str | Path) -> list[Path]:
         ax.bar_label(bars, fmt="%.1f", fontsize=7)
         ax.set_title(f"{label}; overall {report['overall'][key]:.1f}" + (f" / {report['overall']['score_max']}" if key == "score" else ""), fontsize=9)
         fig.tight_layout()
-        path = out / f"{key}.png"
-        fig.savefig(path)
+        path = atomic_write(out / f"{key}.png", lambda tmp: fig.savefig(tmp, format="png"))
         plt.close(fig)
         written.append(path)
-    md = out / "report.md"
-    md.write_text(markdown_table(report))
-    js = out / "report.json"
-    js.write_text(json.dumps(report, indent=2))
+    md = atomic_write_text(out / "report.md", markdown_table(report))
+    js = atomic_write_json(out / "report.json", report, indent=2)
     return written + [md, js]

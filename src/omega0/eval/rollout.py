@@ -25,7 +25,6 @@ import json
 import logging
 import os
 import sys
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -328,10 +327,9 @@ def run_rollout(args: argparse.Namespace) -> int:
             write_trials_csv(out / "expert_trials.csv", [
                 TrialResult(t, i, tuple(s)) for t, ex in extras.items() for i, s in enumerate(ex["expert_stages"])
             ])
-        _write_json(out / "report.json", report)
         from omega0.eval.report import write_report
 
-        write_report(report, out)
+        write_report(report, out)  # report.json, report.md and the charts
     print(format_table(report))
     if cfg.policy == "replay":
         print(_replay_table(report))
@@ -361,10 +359,3 @@ def _replay_table(report: dict) -> str:
         lines.append(f"{task:34s} {r.get('expert_success_rate', float('nan')):13.1f}%  {r['success_rate']:14.1f}%")
     return "\n".join(lines)
 
-
-def _write_json(path: Path, obj) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        json.dump(obj, f, indent=2)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, path)

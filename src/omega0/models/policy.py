@@ -22,7 +22,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -33,6 +32,7 @@ from torch import nn
 
 from omega0.data.keys import ACTION, STATE, TASK, VIEW_KEYS, VIEW_NAMES
 from omega0.embodiment import get_embodiment
+from omega0.fileio import atomic_write, atomic_write_json
 from omega0.models.config import Omega0Config
 from omega0.models.diffusion import NoiseSchedule, prefix_mask, sample_rtc_prefix, x0_loss
 from omega0.models.dit import ActionDiT, ConditionFusion, StateEncoder
@@ -337,9 +337,9 @@ class Omega0Policy(nn.Module):
             "encoder_fingerprints": self.encoder_fingerprints(),
             "referenced_encoders": self.encoders.referenced_prefixes(),
         }
-        _atomic(d / WEIGHTS, lambda p: save_file(self._saved_state(), str(p), metadata={"format": FORMAT}))
-        _atomic(d / NORM_STATS, lambda p: self.norm_stats.save(p))
-        _atomic(d / CONFIG, lambda p: Path(p).write_text(json.dumps(meta, indent=2, sort_keys=True)))
+        atomic_write(d / WEIGHTS, lambda p: save_file(self._saved_state(), str(p), metadata={"format": FORMAT}))
+        self.norm_stats.save(d / NORM_STATS)  # atomic itself
+        atomic_write_json(d / CONFIG, meta, indent=2, sort_keys=True)
         return d
 
     @classmethod
@@ -388,19 +388,6 @@ class Omega0Policy(nn.Module):
                 raise CheckpointError(f"{d}: frozen encoder {name!r} has fingerprint {fp}, the policy was saved "
                                       f"with {saved_fp.get(name)} (different weights or config)")
         return policy.to(map_location)
-
-
-def _atomic(path: Path, write) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def _batch_size(obs: Mapping) -> int:

@@ -23,7 +23,6 @@ import hashlib
 import json
 import logging
 import os
-import tempfile
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
@@ -34,6 +33,7 @@ from torch import nn
 
 from omega0.registry import lookup
 from omega0.data.keys import ACTION, TASK, VIEW_KEYS, VIEW_NAMES
+from omega0.fileio import atomic_write, atomic_write_json, atomic_write_text
 from omega0.models.vlm_backbone import apply_lora, init_new_rows, tiny_backbone
 from omega0.models.vlm_processor import (
     IGNORE_INDEX,
@@ -254,11 +254,11 @@ class ActionVLM(nn.Module):
         self.fast.save(d / "fast_tokenizer")
         self.text_tokenizer.save_pretrained(d / "text_tokenizer")
         self.processor.image_processor.save_pretrained(d / "image_processor")
-        _atomic_write(d / "backbone_config.json", lambda p: Path(p).write_text(self.backbone.config.to_json_string()))
-        _atomic_write(d / "model.safetensors", lambda p: save_model(self, p))  # handles the tied lm_head
+        atomic_write_text(d / "backbone_config.json", self.backbone.config.to_json_string())
+        atomic_write(d / "model.safetensors", lambda p: save_model(self, str(p)))  # handles the tied lm_head
         meta = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "config": _config_dict(self.config),
                 "fingerprint": self.fingerprint()}
-        _atomic_write(d / CHECKPOINT_CONFIG, lambda p: Path(p).write_text(json.dumps(meta, indent=2) + "\n"))
+        atomic_write_json(d / CHECKPOINT_CONFIG, meta, indent=2)
         return d
 
     @classmethod
@@ -540,15 +540,3 @@ def _require_files(local_dir, what: str, groups) -> Path:
             names = " or ".join(repr(n) for n in alternatives)
             raise FileNotFoundError(f"{what}: {str(root)!r} is missing {names}")
     return root
-
-
-def _atomic_write(path: Path, write) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise

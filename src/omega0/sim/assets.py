@@ -15,11 +15,12 @@ import hashlib
 import importlib.metadata
 import logging
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from omega0.fileio import atomic_write_bytes
 
 log = logging.getLogger(__name__)
 
@@ -187,19 +188,6 @@ def lowpoly_cache_dir(config: LowPolyConfig = LowPolyConfig()) -> Path:
     return cache_root() / "g1_lowpoly" / f"{package_version()}-{key}"
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def lowpoly_meshes(config: LowPolyConfig = LowPolyConfig()) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """{STL file stem: (vertices (V,3), faces (F,3))} decimated; built once and cached atomically."""
     cache = lowpoly_cache_dir(config)
@@ -230,7 +218,7 @@ def lowpoly_meshes(config: LowPolyConfig = LowPolyConfig()) -> dict[str, tuple[n
     for i, (v, fa) in enumerate(out.values()):
         arrays[f"v_{i}"], arrays[f"f_{i}"] = v, fa
     np.savez(buf, **arrays)
-    _atomic_write_bytes(path, buf.getvalue())
-    _atomic_write_bytes(cache / "LICENSE.unitree_g1", license_text().encode())
-    _atomic_write_bytes(cache / "NOTICE", notice_text().encode())
+    atomic_write_bytes(path, buf.getvalue())
+    atomic_write_bytes(cache / "LICENSE.unitree_g1", license_text().encode())
+    atomic_write_bytes(cache / "NOTICE", notice_text().encode())
     return out

@@ -179,6 +179,7 @@ def _task_images(args: argparse.Namespace) -> int:
     from PIL import Image
 
     from omega0.data.keys import DEPTH_EXO, IMAGE_EGO, IMAGE_EXO
+    from omega0.fileio import atomic_write
     from omega0.sim.collect import load_codec, make_env, run_expert_episode
     from omega0.sim.render import contact_sheet, depth_to_rgb
     from omega0.registry import unknown_name
@@ -212,9 +213,7 @@ def _task_images(args: argparse.Namespace) -> int:
         rows = [images[IMAGE_EGO][picks], images[IMAGE_EXO][picks], np.stack([depth_to_rgb(d) for d in depth])]
         sheet = contact_sheet([im for row in rows for im in row], cols=3)
         path = args.out / f"{task}.png"
-        tmp = path.with_name(f".{path.name}.tmp")
-        Image.fromarray(sheet).save(tmp, format="PNG", optimize=True)
-        tmp.replace(path)
+        atomic_write(path, lambda tmp: Image.fromarray(sheet).save(tmp, format="PNG", optimize=True))
         print(f"wrote {path} ({path.stat().st_size // 1024} KB; rows ego/exo/exo depth at steps {picks}; "
               f"stages {stages})")
     return 0

@@ -38,7 +38,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -49,6 +48,7 @@ from torch import nn
 
 from omega0.registry import lookup
 from omega0.embodiment import LATENT_DIM, LATENT_TOKEN_DIM, LATENT_TOKENS, get_embodiment
+from omega0.fileio import atomic_write, atomic_write_json
 
 logger = logging.getLogger(__name__)
 
@@ -316,8 +316,8 @@ class MotionCodec(nn.Module):
             "config": asdict(self.config),
             "report": report if report is not None else self.training_report,
         }
-        _atomic_write(directory / WEIGHTS_FILE, lambda p: save_file(tensors, str(p)))
-        _atomic_write(directory / CONFIG_FILE, lambda p: Path(p).write_text(json.dumps(meta, indent=2) + "\n"))
+        atomic_write(directory / WEIGHTS_FILE, lambda p: save_file(tensors, str(p)))
+        atomic_write_json(directory / CONFIG_FILE, meta, indent=2)
         return directory
 
     @classmethod
@@ -361,19 +361,6 @@ class MotionCodec(nn.Module):
     def load_default(cls) -> MotionCodec:
         """The small checkpoint shipped in omega0/sim/assets/controller (`omega0 sim fit-controller`)."""
         return cls.load(DEFAULT_DIR)
-
-
-def _atomic_write(path: Path, write) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def frames_from_targets(targets) -> np.ndarray:

@@ -258,10 +258,9 @@ def video_frame(obs: dict, views=VIEW_KEYS) -> np.ndarray:
 
 def render_video(path: str | Path, frames, fps: int = 30, scale: int = 2) -> Path:
     """Write an MP4 (H.264 via PyAV, atomically) of ``frames``: (H,W,3) uint8 arrays or observations."""
-    import os
-    import tempfile
-
     import av
+
+    from omega0.fileio import atomic_write
 
     imgs = [video_frame(f) if isinstance(f, dict) else np.asarray(f, dtype=np.uint8) for f in frames]
     if not imgs:
@@ -271,11 +270,9 @@ def render_video(path: str | Path, frames, fps: int = 30, scale: int = 2) -> Pat
     h, w = imgs[0].shape[:2]
     h2, w2 = h - h % 2, w - w % 2  # yuv420p needs even sizes
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".mp4")
-    os.close(fd)
-    try:
-        with av.open(tmp, "w", format="mp4") as container:
+
+    def write(tmp: Path) -> None:
+        with av.open(str(tmp), "w", format="mp4") as container:
             stream = container.add_stream("libx264" if "libx264" in av.codecs_available else "mpeg4", rate=fps)
             stream.width, stream.height, stream.pix_fmt = w2, h2, "yuv420p"
             for im in imgs:
@@ -286,12 +283,8 @@ def render_video(path: str | Path, frames, fps: int = 30, scale: int = 2) -> Pat
                     container.mux(packet)
             for packet in stream.encode():
                 container.mux(packet)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+
+    return atomic_write(path, write, suffix=".mp4")
 
 
 __all__ = ["ENV_PRESETS", "EnvConfig", "HouseholdEnv", "get_env_config", "render_video", "video_frame"]

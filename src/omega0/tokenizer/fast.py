@@ -29,7 +29,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import tempfile
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Sequence
@@ -38,6 +37,7 @@ import numpy as np
 
 from omega0.registry import lookup
 from omega0.embodiment import ACTION_DIM
+from omega0.fileio import atomic_write_json, atomic_write_text
 
 logger = logging.getLogger(__name__)
 
@@ -261,8 +261,8 @@ class FastTokenizer:
             "num_fit_chunks": self.num_fit_chunks,
             "vocab_size": self.vocab_size,
         }
-        _atomic_write_text(d / BPE_FILE, self._bpe.to_str())
-        _atomic_write_text(d / CONFIG_FILE, json.dumps(meta, indent=2, sort_keys=True) + "\n")
+        atomic_write_text(d / BPE_FILE, self._bpe.to_str())
+        atomic_write_json(d / CONFIG_FILE, meta, indent=2, sort_keys=True)
         return d
 
     @classmethod
@@ -353,15 +353,3 @@ def _is_single_sequence(tokens) -> bool:
     except TypeError:
         return True
     return np.ndim(first) == 0
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise

@@ -38,6 +38,8 @@ import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
+from omega0.fileio import atomic_write_json
+
 log = logging.getLogger(__name__)
 
 STEP_RE = re.compile(r"^step-(\d{8})$")
@@ -142,10 +144,7 @@ def _fsync_dir(path: Path) -> None:
 
 
 def write_json(path: Path, obj) -> None:
-    with open(path, "w") as f:
-        json.dump(obj, f, indent=2, sort_keys=True)
-        f.flush()
-        os.fsync(f.fileno())
+    atomic_write_json(path, obj, indent=2, sort_keys=True)
 
 
 def save_tensors(path: Path, tensors: dict[str, torch.Tensor]) -> None:
