@@ -353,6 +353,10 @@ class Omega0Policy(nn.Module):
             meta = json.loads((d / CONFIG).read_text())
         except json.JSONDecodeError as exc:
             raise CheckpointError(f"{d / CONFIG}: not valid JSON: {exc}") from exc
+        if cls is Omega0Policy and isinstance(meta, dict) and meta.get("format") == "omega0-baseline":
+            from omega0.models.baselines import load_baseline  # ACT / Diffusion Policy, same directory layout
+
+            return load_baseline(d, map_location=map_location)
         if meta.get("format") != FORMAT or meta.get("version") != FORMAT_VERSION:
             raise CheckpointError(f"{d / CONFIG}: not an {FORMAT} v{FORMAT_VERSION} config "
                                   f"(format={meta.get('format')!r}, version={meta.get('version')!r})")
