@@ -35,6 +35,10 @@ def register(subparsers, name: str, help_text: str) -> None:
         p.add_argument("--resume", metavar="DIR", help="resume from a run directory (its newest checkpoint) or a checkpoint")
         p.add_argument("--steps", type=int, help="total steps (overrides the preset)")
         p.add_argument("--init-from", metavar="DIR", help="stage3: the Stage-2 checkpoint to start from")
+        if stage != "stage1":
+            p.add_argument("--policy", choices=("omega0", "act", "dp"), default=None,
+                           help="what to train: the ω-0 policy (default) or the ACT / Diffusion Policy "
+                                "baseline, from scratch on the same data with the same recipe")
         p.add_argument("--device", choices=("cpu", "cuda"), help="default: cuda when available")
         p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a config override")
         p.add_argument("--print-config", action="store_true", help="print the resolved config as JSON and exit")
@@ -85,6 +89,8 @@ def _train(args) -> int:
         overrides.append(f"steps={args.steps}")
     if args.init_from:
         overrides.append(f"init_from={args.init_from}")
+    if getattr(args, "policy", None):
+        overrides.append(f"policy={args.policy}")
     try:
         cfg = resolve_config(args.config, args.stage, overrides)
     except (KeyError, ValueError) as exc:
@@ -107,7 +113,7 @@ def _train(args) -> int:
         r = Path(args.resume)
         out = r.parent if (r / "trainer_state.json").is_file() else r
     else:
-        out = Path("outputs/train") / f"{args.stage}-{cfg.name}"
+        out = Path("outputs/train") / (f"{args.stage}-{cfg.name}" + ("" if cfg.policy == "omega0" else f"-{cfg.policy}"))
     env = init_distributed(args.device)
     try:
         from omega0.training import checkpoint as ckpt_io

@@ -25,6 +25,8 @@ from dataclasses import dataclass
 from omega0.data.keys import VIEW_KEYS
 
 STAGE_NAMES = ("stage1", "stage2", "stage3")
+# What stages 2-3 train: the ω-0 policy, or a baseline (omega0.models.baselines) from scratch.
+POLICY_NAMES = ("omega0", "act", "dp")
 
 
 @dataclass(frozen=True)
@@ -74,7 +76,8 @@ class TrainConfig:
 
     name: str = "tiny"
     stage: str = "stage3"
-    model: str = "tiny"  # omega0.models preset (or omega0.models.vlm preset for stage1)
+    policy: str = "omega0"  # stages 2-3: "omega0", or the baseline "act" | "dp" (same data and recipe)
+    model: str = "tiny"  # omega0.models preset (or omega0.models.vlm / baselines preset)
     # Data. Several datasets are mixed with `dataset_weights` (empty: proportional to size).
     datasets: tuple[str, ...] = ()
     dataset_weights: tuple[float, ...] = ()
@@ -126,6 +129,10 @@ class TrainConfig:
         errors = []
         if self.stage not in STAGE_NAMES:
             errors.append(f"stage must be one of {STAGE_NAMES}, got {self.stage!r}")
+        if self.policy not in POLICY_NAMES:
+            errors.append(f"policy must be one of {POLICY_NAMES}, got {self.policy!r}")
+        elif self.policy != "omega0" and self.stage == "stage1":
+            errors.append(f"policy={self.policy} trains in stage2/stage3 (stage1 is the ω-0 action VLM)")
         if self.dataset_weights and len(self.dataset_weights) != len(self.datasets):
             errors.append(
                 f"dataset_weights has {len(self.dataset_weights)} entries for {len(self.datasets)} datasets"

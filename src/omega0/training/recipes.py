@@ -237,7 +237,13 @@ def vlm_recipe(cfg: TrainConfig) -> Recipe:
 
 
 def make_recipe(cfg: TrainConfig) -> Recipe:
-    return vlm_recipe(cfg) if cfg.spec.model == "vlm" else policy_recipe(cfg)
+    if cfg.spec.model == "vlm":
+        return vlm_recipe(cfg)
+    if cfg.policy != "omega0":
+        from omega0.training.baselines import baseline_recipe
+
+        return baseline_recipe(cfg)
+    return policy_recipe(cfg)
 
 
 def with_datasets(cfg: TrainConfig, datasets) -> TrainConfig:

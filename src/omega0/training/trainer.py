@@ -176,7 +176,7 @@ class Trainer:
             resume = ckpt_io.latest_checkpoint(resume)
             state = ckpt_io.load_trainer_state(resume)
             saved = TrainConfig.from_dict(state["train_config"])
-            for key in ("seed", "batch_size", "stage", "datasets", "dataset_weights", "views"):
+            for key in ("seed", "batch_size", "stage", "policy", "datasets", "dataset_weights", "views"):
                 if getattr(saved, key) != getattr(cfg, key):
                     raise ckpt_io.CheckpointError(
                         f"cannot resume {resume}: {key} was {getattr(saved, key)!r}, now {getattr(cfg, key)!r}")

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import logging
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -38,8 +37,7 @@ from torch import nn
 
 from omega0.data.keys import ACTION, DEPTH_EXO, STATE, TASK, VIEW_KEYS
 from omega0.embodiment import get_embodiment
-
-log = logging.getLogger(__name__)
+from omega0.fileio import atomic_write, atomic_write_json
 
 FORMAT = "omega0-baseline"
 FORMAT_VERSION = 1
@@ -286,9 +284,9 @@ class BaselinePolicy(nn.Module):
         meta = {"format": FORMAT, "version": FORMAT_VERSION, "policy": self.kind,
                 "config": dataclasses.asdict(self.config), "norm_stats_fingerprint": self.norm_stats.fingerprint()}
         tensors = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
-        _atomic(d / WEIGHTS, lambda p: save_file(tensors, str(p), metadata={"format": FORMAT, "policy": self.kind}))
+        atomic_write(d / WEIGHTS, lambda p: save_file(tensors, str(p), metadata={"format": FORMAT, "policy": self.kind}))
         self.norm_stats.save(d / NORM_STATS)  # atomic itself
-        _atomic(d / CONFIG, lambda p: Path(p).write_text(json.dumps(meta, indent=2, sort_keys=True)))
+        atomic_write_json(d / CONFIG, meta, indent=2, sort_keys=True)
         return d
 
     @classmethod
@@ -343,17 +341,6 @@ class BaselinePolicy(nn.Module):
                                       f"the config builds {tuple(v.shape)}")
         policy.load_state_dict(tensors, strict=True)
         return policy.to(map_location)
-
-
-def _atomic(path: Path, write) -> None:
-    """write(tmp) beside `path`, then rename it over `path` (a reader never sees a partial file)."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 def check_norm_stats(ns, embodiment, who: str) -> None:
