@@ -46,6 +46,7 @@ BAD_INVOCATIONS = {
     ("data", "validate"): [[X]],
     ("data", "stats"): [[X]],
     ("data", "info"): [[X]],
+    ("data", "merge"): [["{tmp}/m", X]],
     ("tokenizer", "fit"): [[X, "--out", "{tmp}/tok"]],
     ("tokenizer", "eval"): [[X, X]],
     ("model", "summary"): [["bogus"]],

@@ -63,7 +63,7 @@ def test_recorded_actions_are_codec_latents_that_replay_the_recorded_states(data
 
 def test_merge_appends_episodes_in_order(dataset, tmp_path):
     from omega0.data import DatasetMeta
-    from omega0.sim.collect import merge_datasets
+    from omega0.data.merge import merge_datasets
 
     out, _ = dataset
     n = merge_datasets(tmp_path / "merged", [out, out], progress=False)

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import logging
 import sys
+from pathlib import Path
 
 from omega0.cli_support import add_group, error_line
 
@@ -45,6 +47,16 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--embodiment", help="embodiment, for datasets whose info.json lacks one")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=_info)
+
+    add_merge_parser(sub)
+
+
+def add_merge_parser(sub, help_text: str = "merge ω-HOME datasets into a new one") -> None:
+    """`merge OUT IN...` (in `omega0 data`, and in `omega0 sim` as an alias)."""
+    p = sub.add_parser("merge", help=help_text, description=_merge.__doc__)
+    p.add_argument("out", type=Path, metavar="OUT", help="output dataset directory (created; must not exist)")
+    p.add_argument("inputs", type=Path, metavar="IN", nargs="+", help="input dataset directories")
+    p.set_defaults(func=_merge)
 
 
 _VIEW_BY_NAME = {"ego": "observation.images.ego", "exo": "observation.images.exo", "exo_depth": "observation.depth.exo"}
@@ -125,4 +137,15 @@ def _info(args) -> int:
         }, indent=2))
     else:
         print(meta.summary())
+    return 0
+
+
+def _merge(args) -> int:
+    """Append every episode of the input datasets, in order, to a new dataset OUT. The inputs must
+    agree on embodiment, fps, views, image size and SMPL; episodes keep their task strings and stage marks."""
+    from omega0.data.merge import merge_datasets
+
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    n = merge_datasets(args.out, args.inputs)
+    print(f"merged {n} episodes from {len(args.inputs)} datasets -> {args.out}")
     return 0

@@ -111,57 +111,30 @@ def _parse_tasks(spec: str) -> tuple[str, ...]:
 
 
 # ------------------------------------------------------------------------------ policies
-def _episode_loop(env, act, seed: int, limit: int, frames: list | None) -> tuple[list[int], int]:
-    """Step env with act(obs) until it ends or act returns None; returns (latched stages, steps)."""
+def _frame_recorder(frames: list | None):
+    """An `observe` for run_episode that appends each observation's video frame to `frames`."""
+    if frames is None:
+        return None
     from omega0.sim.env import video_frame
 
-    obs = env.reset(seed=seed)
-    info = env.info()
-    steps = 0
-    for _ in range(limit):
-        if frames is not None:
-            frames.append(video_frame(obs))
-        action = act(obs)
-        if action is None:  # open-loop actions exhausted, or the expert is finished
-            break
-        obs, _, terminated, truncated, info = env.step(np.asarray(action, dtype=np.float32))
-        steps += 1
-        if terminated or truncated:
-            break
-    if frames is not None:
-        frames.append(video_frame(obs))
-    return [int(v) for v in info["stages"]], steps
+    return lambda obs: frames.append(video_frame(obs))
 
 
 def run_expert(env, seed: int, codec, limit: int, frames: list | None):
-    """Expert through the codec; returns (stages, steps, actions (T, 66))."""
-    from omega0.sim.collect import _EndWatch, make_task_expert, reference_window
+    """Expert through the codec (as `omega0 sim collect` records it); returns (stages, steps, actions (T, 66))."""
+    from omega0.sim.episode import ExpertDriver, run_episode
 
-    holder: dict = {}
-    actions: list[np.ndarray] = []
-    watch = _EndWatch()
-
-    def act(obs):
-        if "expert" not in holder:  # the expert is built after reset, on this layout
-            holder["expert"] = make_task_expert(env, seed)
-        expert = holder["expert"]
-        if watch.over(expert):  # same ending rule as recording
-            return None
-        window, hand = reference_window(expert, env.world)
-        latent = codec.encode_numpy(window, np.asarray(env.world.proprio(), dtype=np.float32))
-        a = np.concatenate([latent, hand]).astype(np.float32)
-        actions.append(a)
-        return a
-
-    stages, steps = _episode_loop(env, act, seed, limit, frames)
-    return stages, steps, np.asarray(actions, dtype=np.float32).reshape(-1, 66)
+    driver = ExpertDriver(env, seed, codec)
+    run = run_episode(env, seed, driver, limit, observe=_frame_recorder(frames))
+    return run.stages, run.steps, driver.actions()
 
 
 def run_replay(env, seed: int, actions: np.ndarray, limit: int, frames: list | None):
     """Open-loop: the recorded [latent, hand] actions alone, from the same seed."""
-    it = iter(actions)
-    stages, steps = _episode_loop(env, lambda obs: next(it, None), seed, min(limit, len(actions)), frames)
-    return stages, steps
+    from omega0.sim.episode import replay
+
+    run = replay(env, seed, actions, limit, observe=_frame_recorder(frames))
+    return run.stages, run.steps
 
 
 def load_checkpoint_policy(directory: str):
@@ -182,6 +155,7 @@ def run_checkpoint(env, seed: int, policy, limit: int, frames: list | None, exec
     from omega0.runtime.executor import ExecutorConfig, RecedingHorizonExecutor
 
     from omega0.runtime.safety import SafetyStop
+    from omega0.sim.episode import run_episode
 
     cfg = ExecutorConfig(simulated_delay=delay, **({} if execute is None else {"execute": execute}))
     executor = RecedingHorizonExecutor(policy, config=cfg, seed=seed)
@@ -199,9 +173,10 @@ def run_checkpoint(env, seed: int, policy, limit: int, frames: list | None, exec
             return None
 
     try:
-        return _episode_loop(env, act, seed, limit, frames)
+        run = run_episode(env, seed, act, limit, observe=_frame_recorder(frames))
     finally:
         executor.close()
+    return run.stages, run.steps
 
 
 # ------------------------------------------------------------------------------- running

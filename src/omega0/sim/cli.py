@@ -6,10 +6,10 @@ import argparse
 import json
 import logging
 import os
-import sys
 from pathlib import Path
 
 from omega0.cli_support import UsageError, add_group
+from omega0.data.cli import add_merge_parser
 
 logger = logging.getLogger(__name__)
 # Headless rendering (software EGL) unless the user chose a backend; must precede `import mujoco`.
@@ -94,10 +94,7 @@ def register(subparsers, name: str, help_text: str) -> None:
                    help="take episode 0 of DIR/<task> (datasets written by `sim collect`) instead of running the expert")
     p.set_defaults(func=_task_images)
 
-    p = sub.add_parser("merge", help="merge ω-HOME datasets into a new one", description="omega0 sim merge OUT IN1 IN2 ...")
-    p.add_argument("out", type=Path, help="output dataset directory (created; must not exist)")
-    p.add_argument("inputs", type=Path, nargs="+", help="input dataset directories")
-    p.set_defaults(func=_merge)
+    add_merge_parser(sub, help_text="merge ω-HOME datasets into a new one (`omega0 data merge`)")
 
 
 def _setup_logging() -> None:
@@ -158,19 +155,6 @@ def _collect(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary))
     return 0 if summary["kept"] > 0 else 1
-
-
-def _merge(args: argparse.Namespace) -> int:
-    _setup_logging()
-    from omega0.sim.collect import merge_datasets
-
-    try:
-        n = merge_datasets(args.out, args.inputs)
-    except (FileExistsError, FileNotFoundError, ValueError) as exc:
-        print(f"omega0 sim merge: {exc}", file=sys.stderr)
-        return 2
-    print(f"merged {n} episodes from {len(args.inputs)} datasets -> {args.out}")
-    return 0
 
 
 def _task_images(args: argparse.Namespace) -> int:

@@ -1,11 +1,12 @@
-"""Recording expert demonstrations through the latent controller (`omega0 sim collect`, `merge`).
+"""Recording expert demonstrations through the latent controller (`omega0 sim collect`).
 
 As teleoperation goes through SONIC, the expert's reference goes encoder -> latent ->
 decoder -> robot: at each 30 Hz step the expert's next W=10 reference frames and the
 world's proprioception are encoded to the 64-D FSQ latent, the env decodes it (latent +
 proprio -> next WholeBodyTarget) and steps the world. The recorded action is
 [latent 64, hand 2]; the recorded images and 49-D state are those of the motion the decoder
-actually produced. Frame t holds the observation before action t is applied.
+actually produced. Frame t holds the observation before action t is applied. The episode
+loop and the expert driver are omega0.sim.episode's, shared with evaluation.
 
 The dataset has no SMPL stream (the simulator has no human motion; `has_smpl=False`).
 Parallel workers each own one renderer and write a temporary shard; the shards are merged
@@ -26,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from omega0.data.keys import ACTION, STATE, VIEW_KEYS
+from omega0.sim.episode import ExpertDriver, replay, run_episode
 
 logger = logging.getLogger(__name__)
 
@@ -77,39 +79,6 @@ def make_env(task: str, codec=None, max_steps: int | None = None, render: bool =
     return HouseholdEnv(task, codec=codec, max_steps=max_steps, render=render)
 
 
-def make_task_expert(env, seed: int):
-    from omega0.sim.experts import make_expert
-
-    # seed + 1: the same expert randomness as omega0.sim.experts.validate (raw tracking).
-    return make_expert(env.task.name, env.world, env.layout, np.random.default_rng(seed + 1))
-
-
-SETTLE_STEPS = 30  # steps run on after the expert's script ends (a released object falls, a door swings)
-
-
-class _EndWatch:
-    """Ends an expert episode: a failed script at once, a finished one after SETTLE_STEPS."""
-
-    def __init__(self) -> None:
-        self.after_done = 0
-
-    def over(self, expert) -> bool:
-        if not getattr(expert, "done", False):
-            return False
-        if getattr(expert, "failure", None) is not None:
-            return True
-        self.after_done += 1
-        return self.after_done > SETTLE_STEPS
-
-
-def reference_window(expert, world) -> tuple[np.ndarray, np.ndarray]:
-    """The expert's next W reference frames as (W, 33) and the first frame's hand command (2,)."""
-    from omega0.sim.controller import frames_from_targets
-
-    refs = expert.reference(world)
-    return frames_from_targets(refs), np.asarray(refs[0].hand, dtype=np.float32)
-
-
 @dataclass
 class Episode:
     """What one expert episode produced (arrays are per control step)."""
@@ -156,78 +125,57 @@ def run_expert_episode(
     from omega0.sim.controller import proprio_to_frame
     import torch
 
-    obs = env.reset(seed=seed)
-    expert = make_task_expert(env, seed)
-    world = env.world
-    limit = max_steps if max_steps is not None else env.max_steps
-    actions, states, refs, achieved, base_err, windows, proprios = [], [], [], [], [], [], []
+    driver = ExpertDriver(env, seed, codec, raw=not through_codec, action_noise=action_noise)
+    states, achieved, base_err = [], [], []
     frames: dict[str, list[np.ndarray]] = {k: [] for k in VIEW_KEYS} if record_images else {}
-    info: dict = env.info()
-    watch = _EndWatch()
-    noise_rng = np.random.default_rng([seed, 7])
-    for _ in range(limit):
-        window, hand = reference_window(expert, world)
-        proprio = np.asarray(world.proprio(), dtype=np.float32)
-        latent = codec.encode_numpy(window, proprio)
-        action = np.concatenate([latent, hand]).astype(np.float32)
-        executed = action
-        if action_noise > 0:
-            executed = action.copy()
-            executed[: len(latent)] = np.clip(latent + action_noise * noise_rng.standard_normal(len(latent)), -1, 1)
-        states.append(np.asarray(obs[STATE], dtype=np.float32))
-        for k in frames:
-            frames[k].append(obs[k])
-        actions.append(action)
-        refs.append(window[0])
-        windows.append(window)
-        proprios.append(proprio)
-        x0, y0, yaw0, _ = world.base_pose()
-        if through_codec:
-            obs, _, terminated, truncated, info = env.step(executed)
-        else:
-            from omega0.sim.types import WholeBodyTarget
+    pose_before: list[float] = []
 
-            obs, _, terminated, truncated, info = env.step_target(
-                WholeBodyTarget.from_vector(np.concatenate([window[0], hand]))
-            )
-        achieved.append(proprio_to_frame(torch.as_tensor(np.asarray(world.proprio(), dtype=np.float32))).numpy())
-        # Where the reference velocity would have put the base after one step (heading frame -> world).
-        vx, vy = window[0][29], window[0][30]
-        dt = 1.0 / env.fps
-        ex = x0 + dt * (np.cos(yaw0) * vx - np.sin(yaw0) * vy)
-        ey = y0 + dt * (np.sin(yaw0) * vx + np.cos(yaw0) * vy)
-        x1, y1, _, _ = world.base_pose()
-        base_err.append(float(np.hypot(x1 - ex, y1 - ey)))
-        if terminated or truncated or watch.over(expert):
-            break
-    stages = [int(v) for v in info.get("stages", [])]
+    def act(obs):
+        action = driver(obs)
+        if action is not None:  # frame t: the observation before action t
+            states.append(np.asarray(obs[STATE], dtype=np.float32))
+            for k in frames:
+                frames[k].append(obs[k])
+            pose_before[:] = env.world.base_pose()[:3]
+        return action
+
+    def after_step(obs):
+        proprio = np.asarray(env.world.proprio(), dtype=np.float32)
+        achieved.append(proprio_to_frame(torch.as_tensor(proprio)).numpy())
+        base_err.append(_base_step_error(pose_before, driver.decided[-1].window[0], env.world.base_pose(), 1.0 / env.fps))
+
+    run = run_episode(env, seed, act, max_steps, after_step=after_step)
+    decided = driver.decided
     return Episode(
         task=env.task.name,
         seed=seed,
         instruction=str(env.instruction),
-        stages=stages,
+        stages=run.stages,
         stage_names=list(env.task.stages),
-        actions=np.stack(actions),
+        actions=np.stack([d.action for d in decided]),
         states=np.stack(states),
-        references=np.stack(refs),
+        references=np.stack([d.window[0] for d in decided]),
         achieved=np.stack(achieved),
         base_step_err=np.asarray(base_err),
         images={k: np.stack(v) for k, v in frames.items()},
-        failure=getattr(expert, "failure", None),
-        windows=np.stack(windows).astype(np.float32),
-        proprios=np.stack(proprios).astype(np.float32),
+        failure=driver.failure,
+        windows=np.stack([d.window for d in decided]).astype(np.float32),
+        proprios=np.stack([d.proprio for d in decided]).astype(np.float32),
     )
+
+
+def _base_step_error(pose_before, reference_frame: np.ndarray, pose_after, dt: float) -> float:
+    """Distance of the base after a step from where the reference velocity (heading frame) would put it."""
+    x0, y0, yaw0 = pose_before
+    vx, vy = reference_frame[29], reference_frame[30]
+    ex = x0 + dt * (np.cos(yaw0) * vx - np.sin(yaw0) * vy)
+    ey = y0 + dt * (np.sin(yaw0) * vx + np.cos(yaw0) * vy)
+    return float(np.hypot(pose_after[0] - ex, pose_after[1] - ey))
 
 
 def replay_actions(env, seed: int, actions: np.ndarray) -> list[int]:
     """Reset to `seed` and drive the env open-loop with recorded [latent, hand] actions; -> latched stages."""
-    env.reset(seed=seed)
-    info = env.info()
-    for a in actions:
-        _, _, terminated, truncated, info = env.step(a)
-        if terminated or truncated:
-            break
-    return [int(v) for v in info["stages"]]
+    return replay(env, seed, actions).stages
 
 
 def episode_to_record(ep: Episode) -> dict:
@@ -244,23 +192,12 @@ def expert_reference_samples(task: str, seed: int) -> tuple[np.ndarray, np.ndarr
     """(reference windows (T, W, 33), proprio (T, 33)) with the world tracking the raw reference."""
     env = make_env(task, render=False)
     try:
-        obs = env.reset(seed=seed)
-        del obs
-        expert = make_task_expert(env, seed)
-        refs, props = [], []
-        from omega0.sim.types import WholeBodyTarget
-
-        watch = _EndWatch()
-        for _ in range(env.max_steps):
-            window, hand = reference_window(expert, env.world)
-            refs.append(window)
-            props.append(np.asarray(env.world.proprio(), dtype=np.float32))
-            _, _, term, trunc, _ = env.step_target(WholeBodyTarget.from_vector(np.concatenate([window[0], hand])))
-            if term or trunc or watch.over(expert):
-                break
-        return np.stack(refs).astype(np.float32), np.stack(props).astype(np.float32)
+        driver = ExpertDriver(env, seed, raw=True)
+        run_episode(env, seed, driver)
     finally:
         _close(env)
+    return (np.stack([d.window for d in driver.decided]).astype(np.float32),
+            np.stack([d.proprio for d in driver.decided]).astype(np.float32))
 
 
 def tracking_error(codec, task: str, seeds: list[int]) -> dict:
@@ -308,8 +245,29 @@ def _writer_create(root: Path, image_size: tuple[int, int]):
     )
 
 
+@dataclass(frozen=True)
+class EpisodeReport:
+    """A worker's report of one episode (crosses process boundaries)."""
+
+    seed: int
+    success: bool  # the expert latched every stage
+    kept: bool  # written to the shard
+    frames: int
+    seconds: float  # recording time
+    stages: list[int]
+    replay_stages: list[int] | None  # the open-loop replay's stages (None: no replay check)
+
+
+@dataclass(frozen=True)
+class WorkerDone:
+    """A worker's last message: its shard is complete, or it failed with `error`."""
+
+    shard: str
+    error: str | None = None
+
+
 def _worker(cfg: CollectConfig, seeds: list[int], shard: str, queue) -> None:
-    """Collect `seeds` into the dataset `shard`; report each episode on `queue`."""
+    """Collect `seeds` into the dataset `shard`; put an EpisodeReport per episode, then a WorkerDone."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     try:
         import torch
@@ -330,36 +288,25 @@ def _worker(cfg: CollectConfig, seeds: list[int], shard: str, queue) -> None:
                     writer.add_episode(episode_to_record(ep))
                 elapsed = time.time() - t0
                 replay = replay_actions(replay_env, seed, ep.actions) if replay_env is not None else None
-                queue.put(("episode", seed, ep.success, kept, ep.length, elapsed, ep.stages, replay))
+                queue.put(EpisodeReport(seed, ep.success, kept, ep.length, elapsed, ep.stages, replay))
         finally:
             if writer is not None:
                 writer.close()
             _close(env)
             if replay_env is not None:
                 _close(replay_env)
-        queue.put(("done", shard, None, None, None, None, None, None))
+        queue.put(WorkerDone(shard))
     except BaseException as exc:  # report and re-raise: the parent names the failing worker
         import traceback
 
-        queue.put(("error", shard, f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}", None, None, None, None, None))
+        queue.put(WorkerDone(shard, error=f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"))
         raise
 
 
 def collect(out: str | os.PathLike, cfg: CollectConfig) -> dict:
     """Record cfg.episodes expert episodes (seeds cfg.seed + i) into a new dataset at `out`."""
-    from tqdm import tqdm
-
-    from omega0.sim.tasks import TASKS
-
     out = Path(out)
-    if out.exists():
-        raise FileExistsError(f"collect: output {out} already exists")
-    if cfg.task not in TASKS:
-        import difflib
-
-        close = difflib.get_close_matches(cfg.task, TASKS, n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise KeyError(f"collect: unknown task {cfg.task!r}{hint}; known: {sorted(TASKS)}")
+    _check_new_output(out, cfg.task)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.collect.", dir=out.parent))
     seeds = [cfg.seed + i for i in range(cfg.episodes)]
@@ -367,77 +314,110 @@ def collect(out: str | os.PathLike, cfg: CollectConfig) -> dict:
     blocks = [[int(s) for s in b] for b in np.array_split(np.asarray(seeds), workers)]  # contiguous: merge keeps seed order
     shards = [str(tmp / f"shard_{k:03d}") for k in range(workers)]
     t0 = time.time()
-    results: dict[int, tuple] = {}
     try:
-        if workers == 1:
-            queue = _ListQueue()
-            # Run in-process (no renderer contention); the progress bar advances per episode.
-            bar = tqdm(total=len(seeds), desc=f"collect {cfg.task}", disable=not cfg.progress)
-            queue.on_put = lambda msg: (bar.update(1) if msg[0] == "episode" else None)
-            _worker(cfg, blocks[0], shards[0], queue)
-            bar.close()
-            messages = queue.items
-        else:
-            ctx = mp.get_context("spawn")
-            queue = ctx.Queue()
-            procs = [ctx.Process(target=_worker, args=(cfg, b, s, queue), daemon=True) for b, s in zip(blocks, shards)]
-            for p in procs:
-                p.start()
-            messages, done = [], 0
-            with tqdm(total=len(seeds), desc=f"collect {cfg.task} ({workers} workers)", disable=not cfg.progress) as bar:
-                while done < workers:
-                    msg = queue.get()
-                    messages.append(msg)
-                    if msg[0] == "episode":
-                        bar.update(1)
-                    elif msg[0] == "done":
-                        done += 1
-                    elif msg[0] == "error":
-                        for p in procs:
-                            p.terminate()
-                        raise RuntimeError(f"collect worker for {msg[1]} failed: {msg[2]}")
-            for p in procs:
-                p.join()
-        for msg in messages:
-            if msg[0] == "episode":
-                results[msg[1]] = msg[2:]
-        kept_shards = [s for s in shards if Path(s).exists()]
-        if len(kept_shards) == 1:  # nothing to merge: the shard is the dataset
-            os.replace(kept_shards[0], out)
-        elif kept_shards:
-            final = tmp / "dataset"
-            merge_datasets(final, kept_shards, progress=False)
-            os.replace(final, out)
+        run = _run_in_process if workers == 1 else _run_in_processes
+        reports = {r.seed: r for r in run(cfg, blocks, shards)}
+        _assemble(shards, tmp, out)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    elapsed = time.time() - t0
-    succeeded = sum(1 for r in results.values() if r[0])
-    kept = sum(1 for r in results.values() if r[1])
-    summary = {
-        "task": cfg.task,
-        "attempted": len(seeds),
-        "succeeded": succeeded,
-        "success_rate": succeeded / len(seeds),
-        "kept": kept,
-        "dropped": len(seeds) - kept,
-        "failed_seeds": sorted(s for s, r in results.items() if not r[0]),
-        "frames": int(sum(r[2] for r in results.values() if r[1])),
-        "seconds": round(elapsed, 2),
-        "seconds_per_episode": elapsed / len(seeds),
-        "recording_seconds_per_episode": float(np.mean([r[3] for r in results.values()])),
-        "workers": workers,
-        "out": str(out) if kept else None,
-    }
-    replays = [r[5] for r in results.values() if r[5] is not None]
-    if replays:
-        summary["replay_succeeded"] = sum(1 for st in replays if st and all(st))
-        summary["replay_success_rate"] = summary["replay_succeeded"] / len(replays)
-        summary["replay_matches_expert"] = sum(1 for r in results.values() if r[5] == list(r[4]))
+    summary = _summary(cfg, reports, workers, time.time() - t0, out)
     if summary["failed_seeds"]:
         logger.warning(
             "%s: expert failed on seeds %s (%s)", cfg.task, summary["failed_seeds"],
             "kept" if cfg.keep_failed else "dropped",
         )
+    return summary
+
+
+def _check_new_output(out: Path, task: str) -> None:
+    from omega0.sim.tasks import TASKS
+
+    if out.exists():
+        raise FileExistsError(f"collect: output {out} already exists")
+    if task not in TASKS:
+        import difflib
+
+        close = difflib.get_close_matches(task, TASKS, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise KeyError(f"collect: unknown task {task!r}{hint}; known: {sorted(TASKS)}")
+
+
+def _run_in_process(cfg: CollectConfig, blocks: list[list[int]], shards: list[str]) -> list[EpisodeReport]:
+    """One worker, run here (no renderer contention); the progress bar advances per episode."""
+    from tqdm import tqdm
+
+    queue = _ListQueue()
+    with tqdm(total=len(blocks[0]), desc=f"collect {cfg.task}", disable=not cfg.progress) as bar:
+        queue.on_put = lambda msg: (bar.update(1) if isinstance(msg, EpisodeReport) else None)
+        _worker(cfg, blocks[0], shards[0], queue)
+    return [m for m in queue.items if isinstance(m, EpisodeReport)]
+
+
+def _run_in_processes(cfg: CollectConfig, blocks: list[list[int]], shards: list[str]) -> list[EpisodeReport]:
+    """One spawned process per block; a failing worker stops them all."""
+    from tqdm import tqdm
+
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    procs = [ctx.Process(target=_worker, args=(cfg, b, s, queue), daemon=True) for b, s in zip(blocks, shards)]
+    for p in procs:
+        p.start()
+    reports, done = [], 0
+    total = sum(len(b) for b in blocks)
+    with tqdm(total=total, desc=f"collect {cfg.task} ({len(procs)} workers)", disable=not cfg.progress) as bar:
+        while done < len(procs):
+            msg = queue.get()
+            if isinstance(msg, EpisodeReport):
+                reports.append(msg)
+                bar.update(1)
+            elif msg.error is not None:
+                for p in procs:
+                    p.terminate()
+                raise RuntimeError(f"collect worker for {msg.shard} failed: {msg.error}")
+            else:
+                done += 1
+    for p in procs:
+        p.join()
+    return reports
+
+
+def _assemble(shards: list[str], tmp: Path, out: Path) -> None:
+    """Move the shards' episodes to `out` in shard (seed) order; nothing is written if none was kept."""
+    kept_shards = [s for s in shards if Path(s).exists()]
+    if len(kept_shards) == 1:  # nothing to merge: the shard is the dataset
+        os.replace(kept_shards[0], out)
+    elif kept_shards:
+        from omega0.data.merge import merge_datasets
+
+        final = tmp / "dataset"
+        merge_datasets(final, kept_shards, progress=False)
+        os.replace(final, out)
+
+
+def _summary(cfg: CollectConfig, reports: dict[int, EpisodeReport], workers: int, elapsed: float, out: Path) -> dict:
+    attempted = cfg.episodes
+    succeeded = sum(1 for r in reports.values() if r.success)
+    kept = sum(1 for r in reports.values() if r.kept)
+    summary = {
+        "task": cfg.task,
+        "attempted": attempted,
+        "succeeded": succeeded,
+        "success_rate": succeeded / attempted,
+        "kept": kept,
+        "dropped": attempted - kept,
+        "failed_seeds": sorted(s for s, r in reports.items() if not r.success),
+        "frames": int(sum(r.frames for r in reports.values() if r.kept)),
+        "seconds": round(elapsed, 2),
+        "seconds_per_episode": elapsed / attempted,
+        "recording_seconds_per_episode": float(np.mean([r.seconds for r in reports.values()])),
+        "workers": workers,
+        "out": str(out) if kept else None,
+    }
+    replays = [r for r in reports.values() if r.replay_stages is not None]
+    if replays:
+        summary["replay_succeeded"] = sum(1 for r in replays if r.replay_stages and all(r.replay_stages))
+        summary["replay_success_rate"] = summary["replay_succeeded"] / len(replays)
+        summary["replay_matches_expert"] = sum(1 for r in replays if r.replay_stages == list(r.stages))
     return summary
 
 
@@ -452,67 +432,3 @@ class _ListQueue:
         self.items.append(msg)
         if self.on_put is not None:
             self.on_put(msg)
-
-
-def merge_datasets(out: str | os.PathLike, inputs, progress: bool = True) -> int:
-    """Append every episode of `inputs` (in order) to a new dataset at `out`; returns the episode count.
-
-    The inputs must agree on embodiment, fps, views and image size; episodes keep their task
-    strings and stage marks.
-    """
-    from tqdm import tqdm
-
-    from omega0.data import DatasetMeta, DatasetWriter, OmegaDataset
-    from omega0.data.writer import video_config_from_info
-    from omega0.data.keys import SMPL
-
-    out = Path(out)
-    if out.exists():
-        raise FileExistsError(f"merge: output {out} already exists")
-    inputs = [Path(p) for p in inputs]
-    if not inputs:
-        raise ValueError("merge: no input datasets")
-    metas = []
-    for p in inputs:
-        if not p.exists():
-            raise FileNotFoundError(f"merge: input dataset {p} does not exist")
-        metas.append(DatasetMeta.load(p))
-    first = metas[0]
-
-    def sig(m):
-        return (m.embodiment.name, m.fps, tuple(m.views), tuple(m.image_size or ()), bool(m.has_smpl))
-
-    for p, m in zip(inputs, metas):
-        if sig(m) != sig(first):
-            raise ValueError(f"merge: {p} has (embodiment, fps, views, image size, smpl) {sig(m)}, {inputs[0]} has {sig(first)}")
-    has_smpl = bool(first.has_smpl)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.merge.", dir=out.parent if out.parent.exists() else None))
-    root = tmp / "dataset"
-    n = 0
-    try:
-        writer = DatasetWriter.create(
-            root, embodiment=first.embodiment.name, fps=first.fps, views=tuple(first.views),
-            image_size=tuple(first.image_size or (96, 96)), has_smpl=has_smpl,
-            robot_type=first.info.get("robot_type"), video_config=video_config_from_info(first.info),
-        )
-        with writer:
-            total = sum(m.num_episodes for m in metas)
-            bar = tqdm(total=total, desc="merge", disable=not progress)
-            for p, m in zip(inputs, metas):
-                ds = OmegaDataset(p, views=tuple(m.views), load_future=False)
-                for idx in range(m.num_episodes):
-                    keys = [*m.views, STATE, ACTION] + ([SMPL] if has_smpl else [])
-                    arrays = ds.read_episode(idx, keys=keys + ["task", "stages"])
-                    rec = {k: arrays[k] for k in keys}
-                    rec["task"] = arrays["task"]
-                    if arrays.get("stages") is not None:
-                        rec["stages"] = arrays["stages"]
-                    writer.add_episode(rec)
-                    n += 1
-                    bar.update(1)
-            bar.close()
-        out.parent.mkdir(parents=True, exist_ok=True)
-        os.replace(root, out)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    return n

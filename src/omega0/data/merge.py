@@ -1,0 +1,73 @@
+"""Merging ω-HOME datasets into a new one (`omega0 data merge`)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+from tqdm import tqdm
+
+from omega0.data.dataset import OmegaDataset
+from omega0.data.format import DatasetMeta
+from omega0.data.keys import ACTION, SMPL, STATE
+from omega0.data.writer import DatasetWriter, video_config_from_info
+
+
+def merge_datasets(out: str | os.PathLike, inputs, progress: bool = True) -> int:
+    """Append every episode of `inputs` (in order) to a new dataset at `out`; returns the episode count.
+
+    The inputs must agree on embodiment, fps, views and image size; episodes keep their task
+    strings and stage marks.
+    """
+    out = Path(out)
+    if out.exists():
+        raise FileExistsError(f"merge: output {out} already exists")
+    inputs = [Path(p) for p in inputs]
+    if not inputs:
+        raise ValueError("merge: no input datasets")
+    metas = []
+    for p in inputs:
+        if not p.exists():
+            raise FileNotFoundError(f"merge: input dataset {p} does not exist")
+        metas.append(DatasetMeta.load(p))
+    first = metas[0]
+
+    def sig(m):
+        return (m.embodiment.name, m.fps, tuple(m.views), tuple(m.image_size or ()), bool(m.has_smpl))
+
+    for p, m in zip(inputs, metas):
+        if sig(m) != sig(first):
+            raise ValueError(f"merge: {p} has (embodiment, fps, views, image size, smpl) {sig(m)}, {inputs[0]} has {sig(first)}")
+    has_smpl = bool(first.has_smpl)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.merge.", dir=out.parent if out.parent.exists() else None))
+    root = tmp / "dataset"
+    n = 0
+    try:
+        writer = DatasetWriter.create(
+            root, embodiment=first.embodiment.name, fps=first.fps, views=tuple(first.views),
+            image_size=tuple(first.image_size or (96, 96)), has_smpl=has_smpl,
+            robot_type=first.info.get("robot_type"), video_config=video_config_from_info(first.info),
+        )
+        with writer:
+            total = sum(m.num_episodes for m in metas)
+            bar = tqdm(total=total, desc="merge", disable=not progress)
+            for p, m in zip(inputs, metas):
+                ds = OmegaDataset(p, views=tuple(m.views), load_future=False)
+                for idx in range(m.num_episodes):
+                    keys = [*m.views, STATE, ACTION] + ([SMPL] if has_smpl else [])
+                    arrays = ds.read_episode(idx, keys=keys + ["task", "stages"])
+                    rec = {k: arrays[k] for k in keys}
+                    rec["task"] = arrays["task"]
+                    if arrays.get("stages") is not None:
+                        rec["stages"] = arrays["stages"]
+                    writer.add_episode(rec)
+                    n += 1
+                    bar.update(1)
+            bar.close()
+        out.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(root, out)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return n
