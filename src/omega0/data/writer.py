@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import logging
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -69,6 +70,28 @@ def video_config_from_info(info: dict) -> VideoConfig:
     """The RGB encoding a dataset was written with (info.json's "video_encoding"), to append alike."""
     keys = ("codec", "crf", "gop", "pix_fmt", "fallback_codec")
     return VideoConfig(**{k: v for k, v in info.get("video_encoding", {}).items() if k in keys})
+
+
+@dataclass(frozen=True)
+class _Slot:
+    """Where one episode goes: its index and first frame, and (chunk, file, rows/frames before) per file."""
+
+    index: int
+    from_index: int
+    length: int
+    data: tuple[int, int, int]
+    episodes: tuple[int, int, int]
+    videos: dict[str, tuple[int, int, int]]
+
+    def data_path(self, root: Path) -> Path:
+        return root / DATA_PATH.format(chunk_index=self.data[0], file_index=self.data[1])
+
+    def episodes_path(self, root: Path) -> Path:
+        return root / EPISODES_PATH.format(chunk_index=self.episodes[0], file_index=self.episodes[1])
+
+    def video_path(self, root: Path, key: str) -> Path:
+        c, f, _ = self.videos[key]
+        return root / VIDEO_PATH.format(video_key=key, chunk_index=c, file_index=f)
 
 
 class DatasetWriter:
@@ -287,77 +310,97 @@ class DatasetWriter:
         """Append one episode (see the module docstring for the keys); returns its index."""
         if self._closed:
             raise RuntimeError("DatasetWriter is closed")
-        T = self._check_episode(ep)
-        info = self.info
-        idx = int(info["total_episodes"])
-        from_index = int(info["total_frames"])
-        cursor = info["cursor"]
-        staging = self.root / STAGING_DIR
-        staging.mkdir(parents=True, exist_ok=True)
+        T = self._check_episode(ep)  # 1.
+        slot = self._plan(T)
+        self._mark_pending(slot)  # 2.
+        staged = self._encode_views(ep)
+        task = ep[TASK]
+        task_index = self.tasks.index(task) if task in self.tasks else len(self.tasks)
+        self._append_frames(ep, slot, task_index)  # 3.
+        video_columns = self._append_videos(slot, staged)
+        self._append_episode_row(ep, slot, task_index, video_columns)  # 4.
+        if task_index == len(self.tasks):
+            self.tasks.append(task)
+            atomic_write_parquet(self.root / TASKS_PATH, tasks_table(self.tasks))
+        self._commit(slot)
+        (self.root / PENDING_PATH).unlink()  # 5.
+        shutil.rmtree(self.root / STAGING_DIR, ignore_errors=True)
+        return slot.index
 
-        # choose target files (roll over when the current one is full)
+    def _plan(self, T: int) -> _Slot:
+        """Where the next episode of T frames goes (rolling over files that are full)."""
+        info = self.info
+        cursor = info["cursor"]
         max_frames = int(info.get("omega0_max_frames_per_file", DEFAULT_MAX_FRAMES_PER_FILE))
-        data_ci, data_fi, data_rows = self._target(cursor["data"], DATA_PATH, None, info["data_files_size_in_mb"], T, max_frames)
-        ep_ci, ep_fi, ep_rows = self._target(cursor["episodes"], EPISODES_PATH, None, info["data_files_size_in_mb"], 1, EPISODES_PER_FILE)
-        vid_targets = {
+        data = self._target(cursor["data"], DATA_PATH, None, info["data_files_size_in_mb"], T, max_frames)
+        episodes = self._target(cursor["episodes"], EPISODES_PATH, None, info["data_files_size_in_mb"], 1, EPISODES_PER_FILE)
+        videos = {
             key: self._target(cursor["videos"][key], VIDEO_PATH, key, info["video_files_size_in_mb"], T, max_frames)
             for key in self.views
         }
-        data_path = self.root / DATA_PATH.format(chunk_index=data_ci, file_index=data_fi)
-        eps_path = self.root / EPISODES_PATH.format(chunk_index=ep_ci, file_index=ep_fi)
-        vid_paths = {k: self.root / VIDEO_PATH.format(video_key=k, chunk_index=c, file_index=f) for k, (c, f, _) in vid_targets.items()}
+        return _Slot(int(info["total_episodes"]), int(info["total_frames"]), T, data, episodes, videos)
 
-        # 2. pending marker
+    def _mark_pending(self, slot: _Slot) -> None:
+        """The pending marker: the episode index and the size of every file it is about to change."""
+        root = self.root
         atomic_write_json(
-            self.root / PENDING_PATH,
+            root / PENDING_PATH,
             {
-                "episode_index": idx,
-                "data": {"path": str(data_path.relative_to(self.root)), "rows_before": data_rows},
-                "episodes": {"path": str(eps_path.relative_to(self.root)), "rows_before": ep_rows},
-                "videos": {k: {"path": str(vid_paths[k].relative_to(self.root)), "frames_before": vid_targets[k][2]} for k in self.views},
+                "episode_index": slot.index,
+                "data": {"path": str(slot.data_path(root).relative_to(root)), "rows_before": slot.data[2]},
+                "episodes": {"path": str(slot.episodes_path(root).relative_to(root)), "rows_before": slot.episodes[2]},
+                "videos": {k: {"path": str(slot.video_path(root, k).relative_to(root)), "frames_before": slot.videos[k][2]}
+                           for k in self.views},
             },
         )
 
-        # 2b. encode views (the slow part) into staging files, outside any shared file
+    def _encode_views(self, ep: dict) -> dict[str, Path]:
+        """Encode each view (the slow part) into a staging file, outside any shared file."""
+        staging = self.root / STAGING_DIR
+        staging.mkdir(parents=True, exist_ok=True)
         staged = {}
         for key in self.views:
             path = staging / f"{key}.mp4"
             encode_video(path, np.asarray(ep[key]), self.fps, depth=key == DEPTH_EXO, cfg=self.video_config)
             staged[key] = path
+        return staged
 
-        # 3. frame table
-        task = ep[TASK]
-        new_task = task not in self.tasks
-        task_index = self.tasks.index(task) if not new_task else len(self.tasks)
-        frames = self._frame_table(ep, T, idx, from_index, task_index)
-        if data_rows:
-            old = read_parquet(data_path).slice(0, data_rows)
+    def _append_frames(self, ep: dict, slot: _Slot, task_index: int) -> None:
+        """The data file <- its old rows + the episode's frames."""
+        data_path = slot.data_path(self.root)
+        frames = self._frame_table(ep, slot.length, slot.index, slot.from_index, task_index)
+        if slot.data[2]:
+            old = read_parquet(data_path).slice(0, slot.data[2])
             frames = pa.concat_tables([old, frames.cast(old.schema)])
         atomic_write_parquet(data_path, frames)
 
-        # 3b. videos
-        ep_row: dict = {}
+    def _append_videos(self, slot: _Slot, staged: dict[str, Path]) -> dict:
+        """Each video file <- its old packets + the staged episode's; -> the episode row's video columns."""
+        columns: dict = {}
         for key in self.views:
-            c, f, n_before = vid_targets[key]
-            from_ts = append_video(vid_paths[key], staged[key], n_before, self.fps)
-            ep_row[f"videos/{key}/chunk_index"] = c
-            ep_row[f"videos/{key}/file_index"] = f
-            ep_row[f"videos/{key}/from_timestamp"] = from_ts
-            ep_row[f"videos/{key}/to_timestamp"] = from_ts + T / self.fps
+            c, f, n_before = slot.videos[key]
+            from_ts = append_video(slot.video_path(self.root, key), staged[key], n_before, self.fps)
+            columns[f"videos/{key}/chunk_index"] = c
+            columns[f"videos/{key}/file_index"] = f
+            columns[f"videos/{key}/from_timestamp"] = from_ts
+            columns[f"videos/{key}/to_timestamp"] = from_ts + slot.length / self.fps
+        return columns
 
-        # 4. episode table, tasks, info
+    def _append_episode_row(self, ep: dict, slot: _Slot, task_index: int, video_columns: dict) -> None:
+        """The episode table <- its old rows + this episode's (locations, stage marks, per-episode stats)."""
+        T, idx, from_index = slot.length, slot.index, slot.from_index
         stages = ep.get("stages")
         row = {
             "episode_index": idx,
-            "tasks": [task],
+            "tasks": [ep[TASK]],
             "length": T,
-            "data/chunk_index": data_ci,
-            "data/file_index": data_fi,
+            "data/chunk_index": slot.data[0],
+            "data/file_index": slot.data[1],
             "dataset_from_index": from_index,
             "dataset_to_index": from_index + T,
-            **ep_row,
-            "meta/episodes/chunk_index": ep_ci,
-            "meta/episodes/file_index": ep_fi,
+            **video_columns,
+            "meta/episodes/chunk_index": slot.episodes[0],
+            "meta/episodes/file_index": slot.episodes[1],
             "stages/names": list(stages["names"]) if stages else None,
             "stages/completed": [int(x) for x in stages.get("completed", [0] * len(stages["names"]))] if stages else None,
             **episode_stats_columns(
@@ -372,29 +415,26 @@ class DatasetWriter:
                 images={k: np.asarray(ep[k]) for k in self.views},
             ),
         }
+        eps_path = slot.episodes_path(self.root)
         table = self._episode_table(row)
-        if ep_rows:
-            old = read_parquet(eps_path).slice(0, ep_rows)
+        if slot.episodes[2]:
+            old = read_parquet(eps_path).slice(0, slot.episodes[2])
             table = pa.concat_tables([old, table.cast(old.schema)])
         atomic_write_parquet(eps_path, table)
-        if new_task:
-            self.tasks.append(task)
-            atomic_write_parquet(self.root / TASKS_PATH, tasks_table(self.tasks))
 
-        cursor["data"] = [data_ci, data_fi, data_rows + T]
-        cursor["episodes"] = [ep_ci, ep_fi, ep_rows + 1]
+    def _commit(self, slot: _Slot) -> None:
+        """Advance the cursors and totals and replace info.json: the commit point."""
+        info, cursor, T = self.info, self.info["cursor"], slot.length
+        cursor["data"] = [slot.data[0], slot.data[1], slot.data[2] + T]
+        cursor["episodes"] = [slot.episodes[0], slot.episodes[1], slot.episodes[2] + 1]
         for key in self.views:
-            c, f, n_before = vid_targets[key]
+            c, f, n_before = slot.videos[key]
             cursor["videos"][key] = [c, f, n_before + T]
-        info["total_episodes"] = idx + 1
-        info["total_frames"] = from_index + T
+        info["total_episodes"] = slot.index + 1
+        info["total_frames"] = slot.from_index + T
         info["total_tasks"] = len(self.tasks)
-        info["splits"] = {"train": f"0:{idx + 1}"}
-        atomic_write_json(self.root / INFO_PATH, info)  # the commit point
-        # 5.
-        (self.root / PENDING_PATH).unlink()
-        shutil.rmtree(staging, ignore_errors=True)
-        return idx
+        info["splits"] = {"train": f"0:{slot.index + 1}"}
+        atomic_write_json(self.root / INFO_PATH, info)
 
     def _target(self, cur: list[int], template: str, key: str | None, limit_mb: float, adding: int, max_units: int) -> tuple[int, int, int]:
         """(chunk, file, units already in it) for the next write, rolling over a full file."""

@@ -368,54 +368,21 @@ class Trainer:
             it = iter(self.loader)
             rate = None
             if cfg.val_at_start and self.step == 0:
-                val = self.validate()
-                if val:
-                    val_history.append({"step": 0, **val})
-                    self._log_val(val)
+                self._validate_into(val_history)
             with _StopFlag() as stop:
                 while self.step < total:
                     t0 = time.perf_counter()
-                    batch = _to_device(next(it), env.device)
-                    with torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.use_amp):
-                        loss, metrics = self.wrapped(batch)
-                    if not torch.isfinite(loss):
-                        raise FloatingPointError(f"non-finite loss {float(loss)} at step {self.step}")
-                    if self.recipe.loss_count is not None and env.distributed:
-                        n = float(self.recipe.loss_count(metrics, batch))
-                        n_all = all_mean([n], env)[0] * env.world_size
-                        loss = loss * (n * env.world_size / max(n_all, 1e-12))
-                    loss.backward()
-                    params = [p for _, p in self.trained]
-                    gnorm = torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip if cfg.grad_clip > 0 else math.inf)
-                    gnorm = float(_full(gnorm)) if torch.is_tensor(gnorm) else float(gnorm)
-                    self.optimizer.step()
-                    self.scheduler.step()
-                    self.optimizer.zero_grad(set_to_none=True)
-                    if self.ema is not None:
-                        self.ema.update(self.trained)
-                    self.step += 1
-                    keys = sorted(metrics)
-                    vals = all_mean([float(loss.detach())] + [float(metrics[k]) for k in keys], env)
-                    losses.append(vals[0])
-                    dt = time.perf_counter() - t0
-                    sps = cfg.batch_size / max(dt, 1e-9)
+                    loss, metrics, gnorm = self._train_step(next(it))
+                    losses.append(loss)
+                    sps = cfg.batch_size / max(time.perf_counter() - t0, 1e-9)
                     rate = sps if rate is None else 0.9 * rate + 0.1 * sps
                     bar.update(1)
-                    bar.set_postfix(loss=f"{vals[0]:.4f}", samples_s=f"{rate:.1f}")
-                    if self.writer is not None and self.step % max(cfg.log_every, 1) == 0:
-                        self.writer.add_scalar("train/loss", vals[0], self.step)
-                        for k, v in zip(keys, vals[1:]):
-                            self.writer.add_scalar(f"train/{k}", v, self.step)
-                        self.writer.add_scalar("train/lr", self.scheduler.get_last_lr()[0], self.step)
-                        self.writer.add_scalar("train/grad_norm", gnorm, self.step)
-                        self.writer.add_scalar("train/samples_per_s", sps, self.step)
+                    bar.set_postfix(loss=f"{loss:.4f}", samples_s=f"{rate:.1f}")
+                    self._log_train(loss, metrics, gnorm, sps)
                     done = self.step >= total
                     val = None
                     if (cfg.val_every and self.step % cfg.val_every == 0) or done:
-                        val = self.validate()
-                        if val:
-                            val_history.append({"step": self.step, **val})
-                            self._log_val(val)
+                        val = self._validate_into(val_history)
                     stopping = any_rank(stop.raised, env)
                     if (cfg.save_every and self.step % cfg.save_every == 0) or done or stopping:
                         last_ckpt = self.save(val) or last_ckpt
@@ -427,6 +394,50 @@ class Trainer:
             self.close()
         return TrainResult(losses=losses, val_history=val_history, checkpoint=last_ckpt, step=self.step,
                            interrupted=interrupted)
+
+    def _train_step(self, batch) -> tuple[float, dict[str, float], float]:
+        """One optimizer step on `batch`; -> (loss, metrics, grad norm), loss and metrics averaged over ranks."""
+        cfg, env = self.cfg, self.env
+        batch = _to_device(batch, env.device)
+        with torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.use_amp):
+            loss, metrics = self.wrapped(batch)
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"non-finite loss {float(loss)} at step {self.step}")
+        if self.recipe.loss_count is not None and env.distributed:
+            n = float(self.recipe.loss_count(metrics, batch))
+            n_all = all_mean([n], env)[0] * env.world_size
+            loss = loss * (n * env.world_size / max(n_all, 1e-12))
+        loss.backward()
+        params = [p for _, p in self.trained]
+        gnorm = torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip if cfg.grad_clip > 0 else math.inf)
+        gnorm = float(_full(gnorm)) if torch.is_tensor(gnorm) else float(gnorm)
+        self.optimizer.step()
+        self.scheduler.step()
+        self.optimizer.zero_grad(set_to_none=True)
+        if self.ema is not None:
+            self.ema.update(self.trained)
+        self.step += 1
+        keys = sorted(metrics)
+        vals = all_mean([float(loss.detach())] + [float(metrics[k]) for k in keys], env)
+        return vals[0], dict(zip(keys, vals[1:])), gnorm
+
+    def _log_train(self, loss: float, metrics: dict[str, float], gnorm: float, samples_per_s: float) -> None:
+        if self.writer is None or self.step % max(self.cfg.log_every, 1) != 0:
+            return
+        self.writer.add_scalar("train/loss", loss, self.step)
+        for k, v in metrics.items():
+            self.writer.add_scalar(f"train/{k}", v, self.step)
+        self.writer.add_scalar("train/lr", self.scheduler.get_last_lr()[0], self.step)
+        self.writer.add_scalar("train/grad_norm", gnorm, self.step)
+        self.writer.add_scalar("train/samples_per_s", samples_per_s, self.step)
+
+    def _validate_into(self, history: list[dict]) -> dict | None:
+        """Validate now; a result is appended to `history` (with the step) and logged."""
+        val = self.validate()
+        if val:
+            history.append({"step": self.step, **val})
+            self._log_val(val)
+        return val
 
     def _log_val(self, val: dict) -> None:
         if not self.env.is_main:
