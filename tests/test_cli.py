@@ -66,6 +66,8 @@ BAD_INVOCATIONS = {
     ("eval", "score"): [[X], ["{csv}", "--plot", "{csv}"]],
     ("eval", "offline"): [["--checkpoint", X, "--dataset", X]],
     ("eval", "rollout"): [["--policy", "expert", "--tasks", "bogus"]],
+    ("bench", "paper"): [["--table", "main", "--tasks", "bogus", "--out", "{tmp}/b"],
+                         ["--table", "main", "--seeds", "x", "--out", "{tmp}/b"]],
 }
 
 

@@ -33,6 +33,7 @@ COMMAND_GROUPS: list[tuple[str, str, str]] = [
     ("serve", "omega0.runtime.cli", "serve a policy over WebSocket"),
     ("sim", "omega0.sim.cli", "the embedded MuJoCo household benchmark"),
     ("eval", "omega0.eval.cli", "score annotations and run closed-loop rollouts"),
+    ("bench", "omega0.eval.paper", "reproduce the paper's tables on the embedded benchmark"),
 ]
 
 

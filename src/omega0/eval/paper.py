@@ -1,0 +1,433 @@
+"""`omega0 bench paper`: the paper's main and ablation tables, reproduced on the embedded benchmark.
+
+    omega0 bench paper --table main --scale quick --tasks pick_and_place --out DIR
+
+One command per table. Every row is one multi-task policy trained with one recipe on the same
+data (`omega0 train stage3` at the scale's preset and steps; ω-0 rows with the shipped
+self-supervised V-JEPA weights where the preset has them, baselines from scratch) and
+evaluated with the same protocol: the same tasks, `trials` per task, trial i of seed s on
+layout seed s+i for every row, through `omega0 eval rollout`'s own code. Rows whose training
+configurations coincide at a preset (e.g. "w/o VLM prefix" on `sim`, which has no VLM prefix)
+share one trained model, and the table says so.
+
+    DIR/data/<task>/                  demonstrations (`omega0 sim collect`), unless --dataset
+    DIR/runs/<hash>/                  one training run per distinct configuration
+    DIR/rows/<row>/seed-<s>/          trials.csv, report.json, videos/<task>.mp4 (first seed)
+    DIR/rows/<row>/trials.csv         every trial of the row (trial = seed index x trials + i)
+    DIR/<table>.md, <table>.json      the table: rows x (SR [95 % CI], score, progress), best in
+                                      bold, the paper's numbers beside them
+    DIR/<table>_trials.csv            row,task,trial,stage,completed
+    DIR/plots/<table>_<metric>.png    per-task bars, one per row
+
+Resumable: data, finished training runs and finished evaluations are reused; a training run
+that was stopped resumes from its newest checkpoint. Nothing is deleted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import hashlib
+import io
+import json
+import logging
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Callable
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Row:
+    key: str
+    label: str
+    overrides: tuple[str, ...] = ()  # TrainConfig overrides (model.* included)
+    paper: tuple[float, float, float] | None = None  # the paper's SR (%), score (of 41), progress (%)
+
+    @property
+    def policy(self) -> str:
+        for kv in self.overrides:
+            if kv.startswith("policy="):
+                return kv.split("=", 1)[1]
+        return "omega0"
+
+
+EGO = Row("omega0_ego", "ω-0 Ego", ("model.view_mode=ego",), (79.1, 35.8, 88.7))
+OMNI = Row("omega0_omni", "ω-0 Omni", ("model.view_mode=omni",), (81.8, 36.7, 90.3))
+TABLES: dict[str, tuple[Row, ...]] = {
+    "main": (
+        Row("act", "ACT", ("policy=act",), (8.2, 10.6, 32.4)),
+        Row("dp", "Diffusion Policy", ("policy=dp",), (15.5, 14.8, 40.6)),
+        EGO, OMNI,
+    ),
+    "ablation": (
+        Row("no_state", "w/o robot state", ("model.view_mode=ego", "model.use_state=false"), (60.9, 29.8, 75.6)),
+        Row("no_vlm_prefix", "w/o VLM prefix", ("model.view_mode=ego", "model.use_vlm_prefix=false"), (66.4, 31.7, 79.8)),
+        Row("no_video_query", "w/o video query", ("model.view_mode=ego", "model.use_video_queries=false"),
+            (64.5, 30.6, 77.9)),
+        Row("no_rtc", "w/o RTC", ("model.view_mode=ego", "rtc=false"), (71.8, 33.4, 84.1)),
+        Row("wan_encoder", "Wan as image encoder", ("model.view_mode=ego", "model.image_encoder=wan"),
+            (63.6, 30.9, 77.3)),
+        EGO, OMNI,
+    ),
+}
+
+
+@dataclass(frozen=True)
+class Scale:
+    """How big a table's runs are. `quick` is sized to finish one table on a few tasks within an
+    hour on a 2-core CPU (not yet measured end to end); `full` is the sim recipe at its size."""
+
+    preset: str = "sim"
+    episodes: int = 60  # demonstrations collected per task (without --dataset)
+    collect_seed: int = 100_000  # demonstration layouts, far from the evaluation seeds
+    action_noise: float = 0.08  # DART noise while collecting (the shipped recipe's)
+    steps: int = 2000
+    batch_size: int = 32
+    trials: int = 10
+    max_steps: int | None = None  # per trial (None: the task's time limit)
+    train: tuple[str, ...] = ()  # further TrainConfig overrides for every row
+
+
+SCALES = {
+    "quick": Scale(episodes=10, steps=300, batch_size=16, trials=3),
+    "full": Scale(),
+}
+
+
+@dataclass
+class Bench:
+    table: str
+    tasks: tuple[str, ...]
+    out: Path
+    scale: Scale
+    seeds: tuple[int, ...] = (0,)
+    datasets: tuple[str, ...] = ()  # given datasets (else collected into out/data)
+    video: bool = True
+    workers: int = 1
+    # The three steps, replaceable (tests); defaults run the real commands.
+    collect: Callable | None = None
+    train: Callable | None = None
+    evaluate: Callable | None = None
+    done: list = field(default_factory=list)  # what this call did (for logs and tests)
+
+    def __post_init__(self) -> None:
+        if self.table not in TABLES:
+            from omega0.registry import unknown_name
+
+            raise unknown_name("table", self.table, TABLES, ValueError)
+        if not self.tasks:
+            raise ValueError("no tasks given")
+        if not self.seeds:
+            raise ValueError("no seeds given")
+        self.out = Path(self.out)
+
+
+# ------------------------------------------------------------------------------ steps
+def _collect(task: str, root: Path, scale: Scale, workers: int) -> None:
+    from omega0.cli import main
+
+    argv = ["sim", "collect", "--task", task, "--episodes", str(scale.episodes), "--seed", str(scale.collect_seed),
+            "--out", str(root), "--workers", str(workers), "--action-noise", str(scale.action_noise)]
+    if main(argv) != 0:
+        raise RuntimeError(f"`omega0 {' '.join(argv)}` failed (see its message above)")
+
+
+def _latest(run_dir: Path) -> tuple[Path | None, int]:
+    """(newest checkpoint, its step), or (None, 0)."""
+    from omega0.training.checkpoint import CheckpointError, latest_checkpoint
+
+    try:
+        ckpt = latest_checkpoint(run_dir)
+    except CheckpointError:
+        return None, 0
+    return ckpt, int(json.loads((ckpt / "trainer_state.json").read_text())["step"])
+
+
+def _train(cfg, run_dir: Path) -> Path:
+    """Train one run to cfg.steps (resuming its newest checkpoint); that checkpoint."""
+    from omega0.training.checkpoint import latest_checkpoint
+    from omega0.training.recipes import make_recipe
+    from omega0.training.trainer import Trainer
+
+    ckpt, _ = _latest(run_dir)
+    res = Trainer(cfg, make_recipe(cfg), run_dir).fit(resume=run_dir if ckpt is not None else None)
+    if res.interrupted:
+        raise KeyboardInterrupt(f"training of {run_dir} stopped at step {res.step}; run the command again to resume")
+    return latest_checkpoint(run_dir)
+
+
+def _evaluate(checkpoint: Path, tasks: tuple[str, ...], trials: int, seed: int, out: Path, scale: Scale,
+              video: bool, workers: int) -> list:
+    from omega0.eval.rollout import RolloutConfig, run_trials
+
+    cfg = RolloutConfig(policy="checkpoint", tasks=tasks, trials=trials, seed=seed, checkpoint=str(checkpoint),
+                        out=str(out), max_steps=scale.max_steps, video=video)
+    results, _ = run_trials(cfg, progress=False, workers=workers)
+    return results
+
+
+# ------------------------------------------------------------------------------ the run
+def row_config(bench: Bench, row: Row, roots: list[str]):
+    """The row's TrainConfig: the scale's recipe + the row's switches."""
+    from omega0.training.config import resolve_config
+
+    s = bench.scale
+    overrides = [f"datasets={','.join(roots)}", f"steps={s.steps}", f"batch_size={s.batch_size}", *s.train,
+                 *row.overrides]
+    if row.policy == "omega0":
+        overrides.append("build_caches=true")
+        vision = _shipped_vision(s.preset)
+        if vision and "model.image_encoder=wan" not in row.overrides:
+            overrides.append(f"vision_init={vision}")
+    return resolve_config(s.preset, "stage3", overrides)
+
+
+def _shipped_vision(preset: str) -> str | None:
+    if preset != "sim":
+        return None
+    from omega0.sim.assets import shipped_vision_dir
+
+    d = shipped_vision_dir()
+    return str(d) if d.is_dir() else None
+
+
+def config_hash(cfg) -> str:
+    """Of the resolved training and model configs: rows that build the same run share it."""
+    d = cfg.to_dict()
+    d.pop("model_overrides")
+    if cfg.policy == "omega0":
+        from omega0.training.recipes import model_config
+
+        d["model_config"] = model_config(cfg).to_dict()
+    else:
+        from omega0.training.baselines import baseline_model_config
+
+        d["model_config"] = baseline_model_config(cfg).to_dict()
+    return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:12]
+
+
+def run_bench(bench: Bench) -> dict:
+    """Run (or resume) every row of the table; returns the table as a dict (also written)."""
+    from omega0.eval.metrics import TrialResult, score_trials, write_trials_csv
+    from omega0.fileio import atomic_write_json
+
+    collect = bench.collect or _collect
+    train = bench.train or _train
+    evaluate = bench.evaluate or _evaluate
+    out, s = bench.out, bench.scale
+    out.mkdir(parents=True, exist_ok=True)
+    roots = list(bench.datasets)
+    if not roots:
+        for task in bench.tasks:
+            root = out / "data" / task
+            if not (root / "meta" / "info.json").is_file():
+                collect(task, root, s, bench.workers)
+                bench.done.append(("collect", task))
+            roots.append(str(root))
+    rows, first_of = [], {}
+    for row in TABLES[bench.table]:
+        cfg = row_config(bench, row, roots)
+        h = config_hash(cfg)
+        rows.append((row, cfg, h, first_of.setdefault(h, row.key)))
+    if bench.train is None and any(_latest(out / "runs" / h)[1] < cfg.steps for _, cfg, h, _ in rows):
+        ensure_caches([cfg for row, cfg, h, first in rows if row.policy == "omega0" and first == row.key], roots)
+    checkpoints: dict[str, Path] = {}
+    results_by_row: dict[str, list] = {}
+    for row, cfg, h, first in rows:
+        if h not in checkpoints:
+            run_dir = out / "runs" / h
+            ckpt, step = _latest(run_dir)
+            if ckpt is None or step < cfg.steps:  # a finished run is reused; a stopped one resumes
+                ckpt = Path(train(cfg, run_dir))
+                bench.done.append(("train", row.key))
+            checkpoints[h] = ckpt
+        ckpt = checkpoints[h]
+        trials = []
+        for k, seed in enumerate(bench.seeds):
+            d = out / "rows" / row.key / f"seed-{seed}"
+            marker = d / "done.json"
+            want = {"checkpoint": str(ckpt), "tasks": list(bench.tasks), "trials": s.trials, "seed": seed}
+            if marker.is_file() and json.loads(marker.read_text()) == want:
+                from omega0.eval.metrics import read_trials_csv
+
+                res = read_trials_csv(d / "trials.csv")
+            else:
+                d.mkdir(parents=True, exist_ok=True)
+                res = evaluate(ckpt, bench.tasks, s.trials, seed, d, s, bench.video and k == 0, bench.workers)
+                write_trials_csv(d / "trials.csv", res)
+                atomic_write_json(d / "report.json", score_trials(res), indent=2)
+                atomic_write_json(marker, want, indent=2)
+                bench.done.append(("evaluate", row.key, seed))
+            trials += [TrialResult(r.task, k * s.trials + r.trial, tuple(r.completed)) for r in res]
+        write_trials_csv(out / "rows" / row.key / "trials.csv", trials)
+        results_by_row[row.key] = trials
+    table = build_table(bench, rows, results_by_row)
+    write_outputs(bench, table, results_by_row)
+    return table
+
+
+def ensure_caches(configs, roots: list[str]) -> None:
+    """Feature caches of every ω-0 row, each holding the views of all rows that read it (an Ego
+    and an Omni row share their encoders' caches; `build_caches` alone would build the first
+    row's views only)."""
+    from omega0.training.cache import CacheError, FeatureCache, build_cache, cache_fingerprints, policy_cache_spec
+    from omega0.training.data import FINGERPRINT_TO_CACHE, merged_norm_stats
+    from omega0.training.recipes import build_policy, resolve_views
+
+    norm = merged_norm_stats(roots)
+    need: dict[tuple[str, str], tuple[object, set]] = {}
+    for cfg in configs:
+        policy = build_policy(cfg, norm)
+        views = resolve_views(cfg, policy.config)[0]
+        for k, fp in cache_fingerprints(policy).items():
+            entry = need.setdefault((FINGERPRINT_TO_CACHE[k], fp), (policy, set()))
+            entry[1].update(views)
+    for (name, fp), (policy, views) in need.items():
+        for root in roots:
+            try:
+                have = FeatureCache(root, name, fp, policy.config.future_frames).views
+            except CacheError:
+                have = None
+            if have is not None and (name == "t5" or views <= set(have)):
+                continue
+            log.info("%s: building the '%s' cache for views %s", root, name, sorted(views))
+            build_cache(root, policy_cache_spec(policy, name, tuple(sorted(views))), overwrite=True, progress=False)
+
+
+def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The binomial 95 % (Wilson score) interval of a success rate, in percent."""
+    if n == 0:
+        return (0.0, 100.0)
+    p = successes / n
+    den = 1 + z * z / n
+    mid = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return (100.0 * max(0.0, mid - half), 100.0 * min(1.0, mid + half))
+
+
+def build_table(bench: Bench, rows, results_by_row) -> dict:
+    from omega0.eval.metrics import score_trials
+
+    out_rows = []
+    for row, cfg, h, first in rows:
+        res = results_by_row[row.key]
+        rep = score_trials(res)
+        n, k = len(res), sum(r.success for r in res)
+        out_rows.append({
+            "key": row.key, "label": row.label, "run": h, "same_model_as": None if first == row.key else first,
+            "success_rate": rep["overall"]["success_rate"], "sr_ci95": wilson(k, n), "trials": n,
+            "score": rep["overall"]["score"], "score_max": rep["overall"]["score_max"],
+            "progress": rep["overall"]["progress"], "tasks": rep["tasks"], "paper": row.paper,
+        })
+    return {"table": bench.table, "tasks": list(bench.tasks), "seeds": list(bench.seeds),
+            "scale": dataclasses.asdict(bench.scale), "rows": out_rows}
+
+
+def markdown(table: dict) -> str:
+    """The paper's layout: one row per variant, SR / score / progress, the best of each in bold."""
+    rows = table["rows"]
+    best = {m: max(r[m] for r in rows) for m in ("success_rate", "score", "progress")}
+
+    def cell(r, m, fmt):
+        text = format(r[m], fmt)
+        return f"**{text}**" if r[m] == best[m] else text
+
+    lines = [f"| variant | SR (%) [95 % CI] | score (of {rows[0]['score_max']}) | progress (%) "
+             "| paper: SR / score (of 41) / progress |", "|---|---:|---:|---:|---:|"]
+    for r in rows:
+        lo, hi = r["sr_ci95"]
+        label = r["label"] + (f" (same model as {r['same_model_as']})" if r["same_model_as"] else "")
+        paper = " / ".join(f"{v:g}" for v in r["paper"]) if r["paper"] else "–"
+        lines.append(f"| {label} | {cell(r, 'success_rate', '.1f')} [{lo:.0f}–{hi:.0f}] | {cell(r, 'score', '.2f')} "
+                     f"| {cell(r, 'progress', '.1f')} | {paper} |")
+    s = table["scale"]
+    lines += ["", f"Tasks: {', '.join(table['tasks'])}; {s['trials']} trials per task and seed, seeds "
+                  f"{', '.join(map(str, table['seeds']))}; preset {s['preset']}, {s['steps']} training steps at "
+                  f"batch {s['batch_size']}. Best of each column in bold; rows sharing a model share its numbers."]
+    return "\n".join(lines) + "\n"
+
+
+def write_outputs(bench: Bench, table: dict, results_by_row) -> None:
+    from omega0.fileio import atomic_write, atomic_write_json, atomic_write_text
+
+    out = bench.out
+    atomic_write_json(out / f"{bench.table}.json", table, indent=2)
+    atomic_write_text(out / f"{bench.table}.md", markdown(table))
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(("row", "task", "trial", "stage", "completed"))
+    for key, res in results_by_row.items():
+        for r in res:
+            for stage, v in enumerate(r.completed, start=1):
+                w.writerow((key, r.task, r.trial, stage, int(v)))
+    atomic_write_text(out / f"{bench.table}_trials.csv", buf.getvalue())
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows, tasks = table["rows"], table["tasks"]
+    for metric, label in (("success_rate", "Success rate (%)"), ("score", "Score (stages done)"),
+                          ("progress", "Task progress (%)")):
+        fig, ax = plt.subplots(figsize=(max(5.0, 1.2 * len(tasks) * len(rows) / 3 + 2), 3.6), dpi=100)
+        width = 0.8 / len(rows)
+        for j, r in enumerate(rows):
+            vals = [r["tasks"][t][metric] for t in tasks]
+            ax.bar([i + (j - (len(rows) - 1) / 2) * width for i in range(len(tasks))], vals, width, label=r["label"])
+        ax.set_xticks(range(len(tasks)), tasks, rotation=20, ha="right", fontsize=8)
+        ax.set_ylabel(label)
+        ax.legend(fontsize=7, ncol=2)
+        ax.set_title(f"{bench.table}: {label}", fontsize=9)
+        fig.tight_layout()
+        atomic_write(out / "plots" / f"{bench.table}_{metric}.png", lambda tmp: fig.savefig(tmp, format="png"))
+        plt.close(fig)
+
+
+# ------------------------------------------------------------------------------ command line
+def register(subparsers, name: str, help_text: str) -> None:
+    from omega0.cli_support import add_group
+
+    _, sub = add_group(subparsers, name, help_text)
+    p = sub.add_parser("paper", help="train and evaluate every row of one of the paper's tables",
+                       description=__doc__.split("\n\n")[0],
+                       formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
+    p.add_argument("--table", required=True, choices=sorted(TABLES))
+    p.add_argument("--tasks", default="all", help="comma-separated task names, or 'all' (default)")
+    p.add_argument("--trials", type=int, default=None, help="trials per task and seed (default: the scale's)")
+    p.add_argument("--seeds", default="0", help="comma-separated evaluation seeds (trial i of seed s: layout s+i)")
+    p.add_argument("--scale", default="quick", choices=sorted(SCALES))
+    p.add_argument("--steps", type=int, default=None, help="training steps (default: the scale's)")
+    p.add_argument("--dataset", action="append", default=[], metavar="DIR",
+                   help="train on these datasets instead of collecting demonstrations (repeatable)")
+    p.add_argument("--max-steps", type=int, default=None, help="cap on control steps per trial")
+    p.add_argument("--no-video", action="store_true")
+    p.add_argument("--workers", type=int, default=1, help="processes for collection and rollouts")
+    p.add_argument("--out", required=True, help="output directory (reused: a second run continues the first)")
+    p.set_defaults(func=_main)
+
+
+def _main(args) -> int:
+    from omega0.cli_support import UsageError
+    from omega0.eval.rollout import _parse_tasks
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        seeds = tuple(int(x) for x in args.seeds.split(",") if x.strip())
+    except ValueError:
+        raise UsageError(f"--seeds must be comma-separated integers, got {args.seeds!r}") from None
+    scale = SCALES[args.scale]
+    for name in ("trials", "steps", "max_steps"):
+        v = getattr(args, name)
+        if v is not None:
+            if v < 1:
+                raise UsageError(f"--{name.replace('_', '-')} must be >= 1, got {v}")
+            scale = replace(scale, **{name: v})
+    bench = Bench(table=args.table, tasks=_parse_tasks(args.tasks), out=Path(args.out), scale=scale, seeds=seeds,
+                  datasets=tuple(args.dataset), video=not args.no_video, workers=max(1, args.workers))
+    table = run_bench(bench)
+    print(markdown(table))
+    return 0

@@ -1,0 +1,92 @@
+"""`omega0 bench paper`: toy versions of the main and ablation tables through the same code."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+
+pytest.importorskip("mujoco")
+
+from omega0.eval.paper import TABLES, Bench, Scale, config_hash, markdown, row_config, run_bench, wilson  # noqa: E402
+
+TOY = Scale(preset="tiny", steps=2, batch_size=2, trials=1, max_steps=2, train=("tensorboard=false", "val_batches=1"))
+
+
+def _synthetic(root):
+    from omega0.data.keys import IMAGE_EGO, IMAGE_EXO
+    from omega0.data.synth import write_synthetic
+
+    return write_synthetic(root, episodes=3, frames=14, image_size=(32, 32), views=(IMAGE_EGO, IMAGE_EXO), seed=0)
+
+
+def test_main_table_end_to_end_and_resume(tmp_path):
+    """Every row trains (2 steps) and runs 1 trial of 2 control steps in the simulator; a second
+    call reuses everything."""
+    data = _synthetic(tmp_path / "ds")
+    out = tmp_path / "bench"
+    bench = Bench("main", ("pick_and_place",), out, TOY, datasets=(str(data),))
+    table = run_bench(bench)
+    keys = [r.key for r in TABLES["main"]]
+    assert [r["key"] for r in table["rows"]] == keys
+    assert [d[0] for d in bench.done] == ["train", "evaluate"] * 4
+    for key in keys:
+        assert (out / "rows" / key / "seed-0" / "videos" / "pick_and_place.mp4").stat().st_size > 1000
+        assert (out / "rows" / key / "trials.csv").is_file()
+    md = (out / "main.md").read_text()
+    assert all(r.label in md for r in TABLES["main"]) and "**" in md and "79.1 / 35.8 / 88.7" in md
+    with open(out / "main_trials.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert {r["row"] for r in rows} == set(keys) and len(rows) == 4 * 3  # pick_and_place has 3 stages
+    assert all((out / "plots" / f"main_{m}.png").stat().st_size > 1000 for m in ("success_rate", "score", "progress"))
+    again = Bench("main", ("pick_and_place",), out, TOY, datasets=(str(data),))
+    assert run_bench(again) == table and again.done == []  # resumed: nothing trained or evaluated twice
+
+
+def test_ablation_table_collects_trains_each_row_and_formats(tmp_path):
+    """Data is collected when none is given; every distinct row trains; the table marks the best,
+    gives the Wilson interval and the paper's numbers. (Rollouts replaced by fixed outcomes.)"""
+    from omega0.eval.metrics import TrialResult
+
+    collected = []
+
+    def collect(task, root, scale, workers):
+        collected.append(task)
+        _synthetic(root)
+
+    outcome = {"no_rtc": (1, 1, 1), "omega0_ego": (1, 1, 0)}  # one trial per row
+
+    def evaluate(ckpt, tasks, trials, seed, d, scale, video, workers):
+        row = d.parent.name
+        return [TrialResult(t, i, outcome.get(row, (1, 0, 0))) for t in tasks for i in range(trials)]
+
+    out = tmp_path / "bench"
+    bench = Bench("ablation", ("pick_and_place",), out, TOY, collect=collect, evaluate=evaluate, seeds=(0, 5))
+    table = run_bench(bench)
+    assert collected == ["pick_and_place"]
+    assert sum(d[0] == "train" for d in bench.done) == 7  # on tiny every switch changes the model
+    assert sum(d[0] == "evaluate" for d in bench.done) == 14  # 7 rows x 2 seeds
+    by = {r["key"]: r for r in table["rows"]}
+    assert by["no_rtc"]["success_rate"] == 100.0 and by["omega0_ego"]["success_rate"] == 0.0
+    assert by["no_rtc"]["trials"] == 2 and by["no_rtc"]["sr_ci95"] == pytest.approx(wilson(2, 2))
+    md = markdown(table)
+    assert "| w/o RTC | **100.0** [" in md and "| **3.00** |" in md and "71.8 / 33.4 / 84.1" in md
+    assert json.loads((out / "ablation.json").read_text())["seeds"] == [0, 5]
+
+
+def test_rows_that_build_the_same_model_share_it():
+    """On `sim` (no VLM prefix) "w/o VLM prefix" is ω-0 Ego itself; on `tiny` it is not."""
+    bench = Bench("ablation", ("pick_and_place",), "unused", Scale(preset="sim"))
+    rows = {r.key: r for r in TABLES["ablation"]}
+    h = {k: config_hash(row_config(bench, r, ["/data"])) for k, r in rows.items()}
+    assert h["no_vlm_prefix"] == h["omega0_ego"] and len(set(h.values())) == 6
+    tiny = Bench("ablation", ("pick_and_place",), "unused", TOY)
+    assert config_hash(row_config(tiny, rows["no_vlm_prefix"], ["/d"])) != config_hash(
+        row_config(tiny, rows["omega0_ego"], ["/d"]))
+
+
+def test_wilson_interval():
+    lo, hi = wilson(7, 10)
+    assert lo == pytest.approx(39.7, abs=0.1) and hi == pytest.approx(89.2, abs=0.1)
+    assert wilson(0, 10)[0] == 0.0 and wilson(10, 10)[1] == 100.0
