@@ -21,6 +21,12 @@ share one trained model, and the table says so.
 
 Resumable: data, finished training runs and finished evaluations are reused; a training run
 that was stopped resumes from its newest checkpoint. Nothing is deleted.
+
+Differences from the paper's protocol, as they stand: "w/o RTC" drops training-time RTC only;
+every row, that one included, runs through the same executor (its prefix comes from the
+simulated delay). The pre-training data table (`--table data`) is not built: it needs
+pre-training datasets this benchmark does not have. Score is over the chosen tasks' stages,
+not the paper's 41.
 """
 
 from __future__ import annotations
