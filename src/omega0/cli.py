@@ -22,6 +22,9 @@ import sys
 from omega0.cli_support import error_line, is_user_error
 
 DEBUG_ENV = "OMEGA0_DEBUG"
+DESCRIPTION = ("omega0: the ω-0 world-action model for humanoid whole-body loco-manipulation. Write and check "
+               "ω-HOME datasets, fit the whole-body FAST tokenizer, train Stages 1-3, serve a policy, and run and "
+               "score the embedded MuJoCo household benchmark.")
 
 # (command name, module providing register(), one-line help)
 COMMAND_GROUPS: list[tuple[str, str, str]] = [
@@ -33,12 +36,13 @@ COMMAND_GROUPS: list[tuple[str, str, str]] = [
     ("serve", "omega0.runtime.cli", "serve a policy over WebSocket"),
     ("sim", "omega0.sim.cli", "the embedded MuJoCo household benchmark"),
     ("eval", "omega0.eval.cli", "score annotations and run closed-loop rollouts"),
+    ("human", "omega0.sim.human_cli", "human motion for Stage 2: retarget to the G1, replay, filter, record"),
     ("bench", "omega0.eval.paper", "reproduce the paper's tables on the embedded benchmark"),
 ]
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="omega0", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="omega0", description=DESCRIPTION)
     parser.add_argument("--version", action="version", version=f"omega0 {_version()}")
     parser.add_argument("--debug", action="store_true",
                         help=f"show the traceback of an error (also anywhere after the command, or {DEBUG_ENV}=1)")

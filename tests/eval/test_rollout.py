@@ -18,7 +18,7 @@ def _args(out, policy, **kw):
 @pytest.mark.parametrize("policy", ["expert", "replay"])
 def test_rollout_writes_csv_report_and_video(tmp_path, policy, capsys):
     from omega0.eval.metrics import read_trials_csv
-    from omega0.eval.rollout import run_rollout
+    from omega0.eval.cli import run_rollout
 
     out = tmp_path / policy
     assert run_rollout(_args(out, policy)) == 0
@@ -53,7 +53,7 @@ def test_replay_reproduces_the_expert_trajectory():
 
 
 def test_bad_arguments_are_refused(tmp_path, capsys, monkeypatch):
-    from omega0.eval.rollout import run_rollout
+    from omega0.eval.cli import run_rollout
 
     monkeypatch.setattr("omega0.sim.assets.shipped_policy_dir", lambda: tmp_path / "no-policy")
     assert run_rollout(_args(tmp_path, "checkpoint")) == 2  # no --checkpoint, and none shipped
@@ -71,7 +71,7 @@ def test_checkpoint_policy_runs_through_the_runtime_executor(tmp_path, capsys):
 
     from omega0.data import NormStats
     from omega0.eval.metrics import read_trials_csv
-    from omega0.eval.rollout import run_rollout
+    from omega0.eval.cli import run_rollout
     from omega0.models import Omega0Policy, get_config
 
     torch.manual_seed(0)

@@ -12,16 +12,17 @@ class _Captured(Exception):
 
 
 def _parse(*argv):
-    from omega0.eval.rollout import add_parser
+    from omega0.eval.cli import add_rollout_parser
 
     parser = argparse.ArgumentParser()
-    add_parser(parser.add_subparsers())
+    add_rollout_parser(parser.add_subparsers())
     return parser.parse_args(["rollout", *argv])
 
 
 def _captured_config(monkeypatch, args):
     """The RolloutConfig `run_rollout` would run (nothing is rolled out)."""
     from omega0.eval import rollout
+    from omega0.eval.cli import run_rollout
 
     seen = {}
 
@@ -31,7 +32,7 @@ def _captured_config(monkeypatch, args):
 
     monkeypatch.setattr(rollout, "run_trials", fake_run_trials)
     with pytest.raises(_Captured):
-        rollout.run_rollout(args)
+        run_rollout(args)
     return seen["cfg"]
 
 
@@ -49,7 +50,7 @@ def test_checkpoint_policy_defaults_to_the_shipped_one(tmp_path, monkeypatch):
 
 
 def test_missing_shipped_policy_says_how_to_get_one(tmp_path, monkeypatch, capsys):
-    from omega0.eval.rollout import run_rollout
+    from omega0.eval.cli import run_rollout
 
     monkeypatch.setattr("omega0.sim.assets.shipped_policy_dir", lambda: tmp_path / "policy")
     assert run_rollout(_parse("--policy", "checkpoint", "--tasks", "pick_and_place")) == 2

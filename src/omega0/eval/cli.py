@@ -3,7 +3,9 @@ diagnostics of a checkpoint on a dataset."""
 
 from __future__ import annotations
 
+import argparse
 import json
+import logging
 import sys
 from pathlib import Path
 
@@ -27,12 +29,39 @@ def register(subparsers, name: str, help_text: str) -> None:
 
     offline.add_parser(sub)
     try:
-        from omega0.eval import rollout
+        add_rollout_parser(sub)
     except ImportError as exc:  # the simulator's extra may be missing
         r = sub.add_parser("rollout", help=f"closed-loop rollouts in the simulator [unavailable: {exc}]")
         r.set_defaults(func=lambda args, _e=exc: _unavailable(_e))
-    else:
-        rollout.add_parser(sub)
+
+
+def add_rollout_parser(subparsers) -> argparse.ArgumentParser:
+    """Add `rollout` to the `omega0 eval` group."""
+    from omega0.eval import rollout
+
+    p = subparsers.add_parser(
+        "rollout",
+        help="closed-loop rollouts of expert, replay or a checkpoint in the simulator",
+        description=rollout.__doc__.split("\n\n")[0],
+    )
+    p.add_argument("--policy", choices=rollout.POLICIES, required=True)
+    p.add_argument("--checkpoint", default=None,
+                   help="policy checkpoint directory (for --policy checkpoint; default: the shipped one)")
+    p.add_argument("--tasks", required=True, help="comma-separated task names, or 'all'")
+    p.add_argument("--trials", type=int, default=10, help="trials per task (trial i uses seed SEED+i)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-steps", type=int, default=None, help="cap on control steps per trial (default: the task's time limit)")
+    p.add_argument("--controller", default=None, help="motion codec checkpoint dir (default: shipped)")
+    p.add_argument("--execute", type=int, default=None, help="executor: actions executed per plan (K)")
+    p.add_argument("--delay", type=int, default=0,
+                   help="executor: simulated inference latency in control steps (sets the RTC prefix; "
+                        "no wall-clock time enters a rollout)")
+    p.add_argument("--no-video", action="store_true", help="do not write the MP4s")
+    p.add_argument("--workers", type=int, default=1, help="parallel processes (trials are split among them)")
+    p.add_argument("--out", default=None, help="write the CSV, report, plots and videos here")
+    p.add_argument("--json", action="store_true", help="print the report as one JSON object (last line)")
+    p.set_defaults(func=run_rollout)
+    return p
 
 
 def _unavailable(exc: Exception) -> int:
@@ -56,4 +85,35 @@ def _score(args) -> int:
         for path in write_report(report, args.plot):
             print(f"wrote {path}", file=sys.stderr)
     print(json.dumps(report) if args.json else format_table(report))
+    return 0
+
+
+def run_rollout(args: argparse.Namespace) -> int:
+    """`omega0 eval rollout`; returns the exit code."""
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    from omega0.eval.metrics import format_table
+    from omega0.eval.rollout import RolloutConfig, evaluate, parse_tasks, replay_table, shipped_checkpoint
+
+    try:
+        checkpoint = args.checkpoint
+        if args.policy == "checkpoint" and not checkpoint:
+            checkpoint = str(shipped_checkpoint())
+        cfg = RolloutConfig(
+            policy=args.policy, tasks=parse_tasks(args.tasks), trials=args.trials, seed=args.seed,
+            checkpoint=checkpoint, out=args.out, max_steps=args.max_steps,
+            controller_dir=args.controller, video=not args.no_video, execute=args.execute,
+            delay=getattr(args, "delay", 0), workers=max(1, getattr(args, "workers", 1)),
+        )
+    except (ValueError, KeyError, FileNotFoundError) as exc:
+        print(f"omega0 eval rollout: {exc}", file=sys.stderr)
+        return 2
+    if cfg.checkpoint and not Path(cfg.checkpoint).is_dir():
+        print(f"omega0 eval rollout: checkpoint {cfg.checkpoint} is not a directory", file=sys.stderr)
+        return 2
+    report = evaluate(cfg)
+    print(format_table(report))
+    if cfg.policy == "replay":
+        print(replay_table(report))
+    if args.json:
+        print(json.dumps(report))
     return 0

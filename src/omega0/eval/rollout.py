@@ -20,11 +20,8 @@ of trial 0 of each task (ego | exo | exo depth) are written.
 
 from __future__ import annotations
 
-import argparse
-import json
 import logging
 import os
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -53,6 +50,7 @@ class RolloutConfig:
     video: bool = True
     execute: int | None = None  # executor's K (default: the executor's own)
     delay: int = 0  # simulated inference latency in control steps (ExecutorConfig.simulated_delay)
+    workers: int = 1  # parallel processes (trials are split among them)
 
     def __post_init__(self) -> None:
         if self.policy not in POLICIES:
@@ -67,36 +65,12 @@ class RolloutConfig:
             raise ValueError(f"rollout: --max-steps must be >= 1, got {self.max_steps}")
         if self.delay < 0:
             raise ValueError(f"rollout: --delay must be >= 0 control steps, got {self.delay}")
+        if self.workers < 1:
+            raise ValueError(f"rollout: --workers must be >= 1, got {self.workers}")
 
 
-def add_parser(subparsers) -> argparse.ArgumentParser:
-    """Add `rollout` to the `omega0 eval` group."""
-    p = subparsers.add_parser(
-        "rollout",
-        help="closed-loop rollouts of expert, replay or a checkpoint in the simulator",
-        description=__doc__.split("\n\n")[0],
-    )
-    p.add_argument("--policy", choices=POLICIES, required=True)
-    p.add_argument("--checkpoint", default=None,
-                   help="policy checkpoint directory (for --policy checkpoint; default: the shipped one)")
-    p.add_argument("--tasks", required=True, help="comma-separated task names, or 'all'")
-    p.add_argument("--trials", type=int, default=10, help="trials per task (trial i uses seed SEED+i)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--max-steps", type=int, default=None, help="cap on control steps per trial (default: the task's time limit)")
-    p.add_argument("--controller", default=None, help="motion codec checkpoint dir (default: shipped)")
-    p.add_argument("--execute", type=int, default=None, help="executor: actions executed per plan (K)")
-    p.add_argument("--delay", type=int, default=0,
-                   help="executor: simulated inference latency in control steps (sets the RTC prefix; "
-                        "no wall-clock time enters a rollout)")
-    p.add_argument("--no-video", action="store_true", help="do not write the MP4s")
-    p.add_argument("--workers", type=int, default=1, help="parallel processes (trials are split among them)")
-    p.add_argument("--out", default=None, help="write the CSV, report, plots and videos here")
-    p.add_argument("--json", action="store_true", help="print the report as one JSON object (last line)")
-    p.set_defaults(func=run_rollout)
-    return p
-
-
-def _parse_tasks(spec: str) -> tuple[str, ...]:
+def parse_tasks(spec: str) -> tuple[str, ...]:
+    """'all' or comma-separated task names -> the names, each checked against the registry."""
     from omega0.sim.tasks import TASKS
 
     names = sorted(TASKS) if spec.strip() == "all" else [t.strip() for t in spec.split(",") if t.strip()]
@@ -108,6 +82,9 @@ def _parse_tasks(spec: str) -> tuple[str, ...]:
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             raise KeyError(f"unknown task {t!r}{hint}; known: {sorted(TASKS)}")
     return tuple(names)
+
+
+_parse_tasks = parse_tasks  # the former private name
 
 
 # ------------------------------------------------------------------------------ policies
@@ -223,14 +200,15 @@ def _run_job(job: tuple[RolloutConfig, str, list[int]]) -> list[dict]:
     return records
 
 
-def run_trials(cfg: RolloutConfig, progress: bool = True, workers: int = 1) -> tuple[list, dict]:
-    """Run every trial (spread over `workers` processes); returns (TrialResults, extras per task)."""
+def run_trials(cfg: RolloutConfig, progress: bool = True, workers: int | None = None) -> tuple[list, dict]:
+    """Run every trial (spread over cfg.workers processes, or `workers`); returns (TrialResults, extras per task)."""
     import multiprocessing as mp
 
     from tqdm import tqdm
 
     from omega0.eval.metrics import TrialResult
 
+    workers = cfg.workers if workers is None else workers
     per_task = max(1, min(cfg.trials, -(-workers // len(cfg.tasks))))  # chunks per task
     jobs = [(cfg, task, [int(i) for i in chunk]) for task in cfg.tasks
             for chunk in np.array_split(np.arange(cfg.trials), per_task) if len(chunk)]
@@ -262,28 +240,12 @@ def run_trials(cfg: RolloutConfig, progress: bool = True, workers: int = 1) -> t
     return results, extras
 
 
-def run_rollout(args: argparse.Namespace) -> int:
-    """`omega0 eval rollout`; returns the exit code."""
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    from omega0.eval.metrics import format_table, score_trials, write_trials_csv
+def evaluate(cfg: RolloutConfig, progress: bool = True) -> dict:
+    """Run and score every trial (omega0.eval.metrics); with cfg.out, write the per-trial CSV (and
+    the replays' expert runs), report.json, report.md and the charts. Returns the report."""
+    from omega0.eval.metrics import TrialResult, score_trials, write_trials_csv
 
-    try:
-        checkpoint = args.checkpoint
-        if args.policy == "checkpoint" and not checkpoint:
-            checkpoint = str(_shipped_checkpoint())
-        cfg = RolloutConfig(
-            policy=args.policy, tasks=_parse_tasks(args.tasks), trials=args.trials, seed=args.seed,
-            checkpoint=checkpoint, out=args.out, max_steps=args.max_steps,
-            controller_dir=args.controller, video=not args.no_video, execute=args.execute,
-            delay=getattr(args, "delay", 0),
-        )
-    except (ValueError, KeyError, FileNotFoundError) as exc:
-        print(f"omega0 eval rollout: {exc}", file=sys.stderr)
-        return 2
-    if cfg.checkpoint and not Path(cfg.checkpoint).is_dir():
-        print(f"omega0 eval rollout: checkpoint {cfg.checkpoint} is not a directory", file=sys.stderr)
-        return 2
-    results, extras = run_trials(cfg, workers=max(1, getattr(args, "workers", 1)))
+    results, extras = run_trials(cfg, progress=progress)
     report = score_trials(results)
     report["policy"] = cfg.policy
     report["seed"] = cfg.seed
@@ -297,23 +259,16 @@ def run_rollout(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
         write_trials_csv(out / "trials.csv", results)
         if cfg.policy == "replay":  # the expert runs the replays were recorded from, for comparison
-            from omega0.eval.metrics import TrialResult
-
             write_trials_csv(out / "expert_trials.csv", [
                 TrialResult(t, i, tuple(s)) for t, ex in extras.items() for i, s in enumerate(ex["expert_stages"])
             ])
         from omega0.eval.report import write_report
 
         write_report(report, out)  # report.json, report.md and the charts
-    print(format_table(report))
-    if cfg.policy == "replay":
-        print(_replay_table(report))
-    if args.json:
-        print(json.dumps(report))
-    return 0
+    return report
 
 
-def _shipped_checkpoint() -> Path:
+def shipped_checkpoint() -> Path:
     """The policy shipped with omega0, or a clear error saying it is not there yet."""
     from omega0.sim.assets import shipped_policy_dir
 
@@ -328,7 +283,8 @@ def _shipped_checkpoint() -> Path:
     return directory
 
 
-def _replay_table(report: dict) -> str:
+def replay_table(report: dict) -> str:
+    """Expert vs replay success per task (a `--policy replay` run)."""
     lines = ["task                               expert success   replay success"]
     for task, r in report["tasks"].items():
         lines.append(f"{task:34s} {r.get('expert_success_rate', float('nan')):13.1f}%  {r['success_rate']:14.1f}%")

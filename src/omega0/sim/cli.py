@@ -119,9 +119,17 @@ def _tasks(args: argparse.Namespace) -> int:
 
 def _fit_controller(args: argparse.Namespace) -> int:
     _setup_logging()
-    from omega0.sim.codec_train import fit_controller_main
+    from omega0.sim.codec_train import FitControllerConfig, fit_controller, format_report
 
-    report = fit_controller_main(args)
+    cfg = FitControllerConfig(
+        out=str(args.out) if args.out else None, steps=args.steps, preset=args.preset, source=args.source,
+        motions=args.motions, closed_loop_motions=args.closed_loop_motions, expert_episodes=args.expert_episodes,
+        tasks=tuple(t for t in args.tasks.split(",") if t), track_episodes=args.track_episodes, seed=args.seed,
+        joints=args.joints, latent_noise=args.latent_noise, temporal_weight=args.temporal_weight,
+        threads=args.threads, workers=args.workers,
+    )
+    report = fit_controller(cfg)
+    print(format_report(report))
     if args.json:
         print(json.dumps(report))
     return 0
@@ -159,14 +167,12 @@ def _collect(args: argparse.Namespace) -> int:
 
 def _task_images(args: argparse.Namespace) -> int:
     _setup_logging()
-    import numpy as np
     from PIL import Image
 
-    from omega0.data.keys import DEPTH_EXO, IMAGE_EGO, IMAGE_EXO
     from omega0.fileio import atomic_write
-    from omega0.sim.collect import load_codec, make_env, run_expert_episode
-    from omega0.sim.render import contact_sheet, depth_to_rgb
     from omega0.registry import unknown_name
+    from omega0.sim.collect import load_codec
+    from omega0.sim.render import task_contact_sheet
     from omega0.sim.tasks import TASKS
 
     tasks = sorted(TASKS) if args.tasks == "all" else [t for t in args.tasks.split(",") if t]
@@ -176,29 +182,10 @@ def _task_images(args: argparse.Namespace) -> int:
     codec = load_codec() if args.from_datasets is None else None
     args.out.mkdir(parents=True, exist_ok=True)
     for task in tasks:
-        if args.from_datasets is not None:
-            from omega0.data import OmegaDataset
-
-            root = args.from_datasets / task
-            ds = OmegaDataset(root, views=(IMAGE_EGO, IMAGE_EXO, DEPTH_EXO), load_future=False)
-            arrays = ds.read_episode(0, keys=[IMAGE_EGO, IMAGE_EXO, DEPTH_EXO, "stages"])
-            images = {k: arrays[k] for k in (IMAGE_EGO, IMAGE_EXO, DEPTH_EXO)}
-            T, stages = len(images[IMAGE_EGO]), (arrays["stages"] or {}).get("completed")
-        else:
-            env = make_env(task, codec=codec, render=True)
-            try:
-                ep = run_expert_episode(env, args.seed, codec)
-            finally:
-                env.close()
-            images, T, stages = ep.images, ep.length, ep.stages
-        picks = [0, T // 2, T - 1]
-        depth = images[DEPTH_EXO][picks]
-        depth = depth[..., 0] if depth.ndim == 4 else depth
-        rows = [images[IMAGE_EGO][picks], images[IMAGE_EXO][picks], np.stack([depth_to_rgb(d) for d in depth])]
-        sheet = contact_sheet([im for row in rows for im in row], cols=3)
-        path = args.out / f"{task}.png"
-        atomic_write(path, lambda tmp: Image.fromarray(sheet).save(tmp, format="PNG", optimize=True))
+        dataset = None if args.from_datasets is None else args.from_datasets / task
+        sheet, picks, stages = task_contact_sheet(task, args.seed, codec=codec, dataset=dataset)
+        image = Image.fromarray(sheet)
+        path = atomic_write(args.out / f"{task}.png", lambda tmp, im=image: im.save(tmp, format="PNG", optimize=True))
         print(f"wrote {path} ({path.stat().st_size // 1024} KB; rows ego/exo/exo depth at steps {picks}; "
               f"stages {stages})")
     return 0
-

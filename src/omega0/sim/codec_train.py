@@ -427,28 +427,57 @@ def expert_samples(tasks: list[str], episodes: int, window: int, seed: int, work
     return np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out])
 
 
-def fit_controller_main(args) -> dict:
-    """`omega0 sim fit-controller`: gather motions, train, report, save; returns the report."""
+SOURCES = ("synthetic", "experts", "mixed")
+
+
+@dataclass(frozen=True)
+class FitControllerConfig:
+    """One `omega0 sim fit-controller` run: the training motions, the codec, where it is saved."""
+
+    out: str | None = None  # checkpoint directory (default: the shipped asset dir)
+    steps: int = 3000  # optimizer steps of the first round (the fine-tuning round adds half as many)
+    preset: str = "sim"  # codec size preset
+    source: str = "mixed"  # training motions: synthetic, the task experts' references, or both
+    motions: int = 400  # synthetic motions (8 s each)
+    closed_loop_motions: int = 40  # synthetic motions tracked through the first codec (fine-tuning round)
+    expert_episodes: int = 4  # expert episodes per task for expert motions
+    tasks: tuple[str, ...] = ()  # tasks for expert motions (default: all)
+    track_episodes: int = 2  # expert episodes per task for the tracking report
+    seed: int = 0
+    joints: str = "absolute"  # absolute joint targets, or relative to the current joints
+    latent_noise: float = 0.05  # std of the noise on the latent the decoder sees in training
+    temporal_weight: float = 0.005  # weight of the consecutive-frame latent difference
+    threads: int = 1  # torch CPU threads
+    workers: int = 1  # parallel processes for the expert episodes
+
+    def __post_init__(self) -> None:
+        if self.source not in SOURCES:
+            raise ValueError(f"fit-controller: source must be one of {SOURCES}, got {self.source!r}")
+        if self.joints not in ("absolute", "relative"):
+            raise ValueError(f"fit-controller: joints must be 'absolute' or 'relative', got {self.joints!r}")
+
+
+def fit_controller(cfg: FitControllerConfig) -> dict:
+    """Gather motions, train, report, save; returns the report."""
     from omega0.sim.controller import DEFAULT_DIR, get_codec_config
 
-    torch.set_num_threads(max(1, getattr(args, "threads", 1)))
-    config = dataclasses.replace(get_codec_config(args.preset), latent_noise=getattr(args, "latent_noise", 0.0),
-                                 temporal_weight=getattr(args, "temporal_weight", 0.0),
-                                 relative_joints=getattr(args, "joints", "relative") == "relative")
-    fit = FitConfig(steps=args.steps, seed=args.seed, num_motions=args.motions)
+    torch.set_num_threads(max(1, cfg.threads))
+    config = dataclasses.replace(get_codec_config(cfg.preset), latent_noise=cfg.latent_noise,
+                                 temporal_weight=cfg.temporal_weight, relative_joints=cfg.joints == "relative")
+    fit = FitConfig(steps=cfg.steps, seed=cfg.seed, num_motions=cfg.motions)
     parts_r, parts_p, sources = [], [], {}
-    if args.source in ("synthetic", "mixed"):
+    if cfg.source in ("synthetic", "mixed"):
         r, p = synthetic_samples(fit.num_motions, fit.motion_length, config.window, fit.seed)
         parts_r.append(r)
         parts_p.append(p)
         sources["synthetic"] = int(len(r))
     tasks: list[str] = []
-    if args.source in ("experts", "mixed"):
+    if cfg.source in ("experts", "mixed"):
         try:
             from omega0.sim.tasks import TASKS
 
-            tasks = [t for t in args.tasks.split(",") if t] or sorted(TASKS)
-            r, p = expert_samples(tasks, args.expert_episodes, config.window, fit.seed + 1000, args.workers)
+            tasks = list(cfg.tasks) or sorted(TASKS)
+            r, p = expert_samples(tasks, cfg.expert_episodes, config.window, fit.seed + 1000, cfg.workers)
             # Expert motions are what the codec must carry; weight them up by repetition.
             reps = max(1, sources.get("synthetic", 0) // max(1, len(r)))
             parts_r.append(np.concatenate([r] * reps))
@@ -456,21 +485,21 @@ def fit_controller_main(args) -> dict:
             sources["experts"] = int(len(r))
             sources["expert_repeat"] = reps
         except ImportError as exc:
-            if args.source == "experts":
-                raise SystemExit(f"fit-controller: expert motions unavailable ({exc})") from None
+            if cfg.source == "experts":
+                raise ImportError(f"fit-controller: expert motions unavailable ({exc})") from None
             logger.warning("expert motions unavailable (%s); training on synthetic motions only", exc)
             tasks = []
     ref, proprio = np.concatenate(parts_r), np.concatenate(parts_p)
     logger.info("training the motion codec on %d samples (%s)", len(ref), sources)
     codec, report = fit_codec(ref, proprio, config, fit)
-    if getattr(args, "closed_loop_motions", 0) > 0 or (tasks and args.expert_episodes > 0):
+    if cfg.closed_loop_motions > 0 or (tasks and cfg.expert_episodes > 0):
         # A DAgger-style round: add the states the World visits when tracking through this codec.
-        if args.closed_loop_motions > 0:
-            r, p = closed_loop_samples(codec, args.closed_loop_motions, fit.motion_length, fit.seed + 333)
+        if cfg.closed_loop_motions > 0:
+            r, p = closed_loop_samples(codec, cfg.closed_loop_motions, fit.motion_length, fit.seed + 333)
             sources["closed_loop"] = int(len(r))
             ref, proprio = np.concatenate([ref, r]), np.concatenate([proprio, p])
-        if tasks and args.expert_episodes > 0:
-            r, p = expert_codec_samples(codec, tasks, args.expert_episodes, fit.seed + 1000, args.workers)
+        if tasks and cfg.expert_episodes > 0:
+            r, p = expert_codec_samples(codec, tasks, cfg.expert_episodes, fit.seed + 1000, cfg.workers)
             reps = max(1, sources.get("experts", 0) * sources.get("expert_repeat", 1) // max(1, len(r)))
             sources["closed_loop_experts"] = int(len(r))
             ref, proprio = np.concatenate([ref] + [r] * reps), np.concatenate([proprio] + [p] * reps)
@@ -478,35 +507,37 @@ def fit_controller_main(args) -> dict:
         codec, report = fit_codec(ref, proprio, config, fine, init=codec)
         report["steps"] = fit.steps + fine.steps
     report["sources"] = sources
-    report["preset"] = args.preset
+    report["preset"] = cfg.preset
     # Held-out synthetic motions (other seed) as a second reconstruction check.
     r, p = synthetic_samples(20, fit.motion_length, config.window, fit.seed + 7777)
     report["reconstruction_synthetic_heldout"] = reconstruction_error(codec, r, p)
     report["tracking_synthetic_heldout"] = synthetic_tracking_error(codec, 10, fit.motion_length, fit.seed + 8888)
-    if tasks and args.track_episodes > 0:
+    if tasks and cfg.track_episodes > 0:
         from omega0.sim.collect import tracking_error
 
         report["tracking"] = {
-            t: tracking_error(codec, t, seeds=[fit.seed + 5000 + i for i in range(args.track_episodes)]) for t in tasks
+            t: tracking_error(codec, t, seeds=[fit.seed + 5000 + i for i in range(cfg.track_episodes)]) for t in tasks
         }
     codec.training_report = report
-    out = args.out or DEFAULT_DIR
+    out = cfg.out or DEFAULT_DIR
     codec.save(out, report)
     logger.info("saved the motion codec to %s", out)
-    _print_report(report)
     return report
 
 
-def _print_report(report: dict) -> None:
+def format_report(report: dict) -> str:
+    """The report's reconstruction and tracking errors, as lines for a terminal."""
+    lines = []
     rec = report["reconstruction_holdout"]
-    print("motion codec reconstruction (held-out samples, decoded next target vs reference):")
-    print(f"  joints MAE {rec['joint_mae_rad']:.4f} rad (p99 {rec['joint_p99_rad']:.4f}), base velocity MAE "
-          f"{rec['base_velocity_mae_mps']:.4f} m/s, yaw rate MAE {rec['yaw_rate_mae_radps']:.4f} rad/s, "
-          f"height MAE {rec['height_mae_m']:.4f} m")
+    lines.append("motion codec reconstruction (held-out samples, decoded next target vs reference):")
+    lines.append(f"  joints MAE {rec['joint_mae_rad']:.4f} rad (p99 {rec['joint_p99_rad']:.4f}), base velocity MAE "
+                 f"{rec['base_velocity_mae_mps']:.4f} m/s, yaw rate MAE {rec['yaw_rate_mae_radps']:.4f} rad/s, "
+                 f"height MAE {rec['height_mae_m']:.4f} m")
     tr = report.get("tracking_synthetic_heldout")
     if tr:
-        print(f"  closed-loop tracking in the World (held-out synthetic motions): joints MAE {tr['joint_mae_rad']:.4f} rad "
-              f"(p99 {tr['joint_p99_rad']:.4f}), base velocity MAE {tr['base_velocity_mae_mps']:.4f} m/s")
+        lines.append(f"  closed-loop tracking in the World (held-out synthetic motions): joints MAE {tr['joint_mae_rad']:.4f} rad "
+                     f"(p99 {tr['joint_p99_rad']:.4f}), base velocity MAE {tr['base_velocity_mae_mps']:.4f} m/s")
     for task, tr in report.get("tracking", {}).items():
-        print(f"  tracking {task}: joints MAE {tr['joint_mae_rad']:.4f} rad, base position drift "
-              f"{tr['base_pos_err_m']:.4f} m, expert success {tr['success_rate']:.2f}")
+        lines.append(f"  tracking {task}: joints MAE {tr['joint_mae_rad']:.4f} rad, base position drift "
+                     f"{tr['base_pos_err_m']:.4f} m, expert success {tr['success_rate']:.2f}")
+    return "\n".join(lines)
