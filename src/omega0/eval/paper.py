@@ -416,9 +416,19 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.set_defaults(func=_main)
 
 
+def _tasks(spec: str) -> tuple[str, ...]:
+    from omega0.registry import unknown_name
+    from omega0.sim.tasks import TASKS
+
+    names = sorted(TASKS) if spec.strip() == "all" else [t.strip() for t in spec.split(",") if t.strip()]
+    for t in names:
+        if t not in TASKS:
+            raise unknown_name("task", t, TASKS)
+    return tuple(names)
+
+
 def _main(args) -> int:
     from omega0.cli_support import UsageError
-    from omega0.eval.rollout import _parse_tasks
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
@@ -432,7 +442,7 @@ def _main(args) -> int:
             if v < 1:
                 raise UsageError(f"--{name.replace('_', '-')} must be >= 1, got {v}")
             scale = replace(scale, **{name: v})
-    bench = Bench(table=args.table, tasks=_parse_tasks(args.tasks), out=Path(args.out), scale=scale, seeds=seeds,
+    bench = Bench(table=args.table, tasks=_tasks(args.tasks), out=Path(args.out), scale=scale, seeds=seeds,
                   datasets=tuple(args.dataset), video=not args.no_video, workers=max(1, args.workers))
     table = run_bench(bench)
     print(markdown(table))
