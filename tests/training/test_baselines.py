@@ -52,6 +52,9 @@ def test_cli_trains_a_baseline_and_refuses_what_does_not_apply(tiny_dataset, tmp
     assert main([*base, "--policy", "dp", "--out", str(tmp_path / "run"), "--steps", "1"]) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["step"] == 1 and summary["checkpoint"].endswith("step-00000001")
+    # eval offline diagnoses ω-0 policies; a baseline checkpoint is refused in one line
+    assert main(["eval", "offline", "--checkpoint", str(tmp_path / "run"), "--dataset", str(tiny_dataset)]) == 2
+    assert "holds the dp baseline" in capsys.readouterr().err
     # resuming the DP run as ACT (or as ω-0) is refused in one line
     assert main([*base, "--policy", "act", "--resume", str(tmp_path / "run"), "--steps", "2"]) == 2
     err = capsys.readouterr().err

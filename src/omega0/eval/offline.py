@@ -200,6 +200,9 @@ def run_offline(args) -> int:
         timesteps = _int_list(args.timesteps, "--timesteps")
         ckpt = resolve_checkpoint(args.checkpoint)
         policy = load_policy(ckpt).to(args.device)
+        if getattr(policy, "kind", None) in ("act", "dp"):
+            raise ValueError(f"{ckpt} holds the {policy.kind} baseline; eval offline diagnoses ω-0 policies "
+                             "(evaluate a baseline with `omega0 eval rollout --policy checkpoint`)")
         val = args.val_episodes if args.val_episodes is not None else checkpoint_val_episodes(ckpt)
         meta = DatasetMeta.load(args.dataset)
         groups = episode_groups(meta.num_episodes, val, episodes)
