@@ -84,9 +84,6 @@ def parse_tasks(spec: str) -> tuple[str, ...]:
     return tuple(names)
 
 
-_parse_tasks = parse_tasks  # the former private name
-
-
 # ------------------------------------------------------------------------------ policies
 def _frame_recorder(frames: list | None):
     """An `observe` for run_episode that appends each observation's video frame to `frames`."""
