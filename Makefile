@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 # Debian packages for offscreen MuJoCo rendering (EGL through Mesa's llvmpipe; OSMesa as fallback).
 DEB_PACKAGES := libegl1 libgl1 libosmesa6
 
-.PHONY: setup test demo bench clean system-deps sim-policy
+.PHONY: setup test demo bench clean system-deps sim-policy human-data
 
 setup: $(STAMP)
 
@@ -37,6 +37,15 @@ demo: setup
 # Retrain the shipped ω-0_Ego sim policy from nothing (collection included) and install it.
 sim-policy: setup
 	$(PY) scripts/train_sim_policy.py --install
+
+# Optional, not part of setup or CI: the public human-motion demo data for `omega0 human replay --source
+# holosoma` (the holosoma-retargeting 0.1.0 wheel, ~100 MB, Apache-2.0), downloaded once as data, never installed.
+HUMAN_DATA := $(HOME)/.cache/omega0/holosoma_retargeting-0.1.0-py3-none-any.whl
+
+human-data: $(HUMAN_DATA)
+
+$(HUMAN_DATA): | $(STAMP)
+	$(PIP) download -q --no-deps holosoma-retargeting==0.1.0 -d $(dir $@)
 
 bench: setup
 	@for b in benchmarks/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

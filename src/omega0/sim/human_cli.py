@@ -49,6 +49,15 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--out", type=Path, default=None, help="folder for <sequence>.npz (optional)")
     p.set_defaults(func=_retarget)
 
+    p = sub.add_parser("image", help="a strip of retargeted G1 frames beside the human keypoints (PNG)",
+                       description="Retarget one sequence and draw evenly spaced frames: the human's keypoints (top) "
+                       "and the G1 rendered in the retargeted pose (bottom), both seen from the side.")
+    sources(p)
+    p.add_argument("--sequence", default=None, help="the sequence whose name contains this (default: the first)")
+    p.add_argument("--frames", type=int, default=6, help="frames in the strip")
+    p.add_argument("--out", type=Path, default=Path("docs/images/human_motion.png"))
+    p.set_defaults(func=_image)
+
 
 def _setup_logging() -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
@@ -140,4 +149,26 @@ def _retarget(args: argparse.Namespace) -> int:
                "per_sequence": rows}
     if args.json:
         print(json.dumps(summary))
+    return 0
+
+
+def _image(args: argparse.Namespace) -> int:
+    _setup_logging()
+    from PIL import Image
+
+    from omega0.data.human_motion import canonicalize
+    from omega0.fileio import atomic_write
+    from omega0.sim.human_image import retarget_strip
+    from omega0.sim.retarget import Retargeter
+
+    raws = load_sources(args)
+    raw = next((r for r in raws if args.sequence in r.name), None) if args.sequence else raws[0]
+    if raw is None:
+        raise UsageError(f"--sequence {args.sequence!r}: no sequence matches; have {[r.name for r in raws]}")
+    rt = Retargeter().retarget(canonicalize(raw))
+    strip = retarget_strip(rt, frames=args.frames)
+    atomic_write(args.out, lambda tmp: Image.fromarray(strip).save(tmp, format="PNG", optimize=True), suffix=".png")
+    print(f"wrote {args.out} ({raw.name}: {args.frames} frames; top: human keypoints, bottom: the retargeted G1)")
+    if args.json:
+        print(json.dumps({"out": str(args.out), "sequence": raw.name, "keypoint_error_cm": rt.keypoint_error_cm()["mean"]}))
     return 0

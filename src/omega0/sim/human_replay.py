@@ -106,7 +106,8 @@ class WindowResult:
     joint_rms: float  # rad
     base_drift: float  # m
     height_error: float  # m
-    reason: str | None = None  # why it was discarded; None = kept
+    reason: str | None = None  # why it was discarded (the first failed check); None = kept
+    failed: list[str] = field(default_factory=list)  # every failed check
     states: np.ndarray | None = None
     actions: np.ndarray | None = None
     images: dict[str, np.ndarray] = field(default_factory=dict)
@@ -119,7 +120,7 @@ class WindowResult:
         return {"sequence": self.sequence, "start": self.start, "frames": self.frames,
                 "keypoint_error_cm": round(100 * self.keypoint_error, 2), "joint_rms_rad": round(self.joint_rms, 4),
                 "base_drift_m": round(self.base_drift, 4), "height_error_m": round(self.height_error, 4),
-                "kept": self.kept, "reason": self.reason}
+                "kept": self.kept, "reason": self.reason, "failed": self.failed}
 
 
 def window_frames(reference: np.ndarray, t: int, window: int) -> np.ndarray:
@@ -181,16 +182,11 @@ def split_windows(frames: int, window: int, min_window: int) -> list[tuple[int, 
     return [(a, b) for a, b in out if b - a >= min_window]
 
 
-def _reason(kp: float, r: dict, cfg: ReplayConfig) -> str | None:
-    if kp > cfg.max_keypoint_error:
-        return "keypoint_error"
-    if r["joint_rms"] > cfg.max_joint_error:
-        return "joint_error"
-    if r["base_drift"] > cfg.max_base_drift:
-        return "base_drift"
-    if r["height_error"] > cfg.max_height_error:
-        return "height"
-    return None
+def _failed(kp: float, r: dict, cfg: ReplayConfig) -> list[str]:
+    """Every check a window fails, in REASONS order (the first is the reported reason)."""
+    return [name for name, bad in zip(REASONS, (kp > cfg.max_keypoint_error, r["joint_rms"] > cfg.max_joint_error,
+                                                r["base_drift"] > cfg.max_base_drift,
+                                                r["height_error"] > cfg.max_height_error)) if bad]
 
 
 def replay_retargeted(rt, codec, cfg: ReplayConfig, fps: float = FPS) -> list[WindowResult]:
@@ -203,8 +199,9 @@ def replay_retargeted(rt, codec, cfg: ReplayConfig, fps: float = FPS) -> list[Wi
     for a, b in split_windows(rt.frames, int(round(cfg.window_s * fps)), int(round(cfg.min_window_s * fps))):
         r = replay_window(ref[a:b], rt.base[a:b], codec, text, render=False)
         kp = float(kp_err[a:b].mean())
+        failed = _failed(kp, r, cfg)
         res = WindowResult(rt.name, a, b - a - 1, kp, r["joint_rms"], r["base_drift"], r["height_error"],
-                           _reason(kp, r, cfg))
+                           failed[0] if failed else None, failed)
         if res.kept:
             rec = replay_window(ref[a:b], rt.base[a:b], codec, text, render=True, image_size=cfg.image_size)
             if not np.allclose(rec["states"], r["states"], atol=1e-5):
@@ -298,6 +295,7 @@ def _summary(sequences: list[dict], windows: list[WindowResult], kp: np.ndarray,
         "kept": len(kept),
         "discarded": len(windows) - len(kept),
         "discard_reasons": reasons,
+        "failed_checks": {r: sum(1 for w in windows if r in w.failed) for r in REASONS},
         "frames": int(sum(w.frames for w in kept)),
         "keypoint_error_cm": round(float(kp.mean() * 100), 2),
         "tracking_error_rad": round(float(np.mean([w.joint_rms for w in kept])), 4) if kept else None,
