@@ -66,6 +66,9 @@ BAD_INVOCATIONS = {
     ("eval", "score"): [[X], ["{csv}", "--plot", "{csv}"]],
     ("eval", "offline"): [["--checkpoint", X, "--dataset", X]],
     ("eval", "rollout"): [["--policy", "expert", "--tasks", "bogus"]],
+    ("human", "replay"): [["--source", X, "--out", "{tmp}/h"], ["--source", "holosoma", "--wheel", X, "--out", "{tmp}/h"]],
+    ("human", "retarget"): [["--source", X]],
+    ("human", "image"): [["--source", X, "--out", "{tmp}/h.png"]],
     ("bench", "paper"): [["--table", "main", "--tasks", "bogus", "--out", "{tmp}/b"],
                          ["--table", "main", "--seeds", "x", "--out", "{tmp}/b"]],
 }

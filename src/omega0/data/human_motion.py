@@ -321,8 +321,11 @@ OMOMO_JOINT_COLUMNS = slice(162, 162 + 52 * 3)  # global joint positions in the 
 
 
 def find_holosoma_wheel(path: str | os.PathLike | None = None) -> Path | None:
-    """The wheel: `path`, else $OMEGA0_HOLOSOMA_WHEEL, else ~/.cache/omega0/<wheel>; None if absent."""
-    for cand in (path, os.environ.get(HOLOSOMA_ENV), Path.home() / ".cache" / "omega0" / HOLOSOMA_WHEEL):
+    """The wheel: `path` (if given, only it), else $OMEGA0_HOLOSOMA_WHEEL, else ~/.cache/omega0/<wheel>;
+    None if absent."""
+    if path is not None:
+        return Path(path).expanduser() if Path(path).expanduser().is_file() else None
+    for cand in (os.environ.get(HOLOSOMA_ENV), Path.home() / ".cache" / "omega0" / HOLOSOMA_WHEEL):
         if cand and Path(cand).expanduser().is_file():
             return Path(cand).expanduser()
     return None
