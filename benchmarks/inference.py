@@ -52,6 +52,29 @@ def _norm_stats(emb):
                                  rng.normal(size=(100, emb.action_dim)).astype(np.float32), emb.name)
 
 
+def _reference_update(policy, obs, noise, steps):
+    """The policy update as first written: the adaLN modulation recomputed at every DDIM step and
+    the float64 DDIM loop (the baseline the fast path is measured against)."""
+    from omega0.data.keys import STATE
+
+    feats = policy.encode_observation(obs)
+    state = torch.as_tensor(policy.norm_stats.normalize_state(obs[STATE])).float()
+    c, m, p, _ = policy.condition(feats, state, video=False)
+    prepared = policy.dit.prepare(c, m, p)
+    return policy.schedule.ddim_sample_reference(lambda z, t, clean: policy.dit(z, t, clean, prepared=prepared),
+                                                 noise, steps=steps)
+
+
+def _trained_like(policy) -> None:
+    """Random weights in the zero-initialized adaLN and output layers, so that the DiT's output
+    (and the fast-vs-reference difference) is not trivially zero."""
+    g = torch.Generator().manual_seed(1)
+    for blk in policy.dit.blocks:
+        blk.ada[1].weight.data.normal_(0.0, 0.02, generator=g)
+    for lin in (policy.dit.final_ada[1], policy.dit.out):
+        lin.weight.data.normal_(0.0, 0.02, generator=g)
+
+
 def bench_sim(iters: int, train_iters: int) -> dict:
     from omega0.data.keys import ACTION, IMAGE_EGO, STATE, TASK
     from omega0.embodiment import get_embodiment
@@ -61,6 +84,7 @@ def bench_sim(iters: int, train_iters: int) -> dict:
     emb = get_embodiment(cfg.embodiment)
     torch.manual_seed(0)
     policy = Omega0Policy(cfg, _norm_stats(emb)).eval()
+    _trained_like(policy)
     size = cfg.encoders.vjepa.crop_size
     g = torch.Generator().manual_seed(0)
     obs = {IMAGE_EGO: torch.randint(0, 256, (1, size, size, 3), dtype=torch.uint8, generator=g),
@@ -75,14 +99,22 @@ def bench_sim(iters: int, train_iters: int) -> dict:
         c, m, p, _ = cond
         for steps in (5, 10, 20):
             noise = torch.randn(1, cfg.horizon, emb.action_dim, generator=g)
-            dit_ms = _median_ms(lambda: policy.schedule.ddim_sample(
-                lambda z, t, clean: policy.dit(z, t, clean, c, m, p), noise, steps=steps), iters)
+            def dit_loop():
+                prepared = policy.dit.prepare(c, m, p, timesteps=policy.schedule.ddim_timesteps(steps))
+                return policy.schedule.ddim_sample(lambda z, t, clean: policy.dit(z, t, clean, prepared=prepared),
+                                                   noise, steps=steps)
+
+            dit_ms = _median_ms(dit_loop, iters)
             cpu: list = []
             best: list = []
             total_ms = _median_ms(lambda: policy.sample_actions(obs, noise=noise, steps=steps), iters, cpu=cpu,
                                   best=best)
+            ref_ms = _median_ms(lambda: _reference_update(policy, obs, noise, steps), iters)
+            diff = float((policy.sample_actions(obs, noise=noise, steps=steps)
+                          - _reference_update(policy, obs, noise, steps)).abs().max())
             out["steps"][steps] = {"encoders_ms": enc_ms, "predictor_ms": pred_ms, "dit_ms": dit_ms,
-                                   "update_ms": total_ms, "update_cpu_ms": cpu[0], "update_min_ms": best[0]}
+                                   "update_ms": total_ms, "update_cpu_ms": cpu[0], "update_min_ms": best[0],
+                                   "update_ms_reference": ref_ms, "max_abs_diff": diff}
     # training step on cached features, batch 32
     B = 32
     raw = {IMAGE_EGO: torch.randint(0, 256, (B, size, size, 3), dtype=torch.uint8, generator=g),
@@ -158,19 +190,26 @@ def main(argv=None) -> int:
     print(f"machine load average {load0:.1f} -> {load1:.1f} on {os.cpu_count()} cores "
           "(wall times are inflated when the load exceeds the cores; 'cpu' = process CPU ms per call)")
     print(f"{'DDIM steps':>10} {'encoders':>10} {'predictor':>10} {'DiT x steps':>12} {'update':>10} "
-          f"{'fastest':>10} {'cpu':>10}")
+          f"{'fastest':>10} {'cpu':>10} {'reference':>10} {'ratio':>7} {'max|diff|':>10}")
     for steps, r in sim["steps"].items():
         print(f"{steps:>10} {r['encoders_ms']:>10.2f} {r['predictor_ms']:>10.2f} {r['dit_ms']:>12.2f} "
-              f"{r['update_ms']:>10.2f} {r['update_min_ms']:>10.2f} {r['update_cpu_ms']:>10.2f}")
+              f"{r['update_ms']:>10.2f} {r['update_min_ms']:>10.2f} {r['update_cpu_ms']:>10.2f} "
+              f"{r['update_ms_reference']:>10.2f} {r['update_ms_reference'] / r['update_ms']:>6.2f}x "
+              f"{r['max_abs_diff']:>10.1e}")
     u10 = sim["steps"][10]["update_ms"]
-    print(f"goal <= 50 ms at 10 steps: {'met' if u10 <= 50 else 'NOT met'} ({u10:.1f} ms)")
+    print("'DiT x steps' = the DiT's prepare + DDIM loop; 'reference' = the whole update as first written "
+          "(adaLN per step, float64 DDIM); max|diff| = the two updates' largest chunk difference (normalized units)")
+    print(f"goal <= 12 ms at 10 steps: {'met' if u10 <= 12 else 'NOT met'} ({u10:.1f} ms; reference "
+          f"{sim['steps'][10]['update_ms_reference']:.1f} ms)")
     print(f"sim training step, batch 32, cached features (fwd+bwd+AdamW): {sim['train_step_ms']:.0f} ms "
           f"(cpu {sim['train_step_cpu_ms']:.0f} ms; goal <= 500 ms); {sim['trainable_params']:,} trainable parameters")
     print(f"full preset: {full['total_gflops']:.0f} GFLOP per update -> {full['implied_h100_ms']:.2f} ms on an H100 "
           f"at 40% of 989 TFLOPS bf16 (paper: {full['paper_ms']:.0f} ms per forward pass)")
     for k, v in full["gflops"].items():
         print(f"    {k:<24}{v:>10.1f} GFLOP")
-    result = {"update_ms": u10, "full_gflops_per_update": full["total_gflops"],
+    result = {"update_ms": u10, "update_ms_reference": sim["steps"][10]["update_ms_reference"],
+              "update_speedup": sim["steps"][10]["update_ms_reference"] / u10,
+              "update_max_abs_diff": sim["steps"][10]["max_abs_diff"], "full_gflops_per_update": full["total_gflops"],
               "update_ms_by_steps": {str(k): v["update_ms"] for k, v in sim["steps"].items()},
               "split_ms_10_steps": {k: sim["steps"][10][k] for k in ("encoders_ms", "predictor_ms", "dit_ms")},
               "update_cpu_ms": sim["steps"][10]["update_cpu_ms"], "update_min_ms": sim["steps"][10]["update_min_ms"],

@@ -105,6 +105,22 @@ class NoiseSchedule:
         ratio = self.num_train_timesteps / steps
         return [int(round(self.num_train_timesteps - i * ratio)) - 1 for i in range(steps)]
 
+    def ddim_coefficients(self, steps: int, eta: float) -> list[tuple[int, float, float, float]]:
+        """Per DDIM step (t, c_z, c_x0, sigma), from the float64 schedule: z_next = c_z z + c_x0 x0_hat
+        (+ sigma eps). The same update as eps = (z - sqrt(a_t) x0) / sqrt(1 - a_t),
+        z_next = sqrt(a_prev) x0 + sqrt(1 - a_prev - sigma^2) eps."""
+        abar = self.alphas_cumprod
+        ts = self.ddim_timesteps(steps)
+        out = []
+        for i, t in enumerate(ts):
+            a_t = float(abar[t])
+            a_prev = float(abar[ts[i + 1]]) if i + 1 < len(ts) else 1.0
+            sigma = eta * math.sqrt(max((1 - a_prev) / (1 - a_t) * (1 - a_t / a_prev), 0.0))
+            dir_coef = math.sqrt(max(1 - a_prev - sigma**2, 0.0))
+            c_z = dir_coef / math.sqrt(1 - a_t)
+            out.append((t, c_z, math.sqrt(a_prev) - c_z * math.sqrt(a_t), sigma))
+        return out
+
     @torch.no_grad()
     def ddim_sample(
         self,
@@ -118,8 +134,48 @@ class NoiseSchedule:
         """Run DDIM from ``noise`` (B, H, A). ``denoise(z, t (B,), clean (B, H) bool) -> x0_hat``.
 
         ``prefix`` (B, M, A): clean frames kept exactly at every step and in the output.
-        Deterministic given ``noise`` (and ``generator`` when eta > 0).
+        Deterministic given ``noise`` (and ``generator`` when eta > 0). The coefficients come
+        from the float64 schedule; the update runs in the noise's dtype (``ddim_sample_reference``
+        is the all-float64 loop it is tested against).
         """
+        steps = self.config.sample_steps if steps is None else steps
+        eta = self.config.eta if eta is None else eta
+        B, H, _ = noise.shape
+        clean = torch.zeros(B, H, dtype=torch.bool, device=noise.device)
+        M = 0
+        if prefix is not None:
+            M = prefix.shape[1]
+            if prefix.shape[0] != B or prefix.shape[2] != noise.shape[2] or M > H:
+                raise ValueError(f"RTC prefix has shape {tuple(prefix.shape)}; expected ({B}, M <= {H}, {noise.shape[2]})")
+            prefix = prefix.to(noise.dtype)
+            clean[:, :M] = True
+        coefs = self.ddim_coefficients(steps, eta)
+        z = noise.clone()
+        for i, (t, c_z, c_x0, sigma) in enumerate(coefs):
+            if M:
+                z[:, :M] = prefix
+            x0 = denoise(z, torch.full((B,), t, dtype=torch.long, device=noise.device), clean)
+            z_next = torch.add(x0 * c_x0, z, alpha=c_z)
+            if eta > 0 and i + 1 < len(coefs):
+                eps = torch.randn(z.shape, generator=generator, dtype=torch.float64, device=z.device)
+                z_next = z_next + (sigma * eps).to(z.dtype)
+            z = z_next
+        if M:
+            z[:, :M] = prefix
+        return z
+
+    @torch.no_grad()
+    def ddim_sample_reference(
+        self,
+        denoise: DenoiseFn,
+        noise: torch.Tensor,
+        steps: int | None = None,
+        eta: float | None = None,
+        prefix: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """The DDIM loop as first written (every update in float64): the numerical reference for
+        ``ddim_sample`` and the baseline of benchmarks/inference.py."""
         steps = self.config.sample_steps if steps is None else steps
         eta = self.config.eta if eta is None else eta
         B, H, _ = noise.shape

@@ -128,8 +128,9 @@ class DiTBlock(nn.Module):
         nn.init.zeros_(self.ada[1].weight)
         nn.init.zeros_(self.ada[1].bias)
 
-    def forward(self, x, c, cond, cond_mask, cond_kv=None):
-        s1, sc1, g1, s2, sc2, g2, s3, sc3, g3 = self.ada(c).chunk(9, dim=-1)  # 9 x (B, W)
+    def forward(self, x, c, cond, cond_mask, cond_kv=None, mod=None):
+        """``mod``: this block's nine modulation vectors for ``c`` when precomputed (sampling)."""
+        s1, sc1, g1, s2, sc2, g2, s3, sc3, g3 = mod if mod is not None else self.ada(c).chunk(9, dim=-1)  # 9 x (B, W)
         x = torch.addcmul(x, g1[:, None], self.attn(modulate(self.norm1(x), s1, sc1)))
         x = torch.addcmul(x, g2[:, None], self.cross(modulate(self.norm2(x), s2, sc2), cond, ctx_mask=cond_mask,
                                                      kv=cond_kv))
@@ -159,13 +160,27 @@ class ActionDiT(nn.Module):
             nn.init.zeros_(lin.weight)
             nn.init.zeros_(lin.bias)
 
-    def prepare(self, cond: torch.Tensor, cond_mask: torch.Tensor, pooled: torch.Tensor) -> dict:
-        """Everything that depends on the condition only, computed once per sampled chunk:
-        the cross-attention keys/values of every block and the pooled projection."""
-        return {
-            "cond": cond, "cond_mask": cond_mask, "pool": self.pool_proj(pooled), "frame": self._frame(cond),
-            "kv": [blk.cross.keys_values(cond) for blk in self.blocks],
-        }
+    def prepare(self, cond: torch.Tensor, cond_mask: torch.Tensor, pooled: torch.Tensor,
+                timesteps: list[int] | None = None) -> dict:
+        """Everything that depends on the condition only, computed once per sampled chunk: the
+        cross-attention keys/values of every block and the pooled projection. With the sampler's
+        ``timesteps``, also the adaLN modulation of every block at each of them (it depends on
+        (t, condition), not on z_tau), computed in one batched pass."""
+        pool = self.pool_proj(pooled)
+        prepared = {"cond": cond, "cond_mask": cond_mask, "pool": pool, "frame": self._frame(cond),
+                    "kv": [blk.cross.keys_values(cond) for blk in self.blocks], "mod": {}}
+        if timesteps:
+            S, B = len(timesteps), pooled.shape[0]
+            t = torch.tensor(timesteps, dtype=torch.long, device=pooled.device)
+            c = (self._time(t)[:, None] + pool[None]).reshape(S * B, -1)  # (S*B, W)
+            blocks = [blk.ada(c).view(S, B, -1).chunk(9, dim=-1) for blk in self.blocks]
+            final = self.final_ada(c).view(S, B, -1).chunk(2, dim=-1)
+            for i, ti in enumerate(timesteps):
+                prepared["mod"][int(ti)] = ([tuple(m[i] for m in blk) for blk in blocks], tuple(m[i] for m in final))
+        return prepared
+
+    def _time(self, t: torch.Tensor) -> torch.Tensor:
+        return self.t_mlp(timestep_embedding(t, self.config.width))
 
     def _frame(self, cond: torch.Tensor) -> torch.Tensor | float:
         """The frame-aligned condition (B, H, W): the first H condition tokens are the motion tokens."""
@@ -187,9 +202,13 @@ class ActionDiT(nn.Module):
         if H != self.horizon:
             raise ValueError(f"the DiT was built for horizon {self.horizon}, got a chunk of {H}")
         x = self.inp(z) + self.clean_emb(clean.long()) + self.pos_emb + prepared["frame"]  # (B, H, W)
-        c = self.t_mlp(timestep_embedding(t, x.shape[-1])) + prepared["pool"]  # (B, W)
         cond, cond_mask = prepared["cond"], prepared["cond_mask"]
-        for blk, kv in zip(self.blocks, prepared["kv"]):
-            x = blk(x, c, cond, cond_mask, kv)
-        shift, scale = self.final_ada(c).chunk(2, dim=-1)
+        mod = prepared.get("mod", {}).get(int(t[0])) if prepared.get("mod") and bool((t == t[0]).all()) else None
+        if mod is None:
+            c = self._time(t) + prepared["pool"]  # (B, W)
+            block_mods, (shift, scale) = [None] * len(self.blocks), self.final_ada(c).chunk(2, dim=-1)
+        else:
+            c, (block_mods, (shift, scale)) = None, mod
+        for blk, kv, m in zip(self.blocks, prepared["kv"], block_mods):
+            x = blk(x, c, cond, cond_mask, kv, m)
         return self.out(modulate(self.final_norm(x), shift, scale))  # (B, H, A)

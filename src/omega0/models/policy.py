@@ -298,7 +298,9 @@ class Omega0Policy(nn.Module):
             if prefix.shape[1] == 0:
                 prefix = None
 
-        prepared = self.dit.prepare(cond, cmask, pooled)  # condition-only work, once per chunk
+        steps = self.config.diffusion.sample_steps if steps is None else steps
+        # Condition-only work once per chunk: cross-attention keys/values, adaLN at every DDIM step.
+        prepared = self.dit.prepare(cond, cmask, pooled, timesteps=self.schedule.ddim_timesteps(steps))
 
         def denoise(z, t, clean):
             return self.dit(z, t, clean, prepared=prepared)
