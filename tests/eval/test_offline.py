@@ -133,7 +133,7 @@ class OracleDiT(nn.Module):
         self.inp = nn.Linear(1, 1)  # policy.device reads dit.inp.weight
         self.horizon, self.offset, self.target = horizon, offset, None
 
-    def prepare(self, cond, cond_mask, pooled) -> dict:
+    def prepare(self, cond, cond_mask, pooled, timesteps=None) -> dict:
         return {}
 
     def forward(self, z, t, clean, cond=None, cond_mask=None, pooled=None, prepared=None):
