@@ -36,7 +36,7 @@ demo: setup
 
 # Retrain the shipped ω-0_Ego sim policy from nothing (collection included) and install it.
 sim-policy: setup
-	$(PY) scripts/train_sim_policy.py --install
+	$(PY) scripts/train_sim_policy.py --vision src/omega0/sim/assets/vision --install
 
 # Optional, not part of setup or CI: the public human-motion demo data for `omega0 human replay --source
 # holosoma` (the holosoma-retargeting 0.1.0 wheel, ~100 MB, Apache-2.0), downloaded once as data, never installed.

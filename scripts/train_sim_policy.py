@@ -1,6 +1,6 @@
 """Train the ω-0_Ego `sim` policy that omega0 ships, from nothing: `make sim-policy`.
 
-    .venv/bin/python scripts/train_sim_policy.py [--out outputs/sim_policy] [--steps 14000] [--install]
+    .venv/bin/python scripts/train_sim_policy.py [--out outputs/sim_policy] [--steps 20000] [--vision DIR] [--install]
 
 Every step is an `omega0` command, printed before it runs (the same commands work by hand):
 
@@ -16,7 +16,8 @@ Every step is an `omega0` command, printed before it runs (the same commands wor
     finds them by default.
 
 Evaluation seeds (README) start at 7000 and never overlap the training seeds. What this recipe
-reached when it was run (0 of 40 trials: underfit) is in the README, "Learning on the benchmark".
+reached when it was run (3 of 40 trials, all on put_clothes_into_bucket; 83 min of training with
+--vision src/omega0/sim/assets/vision) is in the README, "Learning on the benchmark".
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ def run(*args: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="outputs/sim_policy")
-    ap.add_argument("--steps", type=int, default=10_000)
+    ap.add_argument("--steps", type=int, default=20_000)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--vision", default=None, help="a pretrained sim V-JEPA encoder to use instead of training one")
     ap.add_argument("--install", action="store_true", help="copy the result into src/omega0/sim/assets")
