@@ -104,9 +104,9 @@ def test_latent_noise_and_temporal_term_in_the_codec_loss():
     without, _ = noisy.compute_loss(ref, pro)
     u0 = torch.tanh(noisy.encode_continuous(ref, pro))
     u1 = torch.tanh(noisy.encode_continuous(nref, npro))
-    expected = (u1 - u0).square().sum(-1).mean()
+    expected = (u1 - u0).square().sum(-1).mean().detach()
     assert m["latent_diff_sq"] == pytest.approx(float(expected), rel=1e-5)
-    assert float(with_next - without) == pytest.approx(2.0 * float(expected), rel=1e-4)
+    assert float((with_next - without).detach()) == pytest.approx(2.0 * float(expected), rel=1e-4)
     with pytest.raises(ValueError, match="latent_noise"):
         MotionCodecConfig(latent_noise=-0.1)
 
