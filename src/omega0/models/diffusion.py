@@ -140,15 +140,9 @@ class NoiseSchedule:
         """
         steps = self.config.sample_steps if steps is None else steps
         eta = self.config.eta if eta is None else eta
-        B, H, _ = noise.shape
-        clean = torch.zeros(B, H, dtype=torch.bool, device=noise.device)
-        M = 0
-        if prefix is not None:
-            M = prefix.shape[1]
-            if prefix.shape[0] != B or prefix.shape[2] != noise.shape[2] or M > H:
-                raise ValueError(f"RTC prefix has shape {tuple(prefix.shape)}; expected ({B}, M <= {H}, {noise.shape[2]})")
-            prefix = prefix.to(noise.dtype)
-            clean[:, :M] = True
+        B = noise.shape[0]
+        prefix, clean = _rtc_prefix(prefix, noise)
+        M = 0 if prefix is None else prefix.shape[1]
         coefs = self.ddim_coefficients(steps, eta)
         z = noise.clone()
         for i, (t, c_z, c_x0, sigma) in enumerate(coefs):
@@ -178,15 +172,9 @@ class NoiseSchedule:
         ``ddim_sample`` and the baseline of benchmarks/inference.py."""
         steps = self.config.sample_steps if steps is None else steps
         eta = self.config.eta if eta is None else eta
-        B, H, _ = noise.shape
-        clean = torch.zeros(B, H, dtype=torch.bool, device=noise.device)
-        M = 0
-        if prefix is not None:
-            M = prefix.shape[1]
-            if prefix.shape[0] != B or prefix.shape[2] != noise.shape[2] or M > H:
-                raise ValueError(f"RTC prefix has shape {tuple(prefix.shape)}; expected ({B}, M <= {H}, {noise.shape[2]})")
-            prefix = prefix.to(noise.dtype)
-            clean[:, :M] = True
+        B = noise.shape[0]
+        prefix, clean = _rtc_prefix(prefix, noise)
+        M = 0 if prefix is None else prefix.shape[1]
         abar = self.alphas_cumprod.to(noise.device)
         ts = self.ddim_timesteps(steps)
         z = noise.clone()
@@ -207,6 +195,20 @@ class NoiseSchedule:
         if M:
             z[:, :M] = prefix
         return z
+
+
+def _rtc_prefix(prefix: torch.Tensor | None, noise: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor]:
+    """The sampler's clean prefix in the noise's dtype (checked against noise (B, H, A)) and the
+    (B, H) clean-frame flags it sets."""
+    B, H, A = noise.shape
+    clean = torch.zeros(B, H, dtype=torch.bool, device=noise.device)
+    if prefix is None:
+        return None, clean
+    M = prefix.shape[1]
+    if prefix.shape[0] != B or prefix.shape[2] != A or M > H:
+        raise ValueError(f"RTC prefix has shape {tuple(prefix.shape)}; expected ({B}, M <= {H}, {A})")
+    clean[:, :M] = True
+    return prefix.to(noise.dtype), clean
 
 
 def sample_rtc_prefix(batch: int, max_prefix: int, horizon: int, generator: torch.Generator | None = None,
