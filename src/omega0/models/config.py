@@ -17,6 +17,8 @@ Top-level fields are the ablation switches and the ones the trainer overrides
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import dataclasses
 import typing
 from dataclasses import dataclass, field
@@ -122,12 +124,7 @@ class Omega0Config:
 
     def replace(self, **overrides) -> Omega0Config:
         """dataclasses.replace that also accepts dotted nested keys ('dit.depth': 2)."""
-        flat = {k: v for k, v in overrides.items() if "." not in k}
-        nested: dict[str, dict] = {}
-        for k, v in overrides.items():
-            if "." in k:
-                head, rest = k.split(".", 1)
-                nested.setdefault(head, {})[rest] = v
+        flat, nested = split_dotted(overrides)
         for head, kw in nested.items():
             sub = getattr(self, head)
             if head == "encoders":
@@ -140,6 +137,17 @@ class Omega0Config:
             else:
                 flat[head] = dataclasses.replace(sub, **kw)
         return dataclasses.replace(self, **flat)
+
+
+def split_dotted(overrides: Mapping[str, object]) -> tuple[dict, dict[str, dict]]:
+    """{'a': 1, 'dit.depth': 2} -> ({'a': 1}, {'dit': {'depth': 2}}): plain keys, and dotted keys by head."""
+    flat = {k: v for k, v in overrides.items() if "." not in k}
+    nested: dict[str, dict] = {}
+    for k, v in overrides.items():
+        if "." in k:
+            head, rest = k.split(".", 1)
+            nested.setdefault(head, {})[rest] = v
+    return flat, nested
 
 
 def _from_dict(tp, data, where: str):

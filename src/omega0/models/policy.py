@@ -57,6 +57,17 @@ def _norm_stats_class():
     return NormStats
 
 
+def read_checkpoint_config(directory: Path, kind: str) -> dict:
+    """The parsed config.json of a checkpoint directory that must hold config, weights and norm stats."""
+    for name in (CONFIG, WEIGHTS, NORM_STATS):
+        if not (directory / name).is_file():
+            raise CheckpointError(f"{directory}: {kind} checkpoint is missing {name!r}")
+    try:
+        return json.loads((directory / CONFIG).read_text())
+    except json.JSONDecodeError as exc:
+        raise CheckpointError(f"{directory / CONFIG}: not valid JSON: {exc}") from exc
+
+
 class Omega0Policy(nn.Module):
     def __init__(self, config: Omega0Config, norm_stats, vlm: nn.Module | None = None) -> None:
         super().__init__()
@@ -348,13 +359,7 @@ class Omega0Policy(nn.Module):
     def from_pretrained(cls, directory: str | os.PathLike, *, vlm: nn.Module | None = None,
                         map_location: str | torch.device = "cpu") -> Omega0Policy:
         d = Path(directory)
-        for name in (CONFIG, WEIGHTS, NORM_STATS):
-            if not (d / name).is_file():
-                raise CheckpointError(f"{d}: policy checkpoint is missing {name!r}")
-        try:
-            meta = json.loads((d / CONFIG).read_text())
-        except json.JSONDecodeError as exc:
-            raise CheckpointError(f"{d / CONFIG}: not valid JSON: {exc}") from exc
+        meta = read_checkpoint_config(d, "policy")
         if cls is Omega0Policy and isinstance(meta, dict) and meta.get("format") == "omega0-baseline":
             from omega0.models.baselines import load_baseline  # ACT / Diffusion Policy, same directory layout
 

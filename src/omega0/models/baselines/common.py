@@ -22,7 +22,6 @@ and every command that loads a policy dispatch here by config.json's "format"):
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -86,12 +85,9 @@ def config_from_dict(tp, data: dict, where: str):
 
 def replace_config(cfg, overrides: Mapping[str, object]):
     """dataclasses.replace with dotted keys for nested configs ("backbone.widths": (8, 16))."""
-    flat = {k: v for k, v in overrides.items() if "." not in k}
-    nested: dict[str, dict] = {}
-    for k, v in overrides.items():
-        if "." in k:
-            head, rest = k.split(".", 1)
-            nested.setdefault(head, {})[rest] = v
+    from omega0.models.config import split_dotted
+
+    flat, nested = split_dotted(overrides)
     names = {f.name for f in dataclasses.fields(cfg)}
     for head, kw in nested.items():
         if head not in names or not dataclasses.is_dataclass(getattr(cfg, head)):
@@ -293,16 +289,10 @@ class BaselinePolicy(nn.Module):
     def from_pretrained(cls, directory: str | os.PathLike, *, map_location: str | torch.device = "cpu"):
         """Load a baseline checkpoint; on BaselinePolicy itself, the class named in config.json."""
         from omega0.data.normalize import NormStats
-        from omega0.models.policy import CheckpointError
+        from omega0.models.policy import CheckpointError, read_checkpoint_config
 
         d = Path(directory)
-        for name in (CONFIG, WEIGHTS, NORM_STATS):
-            if not (d / name).is_file():
-                raise CheckpointError(f"{d}: baseline checkpoint is missing {name!r}")
-        try:
-            meta = json.loads((d / CONFIG).read_text())
-        except json.JSONDecodeError as exc:
-            raise CheckpointError(f"{d / CONFIG}: not valid JSON: {exc}") from exc
+        meta = read_checkpoint_config(d, "baseline")
         if meta.get("format") != FORMAT or meta.get("version") != FORMAT_VERSION:
             raise CheckpointError(f"{d / CONFIG}: not an {FORMAT} v{FORMAT_VERSION} config "
                                   f"(format={meta.get('format')!r}, version={meta.get('version')!r})")
