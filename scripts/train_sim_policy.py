@@ -16,7 +16,7 @@ Every step is an `omega0` command, printed before it runs (the same commands wor
     finds them by default.
 
 Evaluation seeds (README) start at 7000 and never overlap the training seeds. What this recipe
-reached when it was run (3 of 40 trials, all on put_clothes_into_bucket; 83 min of training with
+reached when it was run (3 of 40 trials, all on put_clothes_into_bucket; 82 min of training with
 --vision src/omega0/sim/assets/vision) is in the README, "Learning on the benchmark".
 """
 
