@@ -89,3 +89,26 @@ def test_expert_through_the_latent_controller(name, seed):
         env.close()
     assert ep.failure is None, ep.failure
     assert ep.success, ep.stages
+
+
+def test_stance_jitter_moves_the_grasp_stance_and_the_expert_still_succeeds():
+    """stance_jitter varies where pick_and_place's expert stands to grasp (within ±j in the stance's
+    frame); j = 0 draws nothing and changes nothing."""
+    from omega0.sim.motion.planner import se2_compose
+
+    expert = EXPERTS["pick_and_place"].__new__(EXPERTS["pick_and_place"])
+    expert.rng, expert.stance_jitter = np.random.default_rng(3), 0.0
+    pose = np.array([1.0, -0.5, 0.7])
+    np.testing.assert_array_equal(expert.jittered(pose), pose)
+    assert expert.rng.bit_generator.state == np.random.default_rng(3).bit_generator.state  # nothing drawn
+    expert.stance_jitter = 0.07
+    moved = [expert.jittered(pose) for _ in range(50)]
+    local = np.array([se2_compose(np.array([0.0, 0.0, -pose[2]]), np.r_[m[:2] - pose[:2], 0.0])[:2] for m in moved])
+    assert np.all(np.abs(local) <= 0.07 + 1e-9) and local.std(axis=0).min() > 0.02
+    np.testing.assert_allclose([m[2] for m in moved], pose[2])  # the heading is kept
+    with pytest.raises(ValueError, match="stance_jitter"):
+        EXPERTS["pick_and_place"](None, None, None, np.random.default_rng(0), stance_jitter=-0.1)
+
+    plain, jittered = run_expert("pick_and_place", seed=11), run_expert("pick_and_place", seed=11, stance_jitter=0.07)
+    assert plain.success and jittered.success, (jittered.stages, jittered.failure)
+    assert jittered.steps != plain.steps  # the jittered expert walked somewhere else

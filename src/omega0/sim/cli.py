@@ -79,6 +79,9 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--action-noise", type=float, default=0.0, metavar="SIGMA",
                    help="DART-style: add N(0, SIGMA^2) to the EXECUTED latent (raw units, recorded latents have "
                         "std ~0.23); the recorded latent stays the expert's clean one (implies --no-replay-check)")
+    p.add_argument("--stance-jitter", type=float, default=0.0, metavar="M",
+                   help="vary where the expert stands to grasp by U(-M, M) m forward and sideways "
+                        "(pick_and_place), so the arm's reach varies")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON line at the end")
     p.set_defaults(func=_collect)
 
@@ -148,7 +151,7 @@ def _collect(args: argparse.Namespace) -> int:
         task=args.task, episodes=args.episodes, workers=args.workers, seed=args.seed,
         keep_failed=args.keep_failed, max_steps=args.max_steps,
         controller_dir=str(args.controller) if args.controller else None, replay_check=not args.no_replay_check and not args.action_noise,
-        action_noise=args.action_noise,
+        action_noise=args.action_noise, stance_jitter=args.stance_jitter,
     )
     summary = collect(args.out, cfg)
     print(

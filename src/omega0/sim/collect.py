@@ -53,6 +53,9 @@ class CollectConfig:
     # expert's clean, corrective one for the state it is in. The demonstrations then cover states
     # off the expert's path, which a policy's own errors lead it to (compounding error).
     action_noise: float = 0.0
+    # Where the expert stands to grasp varies by U(-j, j) m forward and sideways (ScriptedExpert.jittered;
+    # pick_and_place), so the demonstrations show the arm reaching from varied stances.
+    stance_jitter: float = 0.0
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -63,6 +66,8 @@ class CollectConfig:
             raise ValueError(f"collect: --max-steps must be >= 1, got {self.max_steps}")
         if not 0 <= self.action_noise < 1:
             raise ValueError(f"collect: --action-noise must be in [0, 1), got {self.action_noise}")
+        if not 0 <= self.stance_jitter <= 0.15:
+            raise ValueError(f"collect: --stance-jitter must be in [0, 0.15] m, got {self.stance_jitter}")
 
 
 # --------------------------------------------------------------------------- env plumbing
@@ -115,6 +120,7 @@ def run_expert_episode(
     through_codec: bool = True,
     max_steps: int | None = None,
     action_noise: float = 0.0,
+    stance_jitter: float = 0.0,
 ) -> Episode:
     """Run the task expert on `seed`; its reference goes through the codec unless through_codec=False.
 
@@ -125,7 +131,8 @@ def run_expert_episode(
     from omega0.sim.controller import proprio_to_frame
     import torch
 
-    driver = ExpertDriver(env, seed, codec, raw=not through_codec, action_noise=action_noise)
+    driver = ExpertDriver(env, seed, codec, raw=not through_codec, action_noise=action_noise,
+                          stance_jitter=stance_jitter)
     states, achieved, base_err = [], [], []
     frames: dict[str, list[np.ndarray]] = {k: [] for k in VIEW_KEYS} if record_images else {}
     pose_before: list[float] = []
@@ -280,7 +287,8 @@ def _worker(cfg: CollectConfig, seeds: list[int], shard: str, queue) -> None:
         try:
             for seed in seeds:
                 t0 = time.time()
-                ep = run_expert_episode(env, seed, codec, max_steps=cfg.max_steps, action_noise=cfg.action_noise)
+                ep = run_expert_episode(env, seed, codec, max_steps=cfg.max_steps, action_noise=cfg.action_noise,
+                                        stance_jitter=cfg.stance_jitter)
                 kept = ep.success or cfg.keep_failed
                 if kept:
                     if writer is None:

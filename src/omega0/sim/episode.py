@@ -83,11 +83,12 @@ def replay(env, seed: int, actions: Iterable, limit: int | None = None, *,
 
 
 # --------------------------------------------------------------------------- the expert
-def make_task_expert(env, seed: int):
+def make_task_expert(env, seed: int, stance_jitter: float = 0.0):
     from omega0.sim.experts import make_expert
 
     # seed + 1: the same expert randomness as omega0.sim.experts.validate (raw tracking).
-    return make_expert(env.task.name, env.world, env.layout, np.random.default_rng(seed + 1))
+    return make_expert(env.task.name, env.world, env.layout, np.random.default_rng(seed + 1),
+                       stance_jitter=stance_jitter)
 
 
 class ExpertEnd:
@@ -151,12 +152,15 @@ class ExpertDriver:
     frame itself (the world tracks it, no codec; `codec` may then be None). With
     `action_noise` > 0 the executed latent gets N(0, action_noise²) per dim (seeded by `seed`);
     `decided` keeps the clean ExpertActions. Returns None once `ExpertEnd` says the episode is over.
+    `stance_jitter` (m) varies where the expert stands to grasp (ScriptedExpert.jittered).
     """
 
-    def __init__(self, env, seed: int, codec=None, *, raw: bool = False, action_noise: float = 0.0) -> None:
+    def __init__(self, env, seed: int, codec=None, *, raw: bool = False, action_noise: float = 0.0,
+                 stance_jitter: float = 0.0) -> None:
         if codec is None and not raw:
             raise ValueError("ExpertDriver: a codec is needed unless raw=True")
         self.env, self.seed, self.codec, self.raw, self.action_noise = env, seed, codec, raw, action_noise
+        self.stance_jitter = stance_jitter
         self.expert = None
         self.end = ExpertEnd()
         self.decided: list[ExpertAction] = []
@@ -164,7 +168,7 @@ class ExpertDriver:
 
     def __call__(self, obs) -> np.ndarray | WholeBodyTarget | None:
         if self.expert is None:
-            self.expert = make_task_expert(self.env, self.seed)
+            self.expert = make_task_expert(self.env, self.seed, self.stance_jitter)
         elif self.end.over(self.expert):
             return None
         step = expert_action(self.expert, self.env.world, self.codec)

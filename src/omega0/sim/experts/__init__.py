@@ -26,12 +26,16 @@ EXPERTS: dict[str, type[ScriptedExpert]] = {
 }
 
 
-def make_expert(task_name: str, world, layout, rng: np.random.Generator | None = None) -> ScriptedExpert:
-    """The scripted expert of a task, bound to a freshly reset world and its layout."""
+def make_expert(task_name: str, world, layout, rng: np.random.Generator | None = None,
+                stance_jitter: float = 0.0) -> ScriptedExpert:
+    """The scripted expert of a task, bound to a freshly reset world and its layout.
+
+    ``stance_jitter`` (m): see :meth:`ScriptedExpert.jittered` (pick_and_place's grasp stance)."""
     from omega0.sim.tasks import make_task
 
     cls = lookup(EXPERTS, task_name, "expert task")
-    return cls(make_task(task_name), world, layout, rng if rng is not None else np.random.default_rng(0))
+    return cls(make_task(task_name), world, layout, rng if rng is not None else np.random.default_rng(0),
+               stance_jitter=stance_jitter)
 
 
 __all__ = ["EXPERTS", "ExpertFailure", "ScriptedExpert", "WINDOW", "make_expert"]

@@ -38,11 +38,15 @@ class ScriptedExpert:
 
     task_name = ""
 
-    def __init__(self, task, world, layout, rng: np.random.Generator, planner_config: PlannerConfig | None = None):
+    def __init__(self, task, world, layout, rng: np.random.Generator, planner_config: PlannerConfig | None = None,
+                 stance_jitter: float = 0.0):
+        if stance_jitter < 0:
+            raise ValueError(f"ScriptedExpert: stance_jitter must be >= 0 (m), got {stance_jitter}")
         self.task = task
         self.world = world
         self.layout = layout
         self.rng = rng
+        self.stance_jitter = float(stance_jitter)
         x, y, yaw, z = world.base_pose()
         self.planner = MotionPlanner((x, y, yaw), joints=world.joint_positions(), height=z, config=planner_config)
         self.planner.hand = np.asarray(world.hand_command(), dtype=np.float64).copy()
@@ -79,6 +83,19 @@ class ScriptedExpert:
         """Base pose (x, y, yaw) that puts a world point at (forward, ±lateral) of the given hand."""
         sgn = 1.0 if side == "left" else -1.0
         return se2_compose(np.array([point[0], point[1], yaw]), np.array([-forward, -sgn * lateral, 0.0]))
+
+    def jittered(self, pose) -> np.ndarray:
+        """A base pose moved by U(-j, j) forward and sideways in its own frame (j = ``stance_jitter``).
+
+        Used for the stance a grasp starts from: a teleoperator never stops at the same spot, so
+        the arm's reach varies with where the robot stands. With j = 0 (the default) the pose is
+        returned unchanged and no random number is drawn.
+        """
+        pose = np.asarray(pose, dtype=np.float64)
+        if self.stance_jitter <= 0:
+            return pose
+        dx, dy = self.rng.uniform(-self.stance_jitter, self.stance_jitter, size=2)
+        return se2_compose(pose, np.array([dx, dy, 0.0]))
 
     @staticmethod
     def height_for(z: float) -> tuple[float, float]:

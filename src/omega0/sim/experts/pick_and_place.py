@@ -17,7 +17,7 @@ class PickAndPlaceExpert(ScriptedExpert):
         w = self.world
         yield from self.stand_up()
         apple = w.body_pos("apple")
-        yield from self.walk_to(self.stance_for(apple, side, 0.0))
+        yield from self.walk_to(self.jittered(self.stance_for(apple, side, 0.0)))
         yield from self.grasp_top(side, "apple", lambda: self.world.body_pos("apple") + np.array([0, 0, APPLE_R]))
         basket = self.world.body_pos("basket")
         yield from self.walk_to(self.stance_for(basket, side, 0.0), carry=(side,))

@@ -27,7 +27,8 @@ class ExpertTrial:
         return bool(self.stages) and all(self.stages)
 
 
-def run_expert(task_name: str, seed: int, max_steps: int | None = None, env=None) -> ExpertTrial:
+def run_expert(task_name: str, seed: int, max_steps: int | None = None, env=None,
+               stance_jitter: float = 0.0) -> ExpertTrial:
     """One expert episode on ``seed`` through ``env.step_target`` (an env is made if not given)."""
     from omega0.sim.env import HouseholdEnv
     from omega0.sim.experts import make_expert
@@ -36,7 +37,8 @@ def run_expert(task_name: str, seed: int, max_steps: int | None = None, env=None
     env = env or HouseholdEnv(task_name, render=False)
     try:
         env.reset(seed=seed)
-        expert = make_expert(task_name, env.world, env.layout, np.random.default_rng(seed + 1))
+        expert = make_expert(task_name, env.world, env.layout, np.random.default_rng(seed + 1),
+                             stance_jitter=stance_jitter)
         limit = env.max_steps if max_steps is None else max_steps
         info = env.info()
         for _ in range(limit):
