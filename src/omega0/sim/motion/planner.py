@@ -98,6 +98,8 @@ class MotionPlanner:
         self.hand = np.zeros(2)
         self.palms: dict[str, np.ndarray | None] = {"left": None, "right": None}  # world targets
         self.normals: dict[str, np.ndarray | None] = {"left": None, "right": None}  # world palm normals
+        # world palm orientations (3, 3): when set, they replace the normal (the whole hand is posed)
+        self.rots: dict[str, np.ndarray | None] = {"left": None, "right": None}
         self.palm_frame = {"left": "world", "right": "world"}  # "body": palms[side] is in the heading frame
         self.torso_pitch = 0.0
         self.drift = np.zeros(3)  # actual ∘ planned^-1 correction (SE2)
@@ -111,6 +113,12 @@ class MotionPlanner:
 
     def set_drift(self, actual_pose: np.ndarray, planned_pose: np.ndarray) -> None:
         self.drift = se2_compose(np.asarray(actual_pose, dtype=np.float64)[:3], se2_inverse(planned_pose))
+
+    def palm_rot_world(self, side: str) -> np.ndarray:
+        """Current planned palm orientation (3, 3) in the (corrected) world frame."""
+        _, rot = self.ik.site_pose(self.q, self.height, f"{side}_palm")
+        c, s = np.cos(self.corrected_pose()[2]), np.sin(self.corrected_pose()[2])
+        return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ rot
 
     def palm_world(self, side: str) -> np.ndarray:
         """Current planned palm position in the (corrected) world frame."""
@@ -148,8 +156,12 @@ class MotionPlanner:
         cz, sz = np.cos(cpose[2]), np.sin(cpose[2])
         normals = {side: None if n is None or palms[side] is None else
                    np.array([cz * n[0] + sz * n[1], -sz * n[0] + cz * n[1], n[2]]) for side, n in self.normals.items()}
+        rz = np.array([[cz, sz, 0.0], [-sz, cz, 0.0], [0.0, 0.0, 1.0]])  # world -> heading
+        rots = {side: None if r is None or palms[side] is None else rz @ r for side, r in self.rots.items()}
+        normals = {side: None if rots[side] is not None else n for side, n in normals.items()}
         res = self.ik.solve(IKTargets(self.height, targets["left_foot"], targets["right_foot"],
                                       left_palm=palms["left"], right_palm=palms["right"],
+                                      left_palm_rot=rots["left"], right_palm_rot=rots["right"],
                                       left_palm_normal=normals["left"], right_palm_normal=normals["right"],
                                       torso_pitch=self.torso_pitch), self.q)
         self.q = res.joints
