@@ -6,6 +6,7 @@ from __future__ import annotations
 from omega0.registry import lookup
 from omega0.sim.tasks.arrange_fruit_in_the_closet import ArrangeFruitInTheCloset
 from omega0.sim.tasks.base import Layout, Task
+from omega0.sim.tasks.clean_bed import CleanBed
 from omega0.sim.tasks.mop_floor import MopFloor
 from omega0.sim.tasks.pick_and_place import PickAndPlace
 from omega0.sim.tasks.pick_clothes_from_washing_machine import PickClothesFromWashingMachine
@@ -19,7 +20,8 @@ from omega0.sim.tasks.wipe_table import WipeTable
 TASKS: dict[str, type[Task]] = {
     cls.name: cls
     for cls in (PickAndPlace, ArrangeFruitInTheCloset, PutAppleAndCloseDrawer, WipeTable, PickGarbage,
-                RetrieveFromFridge, PutClothesIntoBucket, WashingMachine, PickClothesFromWashingMachine, MopFloor)
+                RetrieveFromFridge, PutClothesIntoBucket, WashingMachine, PickClothesFromWashingMachine, MopFloor,
+                CleanBed)
 }
 
 
