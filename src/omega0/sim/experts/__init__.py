@@ -8,6 +8,7 @@ import numpy as np
 from omega0.registry import lookup
 from omega0.sim.experts.arrange_fruit_in_the_closet import ArrangeFruitExpert
 from omega0.sim.experts.base import WINDOW, ExpertFailure, ScriptedExpert
+from omega0.sim.experts.clean_bed import CleanBedExpert
 from omega0.sim.experts.mop_floor import MopFloorExpert
 from omega0.sim.experts.pick_and_place import PickAndPlaceExpert
 from omega0.sim.experts.pick_clothes_from_washing_machine import PickClothesFromWashingMachineExpert
@@ -22,7 +23,7 @@ EXPERTS: dict[str, type[ScriptedExpert]] = {
     cls.task_name: cls
     for cls in (PickAndPlaceExpert, ArrangeFruitExpert, PutAppleAndCloseDrawerExpert, WipeTableExpert,
                 PickGarbageExpert, RetrieveFromFridgeExpert, PutClothesIntoBucketExpert,
-                WashingMachineExpert, PickClothesFromWashingMachineExpert, MopFloorExpert)
+                WashingMachineExpert, PickClothesFromWashingMachineExpert, MopFloorExpert, CleanBedExpert)
 }
 
 
