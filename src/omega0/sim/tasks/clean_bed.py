@@ -175,4 +175,5 @@ class CleanBed(Task):
         carried = held_by_any(world, "dustpan") and \
             world.body_pos("dustpan")[2] > layout.params["bed_height"] + LIFTED
         facing = heading_error(world, world.body_pos("basket")[:2]) < FACING
-        return [obtained, in_pan, in_pan and carried and facing, all(resting_in(world, b, basket) for b in balls)]
+        return [bool(obtained), bool(in_pan), bool(in_pan and carried and facing),
+                all(resting_in(world, b, basket) for b in balls)]
