@@ -49,7 +49,8 @@ BRUSH_HALF = (0.12, 0.025, 0.02)  # bristle block half extents (long along x)
 BRUSH_GRIP = 0.16  # m: the T-bar's height above the block's bottom
 STOOL_H = 0.35
 BASKET = dict(size=(0.40, 0.34), height=0.18)
-FACING = 0.5  # rad: the heading is "toward the basket" within this of the direction to it
+FACING = 0.8  # rad: the heading is "toward the basket" within this of the direction to it (the dustpan, held on
+# the left, is over the basket when the basket is ~30 deg left of the heading; the start faces ~90 deg away)
 LIFTED = 0.04  # m: the dustpan's floor this far above the mattress counts as carried
 
 
