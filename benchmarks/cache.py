@@ -41,8 +41,14 @@ import torch  # noqa: E402
 from omega0.data import DatasetMeta, NormStats  # noqa: E402
 from omega0.data.keys import IMAGE_EGO  # noqa: E402
 from omega0.data.synth import write_synthetic  # noqa: E402
-from omega0.training.cache import (ENCODERS, FINGERPRINT_NAME, FeatureCache, build_cache,  # noqa: E402
-                                   cache_fingerprints, policy_cache_spec)
+from omega0.training.cache import (  # noqa: E402
+    ENCODERS,
+    FINGERPRINT_NAME,
+    FeatureCache,
+    build_cache,
+    cache_fingerprints,
+    policy_cache_spec,
+)
 
 
 def timed_build(root: Path, spec, repeats: int) -> tuple[Path, float]:

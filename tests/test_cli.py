@@ -111,7 +111,6 @@ def test_user_errors_are_one_line_and_exit_2(cmd, tmp_path, capsys, monkeypatch)
 
 def test_debug_shows_the_traceback_and_internal_errors_say_so(monkeypatch, capsys):
     import omega0.cli_support
-
     from omega0.sim import cli as sim_cli
 
     def broken(args):

@@ -23,8 +23,8 @@ def test_baseline_checkpoint_runs_through_the_runtime_executor(kind, overrides, 
     loaded by the rollout's own loader and driven by RecedingHorizonExecutor."""
     import torch
 
-    from omega0.eval.metrics import read_trials_csv
     from omega0.eval.cli import run_rollout
+    from omega0.eval.metrics import read_trials_csv
     from omega0.eval.rollout import load_checkpoint_policy
     from omega0.models.baselines import get_baseline_config, make_baseline
 

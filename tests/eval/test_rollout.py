@@ -17,8 +17,8 @@ def _args(out, policy, **kw):
 
 @pytest.mark.parametrize("policy", ["expert", "replay"])
 def test_rollout_writes_csv_report_and_video(tmp_path, policy, capsys):
-    from omega0.eval.metrics import read_trials_csv
     from omega0.eval.cli import run_rollout
+    from omega0.eval.metrics import read_trials_csv
 
     out = tmp_path / policy
     assert run_rollout(_args(out, policy)) == 0
@@ -70,8 +70,8 @@ def test_checkpoint_policy_runs_through_the_runtime_executor(tmp_path, capsys):
     import torch
 
     from omega0.data import NormStats
-    from omega0.eval.metrics import read_trials_csv
     from omega0.eval.cli import run_rollout
+    from omega0.eval.metrics import read_trials_csv
     from omega0.models import Omega0Policy, get_config
 
     torch.manual_seed(0)

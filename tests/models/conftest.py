@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from omega0.data.normalize import NormStats
+
 from model_fixtures import EMB
 
 

@@ -19,6 +19,7 @@ from omega0.models.baselines import (
     load_baseline,
     make_baseline,
 )
+
 from model_fixtures import EMB
 
 KINDS = ("act", "dp")

@@ -5,6 +5,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from omega0.models import CheckpointError, Omega0Policy
+
 from model_fixtures import make_policy, raw_observation
 
 

@@ -6,8 +6,8 @@ import pytest
 from omega0.data.keys import IMAGE_EGO
 from omega0.embodiment import LATENT_DIM
 from omega0.runtime.cli import register
-from omega0.runtime.controllers import Controller
 from omega0.runtime.client import PolicyClient, RemotePolicy
+from omega0.runtime.controllers import Controller
 from omega0.runtime.executor import ExecutorConfig, RecedingHorizonExecutor
 from omega0.runtime.server import PolicyServer, ServerConfig
 

@@ -112,7 +112,7 @@ def test_latent_noise_and_temporal_term_in_the_codec_loss():
 
 
 def test_consecutive_samples_finds_motion_boundaries():
-    from omega0.sim.codec_train import consecutive_samples, fit_codec, FitConfig, windows_from_motion
+    from omega0.sim.codec_train import FitConfig, consecutive_samples, fit_codec, windows_from_motion
 
     rng = np.random.default_rng(0)
     t = np.linspace(0, 2, 40)[:, None]

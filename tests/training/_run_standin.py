@@ -13,11 +13,11 @@ import torch  # noqa: E402
 
 torch.set_num_threads(1)
 
-from standin import standin_recipe  # noqa: E402
-
 from omega0.training import checkpoint as ckpt_io  # noqa: E402
 from omega0.training.config import TrainConfig  # noqa: E402
 from omega0.training.trainer import Trainer  # noqa: E402
+
+from standin import standin_recipe  # noqa: E402
 
 out, steps, slow = Path(sys.argv[1]), int(sys.argv[2]), sys.argv[3] == "1"
 recipe = standin_recipe()

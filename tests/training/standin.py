@@ -38,7 +38,7 @@ class StandInModel(nn.Module):
         (d / "config.json").write_text(json.dumps({"noise": self.noise, "width": self.width}))
 
     @classmethod
-    def from_pretrained(cls, d) -> "StandInModel":
+    def from_pretrained(cls, d) -> StandInModel:
         d = Path(d)
         cfg = json.loads((d / "config.json").read_text())
         m = cls(**cfg)

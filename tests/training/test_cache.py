@@ -12,7 +12,7 @@ from omega0.data import NormStats
 from omega0.data.keys import IMAGE_EGO, IMAGE_EXO
 from omega0.training.cache import CacheError, FeatureCache, build_cache, cache_fingerprints, policy_cache_spec
 from omega0.training.config import get_train_config, resolve_config
-from omega0.training.data import CacheSet, FINGERPRINT_TO_CACHE, FrameViewDataset, collate, episode_frames
+from omega0.training.data import FINGERPRINT_TO_CACHE, CacheSet, FrameViewDataset, collate
 from omega0.training.recipes import build_policy, make_recipe
 
 VIEWS = (IMAGE_EGO, IMAGE_EXO)

@@ -14,11 +14,11 @@ import torch.multiprocessing as mp
 from safetensors.torch import load_file
 
 sys.path.insert(0, str(Path(__file__).parent))
-from standin import standin_recipe  # noqa: E402
-
 from omega0.training.config import TrainConfig  # noqa: E402
 from omega0.training.distributed import cleanup_distributed, init_distributed  # noqa: E402
 from omega0.training.trainer import Trainer  # noqa: E402
+
+from standin import standin_recipe  # noqa: E402
 
 
 def _cfg(**kw):

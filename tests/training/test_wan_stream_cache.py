@@ -14,7 +14,14 @@ import torch
 from omega0.data import DatasetMeta, NormStats
 from omega0.data.keys import IMAGE_EGO
 from omega0.models.image_encoders import WanVideoEncoder
-from omega0.training.cache import CacheError, FeatureCache, build_cache, cache_fingerprints, cache_key, policy_cache_spec
+from omega0.training.cache import (
+    CacheError,
+    FeatureCache,
+    build_cache,
+    cache_fingerprints,
+    cache_key,
+    policy_cache_spec,
+)
 from omega0.training.config import get_train_config
 from omega0.training.recipes import build_policy
 

@@ -219,7 +219,7 @@ class DatasetMeta:
     warnings: list[str] = field(default_factory=list)
 
     @classmethod
-    def load(cls, root: str | Path, embodiment: str | Embodiment | None = None) -> "DatasetMeta":
+    def load(cls, root: str | Path, embodiment: str | Embodiment | None = None) -> DatasetMeta:
         """Load meta/ of a dataset. `embodiment` names the robot when info.json lacks it (a dataset
         another tool wrote); its state and action dimensions must match the dataset's."""
         root = Path(root)

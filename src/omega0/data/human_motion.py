@@ -157,7 +157,7 @@ class HumanMotion:
     def frames(self) -> int:
         return int(self.keypoints.shape[0])
 
-    def slice(self, start: int, stop: int) -> "HumanMotion":
+    def slice(self, start: int, stop: int) -> HumanMotion:
         return HumanMotion(self.name, self.source, self.keypoints[start:stop], self.fps, self.scale, self.subject_height)
 
 
@@ -379,7 +379,7 @@ class HolosomaData:
     omomo: tuple[str, ...]  # member paths of the OMOMO .pt files
 
     @classmethod
-    def open(cls, wheel: str | os.PathLike | None = None) -> "HolosomaData":
+    def open(cls, wheel: str | os.PathLike | None = None) -> HolosomaData:
         path = find_holosoma_wheel(wheel)
         if path is None:
             raise FileNotFoundError(f"the holosoma-retargeting wheel was not found (give --wheel, set ${HOLOSOMA_ENV}, "

@@ -38,7 +38,7 @@ class _Moments:
     max: np.ndarray
 
     @classmethod
-    def from_running(cls, r: RunningStats) -> "_Moments":
+    def from_running(cls, r: RunningStats) -> _Moments:
         if r.count == 0:
             raise ValueError("no frames to compute statistics from")
         return cls(int(r.count), r.mean.copy(), r.std.copy(), r.min.copy(), r.max.copy())
@@ -50,7 +50,7 @@ class _Moments:
         return {"count": self.count, "mean": self.mean.tolist(), "std": self.std.tolist(), "min": self.min.tolist(), "max": self.max.tolist()}
 
     @classmethod
-    def from_dict(cls, d: dict, dim: int, what: str) -> "_Moments":
+    def from_dict(cls, d: dict, dim: int, what: str) -> _Moments:
         try:
             m = cls(int(d["count"]), *(np.asarray(d[k], dtype=np.float64) for k in ("mean", "std", "min", "max")))
         except KeyError as exc:
@@ -94,7 +94,7 @@ class NormStats:
         return self._emb.state_dim
 
     @classmethod
-    def from_arrays(cls, state: np.ndarray, action: np.ndarray, embodiment: str | Embodiment) -> "NormStats":
+    def from_arrays(cls, state: np.ndarray, action: np.ndarray, embodiment: str | Embodiment) -> NormStats:
         """From arrays (N, S) and (N, 66) (or lists of such arrays, e.g. per episode)."""
         emb = embodiment if isinstance(embodiment, Embodiment) else get_embodiment(embodiment)
         rs, ra = RunningStats(emb.state_dim), RunningStats(ACTION_DIM)
@@ -110,7 +110,7 @@ class NormStats:
         return cls(emb, _Moments.from_running(rs), _Moments.from_running(ra))
 
     @classmethod
-    def from_dataset(cls, root: str | Path, embodiment: str | Embodiment | None = None) -> "NormStats":
+    def from_dataset(cls, root: str | Path, embodiment: str | Embodiment | None = None) -> NormStats:
         """Stream a dataset's frame tables (one data file at a time)."""
         from omega0.data.dataset import iter_frame_tables
         from omega0.data.format import DatasetMeta
@@ -127,7 +127,7 @@ class NormStats:
         return cls(meta.embodiment, _Moments.from_running(runs[STATE]), _Moments.from_running(runs[ACTION]))
 
     @classmethod
-    def merge(cls, stats: list["NormStats"]) -> "NormStats":
+    def merge(cls, stats: list[NormStats]) -> NormStats:
         """Statistics of the union of the datasets (exact, from count/mean/std/min/max)."""
         stats = list(stats)
         if not stats:
@@ -194,7 +194,7 @@ class NormStats:
         }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "NormStats":
+    def from_dict(cls, d: dict) -> NormStats:
         if not isinstance(d, dict) or "embodiment" not in d:
             raise ValueError("norm stats: expected a dict with 'embodiment', 'state' and 'action'")
         if int(d.get("version", 0)) != NORM_STATS_VERSION:
@@ -215,7 +215,7 @@ class NormStats:
         atomic_write_json(Path(path), self.to_dict())
 
     @classmethod
-    def load(cls, path: str | Path) -> "NormStats":
+    def load(cls, path: str | Path) -> NormStats:
         path = Path(path)
         if not path.exists():
             raise FileNotFoundError(f"{path}: norm stats file missing")

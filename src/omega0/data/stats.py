@@ -48,7 +48,7 @@ class RunningStats:
         other = RunningStats(self.dim, len(x), x.mean(0), ((x - x.mean(0)) ** 2).sum(0), x.min(0), x.max(0))
         self.merge_(other)
 
-    def merge_(self, o: "RunningStats") -> None:
+    def merge_(self, o: RunningStats) -> None:
         if o.dim != self.dim:
             raise ValueError(f"cannot merge statistics of {self.dim} and {o.dim} dimensions")
         if o.count == 0:
@@ -67,7 +67,7 @@ class RunningStats:
         return np.sqrt(np.maximum(self.m2 / max(self.count, 1), 0.0))
 
     @classmethod
-    def from_moments(cls, count: int, mean, std, min, max) -> "RunningStats":
+    def from_moments(cls, count: int, mean, std, min, max) -> RunningStats:
         mean = np.asarray(mean, dtype=np.float64).reshape(-1)
         std = np.asarray(std, dtype=np.float64).reshape(-1)
         return cls(len(mean), int(count), mean, std**2 * int(count), np.asarray(min, np.float64).reshape(-1), np.asarray(max, np.float64).reshape(-1))

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from omega0.data.keys import ACTION, DEPTH_EXO, IMAGE_EGO, IMAGE_EXO, SMPL, SMPL_DIM, STATE, VIEW_KEYS
-from omega0.data.rotations import matrix_to_rot6d, quat_to_matrix, quat_multiply, yaw_to_quat, axis_angle_to_quat
+from omega0.data.rotations import axis_angle_to_quat, matrix_to_rot6d, quat_multiply, quat_to_matrix, yaw_to_quat
 from omega0.embodiment import HAND_COMMAND_DIM, LATENT_DIM, Embodiment, get_embodiment
 
 log = logging.getLogger(__name__)

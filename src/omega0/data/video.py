@@ -218,7 +218,7 @@ def frame_timestamps(path: str | Path) -> np.ndarray:
 # Decoder state (FFmpeg contexts, codec threads) must not be inherited by a forked process
 # (DataLoader workers): a child that used it would hang. Every open reader is closed in the
 # parent just before a fork; it reopens lazily, keeping its cache of decoded frames.
-_OPEN_READERS: "weakref.WeakSet[VideoReader]" = weakref.WeakSet()
+_OPEN_READERS: weakref.WeakSet[VideoReader] = weakref.WeakSet()
 
 
 def _close_open_readers() -> None:

@@ -125,7 +125,7 @@ class DatasetWriter:
         data_files_size_in_mb: float = DEFAULT_DATA_FILE_SIZE_IN_MB,
         video_files_size_in_mb: float = DEFAULT_VIDEO_FILE_SIZE_IN_MB,
         max_frames_per_file: int = DEFAULT_MAX_FRAMES_PER_FILE,
-    ) -> "DatasetWriter":
+    ) -> DatasetWriter:
         """Start a new, empty dataset at `root` (which must not hold one already).
 
         A data or video file is closed for appending once it passes its size limit or
@@ -195,7 +195,7 @@ class DatasetWriter:
         return cls(root, info, video_config)
 
     @classmethod
-    def open(cls, root: str | Path, video_config: VideoConfig | None = None) -> "DatasetWriter":
+    def open(cls, root: str | Path, video_config: VideoConfig | None = None) -> DatasetWriter:
         """Open an omega0-written dataset to append episodes; an unfinished episode left by a crash
         is reported (logged, and in `.discarded_episode`) and removed."""
         root = Path(root)
@@ -508,7 +508,7 @@ class DatasetWriter:
 
             write_stats(self.root)
 
-    def __enter__(self) -> "DatasetWriter":
+    def __enter__(self) -> DatasetWriter:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:

@@ -127,7 +127,6 @@ def run_checkpoint(env, seed: int, policy, limit: int, frames: list | None, exec
     None measures wall-clock latency as on the robot, which makes the rollout depend on load.
     """
     from omega0.runtime.executor import ExecutorConfig, RecedingHorizonExecutor
-
     from omega0.runtime.safety import SafetyStop
     from omega0.sim.episode import run_episode
 

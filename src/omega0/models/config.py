@@ -17,13 +17,11 @@ Top-level fields are the ablation switches and the ones the trainer overrides
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-
 import dataclasses
 import typing
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-from omega0.registry import lookup
 from omega0.data.keys import DEPTH_EXO, IMAGE_EGO, IMAGE_EXO, VIEW_KEYS
 from omega0.embodiment import EMBODIMENTS
 from omega0.models.diffusion import DiffusionConfig
@@ -33,6 +31,7 @@ from omega0.models.image_encoders import VJEPAConfig, WanConfig
 from omega0.models.predictor import PredictorConfig
 from omega0.models.prefix_adapter import VLMPrefixConfig
 from omega0.models.text_encoder import T5Config
+from omega0.registry import lookup
 
 VIEW_MODES = ("ego", "omni")
 IMAGE_ENCODERS = ("vjepa", "wan")

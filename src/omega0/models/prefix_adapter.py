@@ -19,9 +19,9 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from omega0.registry import unknown_name
 from omega0.models.backbone_utils import fingerprint, freeze, images_to_float, resize
 from omega0.models.layers import CrossBlock, SelfBlock
+from omega0.registry import unknown_name
 
 SOURCES = ("standin", "action_vlm", "external")
 

@@ -31,7 +31,6 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from omega0.registry import lookup
 from omega0.data.keys import ACTION, TASK, VIEW_KEYS, VIEW_NAMES
 from omega0.fileio import atomic_write, atomic_write_json, atomic_write_text
 from omega0.models.vlm_backbone import apply_lora, init_new_rows, tiny_backbone
@@ -44,6 +43,7 @@ from omega0.models.vlm_processor import (
     build_tiny_text_tokenizer,
     special_ids,
 )
+from omega0.registry import lookup
 from omega0.tokenizer.fast import FastTokenizer, FastTokenizerConfig
 
 logger = logging.getLogger(__name__)
@@ -182,7 +182,7 @@ class ActionVLM(nn.Module):
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def tiny(cls, fast_tokenizer: FastTokenizer | None = None, **overrides) -> "ActionVLM":
+    def tiny(cls, fast_tokenizer: FastTokenizer | None = None, **overrides) -> ActionVLM:
         """A tiny random Qwen3-VL built offline (tokenizer, image processor and config), for tests.
 
         Without `fast_tokenizer`, one is fitted on smooth synthetic chunks (H=25, vocab 512).
@@ -190,7 +190,7 @@ class ActionVLM(nn.Module):
         return cls.build(get_vlm_config("tiny", **overrides), fast_tokenizer)
 
     @classmethod
-    def build(cls, config: ActionVLMConfig, fast_tokenizer: FastTokenizer | None = None) -> "ActionVLM":
+    def build(cls, config: ActionVLMConfig, fast_tokenizer: FastTokenizer | None = None) -> ActionVLM:
         """From a config: the tiny random backbone, or the local Qwen3-VL dir in `backbone_dir`."""
         if config.backbone_dir is not None:
             if fast_tokenizer is None:
@@ -210,7 +210,7 @@ class ActionVLM(nn.Module):
         local_dir: str | os.PathLike,
         fast_tokenizer: FastTokenizer | None = None,
         config: ActionVLMConfig | None = None,
-    ) -> "ActionVLM":
+    ) -> ActionVLM:
         """A Stage-1 checkpoint (a dir with vlm_config.json) or a local Qwen3-VL-2B-Instruct dir.
 
         For a Qwen3-VL dir, `fast_tokenizer` is required and `config` defaults to the "full" preset.
@@ -226,7 +226,7 @@ class ActionVLM(nn.Module):
         return cls._from_qwen_dir(root, config, fast_tokenizer)
 
     @classmethod
-    def _from_qwen_dir(cls, local_dir, config: ActionVLMConfig, fast_tokenizer: FastTokenizer) -> "ActionVLM":
+    def _from_qwen_dir(cls, local_dir, config: ActionVLMConfig, fast_tokenizer: FastTokenizer) -> ActionVLM:
         from transformers import AutoTokenizer, Qwen3VLForConditionalGeneration
         from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import Qwen2VLImageProcessorPil
 
@@ -262,7 +262,7 @@ class ActionVLM(nn.Module):
         return d
 
     @classmethod
-    def _from_checkpoint(cls, root: Path) -> "ActionVLM":
+    def _from_checkpoint(cls, root: Path) -> ActionVLM:
         from safetensors.torch import load_model
         from transformers import PreTrainedTokenizerFast, Qwen3VLConfig, Qwen3VLForConditionalGeneration
         from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import Qwen2VLImageProcessorPil

@@ -210,7 +210,7 @@ class SonicOnnxController:
 
     @classmethod
     def from_release(cls, release_dir: str | Path, robot: SonicRobotIO,
-                     config: SonicConfig | None = None) -> "SonicOnnxController":
+                     config: SonicConfig | None = None) -> SonicOnnxController:
         """Find model_decoder.onnx in a GEAR-SONIC release (the gear_sonic_deploy folder or any
         folder above policy/release/)."""
         root = Path(release_dir)

@@ -54,9 +54,9 @@ from typing import Any
 
 import numpy as np
 
-from omega0.registry import lookup
 from omega0.data.keys import FPS, STATE, TASK
 from omega0.embodiment import ACTION_DIM
+from omega0.registry import lookup
 from omega0.runtime.safety import CommandGuard, SafetyConfig
 
 logger = logging.getLogger(__name__)

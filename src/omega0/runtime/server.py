@@ -160,7 +160,7 @@ class PolicyServer:
     def url(self) -> str:
         return f"ws://{self.config.host}:{self.port}"
 
-    def start(self, timeout: float = 10.0) -> "PolicyServer":
+    def start(self, timeout: float = 10.0) -> PolicyServer:
         """Serve from a background thread; returns once the socket is bound."""
         ready = threading.Event()
         failure: list[BaseException] = []
@@ -197,7 +197,7 @@ class PolicyServer:
         finally:
             self._pool.shutdown(wait=False, cancel_futures=True)
 
-    def __enter__(self) -> "PolicyServer":
+    def __enter__(self) -> PolicyServer:
         return self.start() if self._thread is None else self
 
     def __exit__(self, *exc) -> None:
@@ -254,7 +254,7 @@ class PolicyServer:
             while True:
                 try:
                     raw = await asyncio.wait_for(ws.recv(), self.config.idle_timeout_s)
-                except asyncio.TimeoutError:
+                except TimeoutError:
                     logger.info("client %d: idle for %s s; closing", session.id, self.config.idle_timeout_s)
                     await ws.close(code=1001, reason=f"idle for {self.config.idle_timeout_s} s")
                     break

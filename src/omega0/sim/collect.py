@@ -122,8 +122,9 @@ def run_expert_episode(
     codec-independent training motions and a baseline for tracking error. With action_noise > 0
     the executed latent is perturbed (seeded by `seed`), the recorded one is the clean latent.
     """
-    from omega0.sim.controller import proprio_to_frame
     import torch
+
+    from omega0.sim.controller import proprio_to_frame
 
     driver = ExpertDriver(env, seed, codec, raw=not through_codec, action_noise=action_noise)
     states, achieved, base_err = [], [], []

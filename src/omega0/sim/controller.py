@@ -46,9 +46,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from omega0.registry import lookup
 from omega0.embodiment import LATENT_DIM, LATENT_TOKEN_DIM, LATENT_TOKENS, get_embodiment
 from omega0.fileio import atomic_write, atomic_write_json
+from omega0.registry import lookup
 
 logger = logging.getLogger(__name__)
 

@@ -28,9 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
-from omega0.registry import lookup
 from omega0.data.keys import STATE, TASK, VIEW_KEYS
 from omega0.embodiment import ACTION_DIM, HAND_COMMAND_DIM, LATENT_DIM
+from omega0.registry import lookup
 from omega0.sim.scene import SceneConfig, new_scene
 from omega0.sim.types import WholeBodyTarget
 from omega0.sim.world import World, WorldConfig
@@ -193,7 +193,7 @@ class HouseholdEnv:
             self.world.close()
             self.world = None
 
-    def __enter__(self) -> "HouseholdEnv":
+    def __enter__(self) -> HouseholdEnv:
         return self
 
     def __exit__(self, *exc) -> None:

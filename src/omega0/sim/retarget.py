@@ -37,7 +37,7 @@ import numpy as np
 
 from omega0.data.human_motion import KEYPOINTS, KP, HumanMotion
 from omega0.embodiment import G1_BODY_JOINTS
-from omega0.sim.robot import BODY_VELOCITY_LIMITS, FOOT_GEOMS, FOOT_SITES, RobotConfig, STAND_JOINTS, build_robot_spec
+from omega0.sim.robot import BODY_VELOCITY_LIMITS, FOOT_GEOMS, FOOT_SITES, STAND_JOINTS, RobotConfig, build_robot_spec
 
 # G1 point of each keypoint: (body, offset in the body frame). Offsets put sites where the human
 # joint centres fall on the robot: the pelvis keypoint between the hip-pitch joints, the toe

@@ -186,7 +186,7 @@ class RobotIndex:
     ego_camera: int
 
     @classmethod
-    def from_model(cls, model: mujoco.MjModel) -> "RobotIndex":
+    def from_model(cls, model: mujoco.MjModel) -> RobotIndex:
         def jid(name: str) -> int:
             i = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
             if i < 0:

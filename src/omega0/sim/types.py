@@ -65,7 +65,7 @@ class WholeBodyTarget:
         return self.to_vector()[:MOTION_DIM]
 
     @classmethod
-    def from_vector(cls, vec: np.ndarray, hand: np.ndarray | None = None) -> "WholeBodyTarget":
+    def from_vector(cls, vec: np.ndarray, hand: np.ndarray | None = None) -> WholeBodyTarget:
         """From 35 floats, or from 33 (motion frame) plus ``hand`` (default open)."""
         vec = np.asarray(vec, dtype=np.float64).reshape(-1)
         if vec.shape[0] == MOTION_DIM:
@@ -79,7 +79,7 @@ class WholeBodyTarget:
         n = NUM_BODY_JOINTS
         return cls(vec[:n], vec[n : n + 2], float(vec[n + 2]), float(vec[n + 3]), hand)
 
-    def replace(self, **changes) -> "WholeBodyTarget":
+    def replace(self, **changes) -> WholeBodyTarget:
         fields = dict(
             joints=self.joints, base_velocity=self.base_velocity, yaw_rate=self.yaw_rate,
             base_height=self.base_height, hand=self.hand,

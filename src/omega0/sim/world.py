@@ -571,7 +571,7 @@ class World:
             self._renderer.close()
             self._renderer = None
 
-    def __enter__(self) -> "World":
+    def __enter__(self) -> World:
         return self
 
     def __exit__(self, *exc) -> None:

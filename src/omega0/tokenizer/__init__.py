@@ -1,5 +1,6 @@
 """The whole-body FAST tokenizer (paper §Stage 1): DCT + rounding + BPE over action chunks."""
 
+from omega0.tokenizer.dataset import action_chunks, dataset_chunks, evaluate, fit_from_dataset
 from omega0.tokenizer.fast import (
     TOKENIZER_PRESETS,
     FastTokenizer,
@@ -7,7 +8,6 @@ from omega0.tokenizer.fast import (
     dct_matrix,
     get_tokenizer_config,
 )
-from omega0.tokenizer.dataset import action_chunks, dataset_chunks, evaluate, fit_from_dataset
 
 __all__ = [
     "TOKENIZER_PRESETS",

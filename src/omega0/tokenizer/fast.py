@@ -29,15 +29,15 @@ from __future__ import annotations
 import json
 import logging
 import os
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
-from omega0.registry import lookup
 from omega0.embodiment import ACTION_DIM
 from omega0.fileio import atomic_write_json, atomic_write_text
+from omega0.registry import lookup
 
 logger = logging.getLogger(__name__)
 
@@ -146,7 +146,7 @@ class FastTokenizer:
         config: FastTokenizerConfig | None = None,
         norm_stats_fingerprint: str | None = None,
         embodiment: str | None = None,
-    ) -> "FastTokenizer":
+    ) -> FastTokenizer:
         """Fit the integer range and the BPE merges on normalized chunks (N, H, D).
 
         Deterministic: the same chunks and config give the same tokenizer.json.
@@ -266,7 +266,7 @@ class FastTokenizer:
         return d
 
     @classmethod
-    def load(cls, directory: str | os.PathLike) -> "FastTokenizer":
+    def load(cls, directory: str | os.PathLike) -> FastTokenizer:
         """Load a directory written by `save`; a missing or mismatched part is a clear error."""
         from tokenizers import Tokenizer
 

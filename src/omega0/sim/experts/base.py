@@ -15,7 +15,7 @@ state is read lazily, when a helper starts, i.e. about W frames before its frame
 from __future__ import annotations
 
 import logging
-from typing import Iterator
+from collections.abc import Iterator
 
 import numpy as np
 

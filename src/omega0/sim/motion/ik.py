@@ -24,9 +24,9 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from omega0.registry import lookup
 from omega0.embodiment import G1_BODY_JOINTS
-from omega0.sim.motion.robot_model import PALM_SITES, FOOT_SITES, load_robot_model
+from omega0.registry import lookup
+from omega0.sim.motion.robot_model import FOOT_SITES, PALM_SITES, load_robot_model
 
 # Nominal standing posture (29 body joints, embodiment order): knees slightly bent, arms
 # as in the World's stand pose (relaxed beside the body, elbows bent forward).

@@ -13,7 +13,8 @@ import functools
 import mujoco
 
 from omega0.embodiment import G1_BODY_JOINTS
-from omega0.sim.robot import FOOT_GEOMS, PALM_SITES as _PALM, RobotConfig, STAND_HEIGHT, STAND_JOINTS, build_robot_spec
+from omega0.sim.robot import FOOT_GEOMS, STAND_HEIGHT, STAND_JOINTS, RobotConfig, build_robot_spec
+from omega0.sim.robot import PALM_SITES as _PALM
 
 PALM_SITES = {"left_palm": _PALM[0], "right_palm": _PALM[1]}
 FOOT_SITES = {"left_foot": "left_foot", "right_foot": "right_foot"}

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-
 from omega0.registry import lookup
 from omega0.sim.tasks.arrange_fruit_in_the_closet import ArrangeFruitInTheCloset
 from omega0.sim.tasks.base import Layout, Task

@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 
 from omega0.sim import scene
-from omega0.sim.scene import MOVABLE, META_PREFIX, Region
+from omega0.sim.scene import META_PREFIX, MOVABLE, Region
 from omega0.sim.tasks.base import Layout, Task
 from omega0.sim.tasks.common import held_by_any, record, region_from, rest_height
 
