@@ -125,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
         for kind, X in (("tokens", F.reshape(len(F), -1)), ("pooled", F.mean(1))):
             r2 = ridge_r2(X, Y, n_fit)
             report[f"r2_{label}_{kind}"] = float(r2.mean())
-            report["per_target"][f"{label}_{kind}"] = dict(zip(names, map(float, r2)))
+            report["per_target"][f"{label}_{kind}"] = dict(zip(names, map(float, r2), strict=True))
             print(f"{label:<11} {kind:<8} " + " ".join(f"{v:>10.3f}" for v in r2) + f" {r2.mean():>8.3f}")
     if args.json:
         print(json.dumps(report))

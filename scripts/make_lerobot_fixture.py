@@ -72,7 +72,7 @@ def main() -> None:
     # Keep the expected numbers beside the data so the reader's test can compare bit-exactly.
     rng = np.random.default_rng(0)
     expect = {f"ep{ep}_{k}": v for ep in range(EPISODES)
-              for k, v in zip(("state", "action"), map(np.stack, zip(*[(s, a) for _, s, a in frames_for(ep, rng)])))}
+              for k, v in zip(("state", "action"), map(np.stack, zip(*[(s, a) for _, s, a in frames_for(ep, rng)], strict=True)), strict=True)}
     np.savez_compressed(out / "expected.npz", **expect)
     print(f"wrote {out}")
 

@@ -166,7 +166,7 @@ def test_dataloader_workers_match_single_process(tiny_dataset):
     b0 = list(make_dataloader(ds, batch_size=8, shuffle=False, num_workers=0))
     b2 = list(make_dataloader(ds, batch_size=8, shuffle=False, num_workers=2))
     assert len(b0) == len(b2) == -(-len(ds) // 8)
-    for x, y in zip(b0, b2):
+    for x, y in zip(b0, b2, strict=False):
         assert torch.equal(x[ACTION], y[ACTION]) and torch.equal(x[IMAGE_EGO], y[IMAGE_EGO])
         assert x["task"] == y["task"]
 

@@ -94,7 +94,7 @@ def test_sonic_adapter_feeds_resampled_tokens(tmp_path):
     assert ctrl.ticks == 5 and len(robot.commands) == 5
     # targets = default + action[mujoco_to_isaaclab] * scale, action = the token of that tick
     tokens = [0.1, 0.1, 0.2, 0.2, 0.3]
-    for (targets, hand), tok in zip(robot.commands, tokens):
+    for (targets, hand), tok in zip(robot.commands, tokens, strict=False):
         action = (targets - ctrl._default) / ctrl._scale
         np.testing.assert_allclose(action, tok, atol=1e-5)
         np.testing.assert_array_equal(hand, [0.2, 1.0])  # clipped to [0, 1]

@@ -218,7 +218,7 @@ def test_async_executor_against_the_server(real_norm_stats):
         ex.close()
     later = [u for u in ex.updates[1:] if u.arrival_step is not None]
     assert len(later) >= 2 and all(u.skipped >= 1 and not u.dropped for u in later)
-    assert all(u.prefix_len == len(p["prefix"][0]) for u, p in zip(ex.updates[1:], policy.log[1:]))
+    assert all(u.prefix_len == len(p["prefix"][0]) for u, p in zip(ex.updates[1:], policy.log[1:], strict=False))
 
 
 def test_metadata_lists_every_view_of_an_omni_policy(real_norm_stats):

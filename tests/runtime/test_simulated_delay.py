@@ -33,7 +33,7 @@ def assert_same_rollout(a, b):
     assert [(u.obs_step, u.prefix_len, u.arrival_step, u.skipped, u.dropped) for u in upd_a] == \
            [(u.obs_step, u.prefix_len, u.arrival_step, u.skipped, u.dropped) for u in upd_b]
     assert len(log_a) == len(log_b)
-    for x, y in zip(log_a, log_b):
+    for x, y in zip(log_a, log_b, strict=False):
         assert x["t0"] == y["t0"]
         np.testing.assert_array_equal(x["noise"], y["noise"])
         if x["prefix"] is None or y["prefix"] is None:

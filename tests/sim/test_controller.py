@@ -118,7 +118,7 @@ def test_consecutive_samples_finds_motion_boundaries():
     t = np.linspace(0, 2, 40)[:, None]
     motions = [np.repeat(np.sin(t) * 0.5 + 0.3 * k, FRAME_DIM, axis=1).astype(np.float32) for k in range(3)]
     parts = [windows_from_motion(m, 10, rng, far_fraction=0.0) for m in motions]
-    ref, pro = (np.concatenate(x) for x in zip(*parts))
+    ref, pro = (np.concatenate(x) for x in zip(*parts, strict=True))
     ok = consecutive_samples(ref)
     assert ok.shape == (len(ref) - 1,)
     boundaries = np.flatnonzero(~ok)
@@ -143,7 +143,7 @@ def test_shipped_checkpoint_reconstructs_held_out_motions():
     rng, limits = np.random.default_rng(424242), g1_joint_limits()  # a seed the training never used
     samples = [windows_from_motion(synthetic_motion(rng, 120, limits), codec.config.window, rng, far_fraction=0.0)
                for _ in range(8)]
-    ref, pro = (np.concatenate(x) for x in zip(*samples))
+    ref, pro = (np.concatenate(x) for x in zip(*samples, strict=True))
     err = reconstruction_error(codec, ref, pro)
     # measured with the shipped (absolute-joint) checkpoint: joints ~0.0096 rad, base velocity
     # ~0.007 m/s, height ~0.003 m (the relative-joint codec before it: 0.003 rad)

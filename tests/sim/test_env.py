@@ -68,7 +68,7 @@ def test_reset_determinism_and_obs():
             obs, *_ = e.step_target(t)
         runs.append((obs[STATE], e.world.body_pos("apple"), e.world.data.qpos.copy()))
         e.close()
-    for x, y in zip(*runs):
+    for x, y in zip(*runs, strict=False):
         np.testing.assert_array_equal(x, y)
 
 

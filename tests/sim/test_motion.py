@@ -88,7 +88,7 @@ def test_gait_alternates_feet_and_keeps_stance_fixed():
             if up[t, k] and not up[t - 1, k]:
                 order.append(side)
     assert len(order) >= 8
-    assert all(a != b for a, b in zip(order[:-1], order[1:])), order
+    assert all(a != b for a, b in zip(order[:-1], order[1:], strict=True)), order
     assert max(stance_moves) < 1e-9  # a stance foot never slides
     # The feet keep up with the base: 0.3 m/s for 4 s -> ~1.2 m travelled.
     assert feet["left"][0] > 0.9 and feet["right"][0] > 0.9
@@ -146,8 +146,8 @@ def test_gait_steps_when_turning_in_place_and_side_stepping():
             feet = gait.tick(pose, vel, yaw_rate)
             swings.append(gait.swing)
         assert gait.steps_taken >= 4, (vel, yaw_rate)
-        started = [s for a, s in zip([None] + swings[:-1], swings) if s is not None and s != a]
-        assert all(a != b for a, b in zip(started[:-1], started[1:]))
+        started = [s for a, s in zip([None] + swings[:-1], swings, strict=True) if s is not None and s != a]
+        assert all(a != b for a, b in zip(started[:-1], started[1:], strict=True))
         # Feet follow the base: each foot ends near its home beside the turned/moved pelvis.
         for side, sgn in (("left", 1.0), ("right", -1.0)):
             home = pose[:2] + sgn * 0.119 * np.array([-np.sin(pose[2]), np.cos(pose[2])])

@@ -40,7 +40,7 @@ def test_baseline_trains_saves_resumes_and_loads(kind, tiny_dataset, tmp_path):
     cfg2 = resolve_config("tiny", "stage3", [f"datasets={tiny_dataset}", f"policy={kind}",
                                              f"init_from={latest_checkpoint(out)}"])
     p2 = make_recipe(cfg2).build_model()
-    for (n, a), (_, b) in zip(policy.state_dict().items(), p2.state_dict().items()):
+    for (n, a), (_, b) in zip(policy.state_dict().items(), p2.state_dict().items(), strict=False):
         torch.testing.assert_close(a, b, msg=n)
 
 

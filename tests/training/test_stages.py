@@ -37,7 +37,7 @@ def test_stage2_and_stage3_train_save_resume(tiny_cached, tmp_path):
     recipe = make_recipe(cfg3)
     p3 = recipe.build_model()
     assert p3.config.use_rtc is True
-    for (n, a), (_, b) in zip(p2.state_dict().items(), p3.state_dict().items()):
+    for (n, a), (_, b) in zip(p2.state_dict().items(), p3.state_dict().items(), strict=False):
         torch.testing.assert_close(a, b, msg=n)
     _, s3 = _train_resume(cfg3, tmp_path / "s3")
     val = s3.val_history[-1]
@@ -119,14 +119,14 @@ def test_sampler_distributed_partition_and_resume():
     s = MixtureSampler([10, 7], None, seed=1)
     full = [next(it) for it in [iter(s)] for _ in range(40)]
     ranks = [MixtureSampler([10, 7], None, seed=1, rank=r, world_size=2) for r in range(2)]
-    parts = [[x for _, x in zip(range(9), iter(r))] for r in ranks]
+    parts = [[x for _, x in zip(range(9), iter(r), strict=False)] for r in ranks]
     assert sorted(full[:17]) == list(range(17))  # one epoch = every item once
     padded = full[:17] + full[:1]  # padded to a multiple of the world size, as DistributedSampler does
     assert parts[0] == padded[0::2] and parts[1] == padded[1::2]
     assert set(parts[0] + parts[1]) == set(range(17))
     s2 = MixtureSampler([10, 7], None, seed=1)
     s2.set_position(23)
-    assert [x for _, x in zip(range(17), iter(s2))] == full[23:40]
+    assert [x for _, x in zip(range(17), iter(s2), strict=False)] == full[23:40]
 
 
 def test_cli_train_and_missing_cache(tiny_cached, tmp_path, capsys):

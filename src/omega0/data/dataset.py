@@ -66,7 +66,7 @@ def load_image_column(meta: DatasetMeta, key: str) -> np.ndarray:
         if pa.types.is_struct(col.type):
             col = col.field("bytes")
         vals = col.to_pylist()
-        blobs.extend(v for v, k in zip(vals, keep) if k)
+        blobs.extend(v for v, k in zip(vals, keep, strict=True) if k)
         index.append(column_to_numpy(table, "index", {"dtype": "int64", "shape": [1]})[keep])
     order = np.argsort(np.concatenate(index), kind="stable") if index else np.zeros(0, np.int64)
     out = np.empty(len(blobs), dtype=object)

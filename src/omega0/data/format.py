@@ -194,7 +194,7 @@ def read_tasks(path: Path) -> list[str]:
     idx = table.column("task_index").to_pylist()
     text = table.column(text_col).to_pylist()
     out = [""] * len(idx)
-    for i, t in zip(idx, text):
+    for i, t in zip(idx, text, strict=True):
         if not 0 <= i < len(idx):
             raise DatasetError(f"{path}: task_index {i} out of range")
         out[i] = t

@@ -348,7 +348,7 @@ def _literal_tables(source: str, names: tuple[str, ...]) -> dict:
 def _literal(node: ast.AST):
     """ast.literal_eval, recursing into dicts so that a non-literal value (an expression) becomes None."""
     if isinstance(node, ast.Dict):
-        return {_literal(k): _literal(v) for k, v in zip(node.keys, node.values)}
+        return {_literal(k): _literal(v) for k, v in zip(node.keys, node.values, strict=True)}
     try:
         return ast.literal_eval(node)
     except ValueError:

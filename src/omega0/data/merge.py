@@ -37,7 +37,7 @@ def merge_datasets(out: str | os.PathLike, inputs, progress: bool = True) -> int
     def sig(m):
         return (m.embodiment.name, m.fps, tuple(m.views), tuple(m.image_size or ()), bool(m.has_smpl))
 
-    for p, m in zip(inputs, metas):
+    for p, m in zip(inputs, metas, strict=True):
         if sig(m) != sig(first):
             raise ValueError(f"merge: {p} has (embodiment, fps, views, image size, smpl) {sig(m)}, {inputs[0]} has {sig(first)}")
     has_smpl = bool(first.has_smpl)
@@ -53,7 +53,7 @@ def merge_datasets(out: str | os.PathLike, inputs, progress: bool = True) -> int
         with writer:
             total = sum(m.num_episodes for m in metas)
             bar = tqdm(total=total, desc="merge", disable=not progress)
-            for p, m in zip(inputs, metas):
+            for p, m in zip(inputs, metas, strict=True):
                 ds = OmegaDataset(p, views=tuple(m.views), load_future=False)
                 for idx in range(m.num_episodes):
                     keys = [*m.views, STATE, ACTION] + ([SMPL] if has_smpl else [])

@@ -98,7 +98,7 @@ class Reservoir:
         if len(self.rows) == 0:
             return {name: np.zeros(self.dim) for name in QUANTILE_NAMES}
         qs = np.quantile(self.rows, QUANTILES, axis=0)  # (Q, D)
-        return dict(zip(QUANTILE_NAMES, qs))
+        return dict(zip(QUANTILE_NAMES, qs, strict=True))
 
 
 def stats_dict(x: np.ndarray) -> dict[str, list]:
@@ -113,7 +113,7 @@ def stats_dict(x: np.ndarray) -> dict[str, list]:
         "std": x.std(0).tolist(),
         "count": [int(len(x))],
     }
-    for name, q in zip(QUANTILE_NAMES, np.quantile(x, QUANTILES, axis=0)):
+    for name, q in zip(QUANTILE_NAMES, np.quantile(x, QUANTILES, axis=0), strict=True):
         out[name] = q.tolist()
     return out
 
@@ -172,7 +172,7 @@ def compute_stats(root: str | Path, reservoir: int = 100_000, image_frames_per_e
                 res[key] = Reservoir(arr.shape[1], reservoir, seed=len(run))
             run[key].update(arr)
             res[key].update(arr)
-    short = [(int(ep["episode_index"]), int(n), int(ep["length"])) for ep, n in zip(meta.episodes, rows)
+    short = [(int(ep["episode_index"]), int(n), int(ep["length"])) for ep, n in zip(meta.episodes, rows, strict=True)
              if n != int(ep["length"])]
     if short:
         e, n, length = short[0]

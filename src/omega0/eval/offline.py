@@ -165,7 +165,7 @@ def format_table(report: dict) -> str:
     widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
 
     def line(r):
-        return "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
+        return "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True)))
 
     eps = "; ".join(f"{GROUP_NAMES.get(g, g)} episodes {_ranges(groups[g]['episodes'])}" for g in groups)
     title = (f"{report['checkpoint']} on {report['dataset']} ({eps}; features from {report['features']}, "

@@ -209,6 +209,6 @@ class ActionDiT(nn.Module):
             block_mods, (shift, scale) = [None] * len(self.blocks), self.final_ada(c).chunk(2, dim=-1)
         else:
             c, (block_mods, (shift, scale)) = None, mod
-        for blk, kv, m in zip(self.blocks, prepared["kv"], block_mods):
+        for blk, kv, m in zip(self.blocks, prepared["kv"], block_mods, strict=True):
             x = blk(x, c, cond, cond_mask, kv, m)
         return self.out(modulate(self.final_norm(x), shift, scale))  # (B, H, A)

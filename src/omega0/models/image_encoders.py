@@ -272,7 +272,7 @@ class WanVideoEncoder(nn.Module):
                 x = x.reshape(B * 2, C, T // 2, h, w)  # phases into the batch: b' = 2 b + phase
         mid = enc.mid_block
         x = _residual(mid.resnets[0], x)
-        for attn, res in zip(mid.attentions, mid.resnets[1:]):
+        for attn, res in zip(mid.attentions, mid.resnets[1:], strict=False):
             x = _residual(res, attn(x))
         x = _causal_conv(enc.conv_out, torch.nn.functional.silu(_rms_norm(enc.norm_out, x), inplace=True))
         z = vae.quant_conv(x)[:, : self.channels]  # the posterior mean (B', 16, T/4, h, w)

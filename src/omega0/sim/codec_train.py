@@ -412,7 +412,7 @@ def expert_codec_samples(
         codec.save(tmp)
         jobs = [(t, seed + i, tmp) for t in tasks for i in range(episodes)]
         out = _run_expert_jobs(jobs, workers, "experts through the codec")
-    for (task, s, _), (_, _, stages) in zip(jobs, out):
+    for (task, s, _), (_, _, stages) in zip(jobs, out, strict=True):
         logger.info("closed-loop expert %s seed %d: stages %s", task, s, stages)
     return np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out])
 
@@ -421,7 +421,7 @@ def expert_samples(tasks: list[str], episodes: int, window: int, seed: int, work
     """(reference window, proprio) pairs from the task experts, the world tracking their raw references."""
     jobs = [(t, seed + i, None) for t in tasks for i in range(episodes)]
     out = _run_expert_jobs(jobs, workers, "expert motions")
-    for (task, _, _), (r, _, _) in zip(jobs, out):
+    for (task, _, _), (r, _, _) in zip(jobs, out, strict=True):
         if r.shape[1] != window:
             raise ValueError(f"expert {task!r} gives {r.shape[1]}-frame windows, the codec needs {window}")
     return np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out])

@@ -360,7 +360,7 @@ def _run_in_processes(cfg: CollectConfig, blocks: list[list[int]], shards: list[
 
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
-    procs = [ctx.Process(target=_worker, args=(cfg, b, s, queue), daemon=True) for b, s in zip(blocks, shards)]
+    procs = [ctx.Process(target=_worker, args=(cfg, b, s, queue), daemon=True) for b, s in zip(blocks, shards, strict=True)]
     for p in procs:
         p.start()
     reports, done = [], 0

@@ -186,7 +186,7 @@ def _failed(kp: float, r: dict, cfg: ReplayConfig) -> list[str]:
     """Every check a window fails, in REASONS order (the first is the reported reason)."""
     return [name for name, bad in zip(REASONS, (kp > cfg.max_keypoint_error, r["joint_rms"] > cfg.max_joint_error,
                                                 r["base_drift"] > cfg.max_base_drift,
-                                                r["height_error"] > cfg.max_height_error)) if bad]
+                                                r["height_error"] > cfg.max_height_error), strict=True) if bad]
 
 
 def replay_retargeted(rt, codec, cfg: ReplayConfig, fps: float = FPS) -> list[WindowResult]:

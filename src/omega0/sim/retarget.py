@@ -178,7 +178,7 @@ def _runs(contacts: np.ndarray) -> list[tuple[int, int]]:
     """[start, stop) runs of frames with the same contact state."""
     change = np.flatnonzero(np.any(contacts[1:] != contacts[:-1], axis=1)) + 1
     edges = [0, *change.tolist(), len(contacts)]
-    return list(zip(edges[:-1], edges[1:]))
+    return list(zip(edges[:-1], edges[1:], strict=True))
 
 
 def gaussian_smooth(x: np.ndarray, sigma: float) -> np.ndarray:
@@ -233,7 +233,7 @@ class Retargeter:
         self.posture_task.set_target(q0)
         self.limits = [mink.ConfigurationLimit(m)]
         if cfg.velocity_limits:
-            self.limits.append(mink.VelocityLimit(m, dict(zip(G1_BODY_JOINTS, BODY_VELOCITY_LIMITS))))
+            self.limits.append(mink.VelocityLimit(m, dict(zip(G1_BODY_JOINTS, BODY_VELOCITY_LIMITS, strict=True))))
         self._limits_first = [mink.ConfigurationLimit(m)]
         self._foot_site_z = None
 

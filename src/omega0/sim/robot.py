@@ -204,7 +204,7 @@ class RobotIndex:
         hj = [jid(n) for n in HAND_JOINTS]
         act_of_joint = {int(model.actuator_trnid[a, 0]): a for a in range(model.nu)
                         if model.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT}
-        for n, j in zip(BODY_JOINTS + HAND_JOINTS, bj + hj):
+        for n, j in zip(BODY_JOINTS + HAND_JOINTS, bj + hj, strict=True):
             if j not in act_of_joint:
                 raise KeyError(f"robot joint {n!r} has no actuator")
         pelvis = oid(mujoco.mjtObj.mjOBJ_BODY, PELVIS)

@@ -106,7 +106,7 @@ class World:
         if any(g.name == "left_palm_probe" for g in spec.geoms):
             raise ValueError(f"World: spec {spec.modelname!r} was already given to a World (it adds grasp welds); "
                              "build a fresh spec per World")
-        for side, body in zip(SIDES, R.PALM_BODIES):
+        for side, body in zip(SIDES, R.PALM_BODIES, strict=True):
             site = next(s for s in spec.sites if s.name == f"{side}_palm")
             spec.body(body).add_geom(name=f"{side}_palm_probe", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.005, 0, 0],
                                      pos=list(site.pos), contype=0, conaffinity=0, group=5, mass=0.0)
@@ -221,7 +221,7 @@ class World:
         m.eq_data[:] = snap.eq_data
         m.geom_conaffinity[:] = snap.conaffinity
         self.stain_level = snap.stain_level.copy()
-        for (name, g), lvl in zip(self.stains.items(), self.stain_level):
+        for (name, g), lvl in zip(self.stains.items(), self.stain_level, strict=True):
             m.geom_rgba[g, 3] = lvl * self._stain_alpha0[name]
         self._grasps = [_Grasp(g.body, g.eq, g.closed_steps) for g in snap.grasps]
         self._pending = dict(snap.pending)

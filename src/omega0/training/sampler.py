@@ -58,7 +58,7 @@ class MixtureSampler(Sampler[int]):
         """The global order of epoch `epoch` (length epoch_len), as indices into the concatenation."""
         rng = np.random.default_rng([self.seed, epoch])
         parts = []
-        for d, (n, c) in enumerate(zip(self.sizes, self.counts)):
+        for d, (n, c) in enumerate(zip(self.sizes, self.counts, strict=False)):
             reps = -(-c // n)
             idx = np.concatenate([rng.permutation(n) for _ in range(reps)])[:c] if c else np.zeros(0, np.int64)
             parts.append(idx.astype(np.int64) + self.offsets[d])

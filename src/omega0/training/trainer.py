@@ -419,7 +419,7 @@ class Trainer:
         self.step += 1
         keys = sorted(metrics)
         vals = all_mean([float(loss.detach())] + [float(metrics[k]) for k in keys], env)
-        return vals[0], dict(zip(keys, vals[1:])), gnorm
+        return vals[0], dict(zip(keys, vals[1:], strict=True)), gnorm
 
     def _log_train(self, loss: float, metrics: dict[str, float], gnorm: float, samples_per_s: float) -> None:
         if self.writer is None or self.step % max(self.cfg.log_every, 1) != 0:

@@ -150,7 +150,7 @@ class ResNetBackbone(nn.Module):
         self.stem = nn.Sequential(nn.Conv2d(3, w0, 7, 2, 3, bias=False), nn.GroupNorm(_groups(w0, gs), w0),
                                   nn.ReLU(), nn.MaxPool2d(3, 2, 1))
         stages, cin = [], w0
-        for i, (w, n) in enumerate(zip(config.widths, config.blocks)):
+        for i, (w, n) in enumerate(zip(config.widths, config.blocks, strict=True)):
             blocks = [BasicBlock(cin, w, 1 if i == 0 else 2, gs)] + [BasicBlock(w, w, 1, gs) for _ in range(n - 1)]
             stages.append(nn.Sequential(*blocks))
             cin = w

@@ -146,7 +146,7 @@ class WholeBodyIK:
         m = self.model
         jids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in G1_BODY_JOINTS]
         if min(jids) < 0:
-            missing = [n for n, j in zip(G1_BODY_JOINTS, jids) if j < 0]
+            missing = [n for n, j in zip(G1_BODY_JOINTS, jids, strict=True) if j < 0]
             raise ValueError(f"robot model lacks body joints {missing}")
         self.qadr = np.array([m.jnt_qposadr[j] for j in jids])
         self.dadr = np.array([m.jnt_dofadr[j] for j in jids])

@@ -249,7 +249,7 @@ class MotionPlanner:
             pts = [start[side]] + ([np.asarray(via[side], dtype=np.float64)] if side in via else []) + \
                 [np.asarray(goal, dtype=np.float64)]
             paths[side] = pts
-        length = max([sum(np.linalg.norm(b - a) for a, b in zip(p[:-1], p[1:])) for p in paths.values()] + [0.0])
+        length = max([sum(np.linalg.norm(b - a) for a, b in zip(p[:-1], p[1:], strict=True)) for p in paths.values()] + [0.0])
         h0, h1 = self.height, self.height if height is None else float(height)
         t0, t1 = self.torso_pitch, self.torso_pitch if torso_pitch is None else float(torso_pitch)
         hand0 = self.hand.copy()
@@ -324,12 +324,12 @@ class MotionPlanner:
 
 def _along(points: list[np.ndarray], a: float) -> np.ndarray:
     """Point at arc-length fraction a along a polyline."""
-    seg = [np.linalg.norm(b - p) for p, b in zip(points[:-1], points[1:])]
+    seg = [np.linalg.norm(b - p) for p, b in zip(points[:-1], points[1:], strict=True)]
     total = sum(seg)
     if total < 1e-9:
         return points[-1].copy()
     d = a * total
-    for p, b, ln in zip(points[:-1], points[1:], seg):
+    for p, b, ln in zip(points[:-1], points[1:], seg, strict=True):
         if d <= ln:
             return p + (b - p) * (d / ln if ln > 0 else 1.0)
         d -= ln

@@ -36,7 +36,7 @@ def _compiled() -> tuple[str, float]:
     data = mujoco.MjData(model)
     data.qpos[0:3] = (0.0, 0.0, STAND_HEIGHT)
     data.qpos[3:7] = (1.0, 0.0, 0.0, 0.0)
-    for name, val in zip(G1_BODY_JOINTS, STAND_JOINTS):
+    for name, val in zip(G1_BODY_JOINTS, STAND_JOINTS, strict=True):
         data.qpos[model.jnt_qposadr[model.joint(name).id]] = val
     mujoco.mj_kinematics(model, data)
     feet = [model.geom(n).id for n in FOOT_GEOMS if n.startswith("left_")]

@@ -74,7 +74,7 @@ class PickGarbage(Task):
         order = [str(k) for k in rng.permutation(list(STAND_HEIGHTS))]
         kinds = [str(k) for k in rng.permutation(list(GARBAGE))]
         stands, items, stand_y, stand_h = [], [], [], []
-        for i, (level, kind) in enumerate(zip(order, kinds)):
+        for i, (level, kind) in enumerate(zip(order, kinds, strict=True)):
             y = float(-0.05 + 0.80 * i + rng.uniform(-0.04, 0.04))
             h = STAND_HEIGHTS[level] + float(rng.uniform(-0.02, 0.02))
             stands.append(record(scene.add_table(spec, f"stand{i}", (x_front + 0.2, y), size=(0.4, 0.36), height=h)))

@@ -43,7 +43,7 @@ class RetrieveFromFridge(Task):
         kinds = [str(k) for k in rng.choice(FRUITS, size=2, replace=False)]
         shelf_top = 0.85 + 0.01
         fruits = []
-        for i, (kind, y) in enumerate(zip(kinds, (0.09, -0.12))):
+        for i, (kind, y) in enumerate(zip(kinds, (0.09, -0.12), strict=True)):
             px = fx - dx + float(rng.uniform(0.10, 0.15))
             py = fy + y + float(rng.uniform(-0.02, 0.02))
             fruits.append(scene.add_item(spec, f"fruit{i}", kind, (px, py, shelf_top + rest_height(kind))))
@@ -69,5 +69,5 @@ class RetrieveFromFridge(Task):
         inside = region_from(layout.records["basket"]["regions"]["inside"])
         placed = [world.in_region(inside, world.body_pos(f["body"])) and not held_by_any(world, f["body"])
                   for f in layout.records["fruits"]]
-        resting = all(p and body_speed(world, f["body"]) < REST_SPEED for p, f in zip(placed, layout.records["fruits"]))
+        resting = all(p and body_speed(world, f["body"]) < REST_SPEED for p, f in zip(placed, layout.records["fruits"], strict=True))
         return [angle > OPEN, sum(placed) >= 1, sum(placed) >= 2, resting, angle < CLOSED]
