@@ -21,6 +21,7 @@ import os
 import statistics
 import sys
 import time
+from functools import partial
 
 import numpy as np
 import torch
@@ -50,6 +51,12 @@ def _norm_stats(emb):
     rng = np.random.default_rng(0)
     return NormStats.from_arrays(rng.normal(size=(100, emb.state_dim)).astype(np.float32),
                                  rng.normal(size=(100, emb.action_dim)).astype(np.float32), emb.name)
+
+
+def _dit_loop(policy, c, m, p, noise, steps):
+    """The DiT's share of an update: the condition prepared for the sampler's timesteps, then the DDIM loop."""
+    prepared = policy.dit.prepare(c, m, p, timesteps=policy.schedule.ddim_timesteps(steps))
+    return policy.schedule.ddim_sample(lambda z, t, clean: policy.dit(z, t, clean, prepared=prepared), noise, steps=steps)
 
 
 def _reference_update(policy, obs, noise, steps):
@@ -99,17 +106,12 @@ def bench_sim(iters: int, train_iters: int) -> dict:
         c, m, p, _ = cond
         for steps in (5, 10, 20):
             noise = torch.randn(1, cfg.horizon, emb.action_dim, generator=g)
-            def dit_loop():
-                prepared = policy.dit.prepare(c, m, p, timesteps=policy.schedule.ddim_timesteps(steps))
-                return policy.schedule.ddim_sample(lambda z, t, clean: policy.dit(z, t, clean, prepared=prepared),
-                                                   noise, steps=steps)
-
-            dit_ms = _median_ms(dit_loop, iters)
+            dit_ms = _median_ms(partial(_dit_loop, policy, c, m, p, noise, steps), iters)
             cpu: list = []
             best: list = []
-            total_ms = _median_ms(lambda: policy.sample_actions(obs, noise=noise, steps=steps), iters, cpu=cpu,
+            total_ms = _median_ms(partial(policy.sample_actions, obs, noise=noise, steps=steps), iters, cpu=cpu,
                                   best=best)
-            ref_ms = _median_ms(lambda: _reference_update(policy, obs, noise, steps), iters)
+            ref_ms = _median_ms(partial(_reference_update, policy, obs, noise, steps), iters)
             diff = float((policy.sample_actions(obs, noise=noise, steps=steps)
                           - _reference_update(policy, obs, noise, steps)).abs().max())
             out["steps"][steps] = {"encoders_ms": enc_ms, "predictor_ms": pred_ms, "dit_ms": dit_ms,

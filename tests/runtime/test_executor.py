@@ -56,7 +56,7 @@ def test_prefix_is_the_unexecuted_part_and_kept_exactly(norm_stats, honor_prefix
 
 
 def test_blending_weights(norm_stats):
-    O = 3
+    O = 3  # noqa: E741  (the overlap, named O as in the executor's timing contract)
     policy = ScriptedPolicy(offset=1.0, norm_stats=norm_stats)  # every new chunk jumps by +1
     ex = RecedingHorizonExecutor(policy, ExecutorConfig(execute=8, prefix=0, overlap=O), seed=0)
     got = latent0(run(ex, 16), norm_stats)

@@ -202,6 +202,11 @@ def _refuse_non_finite(path: Path, key: str, arr: np.ndarray, episode: np.ndarra
                        "would be NaN/inf, refused (`omega0 data validate` lists every bad value)")
 
 
+def _c11(v, c: int) -> list:
+    """A per-channel statistic as (C, 1, 1) nested lists, as LeRobot stores image statistics."""
+    return np.asarray(v).reshape(c, 1, 1).tolist()
+
+
 def _view_stats(meta, per_episode: int) -> dict:
     from omega0.data.video import VideoReader
 
@@ -225,9 +230,9 @@ def _view_stats(meta, per_episode: int) -> dict:
         for r in readers.values():
             r.close()
         c = run.dim
-        shape = lambda v: np.asarray(v).reshape(c, 1, 1).tolist()  # noqa: E731  (C, 1, 1) as LeRobot
-        out[key] = {"min": shape(run.min), "max": shape(run.max), "mean": shape(run.mean), "std": shape(run.std), "count": [int(run.count)]}
-        out[key].update({k: shape(v) for k, v in sample.quantiles().items()})
+        out[key] = {"min": _c11(run.min, c), "max": _c11(run.max, c), "mean": _c11(run.mean, c),
+                    "std": _c11(run.std, c), "count": [int(run.count)]}
+        out[key].update({k: _c11(v, c) for k, v in sample.quantiles().items()})
     return out
 
 

@@ -231,7 +231,7 @@ class DatasetWriter:
         self._truncate_parquet(self.root / d["path"], int(d["rows_before"]))
         e = p["episodes"]
         self._truncate_parquet(self.root / e["path"], int(e["rows_before"]))
-        for key, v in p["videos"].items():
+        for v in p["videos"].values():
             path = self.root / v["path"]
             if path.exists() and count_frames(path) != int(v["frames_before"]):
                 truncate_video(path, int(v["frames_before"]), self.fps)

@@ -41,6 +41,7 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from functools import partial
 from pathlib import Path
 
 log = logging.getLogger(__name__)
@@ -243,7 +244,7 @@ def run_bench(bench: Bench) -> dict:
         ensure_caches([cfg for row, cfg, h, first in rows if row.policy == "omega0" and first == row.key], roots)
     checkpoints: dict[str, Path] = {}
     results_by_row: dict[str, list] = {}
-    for row, cfg, h, first in rows:
+    for row, cfg, h, _first in rows:
         if h not in checkpoints:
             run_dir = out / "runs" / h
             ckpt, step = _latest(run_dir)
@@ -319,7 +320,7 @@ def build_table(bench: Bench, rows, results_by_row) -> dict:
     from omega0.eval.metrics import score_trials
 
     out_rows = []
-    for row, cfg, h, first in rows:
+    for row, _cfg, h, first in rows:
         res = results_by_row[row.key]
         rep = score_trials(res)
         n, k = len(res), sum(r.success for r in res)
@@ -389,7 +390,7 @@ def write_outputs(bench: Bench, table: dict, results_by_row) -> None:
         ax.legend(fontsize=7, ncol=2)
         ax.set_title(f"{bench.table}: {label}", fontsize=9)
         fig.tight_layout()
-        atomic_write(out / "plots" / f"{bench.table}_{metric}.png", lambda tmp: fig.savefig(tmp, format="png"))
+        atomic_write(out / "plots" / f"{bench.table}_{metric}.png", partial(fig.savefig, format="png"))
         plt.close(fig)
 
 

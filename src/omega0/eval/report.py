@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 
 from omega0.fileio import atomic_write, atomic_write_json, atomic_write_text
@@ -52,7 +53,7 @@ def write_report(report: dict, out_dir: str | Path) -> list[Path]:
         ax.bar_label(bars, fmt="%.1f", fontsize=7)
         ax.set_title(f"{label}; overall {report['overall'][key]:.1f}" + (f" / {report['overall']['score_max']}" if key == "score" else ""), fontsize=9)
         fig.tight_layout()
-        path = atomic_write(out / f"{key}.png", lambda tmp: fig.savefig(tmp, format="png"))
+        path = atomic_write(out / f"{key}.png", partial(fig.savefig, format="png"))
         plt.close(fig)
         written.append(path)
     md = atomic_write_text(out / "report.md", markdown_table(report))

@@ -229,7 +229,9 @@ def run_trials(cfg: RolloutConfig, progress: bool = True, workers: int | None = 
         recs = [r for r in records if r["task"] == task]
         ex = {"steps": [r["steps"] for r in recs], "seconds": [r["seconds"] for r in recs],
               "expert_stages": [r["expert_stages"] for r in recs if r["expert_stages"] is not None]}
-        ex.update({"video": r["video"] for r in recs if r["video"]})
+        videos = [r["video"] for r in recs if r["video"]]
+        if videos:
+            ex["video"] = videos[-1]  # the task's last recorded trial
         if ex["expert_stages"]:
             ex["expert_success_rate"] = float(np.mean([all(st) for st in ex["expert_stages"]]))
         extras[task] = ex

@@ -286,7 +286,7 @@ class Retargeter:
                 task.set_target(mink.SE3.from_translation(kp[t, i]))
             self.pelvis_task.set_target(mink.SE3.from_rotation(mink.SO3.from_rpy_radians(0.0, 0.0, float(yaw_h[t]))))
             tasks = [self.pelvis_task, self.posture_task]
-            for k, side in enumerate(SIDES):
+            for k in range(len(SIDES)):
                 if contacts[t, k] and t > 0:
                     if anchors[k] is None:  # contact begins: hold the foot flat where it is now
                         d = self.configuration.data

@@ -195,7 +195,14 @@ class ScriptedExpert:
         undone, and once the world has caught up the object's measured error is cancelled in one
         correction step (as :meth:`servo` does for a palm).
         """
-        goal = point if callable(point) else (lambda p=np.asarray(point, dtype=np.float64): p)
+        if callable(point):
+            goal = point
+        else:
+            fixed = np.asarray(point, dtype=np.float64)
+
+            def goal():
+                return fixed
+
         point = np.asarray(goal(), dtype=np.float64)
         if body is not None:
             if self.held(side) != body:
