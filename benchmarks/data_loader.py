@@ -59,24 +59,30 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "ds"
         t0 = time.perf_counter()
-        write_synthetic(root, episodes=args.episodes, frames=args.frames, image_size=(args.size, args.size), vary_length=False)
+        write_synthetic(root, episodes=args.episodes, frames=args.frames, image_size=(args.size, args.size),
+                        vary_length=False)
         write_s = time.perf_counter() - t0
         ds = OmegaDataset(root, horizon=25, future_frames=8, views=(IMAGE_EGO,))
         rows = []
         for shuffle in (True, False):
             for workers in (0, 2):
                 fps = measure(ds, args.batch, workers, shuffle, args.seconds)
-                rows.append({"access": "shuffled" if shuffle else "sequential", "num_workers": workers, "frames_per_s": fps})
+                rows.append({"access": "shuffled" if shuffle else "sequential", "num_workers": workers,
+                             "frames_per_s": fps})
     base = {r["access"]: r["frames_per_s"] for r in rows if r["num_workers"] == 0}
-    print(f"dataset: {args.episodes} episodes x {args.frames} frames, {args.size}x{args.size}, 3 views; written in {write_s:.1f} s "
+    print(f"dataset: {args.episodes} episodes x {args.frames} frames, {args.size}x{args.size}, 3 views; written in "
+          f"{write_s:.1f} s "
           f"({args.episodes * args.frames / write_s:.0f} frames/s incl. encoding)")
-    print(f"sample: ego view + 8 future frames + state + action chunk (H=25); batch {args.batch}; cpu_count {os.cpu_count()}")
+    print(f"sample: ego view + 8 future frames + state + action chunk (H=25); batch {args.batch}; cpu_count "
+          f"{os.cpu_count()}")
     print(f"{'access':<12}{'workers':>8}{'frames/s':>12}{'vs 0 workers':>14}")
     for r in rows:
-        print(f"{r['access']:<12}{r['num_workers']:>8}{r['frames_per_s']:>12.0f}{r['frames_per_s'] / base[r['access']]:>13.2f}x")
+        speedup = r["frames_per_s"] / base[r["access"]]
+        print(f"{r['access']:<12}{r['num_workers']:>8}{r['frames_per_s']:>12.0f}{speedup:>13.2f}x")
     if args.json:
         best = max(r["frames_per_s"] for r in rows if r["access"] == "shuffled")
-        print(json.dumps({"frames_per_s": best, "write_frames_per_s": args.episodes * args.frames / write_s, "rows": rows}))
+        print(json.dumps({"frames_per_s": best, "write_frames_per_s": args.episodes * args.frames / write_s,
+                          "rows": rows}))
 
 
 if __name__ == "__main__":

@@ -56,7 +56,8 @@ def _norm_stats(emb):
 def _dit_loop(policy, c, m, p, noise, steps):
     """The DiT's share of an update: the condition prepared for the sampler's timesteps, then the DDIM loop."""
     prepared = policy.dit.prepare(c, m, p, timesteps=policy.schedule.ddim_timesteps(steps))
-    return policy.schedule.ddim_sample(lambda z, t, clean: policy.dit(z, t, clean, prepared=prepared), noise, steps=steps)
+    return policy.schedule.ddim_sample(lambda z, t, clean: policy.dit(z, t, clean, prepared=prepared), noise,
+                                       steps=steps)
 
 
 def _reference_update(policy, obs, noise, steps):

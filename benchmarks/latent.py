@@ -14,8 +14,8 @@ latent dim over the dataset):
   - tolerance: each episode's recorded actions replayed open loop through the codec, with
     white Gaussian noise of standard deviation sigma added to the normalized latent dims at
     every step, the last action held 1.5 s more (the recording ends on the frame its last
-    stage latched; a perturbed replay may need a few frames longer); success rate per sigma. A policy's latent errors must stay below the sigma
-    at which replay starts failing.
+    stage latched; a perturbed replay may need a few frames longer); success rate per sigma. A
+    policy's latent errors must stay below the sigma at which replay starts failing.
 
 JSON keys: first_diff_rms, second_diff_rms, lag8_mse, max_abs, replay_success (sigma -> rate),
 episodes, task.
@@ -40,7 +40,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dataset", required=True, help="a dataset recorded by `omega0 sim collect` (one task)")
     ap.add_argument("--episodes", type=int, default=8, help="episodes replayed per sigma")
     ap.add_argument("--seed", type=int, required=True, help="the collection's --seed (episode i: seed S+i)")
-    ap.add_argument("--controller", default=None, help="the motion codec the dataset was recorded with (default: shipped)")
+    ap.add_argument("--controller", default=None, help="the motion codec the dataset was recorded with (default: "
+                                                       "shipped)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     from omega0.data import NormStats, OmegaDataset
@@ -75,7 +76,8 @@ def main(argv: list[str] | None = None) -> int:
                 # Hold the last action for HOLD_STEPS more steps: the recording stops on the frame
                 # its last stage latched, and a perturbed replay may latch it a few frames later.
                 zn = np.concatenate([zn, np.repeat(zn[-1:], HOLD_STEPS, axis=0)])
-                stages, _ = run_replay(env, seeds[e], norm.unnormalize_action(zn).astype(np.float32), env.max_steps, None)
+                stages, _ = run_replay(env, seeds[e], norm.unnormalize_action(zn).astype(np.float32), env.max_steps,
+                                       None)
                 ok += bool(all(stages))
             if sigma == 0 and ok < n:
                 raise SystemExit(f"latent.py: {n - ok} noise-free replays failed: are episode seeds {args.seed}+i?")

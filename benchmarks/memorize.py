@@ -77,7 +77,8 @@ def main(argv: list[str] | None = None) -> int:
     results, extras = run_trials(RolloutConfig(policy="checkpoint", tasks=(TASK,), trials=1, seed=args.seed,
                                                checkpoint=str(ckpt), video=False), progress=False)
     stages = list(results[0].completed)
-    out = {"seed": args.seed, "steps": args.steps, "action_noise": args.action_noise, "train_seconds": round(train_s, 1),
+    out = {"seed": args.seed, "steps": args.steps, "action_noise": args.action_noise,
+           "train_seconds": round(train_s, 1),
            "x0_error_high_noise": rep["x0_high_noise"]["latent"], "baseline_mean": rep["baseline_mean"]["latent"],
            "sampled_chunk_mse": rep["sampled_chunk"]["latent"], "success": bool(all(stages)), "stages": stages,
            "rollout_steps": extras[TASK]["steps"][0], "checkpoint": str(ckpt)}

@@ -297,7 +297,8 @@ def main() -> None:
         print(f"   trained checkpoint {args.jerk_checkpoint} closed loop in {args.jerk_task} (seed 100):")
         for name, r in jerk_trained.items():
             print(f"   {name:<16} {r['boundary_rms']:9.4f} {r['inside_rms']:9.4f} {r['ratio']:7.2f}")
-    print(f"\n3. {conc['clients']} concurrent clients, {conc['duration_s']:.0f} s, stand-in policy {conc['standin_ms']:.0f} ms")
+    print(f"\n3. {conc['clients']} concurrent clients, {conc['duration_s']:.0f} s, stand-in policy "
+          f"{conc['standin_ms']:.0f} ms")
     print(f"   {'requests':>9} {'p50 ms':>8} {'p99 ms':>8} {'errors':>7}")
     print(f"   {conc['requests']:9d} {conc['p50_ms']:8.2f} {conc['p99_ms']:8.2f} {conc['errors']:7d}")
     if args.json:

@@ -43,7 +43,8 @@ def naive_bins(fit: np.ndarray, test: np.ndarray, bins: int = 256) -> dict:
     ids = np.clip(np.floor((test - lo) / width), 0, bins - 1).astype(np.int64)  # (B, H, D)
     rec = lo + (ids + 0.5) * width
     elapsed = time.perf_counter() - t0
-    return {"tokens_per_chunk": float(ids[0].size), "l1": float(np.abs(rec - test).mean()), "chunks_per_s": len(test) / elapsed}
+    return {"tokens_per_chunk": float(ids[0].size), "l1": float(np.abs(rec - test).mean()),
+            "chunks_per_s": len(test) / elapsed}
 
 
 def fast_row(fit: np.ndarray, test: np.ndarray, scale: float, vocab: int, repeats: int = 3) -> dict:
@@ -83,7 +84,8 @@ def main() -> int:
     ap.add_argument("--fit", type=int, default=4000, help="chunks to fit on")
     ap.add_argument("--test", type=int, default=4000, help="held-out chunks to measure on")
     ap.add_argument("--vocab", type=int, default=1024)
-    ap.add_argument("--dataset", help="measure on this dataset's normalized chunks (first 80%% of episodes fit, rest test)")
+    ap.add_argument("--dataset", help="measure on this dataset's normalized chunks (first 80%% of episodes fit, rest "
+                                      "test)")
     args = ap.parse_args()
 
     if args.dataset:
@@ -106,7 +108,8 @@ def main() -> int:
     rows = [fast_row(fit, test, s, args.vocab) for s in SCALES]
 
     print(f"whole-body FAST on {source} ({HORIZON} x {fit.shape[-1]}), one core")
-    print(f"{'method':<20}{'vocab':>7}{'tokens/chunk':>14}{'vs raw':>8}{'L1':>10}{'enc/s':>9}{'dec/s':>9}{'enc+dec/s':>11}")
+    print(f"{'method':<20}{'vocab':>7}{'tokens/chunk':>14}{'vs raw':>8}{'L1':>10}{'enc/s':>9}{'dec/s':>9}"
+          f"{'enc+dec/s':>11}")
     print(f"{'raw DCT integers':<20}{'-':>7}{raw:>14.1f}{1.0:>7.1f}x{'-':>10}{'-':>9}{'-':>9}{'-':>11}")
     print(f"{'naive 256-bin':<20}{256:>7}{naive['tokens_per_chunk']:>14.1f}{raw / naive['tokens_per_chunk']:>7.1f}x"
           f"{naive['l1']:>10.4f}{'-':>9}{'-':>9}{naive['chunks_per_s']:>11.0f}")

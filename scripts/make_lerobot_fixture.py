@@ -56,7 +56,8 @@ def main() -> None:
     if out.exists():
         shutil.rmtree(out)
     features = {
-        "observation.images.ego": {"dtype": "video", "shape": (SIZE, SIZE, 3), "names": ["height", "width", "channels"]},
+        "observation.images.ego": {"dtype": "video", "shape": (SIZE, SIZE, 3),
+                                   "names": ["height", "width", "channels"]},
         "observation.state": {"dtype": "float32", "shape": (STATE_DIM,), "names": [f"s{i}" for i in range(STATE_DIM)]},
         "action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": [f"a{i}" for i in range(ACTION_DIM)]},
     }
@@ -66,13 +67,16 @@ def main() -> None:
     tasks = ["pick the apple and place it into the basket", "wipe the table"]
     for ep in range(EPISODES):
         for img, state, action in frames_for(ep, rng):
-            ds.add_frame({"observation.images.ego": img, "observation.state": state, "action": action, "task": tasks[ep]})
+            ds.add_frame({"observation.images.ego": img, "observation.state": state, "action": action,
+                          "task": tasks[ep]})
         ds.save_episode()
     ds.finalize()
     # Keep the expected numbers beside the data so the reader's test can compare bit-exactly.
     rng = np.random.default_rng(0)
-    expect = {f"ep{ep}_{k}": v for ep in range(EPISODES)
-              for k, v in zip(("state", "action"), map(np.stack, zip(*[(s, a) for _, s, a in frames_for(ep, rng)], strict=True)), strict=True)}
+    expect = {}
+    for ep in range(EPISODES):
+        columns = zip(*[(s, a) for _, s, a in frames_for(ep, rng)], strict=True)  # (states, actions)
+        expect.update({f"ep{ep}_{k}": v for k, v in zip(("state", "action"), map(np.stack, columns), strict=True)})
     np.savez_compressed(out / "expected.npz", **expect)
     print(f"wrote {out}")
 

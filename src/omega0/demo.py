@@ -146,7 +146,8 @@ def main(argv: list[str] | None = None) -> int:
         if policy != "checkpoint":
             cmd.append("--no-video")
         reports[name] = _last_json(_run(cmd, log, capture=True))
-    _run(["eval", "score", str(out / "eval_checkpoint" / "trials.csv"), "--plot", str(out / "eval_checkpoint" / "plots")], log)
+    _run(["eval", "score", str(out / "eval_checkpoint" / "trials.csv"), "--plot",
+          str(out / "eval_checkpoint" / "plots")], log)
 
     print("\n== summary (all computed by this run)")
     for task, c in collected.items():

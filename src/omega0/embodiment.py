@@ -106,7 +106,8 @@ EMBODIMENTS: dict[str, Embodiment] = {
         "g1_inspire", G1_BODY_JOINTS, INSPIRE_HAND_JOINTS, "Unitree G1 (29 DoF) with Inspire hands: the paper's robot"
     ),
     "g1_dex3": Embodiment(
-        "g1_dex3", G1_BODY_JOINTS, DEX3_HAND_JOINTS, "Unitree G1 (29 DoF) with Dex3 hands: the embedded simulator's robot"
+        "g1_dex3", G1_BODY_JOINTS, DEX3_HAND_JOINTS,
+        "Unitree G1 (29 DoF) with Dex3 hands: the embedded simulator's robot"
     ),
 }
 

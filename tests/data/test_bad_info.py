@@ -29,7 +29,8 @@ CASES = {
     "unknown placeholder": (lambda info: _edit(info, "data_path", "data/{chunk}/{file_index}.parquet"),
                             "field 'data_path'"),
     "fps zero": (lambda info: _edit(info, "fps", 0), "field 'fps': must be a positive number, got 0"),
-    "unknown embodiment": (lambda info: _edit(info, "embodiment", "g9_robot"), "field 'embodiment': unknown embodiment"),
+    "unknown embodiment": (lambda info: _edit(info, "embodiment", "g9_robot"),
+                           "field 'embodiment': unknown embodiment"),
 }
 
 

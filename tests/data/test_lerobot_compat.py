@@ -66,7 +66,8 @@ def test_omega0_layout_matches_lerobot(tiny_dataset):
     for k in ("codebase_version", "data_path", "video_path", "chunks_size", "fps"):
         assert ours[k] == theirs[k], k
     assert set(theirs["features"][IMAGE_EGO]["info"]) <= set(ours["features"][IMAGE_EGO]["info"])
-    assert ours["features"][IMAGE_EGO]["info"]["video.codec"] == theirs["features"][IMAGE_EGO]["info"]["video.codec"] == "av1"
+    assert (ours["features"][IMAGE_EGO]["info"]["video.codec"] == theirs["features"][IMAGE_EGO]["info"]["video.codec"]
+            == "av1")
     for rel in ("data/chunk-000/file-000.parquet", "meta/episodes/chunk-000/file-000.parquet", "meta/tasks.parquet"):
         a, b = (pq.read_schema(r / rel) for r in (tiny_dataset, FIXTURE))
         for name in b.names:
@@ -75,10 +76,12 @@ def test_omega0_layout_matches_lerobot(tiny_dataset):
             assert name in a.names, (rel, name)
             ta, tb = a.field(name).type, b.field(name).type
             if name == STATE:  # 49-D (g1_dex3) here, 47-D in the fixture: same kind of column
-                assert pa.types.is_fixed_size_list(ta) and pa.types.is_fixed_size_list(tb) and ta.value_type == tb.value_type
+                assert (pa.types.is_fixed_size_list(ta) and pa.types.is_fixed_size_list(tb)
+                        and ta.value_type == tb.value_type)
             else:
                 assert ta == tb, (rel, name, ta, tb)
-    assert set(pq.read_schema(FIXTURE / "meta/tasks.parquet").metadata) == set(pq.read_schema(tiny_dataset / "meta/tasks.parquet").metadata)
+    assert (set(pq.read_schema(FIXTURE / "meta/tasks.parquet").metadata)
+            == set(pq.read_schema(tiny_dataset / "meta/tasks.parquet").metadata))
 
 
 def _lerobot_available() -> bool:
@@ -135,10 +138,12 @@ def _to_image_mode(root: Path, key: str) -> None:
         blobs.append(buf.getvalue())
     path = root / "data/chunk-000/file-000.parquet"
     table = pq.read_table(path)
-    col = pa.StructArray.from_arrays([pa.array(blobs, pa.binary()), pa.array([None] * len(blobs), pa.string())], ["bytes", "path"])
+    col = pa.StructArray.from_arrays([pa.array(blobs, pa.binary()), pa.array([None] * len(blobs), pa.string())],
+                                     ["bytes", "path"])
     pq.write_table(table.append_column(key, col), path)
     info = json.loads((root / "meta/info.json").read_text())
-    info["features"][key] = {"dtype": "image", "shape": info["features"][key]["shape"], "names": ["height", "width", "channel"]}
+    info["features"][key] = {"dtype": "image", "shape": info["features"][key]["shape"],
+                             "names": ["height", "width", "channel"]}
     (root / "meta/info.json").write_text(json.dumps(info))
     shutil.rmtree(root / "videos" / key)
     return frames

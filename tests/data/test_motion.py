@@ -21,7 +21,8 @@ def test_zero_yaw_first_frame_faces_x_and_relative_motion_is_preserved(rng):
     np.testing.assert_allclose(p2[0], [0.0, 0.0, pos[0, 2]], atol=1e-12)
     # heights and distances unchanged; yaw shifted by a constant
     np.testing.assert_allclose(p2[:, 2], pos[:, 2])
-    np.testing.assert_allclose(np.linalg.norm(np.diff(p2, axis=0), axis=1), np.linalg.norm(np.diff(pos, axis=0), axis=1))
+    np.testing.assert_allclose(np.linalg.norm(np.diff(p2, axis=0), axis=1),
+                               np.linalg.norm(np.diff(pos, axis=0), axis=1))
     dyaw = np.angle(np.exp(1j * (yaw_from_quat(q2) - yaw_from_quat(q))))
     np.testing.assert_allclose(dyaw, -yaw_from_quat(q[0]), atol=1e-9)
     # positions in the root frame are invariant: R_t^T (p_s - p_t)

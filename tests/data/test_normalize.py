@@ -43,7 +43,8 @@ def test_torch_matches_numpy_any_batch_shape(rng):
     np.testing.assert_allclose(t.numpy(), ns.normalize_action(chunk), rtol=1e-6, atol=1e-6)
     back = ns.unnormalize_action(t)
     np.testing.assert_allclose(back.numpy(), chunk, rtol=1e-5, atol=1e-5)
-    np.testing.assert_allclose(ns.unnormalize_state(ns.normalize_state(torch.from_numpy(state))).numpy(), state, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(ns.unnormalize_state(ns.normalize_state(torch.from_numpy(state))).numpy(), state,
+                               rtol=1e-5, atol=1e-5)
 
 
 def test_zero_range_guard(rng):
@@ -64,7 +65,8 @@ def test_zero_range_guard(rng):
 def test_merge_equals_stats_of_union(rng):
     parts = [_arrays(rng, n, shift=k) for k, n in enumerate((30, 200, 7))]
     merged = NormStats.merge([NormStats.from_arrays(s, a, "g1_dex3") for s, a in parts])
-    union = NormStats.from_arrays(np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]), "g1_dex3")
+    union = NormStats.from_arrays(np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
+                                  "g1_dex3")
     assert merged.state.count == union.state.count == 237
     for m, u in ((merged.state, union.state), (merged.action, union.action)):
         np.testing.assert_allclose(m.mean, u.mean, rtol=1e-12, atol=1e-12)

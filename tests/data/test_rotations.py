@@ -30,7 +30,8 @@ def test_matrix_to_quat_matches_scipy_and_canonical_sign(rng):
 
 def test_near_180_degree_rotations_are_stable():
     # trace ~ -1: the branch that fails naively
-    R = Rotation.from_rotvec(np.array([[np.pi, 0, 0], [0, np.pi - 1e-9, 0], [0, 0, -np.pi], [1, 1, 0]]) * [[1], [1], [1], [np.pi / np.sqrt(2)]]).as_matrix()
+    R = Rotation.from_rotvec(np.array([[np.pi, 0, 0], [0, np.pi - 1e-9, 0], [0, 0, -np.pi], [1, 1, 0]])
+                             * [[1], [1], [1], [np.pi / np.sqrt(2)]]).as_matrix()
     np.testing.assert_allclose(rot.quat_to_matrix(rot.matrix_to_quat(R)), R, atol=1e-9)
 
 

@@ -23,7 +23,8 @@ def test_layout_is_lerobot_v30(tiny_dataset):
     assert info["features"][STATE]["shape"] == [49] and len(info["features"][STATE]["names"]) == 49
     assert info["features"][DEPTH_EXO]["info"]["video.pix_fmt"] == "gray16le"
     assert info["features"][DEPTH_EXO]["info"]["video.is_depth_map"] is True
-    for rel in ("data/chunk-000/file-000.parquet", "meta/episodes/chunk-000/file-000.parquet", "meta/tasks.parquet", "meta/stats.json"):
+    for rel in ("data/chunk-000/file-000.parquet", "meta/episodes/chunk-000/file-000.parquet", "meta/tasks.parquet",
+                "meta/stats.json"):
         assert (tiny_dataset / rel).is_file(), rel
     for key in VIEW_KEYS:  # episodes share one file per view
         assert (tiny_dataset / f"videos/{key}/chunk-000/file-000.mp4").is_file()
@@ -148,7 +149,8 @@ def test_writer_rejects_bad_episodes(tmp_path, tiny_episodes):
 def test_append_with_open_and_file_rollover(tmp_path, tiny_episodes):
     root = tmp_path / "ds"
     # tiny size limits force a new data/video file per episode: chunking is exercised
-    with DatasetWriter.create(root, image_size=SIZE, data_files_size_in_mb=1e-6, video_files_size_in_mb=1e-6, chunks_size=2) as w:
+    with DatasetWriter.create(root, image_size=SIZE, data_files_size_in_mb=1e-6, video_files_size_in_mb=1e-6,
+                              chunks_size=2) as w:
         w.add_episode(tiny_episodes[0])
         w.add_episode(tiny_episodes[1])
     with DatasetWriter.open(root) as w:

@@ -103,7 +103,8 @@ def test_missing_video_frame(tiny_copy):
     for decode in (False, True):
         errs = _errors(validate_dataset(tiny_copy, decode=decode))
         assert len(errs) == 1, errs
-        assert "episode 1" in errs[0] and "frame 10" in errs[0] and IMAGE_EGO in errs[0] and "1 of 24 frames missing" in errs[0]
+        assert ("episode 1" in errs[0] and "frame 10" in errs[0] and IMAGE_EGO in errs[0]
+                and "1 of 24 frames missing" in errs[0])
 
 
 def test_timestamp_gap(tiny_copy):
@@ -175,6 +176,7 @@ def test_loader_names_file_episode_and_frame_of_a_corrupt_video(tiny_copy):
     path = tiny_copy / f"videos/{IMAGE_EGO}/chunk-000/file-000.mp4"
     _overwrite_mid_file(path)
     ds = OmegaDataset(tiny_copy, views=(IMAGE_EGO,), load_future=False)
-    with pytest.raises(DatasetError, match=rf"{path}: episode 1, frames? \d+(-\d+)?, view {IMAGE_EGO}: the video does not decode"):
+    with pytest.raises(DatasetError, match=rf"{path}: episode 1, frames? \d+(-\d+)?, view {IMAGE_EGO}: the video does "
+                                           r"not decode"):
         for e in range(ds.meta.num_episodes):
             ds.read_episode(e, [IMAGE_EGO])

@@ -48,7 +48,8 @@ def test_rgb_reader_sequential_windows_decode_once(tmp_path):
     r = VideoReader(tmp_path / "v.mp4", 30, cache_frames=32)
     for t in range(T - 5):
         win = r.get(range(t, t + 5))
-        assert np.abs(win[:, 20:, :, 0].astype(int) - 6 * np.arange(t, t + 5)[:, None, None]).mean() < 2  # right frames, in order
+        # right frames, in order
+        assert np.abs(win[:, 20:, :, 0].astype(int) - 6 * np.arange(t, t + 5)[:, None, None]).mean() < 2
     assert r.decoded <= T + 4
     with pytest.raises(ValueError, match="uint8"):
         encode_video(tmp_path / "bad.mp4", frames.astype(np.float32), 30)

@@ -231,6 +231,7 @@ def test_configs_validate():
         get_baseline_config("atc", "tiny")
     with pytest.raises(KeyError, match="did you mean 'sim'"):
         get_baseline_config("dp", "simm")
-    assert get_baseline_config("act", "sim", view=IMAGE_EXO, **{"backbone.widths": (8, 8, 8, 8)}).backbone.widths == (8,) * 4
+    assert (get_baseline_config("act", "sim", view=IMAGE_EXO, **{"backbone.widths": (8, 8, 8, 8)}).backbone.widths
+            == (8,) * 4)
     for kind in KINDS:  # the presets build (sim sizes are what the benchmark trains)
         assert get_baseline_config(kind, "sim").horizon == 25

@@ -16,6 +16,7 @@ def test_golden_loss_and_actions():
     case = golden_case()
     assert set(stored) == set(case)
     for k, v in case.items():
-        assert torch.allclose(v, stored[k], rtol=1e-4, atol=1e-5), f"golden {k} moved: {v.flatten()[:4]} vs {stored[k].flatten()[:4]}"
+        assert torch.allclose(v, stored[k], rtol=1e-4,
+                              atol=1e-5), f"golden {k} moved: {v.flatten()[:4]} vs {stored[k].flatten()[:4]}"
     assert stored["actions"].abs().sum() > 0  # a real sample, not the zero-init output
     assert torch.equal(stored["actions"][:, :3], case["actions"][:, :3])  # the RTC prefix, exact

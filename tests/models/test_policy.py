@@ -271,4 +271,5 @@ def test_with_the_stage1_action_vlm_as_prefix(norm_stats, tmp_path):
         Omega0Policy.from_pretrained(d)
     q = Omega0Policy.from_pretrained(d, vlm=vlm)
     noise = torch.randn(1, 25, 66)
-    assert torch.equal(q.sample_actions(raw_observation(), noise=noise), p.sample_actions(raw_observation(), noise=noise))
+    assert torch.equal(q.sample_actions(raw_observation(), noise=noise),
+                       p.sample_actions(raw_observation(), noise=noise))

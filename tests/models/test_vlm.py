@@ -102,7 +102,8 @@ def test_constrained_generation_yields_action_tokens_and_a_valid_chunk(trained, 
     inputs = vlm._inputs(view[:1], data[IMAGE_EGO][:1], data["task"][:1], add_action_start=True)
     gen = [vlm.ids.action_offset + t for t in pred.tokens[0][:30]]
     full = torch.cat([inputs["input_ids"], torch.tensor([gen])], 1)
-    inputs.update(input_ids=full, attention_mask=torch.ones_like(full), mm_token_type_ids=(full == vlm.ids.image_pad).int())
+    inputs.update(input_ids=full, attention_mask=torch.ones_like(full),
+                  mm_token_type_ids=(full == vlm.ids.image_pad).int())
     with torch.no_grad():
         logits = vlm.backbone(**inputs).logits[0]  # (L, V)
     allowed = torch.tensor([*vlm.ids.action_ids, vlm.ids.action_end])
@@ -146,13 +147,15 @@ def test_features_have_a_stable_shape_and_do_not_depend_on_the_batch(trained, da
     assert not torch.allclose(other_view[0], f[0])
     big = torch.zeros(1, 96, 128, 3, dtype=torch.uint8)
     assert vlm.features(torch.tensor([0]), big, ["stand still"]).shape == (1, vlm.num_prefix_tokens, vlm.feature_dim)
-    depth = torch.full((2, 64, 64), 1500, dtype=torch.int32).to(torch.uint16) if hasattr(torch, "uint16") else np.full((2, 64, 64), 1500, np.uint16)
+    depth = (torch.full((2, 64, 64), 1500, dtype=torch.int32).to(torch.uint16) if hasattr(torch, "uint16")
+             else np.full((2, 64, 64), 1500, np.uint16))
     assert vlm.features(torch.tensor([2, 2]), depth, ["a", "b"]).shape == (2, vlm.num_prefix_tokens, vlm.feature_dim)
 
 
 def test_batch_views_from_dataset_keys(trained, data):
     vlm, _ = trained
-    batch = {IMAGE_EGO: data[IMAGE_EGO], IMAGE_EXO: 255 - data[IMAGE_EGO], "task": TASKS, "index": torch.tensor([4, 5, 6, 7])}
+    batch = {IMAGE_EGO: data[IMAGE_EGO], IMAGE_EXO: 255 - data[IMAGE_EGO], "task": TASKS,
+             "index": torch.tensor([4, 5, 6, 7])}
     view, images, tasks = vlm.batch_views(batch)
     assert view.tolist() == [0, 1, 0, 1]
     assert torch.equal(images[1], batch[IMAGE_EXO][1]) and torch.equal(images[2], batch[IMAGE_EGO][2])
@@ -170,9 +173,11 @@ def test_save_load_round_trip_and_fingerprint(trained, data, tmp_path):
     d = vlm.save_pretrained(tmp_path / "stage1")
     back = ActionVLM.from_pretrained(d)
     assert back.fingerprint() == vlm.fingerprint()
-    assert back.backbone.lm_head.weight.data_ptr() == back.backbone.get_input_embeddings().weight.data_ptr()  # still tied
+    # still tied
+    assert back.backbone.lm_head.weight.data_ptr() == back.backbone.get_input_embeddings().weight.data_ptr()
     view = torch.zeros(2, dtype=torch.long)
-    torch.testing.assert_close(back.features(view, data[IMAGE_EGO][:2], TASKS[:2]), vlm.features(view, data[IMAGE_EGO][:2], TASKS[:2]))
+    torch.testing.assert_close(back.features(view, data[IMAGE_EGO][:2], TASKS[:2]),
+                               vlm.features(view, data[IMAGE_EGO][:2], TASKS[:2]))
     assert back.compute_loss(data)[0].item() == pytest.approx(vlm.compute_loss(data)[0].item(), rel=1e-5)
     # The fingerprint follows the weights.
     with torch.no_grad():

@@ -55,7 +55,8 @@ class FakeRobot:
 
     def read(self):
         self.reads += 1
-        return SonicProprio(self.q.copy(), self.dq.copy(), np.array([0.0, 0.0, 0.3]), self.quat.copy(), self.hand.copy())
+        return SonicProprio(self.q.copy(), self.dq.copy(), np.array([0.0, 0.0, 0.3]), self.quat.copy(),
+                            self.hand.copy())
 
     def command(self, joint_targets, hand):
         self.commands.append((np.array(joint_targets), np.array(hand)))

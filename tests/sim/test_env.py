@@ -31,7 +31,8 @@ class AppleTask:
         self.basket = S.add_basket(spec, "basket", (0.45, -0.6))
         apple = (0.6 + rng.uniform(-0.05, 0.05), 0.15 + rng.uniform(-0.05, 0.05), 0.79)
         S.add_item(spec, "apple", "apple", apple)
-        return _Layout(robot_start=(rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(-0.2, 0.2)), apple=apple)
+        return _Layout(robot_start=(rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(-0.2, 0.2)),
+                       apple=apple)
 
     def instruction(self, layout):
         return "put the apple in the basket"

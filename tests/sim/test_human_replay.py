@@ -91,7 +91,8 @@ def test_cli_replay_writes_a_dataset_that_validates(tmp_path, capsys, retargeter
 
     write_wave_npz(tmp_path / "wave.npz", retargeter)
     out = tmp_path / "human"
-    rc = main(["human", "replay", "--source", str(tmp_path / "wave.npz"), "--out", str(out), "--window-s", "2", "--json"])
+    rc = main(["human", "replay", "--source", str(tmp_path / "wave.npz"), "--out", str(out), "--window-s", "2",
+               "--json"])
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert rc == 0
     for key in ("sequences", "windows", "kept", "discarded", "frames", "keypoint_error_cm", "tracking_error_rad"):

@@ -52,4 +52,5 @@ def test_training_items_see_the_live_frames(recorded_and_live):
         item = ds[i]
         for key in RGB_VIEWS:
             np.testing.assert_array_equal(item[key].numpy(), live[key][i])
-            np.testing.assert_array_equal(item[FUTURE_PREFIX + key].numpy(), live[key][np.minimum(np.arange(i + 1, i + 4), STEPS - 1)])
+            np.testing.assert_array_equal(item[FUTURE_PREFIX + key].numpy(),
+                                          live[key][np.minimum(np.arange(i + 1, i + 4), STEPS - 1)])

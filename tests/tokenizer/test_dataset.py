@@ -47,8 +47,10 @@ def test_cli_fit_then_eval(dataset, tmp_path, capsys):
     from omega0.cli import main
 
     out = tmp_path / "tok"
-    assert main(["tokenizer", "fit", str(dataset), "--out", str(out), "--horizon", "8", "--vocab", "512", "--stride", "3"]) == 0
-    assert (out / "config.json").is_file() and (out / "tokenizer.json").is_file() and (out / "norm_stats.json").is_file()
+    assert main(["tokenizer", "fit", str(dataset), "--out", str(out), "--horizon", "8", "--vocab", "512",
+                 "--stride", "3"]) == 0
+    assert ((out / "config.json").is_file() and (out / "tokenizer.json").is_file()
+            and (out / "norm_stats.json").is_file())
     capsys.readouterr()
     assert main(["tokenizer", "eval", str(out), str(dataset), "--json"]) == 0
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
@@ -60,7 +62,8 @@ def test_fit_from_a_mixture_uses_merged_stats(dataset, tmp_path):
     from omega0.data import NormStats
     from omega0.data.synth import write_synthetic
 
-    other = write_synthetic(tmp_path / "other", episodes=2, frames=30, image_size=(32, 32), views=(IMAGE_EGO,), has_smpl=False, seed=1)
+    other = write_synthetic(tmp_path / "other", episodes=2, frames=30, image_size=(32, 32), views=(IMAGE_EGO,),
+                            has_smpl=False, seed=1)
     tok, stats = fit_from_dataset([dataset, other], horizon=8, vocab_size=512, stride=4)
     merged = NormStats.merge([NormStats.from_dataset(dataset), NormStats.from_dataset(other)])
     assert stats.fingerprint() == merged.fingerprint() == tok.norm_stats_fingerprint

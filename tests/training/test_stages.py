@@ -90,7 +90,8 @@ def test_mixture_weights_and_merged_norm_stats(tiny_cached, tmp_path):
     with pytest.raises(CacheError, match="stale"):
         make_recipe(cfg)
     shutil.rmtree(other / "cache")
-    cfg = resolve_config("tiny", "stage2", [f"datasets={tiny_cached},{other}", "dataset_weights=3,1", "use_cache=false"])
+    cfg = resolve_config("tiny", "stage2", [f"datasets={tiny_cached},{other}", "dataset_weights=3,1",
+                                            "use_cache=false"])
     recipe = make_recipe(cfg)
     merged = NormStats.merge([NormStats.from_dataset(tiny_cached), NormStats.from_dataset(other)])
     assert recipe.describe["norm_stats_fingerprint"] == merged.fingerprint()

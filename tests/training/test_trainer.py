@@ -159,7 +159,8 @@ def _wait_for(cond, proc, timeout):
 
 
 def _lr_at(run: Path, step: int) -> float:
-    return json.loads((run / ckpt_io.step_dir_name(step) / "trainer_state.json").read_text())["scheduler"]["_last_lr"][0]
+    state = json.loads((run / ckpt_io.step_dir_name(step) / "trainer_state.json").read_text())
+    return state["scheduler"]["_last_lr"][0]
 
 
 def test_resume_with_more_steps_extends_the_schedule(tmp_path, caplog):

@@ -9,4 +9,5 @@ from omega0.data.normalize import NormStats
 from omega0.data.video import VideoConfig
 from omega0.data.writer import DatasetWriter
 
-__all__ = ["DatasetError", "DatasetMeta", "DatasetWriter", "NormStats", "OmegaDataset", "VideoConfig", "make_dataloader"]
+__all__ = ["DatasetError", "DatasetMeta", "DatasetWriter", "NormStats", "OmegaDataset", "VideoConfig",
+           "make_dataloader"]

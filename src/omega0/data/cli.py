@@ -20,19 +20,23 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--fixed-length", action="store_true", help="every episode has exactly --frames frames")
     p.add_argument("--embodiment", default="g1_dex3", help="embodiment name (default g1_dex3)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--image-size", type=int, nargs=2, default=(96, 96), metavar=("H", "W"), help="image size (default 96 96)")
-    p.add_argument("--views", default="ego,exo,exo_depth", help="comma-separated views among ego, exo, exo_depth (default all)")
+    p.add_argument("--image-size", type=int, nargs=2, default=(96, 96), metavar=("H", "W"),
+                   help="image size (default 96 96)")
+    p.add_argument("--views", default="ego,exo,exo_depth",
+                   help="comma-separated views among ego, exo, exo_depth (default all)")
     p.add_argument("--no-smpl", action="store_true", help="leave out the SMPL human-motion feature")
     p.set_defaults(func=_synth)
 
-    p = sub.add_parser("validate", help="check a dataset and report every problem (exit 1 on any error)", description=_validate.__doc__)
+    p = sub.add_parser("validate", help="check a dataset and report every problem (exit 1 on any error)",
+                       description=_validate.__doc__)
     p.add_argument("root", metavar="DIR")
     p.add_argument("--embodiment", help="embodiment, for datasets whose info.json lacks one")
     p.add_argument("--no-videos", action="store_true", help="skip the video frame checks")
     p.add_argument("--decode", action="store_true",
                    help="decode every video frame (slower; by default a sample of keyframe groups per file is decoded)")
     p.add_argument("--sample-groups", type=int, default=8, metavar="N",
-                   help="keyframe groups decoded per video file without --decode (default 8; 0: read only the packet index)")
+                   help="keyframe groups decoded per video file without --decode (default 8; 0: read only the packet "
+                        "index)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=_validate)
 
@@ -131,7 +135,8 @@ def _info(args) -> int:
         return 2
     if args.json:
         print(json.dumps({
-            "root": str(meta.root), "codebase_version": meta.info.get("codebase_version"), "embodiment": meta.embodiment.name,
+            "root": str(meta.root), "codebase_version": meta.info.get("codebase_version"),
+            "embodiment": meta.embodiment.name,
             "fps": meta.fps, "episodes": meta.num_episodes, "frames": meta.num_frames, "views": list(meta.views),
             "has_smpl": meta.has_smpl, "tasks": meta.tasks, "warnings": meta.warnings,
         }, indent=2))

@@ -140,7 +140,8 @@ def _read_frame_table(meta: DatasetMeta, keys: list[str]) -> dict[str, np.ndarra
     out = {k: v[order] for k, v in out.items()}
     n = meta.num_frames
     if len(out["index"]) != n:
-        raise DatasetError(f"{meta.root}: the episode table lists {n} frames but the data files hold {len(out['index'])}")
+        raise DatasetError(f"{meta.root}: the episode table lists {n} frames but the data files hold "
+                           f"{len(out['index'])}")
     for ep in meta.episodes:
         a, b = int(ep["dataset_from_index"]), int(ep["dataset_to_index"])
         e = int(ep["episode_index"])

@@ -140,7 +140,8 @@ def hf_features_metadata(features: dict[str, dict]) -> bytes:
         if ft["dtype"] in ("video", "image"):
             continue
         value = {"dtype": ft["dtype"], "_type": "Value"}
-        out[key] = value if list(ft["shape"]) == [1] else {"feature": value, "length": int(ft["shape"][0]), "_type": "List"}
+        out[key] = value if list(ft["shape"]) == [1] else {"feature": value, "length": int(ft["shape"][0]),
+                                                           "_type": "List"}
     return json.dumps({"info": {"features": out}}).encode()
 
 
@@ -170,13 +171,17 @@ def column_to_numpy(table: pa.Table, key: str, ft: dict) -> np.ndarray:
 
 def tasks_table(tasks: list[str]) -> pa.Table:
     """tasks.parquet as pandas writes it (task strings are the index), so LeRobot reads it."""
-    table = pa.table({"task_index": pa.array(range(len(tasks)), pa.int64()), "__index_level_0__": pa.array(tasks, pa.large_string())})
+    table = pa.table({"task_index": pa.array(range(len(tasks)), pa.int64()),
+                      "__index_level_0__": pa.array(tasks, pa.large_string())})
     pandas_meta = {
         "index_columns": ["__index_level_0__"],
-        "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode", "numpy_type": "object", "metadata": {"encoding": "UTF-8"}}],
+        "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode", "numpy_type": "object",
+                            "metadata": {"encoding": "UTF-8"}}],
         "columns": [
-            {"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64", "metadata": None},
-            {"name": None, "field_name": "__index_level_0__", "pandas_type": "unicode", "numpy_type": "object", "metadata": None},
+            {"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64",
+             "metadata": None},
+            {"name": None, "field_name": "__index_level_0__", "pandas_type": "unicode", "numpy_type": "object",
+             "metadata": None},
         ],
         "attributes": {},
         "creator": {"library": "pyarrow", "version": pa.__version__},
@@ -247,7 +252,8 @@ class DatasetMeta:
                 ep = info["total_episodes"]
             if ep >= info["total_episodes"]:
                 meta.partial_episode = ep
-                msg = f"{root}: episode {ep} was not finished (a writer stopped mid-episode); it is ignored, and DatasetWriter.open discards it"
+                msg = (f"{root}: episode {ep} was not finished (a writer stopped mid-episode); it is ignored, and "
+                       "DatasetWriter.open discards it")
                 meta.warnings.append(msg)
                 log.warning(msg)
                 if len(tasks) > int(info.get("total_tasks", len(tasks))):
@@ -322,13 +328,16 @@ class DatasetMeta:
             path = self.video_file(key, int(ep[f"videos/{key}/chunk_index"]), int(ep[f"videos/{key}/file_index"]))
             return path, float(ep[f"videos/{key}/from_timestamp"])
         except KeyError as exc:
-            raise DatasetError(f"{self.root}: episode {episode_index} has no location for video {key!r} ({exc})") from None
+            raise DatasetError(f"{self.root}: episode {episode_index} has no location for video {key!r} "
+                               f"({exc})") from None
 
     def summary(self) -> str:
         lines = [
             f"dataset      {self.root}",
-            f"format       LeRobot {self.info.get('codebase_version')} (omega0 format {self.info.get('omega0_format_version', '-')})",
-            f"embodiment   {self.embodiment.name} (state {self.embodiment.state_dim}, action {self.embodiment.action_dim})"
+            f"format       LeRobot {self.info.get('codebase_version')} (omega0 format "
+            f"{self.info.get('omega0_format_version', '-')})",
+            f"embodiment   {self.embodiment.name} (state {self.embodiment.state_dim}, action "
+            f"{self.embodiment.action_dim})"
             + ("" if self.info.get("embodiment") else "  [given; not in info.json]"),
             f"robot_type   {self.info.get('robot_type')}",
             f"fps          {self.fps}",
@@ -339,7 +348,8 @@ class DatasetMeta:
         for key in self.views:
             ft = self.features[key]
             vi = ft.get("info", {})
-            enc = "images in parquet" if ft["dtype"] == "image" else f"{vi.get('video.codec')} {vi.get('video.pix_fmt')}"
+            enc = ("images in parquet" if ft["dtype"] == "image"
+                   else f"{vi.get('video.codec')} {vi.get('video.pix_fmt')}")
             lines.append(f"view         {key}: {ft['shape']} {enc}" + (" (depth)" if self.is_depth(key) else ""))
         lines.append(f"smpl         {'yes' if self.has_smpl else 'no'}")
         lines.append(f"stats        {'meta/stats.json' if self.stats else 'none (run `omega0 data stats`)'}")
@@ -445,7 +455,8 @@ def _read_episodes(root: Path, info: dict) -> list[dict]:
     rows.sort(key=lambda r: int(r["episode_index"]))
     if [int(r["episode_index"]) for r in rows] != list(range(total)):
         found = [int(r["episode_index"]) for r in rows]
-        raise DatasetError(f"{root / EPISODES_DIR}: info.json lists {total} episodes but the episode table has {found[:20]}")
+        raise DatasetError(f"{root / EPISODES_DIR}: info.json lists {total} episodes but the episode table has "
+                           f"{found[:20]}")
     for r in rows:
         tasks = r.get("tasks") or []
         r["task"] = tasks[0] if tasks else ""

@@ -158,7 +158,8 @@ class HumanMotion:
         return int(self.keypoints.shape[0])
 
     def slice(self, start: int, stop: int) -> HumanMotion:
-        return HumanMotion(self.name, self.source, self.keypoints[start:stop], self.fps, self.scale, self.subject_height)
+        return HumanMotion(self.name, self.source, self.keypoints[start:stop], self.fps, self.scale,
+                           self.subject_height)
 
 
 def skeleton_of(names, where: str = "motion") -> str:
@@ -273,7 +274,8 @@ def save_npz(path: str | os.PathLike, raw: RawMotion) -> Path:
                                                    up=np.array(raw.up), **extra), suffix=".npz")
 
 
-def joints_from_smpl(motion_file: str | os.PathLike, model_dir: str | os.PathLike, model_type: str = "smplx") -> RawMotion:
+def joints_from_smpl(motion_file: str | os.PathLike, model_dir: str | os.PathLike,
+                     model_type: str = "smplx") -> RawMotion:
     """SMPL-family parameters (an AMASS .npz: poses, trans, betas, gender, mocap frame rate) to joint
     positions with the optional `smplx` package and the user's body-model files. AMASS is z-up."""
     try:

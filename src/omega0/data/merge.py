@@ -39,7 +39,8 @@ def merge_datasets(out: str | os.PathLike, inputs, progress: bool = True) -> int
 
     for p, m in zip(inputs, metas, strict=True):
         if sig(m) != sig(first):
-            raise ValueError(f"merge: {p} has (embodiment, fps, views, image size, smpl) {sig(m)}, {inputs[0]} has {sig(first)}")
+            raise ValueError(f"merge: {p} has (embodiment, fps, views, image size, smpl) {sig(m)}, {inputs[0]} has "
+                             f"{sig(first)}")
     has_smpl = bool(first.has_smpl)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.merge.", dir=out.parent if out.parent.exists() else None))
     root = tmp / "dataset"

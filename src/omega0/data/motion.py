@@ -40,7 +40,8 @@ def _check_traj(pos: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, np.ndarr
     if pos.ndim != 2 or pos.shape[1] != 3:
         raise ValueError(f"root positions must be (T, 3), got {pos.shape}")
     if quat.shape != (pos.shape[0], 4):
-        raise ValueError(f"root orientations must be (T, 4) (w, x, y, z) matching positions {pos.shape}, got {quat.shape}")
+        raise ValueError(f"root orientations must be (T, 4) (w, x, y, z) matching positions {pos.shape}, got "
+                         f"{quat.shape}")
     if pos.shape[0] == 0:
         raise ValueError("empty trajectory")
     return pos, quat

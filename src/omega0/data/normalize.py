@@ -47,7 +47,8 @@ class _Moments:
         return RunningStats.from_moments(self.count, self.mean, self.std, self.min, self.max)
 
     def to_dict(self) -> dict:
-        return {"count": self.count, "mean": self.mean.tolist(), "std": self.std.tolist(), "min": self.min.tolist(), "max": self.max.tolist()}
+        return {"count": self.count, "mean": self.mean.tolist(), "std": self.std.tolist(), "min": self.min.tolist(),
+                "max": self.max.tolist()}
 
     @classmethod
     def from_dict(cls, d: dict, dim: int, what: str) -> _Moments:
@@ -71,7 +72,8 @@ class NormStats:
         self._emb = emb
         self.state, self.action, self.eps = state, action, float(eps)
         if state.mean.shape != (emb.state_dim,):
-            raise ValueError(f"norm stats: state has {state.mean.shape[0]} dims, embodiment {emb.name!r} needs {emb.state_dim}")
+            raise ValueError(f"norm stats: state has {state.mean.shape[0]} dims, embodiment {emb.name!r} needs "
+                             f"{emb.state_dim}")
         if action.mean.shape != (ACTION_DIM,):
             raise ValueError(f"norm stats: action has {action.mean.shape[0]} dims, expected {ACTION_DIM}")
         # offset and scale per dimension: y = (x - offset) / scale
@@ -201,7 +203,8 @@ class NormStats:
             raise ValueError(f"norm stats version {d.get('version')!r} is not {NORM_STATS_VERSION}")
         emb = get_embodiment(d["embodiment"])
         if int(d.get("state_dim", emb.state_dim)) != emb.state_dim:
-            raise ValueError(f"norm stats: state_dim {d['state_dim']} does not match embodiment {emb.name!r} ({emb.state_dim})")
+            raise ValueError(f"norm stats: state_dim {d['state_dim']} does not match embodiment {emb.name!r} "
+                             f"({emb.state_dim})")
         if int(d.get("action_dim", ACTION_DIM)) != ACTION_DIM:
             raise ValueError(f"norm stats: action_dim {d['action_dim']} is not {ACTION_DIM}")
         return cls(
@@ -233,4 +236,5 @@ class NormStats:
         return isinstance(other, NormStats) and self.to_dict() == other.to_dict()
 
     def __repr__(self) -> str:
-        return f"NormStats(embodiment={self.embodiment!r}, frames={self.state.count}, fingerprint={self.fingerprint()[:12]})"
+        return (f"NormStats(embodiment={self.embodiment!r}, frames={self.state.count}, "
+                f"fingerprint={self.fingerprint()[:12]})")

@@ -70,7 +70,8 @@ class RunningStats:
     def from_moments(cls, count: int, mean, std, min, max) -> RunningStats:
         mean = np.asarray(mean, dtype=np.float64).reshape(-1)
         std = np.asarray(std, dtype=np.float64).reshape(-1)
-        return cls(len(mean), int(count), mean, std**2 * int(count), np.asarray(min, np.float64).reshape(-1), np.asarray(max, np.float64).reshape(-1))
+        return cls(len(mean), int(count), mean, std**2 * int(count), np.asarray(min, np.float64).reshape(-1),
+                   np.asarray(max, np.float64).reshape(-1))
 
 
 class Reservoir:
@@ -133,7 +134,8 @@ def image_stats_dict(frames: np.ndarray, max_frames: int = 32) -> dict[str, list
     return out
 
 
-def episode_stats_columns(arrays: dict[str, np.ndarray], images: dict[str, np.ndarray] | None = None) -> dict[str, list]:
+def episode_stats_columns(arrays: dict[str, np.ndarray],
+                          images: dict[str, np.ndarray] | None = None) -> dict[str, list]:
     """Per-episode stats as the episode table's `stats/<key>/<stat>` columns (LeRobot's layout)."""
     cols = {}
     for key, frames in (images or {}).items():
@@ -146,7 +148,8 @@ def episode_stats_columns(arrays: dict[str, np.ndarray], images: dict[str, np.nd
     return cols
 
 
-def compute_stats(root: str | Path, reservoir: int = 100_000, image_frames_per_episode: int = 4, embodiment=None) -> dict:
+def compute_stats(root: str | Path, reservoir: int = 100_000, image_frames_per_episode: int = 4,
+                  embodiment=None) -> dict:
     """Stream a dataset's frame tables (and a few decoded frames per episode for the views) into
     LeRobot-style statistics: {feature: {min, max, mean, std, count, q01, ..., q99}}.
 
@@ -181,7 +184,8 @@ def compute_stats(root: str | Path, reservoir: int = 100_000, image_frames_per_e
                            "statistics over part of the data are refused (`omega0 data validate` lists the problems)")
     out: dict[str, dict] = {}
     for key, r in run.items():
-        out[key] = {"min": r.min.tolist(), "max": r.max.tolist(), "mean": r.mean.tolist(), "std": r.std.tolist(), "count": [int(r.count)]}
+        out[key] = {"min": r.min.tolist(), "max": r.max.tolist(), "mean": r.mean.tolist(), "std": r.std.tolist(),
+                    "count": [int(r.count)]}
         out[key].update({k: v.tolist() for k, v in res[key].quantiles().items()})
     if image_frames_per_episode > 0 and meta.views:
         out.update(_view_stats(meta, image_frames_per_episode))

@@ -32,7 +32,8 @@ TASKS: list[tuple[str, list[str]]] = [
 ]
 
 
-def _smooth(rng: np.random.Generator, T: int, dim: int, fps: float, scale: float = 1.0, max_hz: float = 0.8) -> np.ndarray:
+def _smooth(rng: np.random.Generator, T: int, dim: int, fps: float, scale: float = 1.0,
+            max_hz: float = 0.8) -> np.ndarray:
     """(T, dim) sums of 3 random sinusoids per dimension, amplitude ~scale."""
     t = np.arange(T)[:, None] / fps  # (T, 1)
     out = np.zeros((T, dim))
@@ -44,7 +45,8 @@ def _smooth(rng: np.random.Generator, T: int, dim: int, fps: float, scale: float
     return out
 
 
-def _render(traj: np.ndarray, size: tuple[int, int], palette: np.ndarray, seed_shift: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _render(traj: np.ndarray, size: tuple[int, int], palette: np.ndarray,
+            seed_shift: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """RGB (T, H, W, 3) uint8 frames and masks of two moving shapes from a (T, 4) trajectory in [-1, 1]."""
     T = len(traj)
     H, W = size
@@ -120,7 +122,8 @@ def synth_episode(
             floor = np.linspace(3500, 1200, H)[None, :, None] * np.ones((T, 1, W))  # (T, H, W) mm, far at the top
             depth = floor + 50 * _smooth(rng, T, 1, fps)[:, :, None]
             depth = np.where(square, 900.0, depth)
-            depth = np.where(disc, (700 + 100 * np.tanh(traj[:, 0]))[:, None, None], depth)  # the disc moves in depth too
+            # the disc moves in depth too
+            depth = np.where(disc, (700 + 100 * np.tanh(traj[:, 0]))[:, None, None], depth)
             ep[DEPTH_EXO] = np.clip(depth, 0, 65535).round().astype(np.uint16)
 
     done = np.zeros(len(stage_names), dtype=int)
@@ -157,7 +160,8 @@ def write_synthetic(
     rng = np.random.default_rng(seed)
     out = Path(out)
     with DatasetWriter.create(
-        out, embodiment=embodiment, fps=fps, views=tuple(views), image_size=image_size, has_smpl=has_smpl, **writer_kwargs
+        out, embodiment=embodiment, fps=fps, views=tuple(views), image_size=image_size, has_smpl=has_smpl,
+        **writer_kwargs
     ) as w:
         it = range(episodes)
         if tqdm is not None and episodes > 8:

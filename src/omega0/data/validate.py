@@ -60,7 +60,9 @@ class Problem:
             where.append(f"frame {self.frames}" if self.frames.isdigit() else f"frames {self.frames}")
         if self.field:
             where.append(f"field {self.field}")
-        return f"{self.level.upper()}: {', '.join(where)}: {self.message}" if where else f"{self.level.upper()}: {self.message}"
+        if where:
+            return f"{self.level.upper()}: {', '.join(where)}: {self.message}"
+        return f"{self.level.upper()}: {self.message}"
 
 
 @dataclass
@@ -137,13 +139,15 @@ def _vector_column(table: pa.Table, key: str, dim: int, rep: ValidationReport, r
         flat = col.flatten().to_numpy(zero_copy_only=False).astype(np.float64)
         return flat.reshape(n, dim)
     if pa.types.is_list(col.type) or pa.types.is_large_list(col.type):
-        lengths = pc.fill_null(col.value_lengths(), -1).to_numpy(zero_copy_only=False).astype(np.int64)  # null row -> -1
+        # null row -> -1
+        lengths = pc.fill_null(col.value_lengths(), -1).to_numpy(zero_copy_only=False).astype(np.int64)
         bad = lengths != dim
         if bad.any():
             for e in np.unique(ep_of_row[bad]):
                 sel = bad & (ep_of_row == e)
                 got = sorted(set(lengths[sel].tolist()))
-                rep.error(f"has {got} values per frame, expected {dim}", file=rel, episode=int(e), frames=_ranges(fr_of_row[sel]), field=key)
+                rep.error(f"has {got} values per frame, expected {dim}", file=rel, episode=int(e),
+                          frames=_ranges(fr_of_row[sel]), field=key)
         out = np.full((n, dim), np.nan)
         ok_rows = np.flatnonzero(~bad)
         if len(ok_rows):
@@ -183,7 +187,8 @@ def validate_dataset(
         rep.error(str(exc), file=INFO_PATH)
         return rep
     if (root / PENDING_PATH).exists():
-        rep.warn("an episode was left unfinished by a writer; it is ignored by readers and discarded by DatasetWriter.open", file=PENDING_PATH)
+        rep.warn("an episode was left unfinished by a writer; it is ignored by readers and discarded by "
+                 "DatasetWriter.open", file=PENDING_PATH)
     if not (root / STATS_PATH).exists():
         rep.warn("no meta/stats.json (run `omega0 data stats`)", file=STATS_PATH)
     # ---- tables
@@ -202,19 +207,23 @@ def validate_dataset(
         rep.warn(f"{len(tasks) - n_tasks} task(s) added by the unfinished episode (ignored)", file=TASKS_PATH)
         tasks = tasks[:n_tasks]
     elif len(tasks) != n_tasks:
-        rep.error(f"info.json total_tasks is {info.get('total_tasks')} but tasks.parquet has {len(tasks)}", file=TASKS_PATH)
+        rep.error(f"info.json total_tasks is {info.get('total_tasks')} but tasks.parquet has {len(tasks)}",
+                  file=TASKS_PATH)
     expect_from = 0
     for ep in episodes:
         e = int(ep["episode_index"])
         if int(ep["length"]) <= 0:
             rep.error("has no frames", episode=e)
-        if int(ep["dataset_from_index"]) != expect_from or int(ep["dataset_to_index"]) - int(ep["dataset_from_index"]) != int(ep["length"]):
-            rep.error(f"frame range {ep['dataset_from_index']}:{ep['dataset_to_index']} does not follow the previous episode / match length {ep['length']}", episode=e)
+        start, stop = int(ep["dataset_from_index"]), int(ep["dataset_to_index"])
+        if start != expect_from or stop - start != int(ep["length"]):
+            rep.error(f"frame range {ep['dataset_from_index']}:{ep['dataset_to_index']} does not follow the previous "
+                      f"episode / match length {ep['length']}", episode=e)
         expect_from = int(ep["dataset_to_index"])
         if tasks and ep["task"] not in tasks:
             rep.error(f"task {ep['task']!r} is not in tasks.parquet", episode=e)
         st = ep.get("stages")
-        if st is not None and (len(st["names"]) != len(st["completed"]) or any(c not in (0, 1) for c in st["completed"])):
+        if st is not None and (len(st["names"]) != len(st["completed"])
+                               or any(c not in (0, 1) for c in st["completed"])):
             rep.error(f"stage marks {st} are not one 0/1 per stage", episode=e, field="stages")
     if expect_from != int(info["total_frames"]):
         rep.error(f"total_frames is {info['total_frames']} but the episodes hold {expect_from}", file=INFO_PATH)
@@ -234,7 +243,8 @@ def _check_frames(meta: DatasetMeta, rep: ValidationReport) -> None:
     for key, d in dims.items():
         got = int(np.prod(feats[key]["shape"]))
         if got != d:
-            rep.error(f"info.json declares {got} dimensions, embodiment {emb.name!r} needs {d}", file=INFO_PATH, field=key)
+            rep.error(f"info.json declares {got} dimensions, embodiment {emb.name!r} needs {d}", file=INFO_PATH,
+                      field=key)
     by_file: dict[tuple[int, int], list[dict]] = {}
     for ep in meta.episodes:
         by_file.setdefault((int(ep["data/chunk_index"]), int(ep["data/file_index"])), []).append(ep)
@@ -248,7 +258,8 @@ def _check_frames(meta: DatasetMeta, rep: ValidationReport) -> None:
         try:
             table = read_parquet(path)
         except DatasetError as exc:
-            rep.error(f"unreadable parquet file, episodes {[e['episode_index'] for e in eps]} cannot be checked ({exc.__cause__ or exc})", file=rel)
+            rep.error(f"unreadable parquet file, episodes {[e['episode_index'] for e in eps]} cannot be checked "
+                      f"({exc.__cause__ or exc})", file=rel)
             continue
         need = list(dims) + ["timestamp", "frame_index", "episode_index", "index", "task_index"]
         missing = [k for k in need if k not in table.column_names]
@@ -262,7 +273,8 @@ def _check_frames(meta: DatasetMeta, rep: ValidationReport) -> None:
         task_idx = table.column("task_index").to_numpy(zero_copy_only=False).astype(np.int64)
         committed = ep_of_row < total
         if (~committed).any():
-            rep.warn(f"{int((~committed).sum())} rows of uncommitted episodes {sorted(set(ep_of_row[~committed].tolist()))} (ignored)", file=rel)
+            rep.warn(f"{int((~committed).sum())} rows of uncommitted episodes "
+                     f"{sorted(set(ep_of_row[~committed].tolist()))} (ignored)", file=rel)
         for key, d in dims.items():
             res = _vector_column(table, key, d, rep, rel, ep_of_row, fr_of_row)
             if res is None:
@@ -273,8 +285,10 @@ def _check_frames(meta: DatasetMeta, rep: ValidationReport) -> None:
                 rows = bad[:, dim] & committed
                 for e in np.unique(ep_of_row[rows]):
                     sel = rows & (ep_of_row == e)
-                    kinds = "NaN" if np.isnan(vals[sel, dim]).all() else ("inf" if np.isinf(vals[sel, dim]).all() else "NaN/inf")
-                    rep.error(f"{kinds} value", file=rel, episode=int(e), frames=_ranges(fr_of_row[sel]), field=f"{key}[{dim}]")
+                    kinds = ("NaN" if np.isnan(vals[sel, dim]).all()
+                             else "inf" if np.isinf(vals[sel, dim]).all() else "NaN/inf")
+                    rep.error(f"{kinds} value", file=rel, episode=int(e), frames=_ranges(fr_of_row[sel]),
+                              field=f"{key}[{dim}]")
             if key == ACTION:
                 hand = vals[:, LATENT_DIM : LATENT_DIM + HAND_COMMAND_DIM]
                 out = ((hand < 0) | (hand > 1)) & committed[:, None]
@@ -282,8 +296,9 @@ def _check_frames(meta: DatasetMeta, rep: ValidationReport) -> None:
                     for e in np.unique(ep_of_row[out[:, dim]]):
                         sel = out[:, dim] & (ep_of_row == e)
                         v = hand[sel, dim]
-                        rep.error(f"hand command outside [0, 1] (values {v.min():g}..{v.max():g})", file=rel, episode=int(e),
-                                  frames=_ranges(fr_of_row[sel]), field=f"{ACTION}[{LATENT_DIM + dim}] ({['hand_left', 'hand_right'][dim]})")
+                        rep.error(f"hand command outside [0, 1] (values {v.min():g}..{v.max():g})", file=rel,
+                                  episode=int(e), frames=_ranges(fr_of_row[sel]),
+                                  field=f"{ACTION}[{LATENT_DIM + dim}] ({['hand_left', 'hand_right'][dim]})")
         for ep in eps:
             e = int(ep["episode_index"])
             sel = np.flatnonzero(ep_of_row == e)
@@ -297,14 +312,16 @@ def _check_frames(meta: DatasetMeta, rep: ValidationReport) -> None:
             fr = fr_of_row[order]
             if not np.array_equal(fr, np.arange(len(fr))):
                 wrong = np.flatnonzero(fr != np.arange(len(fr)))
-                rep.error(f"frame_index is not 0..{len(fr) - 1} in order", file=rel, episode=e, frames=_ranges(fr[wrong]), field="frame_index")
+                rep.error(f"frame_index is not 0..{len(fr) - 1} in order", file=rel, episode=e,
+                          frames=_ranges(fr[wrong]), field="frame_index")
             if not np.array_equal(idx[order], int(ep["dataset_from_index"]) + np.arange(len(order))):
                 rep.error("index does not run from dataset_from_index by one", file=rel, episode=e, field="index")
             t = ts[order]
             dt = np.diff(t)
             back = np.flatnonzero(dt <= 0)
             if len(back):
-                rep.error("timestamps not increasing", file=rel, episode=e, frames=_ranges(fr[back + 1]), field="timestamp")
+                rep.error("timestamps not increasing", file=rel, episode=e, frames=_ranges(fr[back + 1]),
+                          field="timestamp")
             gap = np.flatnonzero(np.abs(dt - 1.0 / meta.fps) > TIMESTAMP_TOLERANCE_S)
             gap = np.setdiff1d(gap, back)
             if len(gap):
@@ -312,10 +329,12 @@ def _check_frames(meta: DatasetMeta, rep: ValidationReport) -> None:
                 rep.error(f"timestamp step is not 1/fps = {1 / meta.fps:.5f} s (first: {t[j]:.5f} -> {t[j + 1]:.5f} s)",
                           file=rel, episode=e, frames=_ranges(fr[gap + 1]), field="timestamp")
             if abs(t[0]) > TIMESTAMP_TOLERANCE_S:
-                rep.error(f"first timestamp is {t[0]:.5f} s, expected 0", file=rel, episode=e, frames="0", field="timestamp")
+                rep.error(f"first timestamp is {t[0]:.5f} s, expected 0", file=rel, episode=e, frames="0",
+                          field="timestamp")
             bad_task = (task_idx[order] < 0) | (task_idx[order] >= max(len(meta.tasks), 1))
             if meta.tasks and bad_task.any():
-                rep.error(f"task_index outside 0..{len(meta.tasks) - 1}", file=rel, episode=e, frames=_ranges(fr[bad_task]), field="task_index")
+                rep.error(f"task_index outside 0..{len(meta.tasks) - 1}", file=rel, episode=e,
+                          frames=_ranges(fr[bad_task]), field="task_index")
 
 
 def _decoded_timestamps(path: Path) -> np.ndarray:
@@ -393,9 +412,11 @@ def _check_videos(meta: DatasetMeta, rep: ValidationReport, decode: bool = False
                         s = c.streams.video[0]
                         fmt = s.codec_context.pix_fmt
                         if (s.codec_context.height, s.codec_context.width) != (h, w):
-                            rep.error(f"frames are {s.codec_context.width}x{s.codec_context.height}, info.json says {w}x{h}", file=rel, field=key)
+                            rep.error(f"frames are {s.codec_context.width}x{s.codec_context.height}, info.json says "
+                                      f"{w}x{h}", file=rel, field=key)
                         if depth and fmt not in ("gray16le", "gray16be"):
-                            rep.error(f"depth video has pixel format {fmt}, expected gray16le (lossless uint16)", file=rel, field=key)
+                            rep.error(f"depth video has pixel format {fmt}, expected gray16le (lossless uint16)",
+                                      file=rel, field=key)
                     if not decode and sample_groups > 0:
                         done, total, failure = _decode_sample(path, fps, sample_groups)
                         groups[0] += done

@@ -92,7 +92,8 @@ def codec_family(encoder: str) -> str:
     )
 
 
-def encode_video(path: str | Path, frames: np.ndarray, fps: int, depth: bool = False, cfg: VideoConfig | None = None) -> dict:
+def encode_video(path: str | Path, frames: np.ndarray, fps: int, depth: bool = False,
+                 cfg: VideoConfig | None = None) -> dict:
     """Write frames (T, H, W, 3) uint8, or (T, H, W) uint16 for depth, to a new MP4 at `path`.
 
     Returns the `info` dict describing the encoding (for info.json).

@@ -220,7 +220,8 @@ class DatasetWriter:
                 log.info("%s: episode %d was committed before the writer stopped", self.root, ep)
             else:
                 self.discarded_episode = ep
-                log.warning("%s: discarding episode %d, left unfinished by a writer that stopped mid-episode", self.root, ep)
+                log.warning("%s: discarding episode %d, left unfinished by a writer that stopped mid-episode",
+                            self.root, ep)
                 self._rollback(p)
             pending.unlink()
         if staging.exists():
@@ -289,7 +290,8 @@ class DatasetWriter:
         hand = np.asarray(ep[ACTION])[:, LATENT_DIM : LATENT_DIM + HAND_COMMAND_DIM]
         if (hand < 0).any() or (hand > 1).any():
             t, d = np.argwhere((hand < 0) | (hand > 1))[0]
-            raise ValueError(f"{where}: hand command {['left', 'right'][d]} = {hand[t, d]:g} at frame {t} is outside [0, 1]")
+            raise ValueError(f"{where}: hand command {['left', 'right'][d]} = {hand[t, d]:g} at frame {t} is outside "
+                             "[0, 1]")
         h, w = self.features[self.views[0]]["shape"][:2] if self.views else (0, 0)
         for key in self.views:
             a = np.asarray(ep[key])
@@ -300,7 +302,8 @@ class DatasetWriter:
         stages = ep.get("stages")
         if stages is not None:
             if not isinstance(stages, dict) or set(stages) - {"names", "completed"} or "names" not in stages:
-                raise ValueError(f"{where}: 'stages' must be {{'names': [...], 'completed': [0/1, ...]}}, got {stages!r}")
+                raise ValueError(f"{where}: 'stages' must be {{'names': [...], 'completed': [0/1, ...]}}, got "
+                                 f"{stages!r}")
             names, done = list(stages["names"]), list(stages.get("completed", [0] * len(stages["names"])))
             if len(names) != len(done) or any(int(x) not in (0, 1) for x in done):
                 raise ValueError(f"{where}: stage marks must be one 0/1 per stage name, got {stages!r}")
@@ -333,7 +336,8 @@ class DatasetWriter:
         cursor = info["cursor"]
         max_frames = int(info.get("omega0_max_frames_per_file", DEFAULT_MAX_FRAMES_PER_FILE))
         data = self._target(cursor["data"], DATA_PATH, None, info["data_files_size_in_mb"], T, max_frames)
-        episodes = self._target(cursor["episodes"], EPISODES_PATH, None, info["data_files_size_in_mb"], 1, EPISODES_PER_FILE)
+        episodes = self._target(cursor["episodes"], EPISODES_PATH, None, info["data_files_size_in_mb"], 1,
+                                EPISODES_PER_FILE)
         videos = {
             key: self._target(cursor["videos"][key], VIDEO_PATH, key, info["video_files_size_in_mb"], T, max_frames)
             for key in self.views
@@ -349,7 +353,8 @@ class DatasetWriter:
                 "episode_index": slot.index,
                 "data": {"path": str(slot.data_path(root).relative_to(root)), "rows_before": slot.data[2]},
                 "episodes": {"path": str(slot.episodes_path(root).relative_to(root)), "rows_before": slot.episodes[2]},
-                "videos": {k: {"path": str(slot.video_path(root, k).relative_to(root)), "frames_before": slot.videos[k][2]}
+                "videos": {k: {"path": str(slot.video_path(root, k).relative_to(root)),
+                               "frames_before": slot.videos[k][2]}
                            for k in self.views},
             },
         )
@@ -402,7 +407,8 @@ class DatasetWriter:
             "meta/episodes/chunk_index": slot.episodes[0],
             "meta/episodes/file_index": slot.episodes[1],
             "stages/names": list(stages["names"]) if stages else None,
-            "stages/completed": [int(x) for x in stages.get("completed", [0] * len(stages["names"]))] if stages else None,
+            "stages/completed": ([int(x) for x in stages.get("completed", [0] * len(stages["names"]))]
+                                 if stages else None),
             **episode_stats_columns(
                 {
                     **{k: np.asarray(ep[k], dtype=np.float32) for k in _NUMERIC if k in self.features},
@@ -436,7 +442,8 @@ class DatasetWriter:
         info["splits"] = {"train": f"0:{slot.index + 1}"}
         atomic_write_json(self.root / INFO_PATH, info)
 
-    def _target(self, cur: list[int], template: str, key: str | None, limit_mb: float, adding: int, max_units: int) -> tuple[int, int, int]:
+    def _target(self, cur: list[int], template: str, key: str | None, limit_mb: float, adding: int,
+                max_units: int) -> tuple[int, int, int]:
         """(chunk, file, units already in it) for the next write, rolling over a full file."""
         c, f, n = cur
         path = self.root / template.format(chunk_index=c, file_index=f, video_key=key)
@@ -485,7 +492,8 @@ class DatasetWriter:
             elif k.startswith("stats/"):
                 nested = bool(v) and isinstance(v[0], list)  # image stats: (C, 1, 1)
                 leaf = v[0][0][0] if nested else v[0]
-                elem = pa.int64() if isinstance(leaf, (int, np.integer)) and not isinstance(leaf, bool) else pa.float64()
+                integer = isinstance(leaf, (int, np.integer)) and not isinstance(leaf, bool)
+                elem = pa.int64() if integer else pa.float64()
                 typ = pa.list_(pa.list_(pa.list_(elem))) if nested else pa.list_(elem)
             else:
                 typ = pa.int64()

@@ -50,7 +50,8 @@ def add_rollout_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--tasks", required=True, help="comma-separated task names, or 'all'")
     p.add_argument("--trials", type=int, default=10, help="trials per task (trial i uses seed SEED+i)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--max-steps", type=int, default=None, help="cap on control steps per trial (default: the task's time limit)")
+    p.add_argument("--max-steps", type=int, default=None,
+                   help="cap on control steps per trial (default: the task's time limit)")
     p.add_argument("--controller", default=None, help="motion codec checkpoint dir (default: shipped)")
     p.add_argument("--execute", type=int, default=None, help="executor: actions executed per plan (K)")
     p.add_argument("--delay", type=int, default=0,

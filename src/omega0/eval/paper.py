@@ -72,7 +72,8 @@ TABLES: dict[str, tuple[Row, ...]] = {
     ),
     "ablation": (
         Row("no_state", "w/o robot state", ("model.view_mode=ego", "model.use_state=false"), (60.9, 29.8, 75.6)),
-        Row("no_vlm_prefix", "w/o VLM prefix", ("model.view_mode=ego", "model.use_vlm_prefix=false"), (66.4, 31.7, 79.8)),
+        Row("no_vlm_prefix", "w/o VLM prefix", ("model.view_mode=ego", "model.use_vlm_prefix=false"),
+            (66.4, 31.7, 79.8)),
         Row("no_video_query", "w/o video query", ("model.view_mode=ego", "model.use_video_queries=false"),
             (64.5, 30.6, 77.9)),
         Row("no_rtc", "w/o RTC", ("model.view_mode=ego", "rtc=false"), (71.8, 33.4, 84.1)),

@@ -18,11 +18,13 @@ def markdown_table(report: dict) -> str:
     rows = ["| task | trials | stages | success rate (%) | score | progress (%) |", "|---|---:|---:|---:|---:|---:|"]
     for name, t in report["tasks"].items():
         rows.append(
-            f"| {name} | {t['trials']} | {t['stages']} | {t['success_rate']:.1f} | {t['score']:.2f} | {t['progress']:.1f} |"
+            f"| {name} | {t['trials']} | {t['stages']} | {t['success_rate']:.1f} | {t['score']:.2f} | "
+            f"{t['progress']:.1f} |"
         )
     o = report["overall"]
     rows.append(
-        f"| **overall** | | {o['score_max']} | {o['success_rate']:.1f} | {o['score']:.2f} / {o['score_max']} | {o['progress']:.1f} |"
+        f"| **overall** | | {o['score_max']} | {o['success_rate']:.1f} | {o['score']:.2f} / {o['score_max']} | "
+        f"{o['progress']:.1f} |"
     )
     return "\n".join(rows) + "\n"
 
@@ -51,7 +53,8 @@ def write_report(report: dict, out_dir: str | Path) -> list[Path]:
                 ax.hlines(report["tasks"][n]["stages"], i - 0.4, i + 0.4, colors="#999999", linestyles="dashed")
         ax.set_ylim(0, ymax * 1.08)
         ax.bar_label(bars, fmt="%.1f", fontsize=7)
-        ax.set_title(f"{label}; overall {report['overall'][key]:.1f}" + (f" / {report['overall']['score_max']}" if key == "score" else ""), fontsize=9)
+        of_max = f" / {report['overall']['score_max']}" if key == "score" else ""
+        ax.set_title(f"{label}; overall {report['overall'][key]:.1f}" + of_max, fontsize=9)
         fig.tight_layout()
         path = atomic_write(out / f"{key}.png", partial(fig.savefig, format="png"))
         plt.close(fig)

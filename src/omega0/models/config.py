@@ -85,7 +85,8 @@ class Omega0Config:
         if self.horizon < 2:
             errors.append(f"horizon must be >= 2, got {self.horizon}")
         if self.use_video_queries and (self.future_frames < 4 or self.future_frames % 4):
-            errors.append(f"future_frames must be a positive multiple of 4 (Wan's temporal factor), got {self.future_frames}")
+            errors.append("future_frames must be a positive multiple of 4 (Wan's temporal factor), got "
+                          f"{self.future_frames}")
         if self.image_encoder not in IMAGE_ENCODERS:
             errors.append(f"image_encoder must be one of {IMAGE_ENCODERS}, got {self.image_encoder!r}")
         if self.view_mode not in VIEW_MODES:

@@ -190,7 +190,8 @@ class NoiseSchedule:
             dir_coef = (1 - a_prev - sigma**2).clamp(min=0).sqrt()
             z_next = a_prev.sqrt() * x0.double() + dir_coef * eps
             if eta > 0 and i + 1 < len(ts):
-                z_next = z_next + sigma * torch.randn(z.shape, generator=generator, dtype=torch.float64, device=z.device)
+                z_next = z_next + sigma * torch.randn(z.shape, generator=generator, dtype=torch.float64,
+                                                      device=z.device)
             z = z_next.to(noise.dtype)
         if M:
             z[:, :M] = prefix

@@ -321,7 +321,8 @@ class WanVideoEncoder(nn.Module):
         """
         K, T = int(future_frames), frames.shape[0]
         if K % self.temporal or K <= 0:
-            raise ValueError(f"future_frames K={K} must be a positive multiple of Wan's temporal factor {self.temporal}")
+            raise ValueError(f"future_frames K={K} must be a positive multiple of Wan's temporal factor "
+                             f"{self.temporal}")
         z = self.encode_stream(frames, window)  # (16, T, h, w)
         ends = torch.arange(T, device=z.device)[:, None] + self.temporal * torch.arange(1, K // self.temporal + 1,
                                                                                         device=z.device)

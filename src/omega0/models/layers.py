@@ -68,7 +68,8 @@ class SelfBlock(nn.Module):
         self.norm1, self.attn = nn.LayerNorm(dim), Attention(dim, heads, rope)
         self.norm2, self.mlp = nn.LayerNorm(dim), mlp(dim, mlp_ratio)
 
-    def forward(self, x: torch.Tensor, pos: torch.Tensor | None = None, mask: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, pos: torch.Tensor | None = None,
+                mask: torch.Tensor | None = None) -> torch.Tensor:
         x = x + self.attn(self.norm1(x), x_pos=pos, ctx_mask=mask)
         return x + self.mlp(self.norm2(x))
 

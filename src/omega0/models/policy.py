@@ -88,7 +88,8 @@ class Omega0Policy(nn.Module):
         )
         self.predictor = JointPredictor(config.predictor, shapes)
         d = config.dit
-        self.state_encoder = StateEncoder(self.embodiment.state_dim, d.width, d.state_hidden) if config.use_state else None
+        self.state_encoder = (StateEncoder(self.embodiment.state_dim, d.width, d.state_hidden)
+                              if config.use_state else None)
         self.fusion = ConditionFusion(config.predictor.width, enc.text_dim, d.width, d.heads, d.fusion_depth,
                                       config.horizon, config.use_state, d.mlp_ratio)
         self.dit = ActionDiT(d, self.embodiment.action_dim, config.horizon)
@@ -145,7 +146,8 @@ class Omega0Policy(nn.Module):
         t = batch[TASK]
         return [t] * B if isinstance(t, str) else list(t)
 
-    def _gather_images(self, batch: Mapping, keys: list[str], prefix: str = "") -> dict[str, tuple[list[int], torch.Tensor]]:
+    def _gather_images(self, batch: Mapping, keys: list[str],
+                       prefix: str = "") -> dict[str, tuple[list[int], torch.Tensor]]:
         """Group examples by view key: {key: (indices, images of those examples)}."""
         groups: dict[str, list[int]] = {}
         for i, k in enumerate(keys):
@@ -216,8 +218,9 @@ class Omega0Policy(nn.Module):
             else:
                 out["features.future"] = torch.as_tensor(obs["features.future"]).to(dev).float()
                 m = obs.get("features.future_mask")
-                out["features.future_mask"] = (torch.ones(out["features.future"].shape[:3:2], dtype=torch.bool,
-                                                          device=dev) if m is None else torch.as_tensor(m).to(dev).bool())
+                out["features.future_mask"] = (
+                    torch.ones(out["features.future"].shape[:3:2], dtype=torch.bool, device=dev) if m is None
+                    else torch.as_tensor(m).to(dev).bool())
         return out
 
     # ------------------------------------------------------------------ the network

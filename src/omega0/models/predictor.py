@@ -110,7 +110,8 @@ class JointPredictor(nn.Module):
                 ), persistent=False
             )
             self.video_self = nn.ModuleList(SelfBlock(W, c.heads, self.rope, c.mlp_ratio) for _ in range(c.query_depth))
-            self.video_cross = nn.ModuleList(CrossBlock(W, c.heads, self.rope, c.mlp_ratio) for _ in range(c.cross_depth))
+            self.video_cross = nn.ModuleList(CrossBlock(W, c.heads, self.rope, c.mlp_ratio)
+                                             for _ in range(c.cross_depth))
             self.motion_video = nn.ModuleList(
                 CrossBlock(W, c.heads, self.rope, c.mlp_ratio) for _ in range(c.motion_video_depth)
             )
@@ -136,7 +137,8 @@ class JointPredictor(nn.Module):
         masks.append(torch.ones(B, 1, dtype=torch.bool, device=dev))
         n_free += f_text.shape[1] + 1
         if f_img.shape[1] != self.img_pos.shape[0]:
-            raise ValueError(f"'features.image' has {f_img.shape[1]} tokens; this predictor expects {self.img_pos.shape[0]}")
+            raise ValueError(f"'features.image' has {f_img.shape[1]} tokens; this predictor expects "
+                             f"{self.img_pos.shape[0]}")
         img = self.img_proj(f_img) + self.segment[3]  # (B, N_img, W)
         tokens.append(img if self.img_abs_pos is None else img + self.img_abs_pos)
         masks.append(torch.ones(B, f_img.shape[1], dtype=torch.bool, device=dev))

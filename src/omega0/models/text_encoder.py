@@ -76,9 +76,9 @@ class T5TextEncoder(nn.Module):
         if config.path is not None:
             return cls.from_pretrained(config.path, config)
         tok = byte_tokenizer()
-        hf = HFT5Config(vocab_size=max(len(tok), config.vocab_size), d_model=config.d_model, d_ff=config.d_ff, d_kv=config.d_kv,
-                        num_layers=config.num_layers, num_heads=config.num_heads, feed_forward_proj="gated-gelu",
-                        pad_token_id=0, eos_token_id=1, decoder_start_token_id=0)
+        hf = HFT5Config(vocab_size=max(len(tok), config.vocab_size), d_model=config.d_model, d_ff=config.d_ff,
+                        d_kv=config.d_kv, num_layers=config.num_layers, num_heads=config.num_heads,
+                        feed_forward_proj="gated-gelu", pad_token_id=0, eos_token_id=1, decoder_start_token_id=0)
         return cls(T5EncoderModel(hf), tok, config)
 
     @classmethod

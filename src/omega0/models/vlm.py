@@ -103,7 +103,8 @@ class ActionVLMConfig:
         if self.dtype not in ("float32", "bfloat16"):
             raise ValueError(f"ActionVLMConfig.dtype must be 'float32' or 'bfloat16', got {self.dtype!r}")
         if self.head_dim % 2 or self.text_hidden % self.text_heads or self.text_heads % self.text_kv_heads:
-            raise ValueError("ActionVLMConfig: head_dim must be even, text_heads | text_hidden, text_kv_heads | text_heads")
+            raise ValueError("ActionVLMConfig: head_dim must be even, text_heads | text_hidden, text_kv_heads | "
+                             "text_heads")
 
     @property
     def torch_dtype(self) -> torch.dtype:
@@ -221,7 +222,8 @@ class ActionVLM(nn.Module):
         if (root / CHECKPOINT_CONFIG).is_file():
             return cls._from_checkpoint(root)
         if fast_tokenizer is None:
-            raise ValueError(f"action VLM: {str(root)!r} is a Qwen3-VL dir (no {CHECKPOINT_CONFIG}); pass fast_tokenizer=")
+            raise ValueError(f"action VLM: {str(root)!r} is a Qwen3-VL dir (no {CHECKPOINT_CONFIG}); pass "
+                             "fast_tokenizer=")
         config = replace(config or VLM_PRESETS["full"], backbone_dir=str(root))
         return cls._from_qwen_dir(root, config, fast_tokenizer)
 
@@ -239,7 +241,8 @@ class ActionVLM(nn.Module):
             config.image_size, ref.patch_size, ref.merge_size, ref.temporal_patch_size,
             image_mean=list(ref.image_mean), image_std=list(ref.image_std),
         )
-        backbone = Qwen3VLForConditionalGeneration.from_pretrained(root, dtype=config.torch_dtype, local_files_only=True)
+        backbone = Qwen3VLForConditionalGeneration.from_pretrained(root, dtype=config.torch_dtype,
+                                                                   local_files_only=True)
         add_action_tokens(text_tok, fast_tokenizer.vocab_size, config.feature_tokens)
         return cls(config, fast_tokenizer, backbone, text_tok, image_processor)
 
@@ -267,11 +270,14 @@ class ActionVLM(nn.Module):
         from transformers import PreTrainedTokenizerFast, Qwen3VLConfig, Qwen3VLForConditionalGeneration
         from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import Qwen2VLImageProcessorPil
 
-        _require_files(root, "action VLM checkpoint", ((CHECKPOINT_CONFIG,), ("backbone_config.json",), ("model.safetensors",),
-                       ("fast_tokenizer/config.json",), ("text_tokenizer/tokenizer.json",), ("image_processor/preprocessor_config.json",)))
+        _require_files(root, "action VLM checkpoint",
+                       ((CHECKPOINT_CONFIG,), ("backbone_config.json",), ("model.safetensors",),
+                        ("fast_tokenizer/config.json",), ("text_tokenizer/tokenizer.json",),
+                        ("image_processor/preprocessor_config.json",)))
         meta = json.loads((root / CHECKPOINT_CONFIG).read_text())
         if meta.get("format") != CHECKPOINT_FORMAT or meta.get("version") != CHECKPOINT_VERSION:
-            raise ValueError(f"{root / CHECKPOINT_CONFIG}: not an action-VLM checkpoint v{CHECKPOINT_VERSION} ({meta.get('format')!r} v{meta.get('version')!r})")
+            raise ValueError(f"{root / CHECKPOINT_CONFIG}: not an action-VLM checkpoint v{CHECKPOINT_VERSION} "
+                             f"({meta.get('format')!r} v{meta.get('version')!r})")
         known = {f.name for f in fields(ActionVLMConfig)}
         if set(meta["config"]) - known:
             raise ValueError(f"{root / CHECKPOINT_CONFIG}: unknown config fields {sorted(set(meta['config']) - known)}")
@@ -294,10 +300,12 @@ class ActionVLM(nn.Module):
         missing, unexpected = load_model(vlm, str(root / "model.safetensors"), strict=False)
         tied = {"backbone.lm_head.weight"}
         if unexpected or set(missing) - tied:
-            raise ValueError(f"{root / 'model.safetensors'} does not match the model: missing {sorted(set(missing) - tied)[:5]}, unexpected {unexpected[:5]}")
+            raise ValueError(f"{root / 'model.safetensors'} does not match the model: missing "
+                             f"{sorted(set(missing) - tied)[:5]}, unexpected {unexpected[:5]}")
         saved = meta.get("fingerprint")
         if saved and vlm.fingerprint() != saved:
-            raise ValueError(f"{root}: weights do not reproduce the saved fingerprint {saved} (corrupt or mixed checkpoint)")
+            raise ValueError(f"{root}: weights do not reproduce the saved fingerprint {saved} (corrupt or mixed "
+                             "checkpoint)")
         return vlm
 
     # ------------------------------------------------------------------ properties
@@ -349,7 +357,8 @@ class ActionVLM(nn.Module):
             return torch.as_tensor(batch["view"]).long().reshape(-1), images, tasks
         keys = [k for k in VIEW_KEYS if k in batch]
         if not keys:
-            raise KeyError(f"action-VLM batch has no image: expected one of {list(VIEW_KEYS)} or 'images'; keys: {sorted(batch)}")
+            raise KeyError(f"action-VLM batch has no image: expected one of {list(VIEW_KEYS)} or 'images'; keys: "
+                           f"{sorted(batch)}")
         b = len(batch[keys[0]])
         tasks = [tasks] * b if isinstance(tasks, str) else list(tasks)
         key_of_view = {VIEW_IDS[VIEW_NAMES[k]]: k for k in keys}
@@ -489,7 +498,8 @@ class ActionVLM(nn.Module):
         view, images, tasks = self.batch_views(batch)
         pred = self.generate_actions(view, images, tasks, max_new_tokens=max_new_tokens)
         truth = batch[ACTION].detach().float().cpu()
-        return {"action_l1": float((pred.chunks - truth).abs().mean()), "malformed_rate": float(pred.malformed.float().mean())}
+        return {"action_l1": float((pred.chunks - truth).abs().mean()),
+                "malformed_rate": float(pred.malformed.float().mean())}
 
     def fingerprint(self) -> str:
         """sha256 (16 hex) of the config, both tokenizers and every weight: the feature-cache key."""
@@ -522,7 +532,8 @@ def _synthetic_fast_tokenizer() -> FastTokenizer:
     from omega0.tokenizer.synthetic import smooth_chunks
 
     logger.info("ActionVLM: no FAST tokenizer given; fitting one on synthetic chunks (tests / tiny preset only)")
-    return FastTokenizer.fit(smooth_chunks(256, 25, rng=np.random.default_rng(0)), FastTokenizerConfig(horizon=25, vocab_size=512))
+    return FastTokenizer.fit(smooth_chunks(256, 25, rng=np.random.default_rng(0)),
+                             FastTokenizerConfig(horizon=25, vocab_size=512))
 
 
 def _config_dict(config: ActionVLMConfig) -> dict:

@@ -28,7 +28,8 @@ def tiny_backbone(config, text_tokenizer):
             num_key_value_heads=config.text_kv_heads,
             head_dim=config.head_dim,
             max_position_embeddings=4096,
-            rope_parameters={"rope_type": "default", "rope_theta": 10000.0, "mrope_section": mrope, "mrope_interleaved": True},
+            rope_parameters={"rope_type": "default", "rope_theta": 10000.0, "mrope_section": mrope,
+                             "mrope_interleaved": True},
             pad_token_id=text_tokenizer.pad_token_id,
         ),
         vision_config=dict(

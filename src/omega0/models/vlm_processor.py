@@ -27,7 +27,8 @@ import torch
 VIEW_TOKENS = ("<|view_ego|>", "<|view_exo|>", "<|view_exo_depth|>")  # index = view id (0 ego, 1 exo, 2 exo_depth)
 ACTION_START = "<|action_start|>"
 ACTION_END = "<|action_end|>"
-QWEN_SPECIAL = ("<|endoftext|>", "<|im_start|>", "<|im_end|>", "<|vision_start|>", "<|vision_end|>", "<|image_pad|>", "<|video_pad|>")
+QWEN_SPECIAL = ("<|endoftext|>", "<|im_start|>", "<|im_end|>", "<|vision_start|>", "<|vision_end|>", "<|image_pad|>",
+                "<|video_pad|>")
 DEPTH_MAX_MM = 4000.0  # depth (uint16 mm) clipped to [0, 4 m] -> gray image (same range as the other backbones)
 IGNORE_INDEX = -100
 
@@ -116,7 +117,8 @@ def build_tiny_text_tokenizer():
     )
 
 
-def build_image_processor(image_size: int, patch_size: int = 16, merge_size: int = 2, temporal_patch_size: int = 2, **kwargs):
+def build_image_processor(image_size: int, patch_size: int = 16, merge_size: int = 2, temporal_patch_size: int = 2,
+                          **kwargs):
     """`Qwen2VLImageProcessorPil` resizing every image to image_size x image_size pixels.
 
     min_pixels = max_pixels = image_size**2 fixes the grid, so a square image always gives

@@ -19,8 +19,9 @@ The decoder runs at 50 Hz; the policy emits latents at 30 Hz. `LatentResampler` 
 each 30 Hz step into its 50 Hz ticks (2, 2, 1, 2, 2, 1, ...) and either interpolates
 linearly in time from the previous latent to the new one ("linear": the new latent is
 reached one decoder tick before its policy step ends, so at most 1/30 - 1/50 s = 13 ms
-behind a hold; ticks after that hold it) or holds the new latent for the step ("hold"). SONIC's own tokens are FSQ-quantized;
-interpolated values lie between levels, which the decoder accepts as floats.
+behind a hold; ticks after that hold it) or holds the new latent for the step ("hold").
+SONIC's own tokens are FSQ-quantized; interpolated values lie between levels, which the
+decoder accepts as floats.
 
 To run on a robot, download the release (huggingface `nvidia/GEAR-SONIC`, or
 `download_from_hf.py` in GR00T-WholeBodyControl) and pass
@@ -282,7 +283,8 @@ class SonicOnnxController:
         q = np.asarray(p.joint_pos, dtype=np.float64)
         dq = np.asarray(p.joint_vel, dtype=np.float64)
         if q.shape != (SONIC_NUM_JOINTS,) or dq.shape != (SONIC_NUM_JOINTS,):
-            raise ValueError(f"robot read: joint_pos/joint_vel must be ({SONIC_NUM_JOINTS},), got {q.shape}, {dq.shape}")
+            raise ValueError(f"robot read: joint_pos/joint_vel must be ({SONIC_NUM_JOINTS},), got {q.shape}, "
+                             f"{dq.shape}")
         return {
             "ang_vel": np.asarray(p.base_ang_vel, dtype=np.float64).reshape(3),
             "joint_pos": (q - self._default)[ISAACLAB_TO_MUJOCO],  # IsaacLab order

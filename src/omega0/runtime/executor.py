@@ -85,9 +85,11 @@ class ExecutorConfig:
         if not 1 <= K <= H:
             raise ValueError(f"ExecutorConfig.execute must be in [1, horizon={H}], got {K}")
         if not 0 <= self.max_prefix <= H - K:
-            raise ValueError(f"ExecutorConfig.max_prefix must be in [0, horizon - execute = {H - K}], got {self.max_prefix}")
+            raise ValueError(f"ExecutorConfig.max_prefix must be in [0, horizon - execute = {H - K}], got "
+                             f"{self.max_prefix}")
         if self.prefix is not None and not 0 <= self.prefix <= self.max_prefix:
-            raise ValueError(f"ExecutorConfig.prefix must be None or in [0, max_prefix={self.max_prefix}], got {self.prefix}")
+            raise ValueError(f"ExecutorConfig.prefix must be None or in [0, max_prefix={self.max_prefix}], got "
+                             f"{self.prefix}")
         if not 0 <= self.overlap <= H - K:
             raise ValueError(f"ExecutorConfig.overlap must be in [0, horizon - execute = {H - K}], got {self.overlap}")
         if self.fps <= 0:

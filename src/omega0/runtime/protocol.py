@@ -60,13 +60,15 @@ def decode_array(obj: dict[str, Any], field: str = "array") -> np.ndarray:
     if not isinstance(shape, (list, tuple)) or len(shape) > MAX_ARRAY_DIMS or not all(
         isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in shape
     ):
-        raise ProtocolError(f"{field}: shape must be a list of at most {MAX_ARRAY_DIMS} non-negative ints, got {shape!r}")
+        raise ProtocolError(f"{field}: shape must be a list of at most {MAX_ARRAY_DIMS} non-negative ints, got "
+                            f"{shape!r}")
     if not isinstance(data, (bytes, bytearray)):
         raise ProtocolError(f"{field}: data must be raw bytes, got {type(data).__name__}")
     np_dtype = np.dtype(dtype)
     expected = math.prod(shape) * np_dtype.itemsize
     if len(data) != expected:
-        raise ProtocolError(f"{field}: {len(data)} bytes do not match dtype {dtype} and shape {list(shape)} ({expected} bytes)")
+        raise ProtocolError(f"{field}: {len(data)} bytes do not match dtype {dtype} and shape {list(shape)} "
+                            f"({expected} bytes)")
     return np.frombuffer(data, dtype=np_dtype).reshape(shape)
 
 

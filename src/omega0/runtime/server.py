@@ -515,7 +515,8 @@ def _optional_array(msg: dict[str, Any], name: str, shape: tuple[int | None, ...
     if arr.ndim == len(shape) - 1:
         arr = arr[None]
     if arr.ndim != len(shape) or any(w is not None and s != w for s, w in zip(arr.shape, shape, strict=True)):
-        raise ProtocolError(f"'{name}': shape {tuple(arr.shape)}, expected {tuple('M' if w is None else w for w in shape)}")
+        raise ProtocolError(f"'{name}': shape {tuple(arr.shape)}, expected "
+                            f"{tuple('M' if w is None else w for w in shape)}")
     if max_len is not None and arr.shape[1] > max_len:
         raise ProtocolError(f"'{name}': length {arr.shape[1]} exceeds the horizon {max_len}")
     return _finite_float32(arr, f"'{name}'")

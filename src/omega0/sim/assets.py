@@ -117,7 +117,8 @@ def read_stl(path: Path) -> tuple[np.ndarray, np.ndarray]:
         rec = np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
         tri = np.frombuffer(raw, rec, count=n, offset=84)["v"].reshape(-1, 3)  # (3F, 3)
     elif raw.lstrip().startswith(b"solid"):
-        lines = [ln.split()[1:4] for ln in raw.decode("ascii", "replace").splitlines() if ln.strip().startswith("vertex")]
+        lines = [ln.split()[1:4] for ln in raw.decode("ascii", "replace").splitlines()
+                 if ln.strip().startswith("vertex")]
         tri = np.asarray(lines, np.float32)
         if tri.shape[0] % 3:
             raise ValueError(f"{path}: ASCII STL with {tri.shape[0]} vertices, not a multiple of 3")

@@ -35,7 +35,8 @@ def register(subparsers, name: str, help_text: str) -> None:
         "report reconstruction (and, with experts, closed-loop tracking) errors, and save the checkpoint.",
     )
     p.add_argument("--out", type=Path, default=None, help="checkpoint directory (default: the shipped asset dir)")
-    p.add_argument("--steps", type=int, default=3000, help="optimizer steps of the first round (the fine-tuning round adds half as many)")
+    p.add_argument("--steps", type=int, default=3000,
+                   help="optimizer steps of the first round (the fine-tuning round adds half as many)")
     p.add_argument("--preset", default="sim", help="codec size preset (tiny, sim)")
     p.add_argument(
         "--source", choices=("synthetic", "experts", "mixed"), default="mixed",
@@ -52,7 +53,8 @@ def register(subparsers, name: str, help_text: str) -> None:
                    help="encode absolute joint targets (smooth; errors do not carry over) or targets relative to "
                    "the current joints (the codec before 2026-12-15)")
     p.add_argument("--latent-noise", type=float, default=0.05,
-                   help="std of the noise added to the latent the decoder sees in training (robustness to policy errors)")
+                   help="std of the noise added to the latent the decoder sees in training (robustness to policy "
+                        "errors)")
     p.add_argument("--temporal-weight", type=float, default=0.005,
                    help="weight of the consecutive-frame latent difference (a smoother latent)")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
@@ -72,7 +74,8 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--workers", type=int, default=1, help="parallel workers (one renderer each)")
     p.add_argument("--seed", type=int, default=0, help="episode i uses seed SEED+i")
     p.add_argument("--keep-failed", action="store_true", help="also keep episodes where the expert failed")
-    p.add_argument("--max-steps", type=int, default=None, help="cap on control steps per episode (default: the task's time limit)")
+    p.add_argument("--max-steps", type=int, default=None,
+                   help="cap on control steps per episode (default: the task's time limit)")
     p.add_argument("--controller", type=Path, default=None, help="motion codec checkpoint dir (default: shipped)")
     p.add_argument("--no-replay-check", action="store_true",
                    help="skip replaying each episode's recorded latents open-loop (reported as replay success)")
@@ -91,7 +94,8 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--tasks", default="all", help="comma-separated task names, or 'all'")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--from-datasets", type=Path, default=None,
-                   help="take episode 0 of DIR/<task> (datasets written by `sim collect`) instead of running the expert")
+                   help="take episode 0 of DIR/<task> (datasets written by `sim collect`) instead of running the "
+                        "expert")
     p.set_defaults(func=_task_images)
 
     add_merge_parser(sub, help_text="merge ω-HOME datasets into a new one (`omega0 data merge`)")
@@ -147,14 +151,15 @@ def _collect(args: argparse.Namespace) -> int:
     cfg = CollectConfig(
         task=args.task, episodes=args.episodes, workers=args.workers, seed=args.seed,
         keep_failed=args.keep_failed, max_steps=args.max_steps,
-        controller_dir=str(args.controller) if args.controller else None, replay_check=not args.no_replay_check and not args.action_noise,
-        action_noise=args.action_noise,
+        controller_dir=str(args.controller) if args.controller else None,
+        replay_check=not args.no_replay_check and not args.action_noise, action_noise=args.action_noise,
     )
     summary = collect(args.out, cfg)
     print(
         f"{summary['task']}: {summary['kept']} episodes kept of {summary['attempted']} "
         f"({summary['succeeded']} expert successes, {summary['dropped']} dropped) -> {args.out}  "
-        f"[{summary['seconds_per_episode']:.2f} s/episode wall, {summary['recording_seconds_per_episode']:.2f} s recording]"
+        f"[{summary['seconds_per_episode']:.2f} s/episode wall, {summary['recording_seconds_per_episode']:.2f} s "
+        "recording]"
     )
     if "replay_success_rate" in summary:
         print(f"  expert success through the latent controller {100 * summary['success_rate']:.0f}%; "

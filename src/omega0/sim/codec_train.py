@@ -417,7 +417,8 @@ def expert_codec_samples(
     return np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out])
 
 
-def expert_samples(tasks: list[str], episodes: int, window: int, seed: int, workers: int = 1) -> tuple[np.ndarray, np.ndarray]:
+def expert_samples(tasks: list[str], episodes: int, window: int, seed: int,
+                   workers: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """(reference window, proprio) pairs from the task experts, the world tracking their raw references."""
     jobs = [(t, seed + i, None) for t in tasks for i in range(episodes)]
     out = _run_expert_jobs(jobs, workers, "expert motions")
@@ -535,7 +536,8 @@ def format_report(report: dict) -> str:
                  f"height MAE {rec['height_mae_m']:.4f} m")
     tr = report.get("tracking_synthetic_heldout")
     if tr:
-        lines.append(f"  closed-loop tracking in the World (held-out synthetic motions): joints MAE {tr['joint_mae_rad']:.4f} rad "
+        lines.append("  closed-loop tracking in the World (held-out synthetic motions): joints MAE "
+                     f"{tr['joint_mae_rad']:.4f} rad "
                      f"(p99 {tr['joint_p99_rad']:.4f}), base velocity MAE {tr['base_velocity_mae_mps']:.4f} m/s")
     for task, tr in report.get("tracking", {}).items():
         lines.append(f"  tracking {task}: joints MAE {tr['joint_mae_rad']:.4f} rad, base position drift "

@@ -143,7 +143,8 @@ def run_expert_episode(
     def after_step(obs):
         proprio = np.asarray(env.world.proprio(), dtype=np.float32)
         achieved.append(proprio_to_frame(torch.as_tensor(proprio)).numpy())
-        base_err.append(_base_step_error(pose_before, driver.decided[-1].window[0], env.world.base_pose(), 1.0 / env.fps))
+        base_err.append(_base_step_error(pose_before, driver.decided[-1].window[0], env.world.base_pose(),
+                                         1.0 / env.fps))
 
     run = run_episode(env, seed, act, max_steps, after_step=after_step)
     decided = driver.decided
@@ -276,7 +277,8 @@ def _worker(cfg: CollectConfig, seeds: list[int], shard: str, queue) -> None:
         torch.set_num_threads(1)
         codec = load_codec(cfg.controller_dir)
         env = make_env(cfg.task, codec=codec, max_steps=cfg.max_steps, render=True)
-        replay_env = make_env(cfg.task, codec=codec, max_steps=cfg.max_steps, render=False) if cfg.replay_check else None
+        replay_env = (make_env(cfg.task, codec=codec, max_steps=cfg.max_steps, render=False)
+                      if cfg.replay_check else None)
         writer = None
         try:
             for seed in seeds:
@@ -312,7 +314,8 @@ def collect(out: str | os.PathLike, cfg: CollectConfig) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.collect.", dir=out.parent))
     seeds = [cfg.seed + i for i in range(cfg.episodes)]
     workers = min(cfg.workers, len(seeds))
-    blocks = [[int(s) for s in b] for b in np.array_split(np.asarray(seeds), workers)]  # contiguous: merge keeps seed order
+    # contiguous: merge keeps seed order
+    blocks = [[int(s) for s in b] for b in np.array_split(np.asarray(seeds), workers)]
     shards = [str(tmp / f"shard_{k:03d}") for k in range(workers)]
     t0 = time.time()
     try:
@@ -360,7 +363,8 @@ def _run_in_processes(cfg: CollectConfig, blocks: list[list[int]], shards: list[
 
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
-    procs = [ctx.Process(target=_worker, args=(cfg, b, s, queue), daemon=True) for b, s in zip(blocks, shards, strict=True)]
+    procs = [ctx.Process(target=_worker, args=(cfg, b, s, queue), daemon=True)
+             for b, s in zip(blocks, shards, strict=True)]
     for p in procs:
         p.start()
     reports, done = [], 0

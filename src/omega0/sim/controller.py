@@ -348,7 +348,8 @@ class MotionCodec(nn.Module):
         expected = set(codec.state_dict())
         missing, extra = expected - set(state), set(state) - expected
         if missing or extra:
-            raise ValueError(f"{w_path}: tensors do not match the config (missing {sorted(missing)}, extra {sorted(extra)})")
+            raise ValueError(f"{w_path}: tensors do not match the config (missing {sorted(missing)}, extra "
+                             f"{sorted(extra)})")
         try:
             codec.load_state_dict(state)
         except RuntimeError as exc:

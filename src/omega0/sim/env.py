@@ -168,7 +168,8 @@ class HouseholdEnv:
         if a.shape != (ACTION_DIM,):
             raise ValueError(f"HouseholdEnv.step: action must have shape ({ACTION_DIM},), got {a.shape}")
         if not np.all(np.isfinite(a)):
-            raise ValueError(f"HouseholdEnv.step: action is not finite at indices {np.flatnonzero(~np.isfinite(a)).tolist()}")
+            raise ValueError("HouseholdEnv.step: action is not finite at indices "
+                             f"{np.flatnonzero(~np.isfinite(a)).tolist()}")
         ctrl = self.controller
         if getattr(ctrl, "world", self.world) is not self.world:
             ctrl.world = self.world
@@ -214,7 +215,8 @@ class HouseholdEnv:
     def _conditions(self) -> list[bool]:
         cond = [bool(c) for c in self.task.check(self.world, self.layout)]
         if len(cond) != len(self.stages):
-            raise ValueError(f"task {self.task.name!r}: check() returned {len(cond)} conditions for {len(self.stages)} stages")
+            raise ValueError(f"task {self.task.name!r}: check() returned {len(cond)} conditions for {len(self.stages)} "
+                             "stages")
         return cond
 
     def _update_stages(self) -> int:

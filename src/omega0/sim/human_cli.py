@@ -18,10 +18,12 @@ def register(subparsers, name: str, help_text: str) -> None:
 
     def sources(p: argparse.ArgumentParser) -> None:
         p.add_argument("--source", required=True,
-                       help="'holosoma' (the demo motions in the holosoma-retargeting 0.1.0 wheel), or a joint-position "
+                       help="'holosoma' (the demo motions in the holosoma-retargeting 0.1.0 wheel), or a "
+                            "joint-position "
                             ".npz file or a folder of them (joint_positions (T,J,3), joint_names, fps[, up, height])")
         p.add_argument("--wheel", type=Path, default=None,
-                       help="the holosoma wheel (default: $OMEGA0_HOLOSOMA_WHEEL or ~/.cache/omega0/; `make human-data`)")
+                       help="the holosoma wheel (default: $OMEGA0_HOLOSOMA_WHEEL or ~/.cache/omega0/; `make "
+                            "human-data`)")
         p.add_argument("--sequences", type=int, default=None, help="only the first N sequences")
         p.add_argument("--max-seconds", type=float, default=None, help="cut each sequence to its first S seconds")
         p.add_argument("--json", action="store_true", help="print the summary as one JSON line at the end")
@@ -34,7 +36,8 @@ def register(subparsers, name: str, help_text: str) -> None:
     sources(p)
     p.add_argument("--out", type=Path, required=True, help="dataset directory (created; must not exist)")
     p.add_argument("--window-s", type=float, default=4.0, help="window length in seconds")
-    p.add_argument("--max-keypoint-error", type=float, default=0.08, help="m: mean retargeting keypoint error of a window")
+    p.add_argument("--max-keypoint-error", type=float, default=0.08,
+                   help="m: mean retargeting keypoint error of a window")
     p.add_argument("--max-error", "--max-joint-error", dest="max_joint_error", type=float, default=0.15,
                    help="rad: joint RMS tracking error of a window")
     p.add_argument("--max-base-drift", type=float, default=0.25, help="m: planar base drift from the reference path")
@@ -132,8 +135,8 @@ def _retarget(args: argparse.Namespace) -> int:
         rt = retargeter.retarget(motion)
         err = rt.keypoint_error_cm()
         slip = rt.foot_slip[rt.contacts]
-        rows.append({"name": rt.name, "source": rt.source, "frames": rt.frames, "keypoint_error_cm": round(err["mean"], 2),
-                     "keypoint_error_cm_p95": round(err["p95"], 2),
+        rows.append({"name": rt.name, "source": rt.source, "frames": rt.frames,
+                     "keypoint_error_cm": round(err["mean"], 2), "keypoint_error_cm_p95": round(err["p95"], 2),
                      "foot_slip_mm": round(float(slip.mean() * 1000), 3) if slip.size else 0.0,
                      "contact_fraction": [round(float(x), 3) for x in rt.contacts.mean(axis=0)]})
         print(f"{rt.name}: {rt.frames} frames, keypoint error {err['mean']:.1f} cm (p95 {err['p95']:.1f}), "
@@ -170,5 +173,6 @@ def _image(args: argparse.Namespace) -> int:
     atomic_write(args.out, lambda tmp: Image.fromarray(strip).save(tmp, format="PNG", optimize=True), suffix=".png")
     print(f"wrote {args.out} ({raw.name}: {args.frames} frames; top: human keypoints, bottom: the retargeted G1)")
     if args.json:
-        print(json.dumps({"out": str(args.out), "sequence": raw.name, "keypoint_error_cm": rt.keypoint_error_cm()["mean"]}))
+        print(json.dumps({"out": str(args.out), "sequence": raw.name,
+                          "keypoint_error_cm": rt.keypoint_error_cm()["mean"]}))
     return 0

@@ -60,7 +60,8 @@ class ReplayConfig:
 
     def __post_init__(self) -> None:
         if not 0 < self.min_window_s <= self.window_s:
-            raise ValueError(f"human replay: need 0 < min_window_s <= window_s, got {self.min_window_s}, {self.window_s}")
+            raise ValueError(f"human replay: need 0 < min_window_s <= window_s, got {self.min_window_s}, "
+                             f"{self.window_s}")
         for name in ("max_keypoint_error", "max_joint_error", "max_base_drift", "max_height_error"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"human replay: {name} must be > 0, got {getattr(self, name)}")
@@ -268,7 +269,8 @@ def replay_motions(raws: list[RawMotion], out: str | os.PathLike, cfg: ReplayCon
                     res.images = {}
                 windows.append(res)
             kept = [r for r in results if r.kept]
-            sequences.append({"name": rt.name, "source": rt.source, "frames": rt.frames, "scale": round(motion.scale, 4),
+            sequences.append({"name": rt.name, "source": rt.source, "frames": rt.frames,
+                              "scale": round(motion.scale, 4),
                               "keypoint_error_cm": round(float(rt.keypoint_error.mean() * 100), 2),
                               "foot_slip_mm": round(float(rt.foot_slip[rt.contacts].mean() * 1000), 3)
                               if rt.contacts.any() else 0.0,
@@ -286,7 +288,8 @@ def replay_motions(raws: list[RawMotion], out: str | os.PathLike, cfg: ReplayCon
     return summary
 
 
-def _summary(sequences: list[dict], windows: list[WindowResult], kp: np.ndarray, cfg: ReplayConfig, elapsed: float) -> dict:
+def _summary(sequences: list[dict], windows: list[WindowResult], kp: np.ndarray, cfg: ReplayConfig,
+             elapsed: float) -> dict:
     kept = [w for w in windows if w.kept]
     reasons = {r: sum(1 for w in windows if w.reason == r) for r in REASONS}
     return {

@@ -53,7 +53,8 @@ class SceneRenderer:
         from mujoco import gl_context
 
         if gl_context.GLContext is None:
-            raise RuntimeError("SceneRenderer: no OpenGL backend; set MUJOCO_GL=egl (or osmesa) before importing mujoco")
+            raise RuntimeError("SceneRenderer: no OpenGL backend; set MUJOCO_GL=egl (or osmesa) before importing "
+                               "mujoco")
         self._gl = gl_context.GLContext(width, height)
         self._gl.make_current()
         self._con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_50.value)
@@ -84,7 +85,8 @@ class SceneRenderer:
         z_ndc = 2.0 * np.flipud(self._depth).astype(np.float64) - 1.0
         metres = 2.0 * f * n / (f + n - z_ndc * (f - n))
         metres = np.where(self._depth_far(), 0.0, metres)  # nothing hit: 0 = no reading
-        return np.clip(np.nan_to_num(metres, nan=0.0, posinf=0.0, neginf=0.0) * 1000.0, 0, DEPTH_MAX_MM).round().astype(np.uint16)
+        mm = np.nan_to_num(metres, nan=0.0, posinf=0.0, neginf=0.0) * 1000.0
+        return np.clip(mm, 0, DEPTH_MAX_MM).round().astype(np.uint16)
 
     def _depth_far(self) -> np.ndarray:
         return np.flipud(self._depth) >= 1.0

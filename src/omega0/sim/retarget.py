@@ -148,7 +148,8 @@ def detect_contacts(keypoints: np.ndarray, fps: float, cfg: RetargetConfig) -> n
     out = np.zeros((keypoints.shape[0], 2), dtype=bool)
     for k, side in enumerate(SIDES):
         toe = keypoints[:, KP[f"{side}_toe"]]
-        speed = np.linalg.norm(np.gradient(toe[:, :2], 1.0 / fps, axis=0), axis=1) if len(toe) > 1 else np.zeros(len(toe))
+        speed = (np.linalg.norm(np.gradient(toe[:, :2], 1.0 / fps, axis=0), axis=1) if len(toe) > 1
+                 else np.zeros(len(toe)))
         low = np.minimum(toe[:, 2], keypoints[:, KP[f"{side}_ankle"], 2]) < cfg.contact_height
         planted = low & (speed < cfg.contact_speed)
         # fill short lifts (jitter), then drop short plants

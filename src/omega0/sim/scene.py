@@ -154,15 +154,16 @@ def new_scene(config: SceneConfig = SceneConfig()) -> mujoco.MjSpec:
     vis.headlight.specular = [0.0, 0.0, 0.0]
     spec.add_texture(name="floor_tex", type=mujoco.mjtTexture.mjTEXTURE_2D, builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
                      rgb1=[0.62, 0.58, 0.52], rgb2=[0.52, 0.48, 0.43], width=64, height=64)
-    spec.add_material(name="floor_mat", texrepeat=[8, 8], reflectance=0.0).textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "floor_tex"
+    floor_mat = spec.add_material(name="floor_mat", texrepeat=[8, 8], reflectance=0.0)
+    floor_mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "floor_tex"
     w = spec.worldbody
     h = config.room_half
     w.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[h, h, 0.05], material="floor_mat", **STATIC)
     for i, (pos, half) in enumerate((((h, 0, 1.2), (0.02, h, 1.2)), ((-h, 0, 1.2), (0.02, h, 1.2)),
                                      ((0, h, 1.2), (h, 0.02, 1.2)), ((0, -h, 1.2), (h, 0.02, 1.2)))):
         _box(w, f"wall_{i}", pos, half, (0.85, 0.84, 0.80, 1.0), bits=VISUAL)
-    w.add_light(name="sun", pos=[0, 0, 3.5], dir=[0.2, 0.3, -1.0], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, castshadow=False,
-                diffuse=[0.55, 0.55, 0.55], specular=[0, 0, 0])
+    w.add_light(name="sun", pos=[0, 0, 3.5], dir=[0.2, 0.3, -1.0], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
+                castshadow=False, diffuse=[0.55, 0.55, 0.55], specular=[0, 0, 0])
     add_exo_camera(spec, config.exo_pos, config.exo_lookat, config.exo_fovy)
     return spec
 
@@ -184,7 +185,8 @@ def add_table(spec, name, pos, yaw=0.0, size=(0.8, 0.6), height=0.75, rgba=WOOD)
     b = spec.worldbody.add_body(name=name, pos=[pos[0], pos[1], 0.0], quat=_quat_yaw(yaw))
     _box(b, f"{name}_top", (0, 0, height - 0.02), (sx, sy, 0.02), rgba)
     for i, (lx, ly) in enumerate(((1, 1), (1, -1), (-1, 1), (-1, -1))):
-        _box(b, f"{name}_leg{i}", (lx * (sx - 0.04), ly * (sy - 0.04), (height - 0.04) / 2), (0.025, 0.025, (height - 0.04) / 2), rgba)
+        _box(b, f"{name}_leg{i}", (lx * (sx - 0.04), ly * (sy - 0.04), (height - 0.04) / 2),
+             (0.025, 0.025, (height - 0.04) / 2), rgba)
     top = Region(f"{name}_top", (0.0, 0.0, height + 0.1), (sx, sy, 0.1), body=name)
     return Furniture(name, name, top=top)
 
@@ -238,10 +240,11 @@ def add_drawer(spec, name, pos, yaw=0.0, size=(0.45, 0.5, 0.18), height=0.55, tr
     col = (0.8, 0.78, 0.72, 1.0)
     _box(drawer, f"{name}_floor", (0, 0, -dz + t / 2), (dx - t, dy - 2 * t, t / 2), col, bits=MOVABLE, density=300)
     _box(drawer, f"{name}_front", (-dx + t / 2, 0, 0), (t / 2, dy - t, dz - t / 2), col, bits=MOVABLE, density=300)
-    _box(drawer, f"{name}_rear", (dx - 1.5 * t, 0, -dz / 3), (t / 2, dy - 2 * t, dz * 2 / 3 - t / 2), col, bits=MOVABLE, density=300)
+    _box(drawer, f"{name}_rear", (dx - 1.5 * t, 0, -dz / 3), (t / 2, dy - 2 * t, dz * 2 / 3 - t / 2), col, bits=MOVABLE,
+         density=300)
     for s in (-1, 1):
-        _box(drawer, f"{name}_wall{'lr'[s > 0]}", (0, s * (dy - 1.5 * t), -dz / 3), (dx - t, t / 2, dz * 2 / 3 - t / 2), col,
-             bits=MOVABLE, density=300)
+        _box(drawer, f"{name}_wall{'lr'[s > 0]}", (0, s * (dy - 1.5 * t), -dz / 3), (dx - t, t / 2, dz * 2 / 3 - t / 2),
+             col, bits=MOVABLE, density=300)
     handle = f"{name}_handle"
     _box(drawer, handle, (-dx - 0.025, 0, 0), (0.015, 0.08, 0.012), STEEL, bits=MOVABLE, density=300)
     _meta(spec, "graspable", name)
@@ -249,7 +252,8 @@ def add_drawer(spec, name, pos, yaw=0.0, size=(0.45, 0.5, 0.18), height=0.55, tr
     return Articulated(name, name, f"{name}_slide", handle, (0.0, travel), inside=inside)
 
 
-def add_appliance(spec, name, kind="fridge", pos=(0, 0), yaw=0.0, size=None, rgba=None, door_range=(0.0, 1.9)) -> Articulated:
+def add_appliance(spec, name, kind="fridge", pos=(0, 0), yaw=0.0, size=None, rgba=None,
+                  door_range=(0.0, 1.9)) -> Articulated:
     """A box appliance (``fridge`` or ``washer``) open to -x, closed by a door on a vertical hinge.
 
     The hinge is on the +y edge of the front (the door swings toward +y/-x); the handle is on the
@@ -270,10 +274,11 @@ def add_appliance(spec, name, kind="fridge", pos=(0, 0), yaw=0.0, size=None, rgb
     if kind == "fridge":
         shelf_z = 0.85
         _box(body, f"{name}_shelf", (0, 0, shelf_z), (dx - t, dy - t, 0.01), (0.8, 0.9, 0.95, 1.0))
-        inside = Region(f"{name}_inside", (0.0, 0.0, shelf_z + 0.16), (dx - 2 * t, dy - 2 * t, 0.15), body=f"{name}_box")
-    else:
-        inside = Region(f"{name}_inside", (0.0, 0.0, 0.1 + (size[2] - 0.1) / 2), (dx - 2 * t, dy - 2 * t, (size[2] - 0.2) / 2),
+        inside = Region(f"{name}_inside", (0.0, 0.0, shelf_z + 0.16), (dx - 2 * t, dy - 2 * t, 0.15),
                         body=f"{name}_box")
+    else:
+        inside = Region(f"{name}_inside", (0.0, 0.0, 0.1 + (size[2] - 0.1) / 2),
+                        (dx - 2 * t, dy - 2 * t, (size[2] - 0.2) / 2), body=f"{name}_box")
     door = body.add_body(name=f"{name}_door", pos=[-dx - 0.015, dy, 0.0])
     hinge = f"{name}_hinge"
     door.add_joint(name=hinge, type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, -1], range=list(door_range),
@@ -316,7 +321,8 @@ def add_basket(spec, name, pos, size=(0.36, 0.28), height=0.22, base_z=0.0, rgba
         _box(b, f"{name}_wallx{'ab'[s > 0]}", (s * (sx - t / 2), 0, height / 2), (t / 2, sy, height / 2), rgba, **kw)
         _box(b, f"{name}_wally{'ab'[s > 0]}", (0, s * (sy - t / 2), height / 2), (sx, t / 2, height / 2), rgba, **kw)
     if free:
-        b.add_geom(name=f"{name}_handle", type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=[0, -sy, height + 0.06, 0, sy, height + 0.06],
+        b.add_geom(name=f"{name}_handle", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                   fromto=[0, -sy, height + 0.06, 0, sy, height + 0.06],
                    size=[0.01, 0, 0], rgba=list(STEEL), mass=mass / 6.0, **MOVABLE)
         for s in (-1, 1):
             b.add_geom(name=f"{name}_post{'ab'[s > 0]}", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
@@ -358,7 +364,8 @@ def add_item(spec, name, kind, pos, yaw=0.0, size=None, rgba=None, mass=None, wi
         import difflib
 
         close = difflib.get_close_matches(kind, _ITEM_KINDS, n=1)
-        raise KeyError(f"add_item {name!r}: unknown kind {kind!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise KeyError(f"add_item {name!r}: unknown kind {kind!r}" + hint)
     gtype, dsize, drgba, dmass = _ITEM_KINDS[kind]
     size = tuple(size or dsize)
     b = spec.worldbody.add_body(name=name, pos=list(pos), quat=_quat_yaw(yaw))
@@ -391,14 +398,14 @@ def add_tool(spec, name, kind, pos, yaw=0.0) -> Item:
     if kind == "brush":
         b.add_geom(name=f"{name}_handle", type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=[-0.13, 0, 0.0, -0.03, 0, 0.0],
                    size=[0.012, 0, 0], rgba=[0.2, 0.2, 0.6, 1], mass=0.05, **MOVABLE)
-        head = b.add_geom(name=f"{name}_head", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[0.03, 0, -0.01], size=[0.06, 0.03, 0.02],
-                          rgba=[0.9, 0.8, 0.3, 1], mass=0.08, **MOVABLE)
+        head = b.add_geom(name=f"{name}_head", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[0.03, 0, -0.01],
+                          size=[0.06, 0.03, 0.02], rgba=[0.9, 0.8, 0.3, 1], mass=0.08, **MOVABLE)
         size = (0.06, 0.03, 0.02)
     else:
         b.add_geom(name=f"{name}_pole", type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=[0, 0, 0.05, 0, 0, 1.2],
                    size=[0.012, 0, 0], rgba=[0.5, 0.5, 0.55, 1], mass=0.3, **MOVABLE)
-        head = b.add_geom(name=f"{name}_head", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[0, 0, 0.025], size=[0.06, 0.16, 0.025],
-                          rgba=[0.2, 0.6, 0.9, 1], mass=0.2, **MOVABLE)
+        head = b.add_geom(name=f"{name}_head", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[0, 0, 0.025],
+                          size=[0.06, 0.16, 0.025], rgba=[0.2, 0.6, 0.9, 1], mass=0.2, **MOVABLE)
         size = (0.06, 0.16, 0.025)
     _meta(spec, "graspable", name)
     _meta(spec, "wiper", head.name)

@@ -75,7 +75,8 @@ class WholeBodyTarget:
                 raise ValueError("WholeBodyTarget.from_vector: hand given twice (35-D vector and hand=)")
             hand = vec[MOTION_DIM:]
         else:
-            raise ValueError(f"WholeBodyTarget.from_vector needs {TARGET_DIM} or {MOTION_DIM} floats, got {vec.shape[0]}")
+            raise ValueError(f"WholeBodyTarget.from_vector needs {TARGET_DIM} or {MOTION_DIM} floats, got "
+                             f"{vec.shape[0]}")
         n = NUM_BODY_JOINTS
         return cls(vec[:n], vec[n : n + 2], float(vec[n + 2]), float(vec[n + 3]), hand)
 

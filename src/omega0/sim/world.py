@@ -111,7 +111,8 @@ class World:
             spec.body(body).add_geom(name=f"{side}_palm_probe", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.005, 0, 0],
                                      pos=list(site.pos), contype=0, conaffinity=0, group=5, mass=0.0)
             for name in graspable:
-                spec.add_equality(name=f"grasp_{side}_{name}", type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY,
+                spec.add_equality(name=f"grasp_{side}_{name}", type=mujoco.mjtEq.mjEQ_WELD,
+                                  objtype=mujoco.mjtObj.mjOBJ_BODY,
                                   name1=body, name2=name, active=False, solref=[0.02, 1.0])
         self.spec = spec
         try:
@@ -139,7 +140,8 @@ class World:
         self._stain_radius = {n: json.loads(d).get("radius", 0.05) for kind, n, d in meta if kind == "stain"}
         self._stain_alpha0 = {n: float(m.geom_rgba[g, 3]) for n, g in self.stains.items()}
         self.wipers = [m.geom(n).id for kind, n, _ in meta if kind == "wiper"]
-        self._robot_colliders = np.array([g for g in self.idx.robot_geoms if m.geom_contype[g] & R.ROBOT_BIT], dtype=int)
+        self._robot_colliders = np.array([g for g in self.idx.robot_geoms if m.geom_contype[g] & R.ROBOT_BIT],
+                                         dtype=int)
         self._renderer = None
         self._robot_qpos = self.idx.robot_qpos
         self._robot_dof = self.idx.robot_dof
@@ -208,8 +210,8 @@ class World:
 
     def snapshot(self) -> _Snapshot:
         m, d = self.model, self.data
-        return _Snapshot(d.qpos.copy(), d.qvel.copy(), d.act.copy(), float(d.time), d.eq_active.copy(), m.eq_data.copy(),
-                         m.geom_conaffinity.copy(), self.stain_level.copy(),
+        return _Snapshot(d.qpos.copy(), d.qvel.copy(), d.act.copy(), float(d.time), d.eq_active.copy(),
+                         m.eq_data.copy(), m.geom_conaffinity.copy(), self.stain_level.copy(),
                          [_Grasp(g.body, g.eq, g.closed_steps) for g in self._grasps], dict(self._pending),
                          (self._x, self._y, self._yaw, self._vel.copy()), self._command.copy(), self._steps)
 
@@ -432,8 +434,8 @@ class World:
                 continue
             c = self.data.geom_xpos[g]
             r = self._stain_radius[name]
-            near = (np.linalg.norm(after[:, :2] - c[:2], axis=1) < r + 0.03) & (after[:, 2] - c[2] < self.config.wipe_height) \
-                & (after[:, 2] - c[2] > -0.02)
+            near = ((np.linalg.norm(after[:, :2] - c[:2], axis=1) < r + 0.03)
+                    & (after[:, 2] - c[2] < self.config.wipe_height) & (after[:, 2] - c[2] > -0.02))
             if np.any(near & moved):
                 self.stain_level[k] = max(0.0, self.stain_level[k] - self.config.wipe_rate)
                 self.model.geom_rgba[g, 3] = self.stain_level[k] * self._stain_alpha0[name]
@@ -455,7 +457,8 @@ class World:
     def proprio(self) -> np.ndarray:
         """(33,) float32: 29 joints, pelvis height, base velocity in the heading frame (2), yaw rate."""
         d = self.data
-        return np.concatenate([d.qpos[self.idx.body_qpos], [d.qpos[self.idx.base_qpos + 2]], self._vel]).astype(np.float32)
+        height = d.qpos[self.idx.base_qpos + 2]
+        return np.concatenate([d.qpos[self.idx.body_qpos], [height], self._vel]).astype(np.float32)
 
     def base_pose(self) -> tuple[float, float, float, float]:
         """(x, y, yaw, z) of the pelvis."""

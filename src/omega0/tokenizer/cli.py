@@ -14,7 +14,8 @@ def register(subparsers, name: str, help_text: str) -> None:
     _, sub = add_group(subparsers, name, help_text)
 
     p = sub.add_parser("fit", help="fit a FAST tokenizer on a dataset's normalized action chunks")
-    p.add_argument("dataset", nargs="+", help="dataset root(s) (ω-HOME / LeRobot v3.0); several: a mixture, merged stats")
+    p.add_argument("dataset", nargs="+", help="dataset root(s) (ω-HOME / LeRobot v3.0); several: a mixture, merged "
+                                              "stats")
     p.add_argument("--out", required=True, help="output directory (config.json, tokenizer.json, norm_stats.json)")
     p.add_argument("--scale", type=float, default=10.0, help="DCT coefficient scale before rounding (default 10)")
     p.add_argument("--vocab", type=int, default=1024, help="BPE vocabulary size (default 1024)")
@@ -58,14 +59,16 @@ def _eval(args) -> int:
     stats = load_stats(args.tokenizer, tok)
     if stats is None:
         logger.warning("%s has no norm_stats.json: normalizing with the evaluated dataset's own stats", args.tokenizer)
-    chunks, stats = dataset_chunks(args.dataset, tok.config.horizon, stats, args.stride, args.max_chunks, seed=args.seed)
+    chunks, stats = dataset_chunks(args.dataset, tok.config.horizon, stats, args.stride, args.max_chunks,
+                                   seed=args.seed)
     r = evaluate(tok, chunks)
     r.update(scale=tok.config.scale, vocab_size=tok.vocab_size, horizon=tok.config.horizon)
     if args.json:
         print(json.dumps(r))
     else:
         print(f"{'chunks':<22}{r['num_chunks']}")
-        print(f"{'tokens per chunk':<22}{r['tokens_per_chunk']:.1f} (max {r['max_tokens_per_chunk']}, raw {r['raw_values_per_chunk']})")
+        print(f"{'tokens per chunk':<22}{r['tokens_per_chunk']:.1f} (max {r['max_tokens_per_chunk']}, raw "
+              f"{r['raw_values_per_chunk']})")
         print(f"{'L1 (L_tok)':<22}{r['l1']:.5f}")
         print(f"{'malformed':<22}{r['malformed']}")
         print(f"{'chunks/s (enc+dec)':<22}{r['chunks_per_s']:.0f}")

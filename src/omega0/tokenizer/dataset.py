@@ -103,7 +103,8 @@ def fit_from_dataset(
     chunks = np.concatenate([dataset_chunks(r, horizon, norm_stats, stride, share, seed=seed)[0] for r in roots])
     config = FastTokenizerConfig(horizon=horizon, action_dim=chunks.shape[-1], scale=scale, vocab_size=vocab_size)
     tok = FastTokenizer.fit(
-        chunks, config, norm_stats_fingerprint=norm_stats.fingerprint(), embodiment=getattr(norm_stats, "embodiment", None)
+        chunks, config, norm_stats_fingerprint=norm_stats.fingerprint(),
+        embodiment=getattr(norm_stats, "embodiment", None)
     )
     return tok, norm_stats
 

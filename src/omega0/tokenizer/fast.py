@@ -176,7 +176,8 @@ class FastTokenizer:
             show_progress=False,
         )
         texts = _to_text(q, lo, hi)
-        logger.info("fitting FAST BPE on %d chunks (alphabet %d, vocab %d)", len(texts), alphabet_size, config.vocab_size)
+        logger.info("fitting FAST BPE on %d chunks (alphabet %d, vocab %d)", len(texts), alphabet_size,
+                    config.vocab_size)
         bpe.train_from_iterator(texts, trainer=trainer, length=len(texts))
         return cls(config, bpe, lo, hi, norm_stats_fingerprint, embodiment, num_fit_chunks=len(texts))
 
@@ -281,7 +282,8 @@ class FastTokenizer:
         if meta.get("format") != FORMAT_NAME:
             raise ValueError(f"{d / CONFIG_FILE} is not a FAST tokenizer config (format={meta.get('format')!r})")
         if meta.get("version") != FORMAT_VERSION:
-            raise ValueError(f"{d / CONFIG_FILE}: unsupported version {meta.get('version')!r} (expected {FORMAT_VERSION})")
+            raise ValueError(f"{d / CONFIG_FILE}: unsupported version {meta.get('version')!r} (expected "
+                             f"{FORMAT_VERSION})")
         known = {f.name for f in fields(FastTokenizerConfig)}
         unknown = set(meta["config"]) - known
         if unknown:
@@ -319,7 +321,8 @@ def _as_batch(chunks, config: FastTokenizerConfig, what: str) -> np.ndarray:
         a = a[None]
     expected = (config.horizon, config.action_dim)
     if a.ndim != 3 or a.shape[1:] != expected:
-        raise ValueError(f"FastTokenizer.{what}: expected chunks of shape (B, {expected[0]}, {expected[1]}), got {np.shape(chunks)}")
+        raise ValueError(f"FastTokenizer.{what}: expected chunks of shape (B, {expected[0]}, {expected[1]}), got "
+                         f"{np.shape(chunks)}")
     if not np.isfinite(a).all():
         raise ValueError(f"FastTokenizer.{what}: chunks contain NaN or inf")
     return a

@@ -36,7 +36,8 @@ def smooth_chunks(
     latent = np.einsum("ndf,nfh->ndh", mix, z) + offset  # (n, 64, H)
     # Hands: a level in [0, 1] with an optional smooth ramp (a grasp or a release) inside the chunk.
     start = rng.uniform(0, 1, size=(n, HAND_COMMAND_DIM, 1))
-    end = np.where(rng.uniform(size=(n, HAND_COMMAND_DIM, 1)) < 0.3, rng.uniform(0, 1, size=(n, HAND_COMMAND_DIM, 1)), start)
+    end = np.where(rng.uniform(size=(n, HAND_COMMAND_DIM, 1)) < 0.3, rng.uniform(0, 1, size=(n, HAND_COMMAND_DIM, 1)),
+                   start)
     center = rng.uniform(0, t[-1] if horizon > 1 else 1.0, size=(n, HAND_COMMAND_DIM, 1))
     ramp = 1 / (1 + np.exp(-(t[None, None, :] - center) / 0.12))  # (n, 2, H)
     hand = start + (end - start) * ramp

@@ -66,7 +66,8 @@ def baseline_recipe(cfg: TrainConfig) -> Recipe:
 
     roots = [str(r) for r in cfg.datasets]
     if not roots:
-        raise ValueError(f"{cfg.stage} --policy {cfg.policy} needs a dataset: pass --dataset DIR (repeat to mix several)")
+        raise ValueError(f"{cfg.stage} --policy {cfg.policy} needs a dataset: pass --dataset DIR (repeat to mix "
+                         "several)")
     for name in ("vlm_checkpoint", "vision_init"):
         if getattr(cfg, name):
             raise ValueError(f"{name}= is a setting of the ω-0 policy; the {cfg.policy} baseline does not use it")

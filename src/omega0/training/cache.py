@@ -252,7 +252,8 @@ def _build_streamed(root: Path, meta, spec: CacheSpec, tmp: Path, shard_rows: in
             tensors = {k: torch.cat(v).contiguous() for k, v in buf.items()}
             save_file(tensors, str(tmp / name))
             shards.append({"file": name, "start": start, "stop": start + buffered})
-            info_keys = info_keys or {k: {"shape": list(v.shape[1:]), "dtype": str(v.dtype)} for k, v in tensors.items()}
+            info_keys = info_keys or {k: {"shape": list(v.shape[1:]), "dtype": str(v.dtype)}
+                                      for k, v in tensors.items()}
             start += buffered
             buf, buffered = {k: [] for k in keys}, 0
     bar.close()
@@ -292,7 +293,8 @@ class FeatureCache:
         self.dir = cache_dir(self.root, encoder, key)
         self.command = cmd = f"omega0 cache build --dataset {self.root} --encoder {encoder}{command_suffix}"
         if not (self.dir / "index.json").is_file():
-            others = sorted(p.name for p in (self.root / "cache").glob(f"{encoder}-*")) if (self.root / "cache").is_dir() else []
+            caches = self.root / "cache"
+            others = sorted(p.name for p in caches.glob(f"{encoder}-*")) if caches.is_dir() else []
             why = (f"the caches present ({', '.join(others)}) were built for a different encoder, weights or "
                    f"settings (stale)") if others else "no cache was built"
             raise CacheError(f"{self.root}: missing '{encoder}' feature cache {self.dir.name} — {why}. "

@@ -32,7 +32,8 @@ def register(subparsers, name: str, help_text: str) -> None:
         p.add_argument("--dataset", action="append", default=[], metavar="DIR",
                        help="an ω-HOME dataset (repeat to mix several; weights: dataset_weights=a,b)")
         p.add_argument("--out", help="run directory (default outputs/train/<stage>-<config>)")
-        p.add_argument("--resume", metavar="DIR", help="resume from a run directory (its newest checkpoint) or a checkpoint")
+        p.add_argument("--resume", metavar="DIR", help="resume from a run directory (its newest checkpoint) or a "
+                                                       "checkpoint")
         p.add_argument("--steps", type=int, help="total steps (overrides the preset)")
         p.add_argument("--init-from", metavar="DIR", help="stage3: the Stage-2 checkpoint to start from")
         if stage != "stage1":
@@ -113,7 +114,8 @@ def _train(args) -> int:
         r = Path(args.resume)
         out = r.parent if (r / "trainer_state.json").is_file() else r
     else:
-        out = Path("outputs/train") / (f"{args.stage}-{cfg.name}" + ("" if cfg.policy == "omega0" else f"-{cfg.policy}"))
+        suffix = "" if cfg.policy == "omega0" else f"-{cfg.policy}"
+        out = Path("outputs/train") / (f"{args.stage}-{cfg.name}" + suffix)
     env = init_distributed(args.device)
     try:
         from omega0.training import checkpoint as ckpt_io

@@ -196,7 +196,8 @@ _BASE: dict[str, dict] = {
 # Stage-specific departures from the base preset.
 _STAGE: dict[str, dict[str, dict]] = {
     "tiny": {"stage1": dict(lr=1e-3), "stage2": {}, "stage3": {}},
-    "sim": {"stage1": dict(lr=1e-4, steps=1000, val_generate_tokens=256), "stage2": {}, "stage3": dict(steps=2000, lr=2e-4)},
+    "sim": {"stage1": dict(lr=1e-4, steps=1000, val_generate_tokens=256), "stage2": {},
+            "stage3": dict(steps=2000, lr=2e-4)},
     "full": {
         "stage1": dict(lr=2e-5, steps=30_000, batch_size=128, lora=False, val_generate_tokens=-1),
         "stage2": dict(steps=100_000),

@@ -67,7 +67,8 @@ def relay_schedule(scheduler: torch.optim.lr_scheduler.LambdaLR, cfg: TrainConfi
         for group in scheduler.optimizer.param_groups:
             group["initial_lr"] = cfg.lr
     if changes:
-        lrs = [base * fn(scheduler.last_epoch) for base, fn in zip(scheduler.base_lrs, scheduler.lr_lambdas, strict=False)]
+        lrs = [base * fn(scheduler.last_epoch)
+               for base, fn in zip(scheduler.base_lrs, scheduler.lr_lambdas, strict=False)]
         for group, lr in zip(scheduler.optimizer.param_groups, lrs, strict=False):
             group["lr"] = lr
         scheduler._last_lr = list(lrs)

@@ -129,7 +129,8 @@ def build_policy(cfg: TrainConfig, norm_stats):
     policy = Omega0Policy(model_config(cfg), norm_stats)
     if cfg.vision_init:
         if policy.encoders.vjepa is None or policy.config.encoders.vjepa.path:
-            raise ValueError("vision_init= needs a random-init V-JEPA image encoder (image_encoder='vjepa', no vjepa.path)")
+            raise ValueError("vision_init= needs a random-init V-JEPA image encoder (image_encoder='vjepa', no "
+                             "vjepa.path)")
         from omega0.training.vision import load_vision_init
 
         load_vision_init(policy.encoders.vjepa, cfg.vision_init)

@@ -110,7 +110,8 @@ def pretrain_vision(roots: list[str], out: str | Path, cfg: VisionSSLConfig, pro
     torch.manual_seed(cfg.seed)
     enc_cfg = get_config(cfg.model).encoders.vjepa
     if enc_cfg.path is not None:
-        raise ValueError(f"model preset {cfg.model!r} loads a pretrained V-JEPA from {enc_cfg.path}; nothing to pretrain")
+        raise ValueError(f"model preset {cfg.model!r} loads a pretrained V-JEPA from {enc_cfg.path}; nothing to "
+                         "pretrain")
     images = load_images(roots, cfg.views, cfg.frame_stride)
     encoder = VJEPAImageEncoder.build(enc_cfg)
     for prm in encoder.backbone.parameters():

@@ -280,7 +280,8 @@ class BaselinePolicy(nn.Module):
         meta = {"format": FORMAT, "version": FORMAT_VERSION, "policy": self.kind,
                 "config": dataclasses.asdict(self.config), "norm_stats_fingerprint": self.norm_stats.fingerprint()}
         tensors = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
-        atomic_write(d / WEIGHTS, lambda p: save_file(tensors, str(p), metadata={"format": FORMAT, "policy": self.kind}))
+        atomic_write(d / WEIGHTS, lambda p: save_file(tensors, str(p),
+                                                      metadata={"format": FORMAT, "policy": self.kind}))
         self.norm_stats.save(d / NORM_STATS)  # atomic itself
         atomic_write_json(d / CONFIG, meta, indent=2, sort_keys=True)
         return d

@@ -162,7 +162,8 @@ class ScriptedExpert:
         for attempt in range(attempts):
             last = attempt == attempts - 1
             if attempt:  # straight up first, clear of the object, then over it again
-                yield from self.planner.move(palms={side: self.planner.palm_world(side) + np.array([0.0, 0.0, approach])})
+                above = self.planner.palm_world(side) + np.array([0.0, 0.0, approach])
+                yield from self.planner.move(palms={side: above})
             yield from self.planner.move(palms={side: top + np.array([0.0, 0.0, approach])})
             top = np.asarray(point_fn(), dtype=np.float64) + ahead * fwd  # re-read: the object may have settled
             yield from self.planner.move(palms={side: top + np.array([0.0, 0.0, clearance])})

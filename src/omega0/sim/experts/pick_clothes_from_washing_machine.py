@@ -33,7 +33,8 @@ class PickClothesFromWashingMachineExpert(DoorSkills, ScriptedExpert):
         #    washer's front, then the cloth (right hand).
         _, end = yield from self.open_and_go_around(WASHER_SIZE[1], wy - 0.10, OPEN_TO)
         cloth = w.body_pos("cloth")
-        yield from self.walk_to(self.stance_for(cloth, "right", 0.0, lateral=0.10))  # the left arm clear of the open door
+        # the left arm clear of the open door
+        yield from self.walk_to(self.stance_for(cloth, "right", 0.0, lateral=0.10))
         # Thin cloth: the palm site stops over the cloth's rear part so the hanging thumb lands behind it.
         yield from self.grasp_top("right", "cloth", lambda: self.world.body_pos("cloth") + np.array([0, 0, CLOTH_HALF]),
                                   clearance=0.03, lift=0.06, ahead=-0.055)

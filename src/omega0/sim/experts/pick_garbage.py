@@ -33,8 +33,8 @@ class PickGarbageExpert(ScriptedExpert):
         yield from self.stand_up()
         handle = w.geom_pos(rec["handle_geom"])
         yield from self.walk_to(self.stance_for(handle, "right", 0.0))
-        yield from self.grasp_top("right", "bin", lambda: self.world.geom_pos(rec["handle_geom"]) + np.array([0, 0, 0.008]),
-                                  lift=0.12)
+        yield from self.grasp_top("right", "bin",
+                                  lambda: self.world.geom_pos(rec["handle_geom"]) + np.array([0, 0, 0.008]), lift=0.12)
         yield from self._bin_to(SIDE_CARRY)
         for item, spot in zip(self.layout.records["garbage"], DROP_SPOTS, strict=True):
             body, kind = item["body"], item["kind"]

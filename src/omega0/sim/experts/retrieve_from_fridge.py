@@ -31,11 +31,13 @@ class RetrieveFromFridgeExpert(DoorSkills, ScriptedExpert):
         _, end = yield from self.open_and_go_around(FRIDGE_SIZE[1], fy - 0.05, OPEN_TO)
         fruits = [f["body"] for f in self.layout.records["fruits"]]  # fruit0 on the left, fruit1 on the right
         mid = 0.5 * (self.world.body_pos(fruits[0]) + self.world.body_pos(fruits[1]))
-        yield from self.walk_to(np.array([mid[0] - 0.33, mid[1] - 0.07, 0.0]))  # away from the door: the arms stay clear of it
+        # away from the door: the arms stay clear of it
+        yield from self.walk_to(np.array([mid[0] - 0.33, mid[1] - 0.07, 0.0]))
         kinds = self.layout.params["kinds"]
         for side, fruit, kind in (("left", fruits[0], kinds[0]), ("right", fruits[1], kinds[1])):
             top = np.array([0.0, 0.0, rest_height(kind)])
-            yield from self.grasp_top(side, fruit, lambda f=fruit, t=top: self.world.body_pos(f) + t, back=0.10, lift=0.06)
+            yield from self.grasp_top(side, fruit, lambda f=fruit, t=top: self.world.body_pos(f) + t, back=0.10,
+                                      lift=0.06)
         # Back both hands out of the fridge before walking.
         pulls = {s: self.planner.palm_world(s) + np.array([-0.16, 0.0, 0.02]) for s in ("left", "right")}
         yield from self.planner.move(palms=pulls)

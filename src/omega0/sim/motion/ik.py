@@ -152,7 +152,8 @@ class WholeBodyIK:
         self.dadr = np.array([m.jnt_dofadr[j] for j in jids])
         self.lower = np.array([m.jnt_range[j][0] for j in jids])
         self.upper = np.array([m.jnt_range[j][1] for j in jids])
-        self.site = {n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, s) for n, s in {**PALM_SITES, **FOOT_SITES}.items()}
+        self.site = {n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, s)
+                     for n, s in {**PALM_SITES, **FOOT_SITES}.items()}
         if min(self.site.values()) < 0:
             raise ValueError(f"robot model lacks sites {PALM_SITES | FOOT_SITES}")
         self.torso_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "torso_link")
@@ -251,13 +252,15 @@ class WholeBodyIK:
             for side in ("left", "right"):
                 f = np.asarray(getattr(targets, f"{side}_foot"), dtype=np.float64)
                 foot_err = max(foot_err, self._site_rows(
-                    f"{side}_foot", f[:3], rot_z(f[3]) @ self.foot_rot0[side], cfg.foot_weight, cfg.foot_weight, rows, errs))
+                    f"{side}_foot", f[:3], rot_z(f[3]) @ self.foot_rot0[side], cfg.foot_weight, cfg.foot_weight, rows,
+                    errs))
             palm_errs = {}
             for side in ("left", "right"):
                 p = getattr(targets, f"{side}_palm")
                 if p is not None:
                     palm_errs[side] = self._site_rows(
-                        f"{side}_palm", p, getattr(targets, f"{side}_palm_rot"), cfg.palm_weight, cfg.palm_ori_weight, rows, errs)
+                        f"{side}_palm", p, getattr(targets, f"{side}_palm_rot"), cfg.palm_weight, cfg.palm_ori_weight,
+                        rows, errs)
                     n = getattr(targets, f"{side}_palm_normal")
                     if n is not None:
                         self._normal_rows(side, n, cfg.palm_ori_weight, rows, errs)

@@ -249,7 +249,8 @@ class MotionPlanner:
             pts = [start[side]] + ([np.asarray(via[side], dtype=np.float64)] if side in via else []) + \
                 [np.asarray(goal, dtype=np.float64)]
             paths[side] = pts
-        length = max([sum(np.linalg.norm(b - a) for a, b in zip(p[:-1], p[1:], strict=True)) for p in paths.values()] + [0.0])
+        length = max([sum(np.linalg.norm(b - a) for a, b in zip(p[:-1], p[1:], strict=True))
+                      for p in paths.values()] + [0.0])
         h0, h1 = self.height, self.height if height is None else float(height)
         t0, t1 = self.torso_pitch, self.torso_pitch if torso_pitch is None else float(torso_pitch)
         hand0 = self.hand.copy()
@@ -257,7 +258,8 @@ class MotionPlanner:
         for side, v in (hand or {}).items():
             hand1[0 if side == "left" else 1] = float(v)
         b0 = self.pose.copy()  # the base path is planned in the planned frame (goal de-drifted)
-        b1 = None if base_goal is None else se2_compose(se2_inverse(self.drift), np.asarray(base_goal, dtype=np.float64))
+        b1 = None if base_goal is None else se2_compose(se2_inverse(self.drift),
+                                                        np.asarray(base_goal, dtype=np.float64))
         base_len = 0.0 if b1 is None else max(np.hypot(*(b1[:2] - b0[:2])) / (0.5 * cfg.max_speed),
                                                 abs(wrap_angle(b1[2] - b0[2])) / (0.5 * cfg.max_yaw_rate))
         if frames is None:

@@ -45,7 +45,8 @@ class MopFloor(Task):
         mx, my = tx - 0.55 + float(rng.uniform(-0.05, 0.05)), ty - 0.58 + float(rng.uniform(-0.04, 0.04))
         holder = scene.add_tool_holder(spec, "mop_holder", (mx, my), clips=CLIPS, gap=0.014)
         mop = scene.add_tool(spec, "mop", "mop", (mx, my, 0.0))
-        bucket = scene.add_basket(spec, "bucket", (mx + float(rng.uniform(-0.05, 0.05)), my - float(rng.uniform(0.45, 0.52))),
+        bucket = scene.add_basket(spec, "bucket", (mx + float(rng.uniform(-0.05, 0.05)),
+                                                   my - float(rng.uniform(0.45, 0.52))),
                                   size=(0.3, 0.28), height=0.28, rgba=(0.2, 0.35, 0.75, 1.0))
         start = (float(tx - 1.25 + rng.uniform(-0.10, 0.10)), float(ty - 0.2 + rng.uniform(-0.15, 0.15)),
                  float(rng.uniform(-0.30, 0.30)))

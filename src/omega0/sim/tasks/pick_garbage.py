@@ -39,7 +39,8 @@ def add_hand_bin(spec: mujoco.MjSpec, name: str, pos, yaw: float = 0.0) -> dict:
     t = 0.008
     h = BIN_HEIGHT
     col = [0.25, 0.3, 0.3, 1.0]
-    b = spec.worldbody.add_body(name=name, pos=list(pos), quat=[float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))])
+    b = spec.worldbody.add_body(name=name, pos=list(pos),
+                                quat=[float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))])
     b.add_freejoint(name=f"{name}_free")
     box = mujoco.mjtGeom.mjGEOM_BOX
     b.add_geom(name=f"{name}_bottom", type=box, pos=[0, 0, t / 2], size=[sx, sy, t / 2], rgba=col, mass=0.08, **MOVABLE)

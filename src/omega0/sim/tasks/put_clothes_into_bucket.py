@@ -37,7 +37,8 @@ class PutClothesIntoBucket(Task):
         cloth_xy = (edge + float(rng.uniform(0.14, 0.20)), float(rng.uniform(-0.25, 0.25)))
         cloth = scene.add_item(spec, "cloth", "cloth", (cloth_xy[0], cloth_xy[1], bed_h + rest_height("cloth")),
                                yaw=float(rng.uniform(-0.5, 0.5)))
-        towel = scene.add_item(spec, "towel", "towel", (edge + float(rng.uniform(0.45, 0.6)), float(rng.uniform(-0.4, 0.4)),
+        towel = scene.add_item(spec, "towel", "towel",
+                               (edge + float(rng.uniform(0.45, 0.6)), float(rng.uniform(-0.4, 0.4)),
                                                          bed_h + rest_height("towel")))
         baskets = {}
         for side, sgn in (("right", -1.0), ("left", 1.0)):

@@ -56,8 +56,8 @@ class RetrieveFromFridge(Task):
         start = (float(fx - dx - rng.uniform(0.9, 1.2)), float(fy - 0.25 + rng.uniform(-0.15, 0.15)),
                  float(rng.uniform(-0.3, 0.3)))
         return Layout(self.name, start,
-                      records={"fridge": record(fridge), "fruits": [record(f) for f in fruits], "basket": record(basket),
-                               "table": record(table), "distractor": record(distractor)},
+                      records={"fridge": record(fridge), "fruits": [record(f) for f in fruits],
+                               "basket": record(basket), "table": record(table), "distractor": record(distractor)},
                       params={"kinds": kinds, "fridge_xy": [fx, fy], "table_height": t_h})
 
     def instruction(self, layout: Layout) -> str:
@@ -69,5 +69,6 @@ class RetrieveFromFridge(Task):
         inside = region_from(layout.records["basket"]["regions"]["inside"])
         placed = [world.in_region(inside, world.body_pos(f["body"])) and not held_by_any(world, f["body"])
                   for f in layout.records["fruits"]]
-        resting = all(p and body_speed(world, f["body"]) < REST_SPEED for p, f in zip(placed, layout.records["fruits"], strict=True))
+        resting = all(p and body_speed(world, f["body"]) < REST_SPEED
+                      for p, f in zip(placed, layout.records["fruits"], strict=True))
         return [angle > OPEN, sum(placed) >= 1, sum(placed) >= 2, resting, angle < CLOSED]

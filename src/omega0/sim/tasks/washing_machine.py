@@ -40,11 +40,13 @@ class WashingMachine(Task):
         bx, by = wx - dx - float(rng.uniform(0.0, 0.1)), wy - dy - float(rng.uniform(0.45, 0.55))
         scene.add_table(spec, "stand", (bx, by), size=(0.42, 0.42), height=STAND_H, rgba=(0.5, 0.5, 0.55, 1.0))
         basket = scene.add_basket(spec, "basket", (bx, by), size=(0.38, 0.34), height=0.10, base_z=STAND_H)
-        towel = scene.add_item(spec, "towel", "towel", (bx + float(rng.uniform(-0.02, 0.02)), by + float(rng.uniform(-0.02, 0.02)),
+        towel = scene.add_item(spec, "towel", "towel",
+                               (bx + float(rng.uniform(-0.02, 0.02)), by + float(rng.uniform(-0.02, 0.02)),
                                                          STAND_H + 0.01 + rest_height("towel")),
                                yaw=float(rng.uniform(-0.25, 0.25)))
         cloth = scene.add_item(spec, "cloth", "cloth", (bx - 0.6, by + float(rng.uniform(-0.1, 0.1)), 0.009))
-        start = (float(wx - dx - rng.uniform(0.9, 1.2)), float(rng.uniform(-0.35, -0.05)), float(rng.uniform(-0.3, 0.3)))
+        start = (float(wx - dx - rng.uniform(0.9, 1.2)), float(rng.uniform(-0.35, -0.05)),
+                 float(rng.uniform(-0.3, 0.3)))
         return Layout(self.name, start,
                       records={"washer": record(washer), "drum": record(drum), "basket": record(basket),
                                "towel": record(towel), "cloth": record(cloth)},

@@ -45,8 +45,8 @@ class WipeTable(Task):
         for i, y in enumerate(ys):
             sx = -depth / 2 + rng.uniform(0.14, 0.24)
             p = local_to_world(table_xy, 0.0, (sx, float(y)))
-            stains.append(scene.add_stain(spec, f"mark{i}", (p[0], p[1], height), radius=float(rng.uniform(0.035, 0.05)),
-                                          rgba=BLUE))
+            stains.append(scene.add_stain(spec, f"mark{i}", (p[0], p[1], height),
+                                          radius=float(rng.uniform(0.035, 0.05)), rgba=BLUE))
         cup_xy = local_to_world(table_xy, 0.0, (rng.uniform(0.1, 0.2), rng.uniform(-0.4, 0.4)))
         distractor = scene.add_item(spec, "distractor", "cup", (cup_xy[0], cup_xy[1], height + 0.051))
         start = (float(table_xy[0] - depth / 2 - rng.uniform(0.40, 0.80)), float(rng.uniform(-0.20, 0.20)),
