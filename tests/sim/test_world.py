@@ -121,6 +121,22 @@ def test_closed_hand_far_from_objects_grasps_nothing(world):
     assert world.held_object("left") is None and world.held_object("right") is None
 
 
+def test_set_joint_pos_refuses_every_robot_joint(world):
+    """A joint is the robot's when its body is: the free base joint too, whatever its id."""
+    m = world.model
+    robot_joints = [m.joint(j).name for j in range(m.njnt) if m.jnt_bodyid[j] in world.idx.robot_bodies]
+    assert R.BASE_JOINT in robot_joints and len(robot_joints) == 1 + len(R.BODY_JOINTS) + len(R.HAND_JOINTS)
+    qpos = world.data.qpos.copy()
+    for name in robot_joints:
+        with pytest.raises(ValueError, match="is a robot joint"):
+            world.set_joint_pos(name, 0.1)
+    np.testing.assert_array_equal(world.data.qpos, qpos)
+    opening = world.joint_pos("drawer_slide")
+    world.set_joint_pos("drawer_slide", 0.05)  # a scene joint
+    assert world.joint_pos("drawer_slide") == 0.05
+    world.set_joint_pos("drawer_slide", opening)
+
+
 def test_snapshot_restore_and_determinism(world):
     world.reset(joints=reach_pose())
     world.set_body_pose("apple", world.palm_pos("right") - [0.0, 0.0, 0.03])

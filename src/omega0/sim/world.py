@@ -504,7 +504,7 @@ class World:
     def set_joint_pos(self, name: str, value: float) -> None:
         """Set a 1-DoF scene joint (e.g. start with a drawer open); not for robot joints."""
         j = self.model.joint(name)
-        if j.id in set(self.model.jnt_bodyid[self.model.jnt_bodyid >= 0].tolist()) and j.bodyid[0] in self.idx.robot_bodies:
+        if j.bodyid[0] in self.idx.robot_bodies:  # a joint is the robot's when its body is
             raise ValueError(f"set_joint_pos: {name!r} is a robot joint; drive the robot with apply_target")
         self.data.qpos[j.qposadr[0]] = value
         self.data.qvel[j.dofadr[0]] = 0.0
