@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 # Debian packages for offscreen MuJoCo rendering (EGL through Mesa's llvmpipe; OSMesa as fallback).
 DEB_PACKAGES := libegl1 libgl1 libosmesa6
 
-.PHONY: setup test demo bench clean system-deps sim-policy human-data
+.PHONY: setup lint test demo bench clean system-deps sim-policy human-data
 
 setup: $(STAMP)
 
@@ -28,7 +28,11 @@ system-deps:
 		echo "Rendering needs these Debian packages; install them with: sudo apt-get install$$missing"; \
 	fi
 
-test: setup
+lint: setup
+	$(VENV)/bin/ruff check src tests benchmarks scripts
+
+# The linter runs first: `make test` (and so .ci/run) fails on a lint error.
+test: lint
 	$(PY) -m pytest
 
 demo: setup
