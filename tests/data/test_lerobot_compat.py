@@ -2,6 +2,7 @@
 see scripts/make_lerobot_fixture.py), and writes the same layout LeRobot reads."""
 
 import json
+import os
 import subprocess
 from pathlib import Path
 
@@ -15,7 +16,8 @@ from omega0.data.keys import ACTION, IMAGE_EGO, STATE
 from omega0.data.validate import validate_dataset
 
 FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "lerobot_v30"
-LEROBOT_PY = Path("/work/lerobot-venv/bin/python")
+# The Python of a separate venv with LeRobot 0.4.4 (scripts/make_lerobot_fixture.py sets one up).
+LEROBOT_PY = Path(os.environ.get("OMEGA0_LEROBOT_PYTHON", "/work/lerobot-venv/bin/python"))
 
 pytestmark = pytest.mark.skipif(not (FIXTURE / "meta/info.json").exists(), reason="LeRobot fixture absent")
 
@@ -91,7 +93,8 @@ def _lerobot_available() -> bool:
     return r.returncode == 0
 
 
-@pytest.mark.skipif(not _lerobot_available(), reason="the separate LeRobot venv (/work/lerobot-venv) is absent")
+@pytest.mark.skipif(not _lerobot_available(),
+                    reason=f"no LeRobot at {LEROBOT_PY} (set OMEGA0_LEROBOT_PYTHON to a venv's python with lerobot)")
 def test_lerobot_reads_omega0_output(tiny_dataset):
     """LeRobot's own metadata and frame-table reader on omega0's output (its video decoding does not
     work in that venv: torchvision 0.29 dropped VideoReader and torchcodec does not load)."""

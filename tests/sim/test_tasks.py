@@ -10,7 +10,8 @@ from omega0.sim.env import HouseholdEnv
 from omega0.sim.tasks import TASKS, make_task
 from omega0.sim.world import World
 
-STAGES_YAML = Path("/work/shared/paper/task_stages.yaml")
+# The paper's files sit in the shared folder beside the repository; a clone does not have them.
+STAGES_YAML = Path(__file__).resolve().parents[3] / "shared" / "paper" / "task_stages.yaml"
 REQUIRED = {"pick_and_place", "arrange_fruit_in_the_closet", "put_apple_and_close_drawer", "wipe_table",
             "pick_garbage", "retrieve_from_fridge"}
 
@@ -50,7 +51,7 @@ def test_task_builds_resets_and_steps(name):
 
 def test_stage_names_match_the_paper():
     if not STAGES_YAML.is_file():
-        pytest.skip(f"{STAGES_YAML} not present")
+        pytest.skip(f"the paper's stage names ({STAGES_YAML}, beside the repository) are absent")
     yaml = pytest.importorskip("yaml")
     paper = yaml.safe_load(STAGES_YAML.read_text())
     for name, cls in TASKS.items():
