@@ -7,6 +7,7 @@ import pytest
 from omega0.runtime.executor import AsyncExecutor, ExecutorConfig, RecedingHorizonExecutor, check_async_timing
 
 from .conftest import ScriptedPolicy, observation
+from runtime_fixtures import ToyController
 
 
 def test_refuses_configs_that_break_d_le_k_le_h_minus_d():
@@ -106,8 +107,6 @@ def test_async_robot_loop_keeps_the_control_rate(norm_stats):
     """Inference (150 ms, ~4.5 control steps) runs while the chunk executes: steps never wait on it."""
     from omega0.data.keys import IMAGE_EGO
     from omega0.runtime.loop import RobotLoop
-
-    from .test_controllers import ToyController
 
     class SlowPolicy(ScriptedPolicy):
         def sample_actions(self, observation, prefix=None, noise=None, steps=None):

@@ -22,6 +22,7 @@ from omega0.runtime.executor import ExecutorConfig, RecedingHorizonExecutor
 from omega0.runtime.loop import RobotLoop
 
 from .conftest import FakeNormStats, ScriptedPolicy
+from runtime_fixtures import ToyController
 
 
 def make_decoder(path, offset: int, input_name="obs_dict", output_name="action", in_dim=SONIC_OBS_DIM):
@@ -147,26 +148,6 @@ def test_sonic_adapter_rejects_wrong_signature(tmp_path):
         SonicOnnxController(make_decoder(tmp_path / "a.onnx", 0, input_name="x"), FakeRobot())
     with pytest.raises(ValueError, match="994"):
         SonicOnnxController(make_decoder(tmp_path / "b.onnx", 0, in_dim=500), FakeRobot())
-
-
-class ToyController:
-    """A controller whose state is the last latent (as the sim controller's, structurally)."""
-
-    fps = 30.0
-    embodiment = "g1_dex3"
-
-    def __init__(self):
-        self.steps = 0
-
-    def reset(self, initial_state=None):
-        self.steps = 0
-        return np.zeros(get_embodiment(self.embodiment).state_dim, np.float32)
-
-    def step(self, latent, hand):
-        self.steps += 1
-        state = np.zeros(get_embodiment(self.embodiment).state_dim, np.float32)
-        state[0] = self.steps
-        return state
 
 
 def test_robot_loop_drives_executor_and_controller(norm_stats):

@@ -8,7 +8,8 @@ import pytest
 from omega0.data.keys import DEPTH_EXO, IMAGE_EGO, IMAGE_EXO, STATE, TASK
 from omega0.sim.env import HouseholdEnv
 from omega0.sim.tasks import TASKS, make_task
-from omega0.sim.world import World
+
+from sim_fixtures import task_world
 
 # The paper's files sit in the shared folder beside the repository; a clone does not have them.
 STAGES_YAML = Path(__file__).resolve().parents[3] / "shared" / "paper" / "task_stages.yaml"
@@ -71,21 +72,8 @@ def test_layout_is_a_function_of_the_seed(name):
     assert a != c
 
 
-def _world(name, seed):
-    from omega0.sim.scene import new_scene
-
-    task = make_task(name)
-    spec = new_scene()
-    layout = task.build(spec, np.random.default_rng(seed))
-    world = World(spec)
-    world.reset(base=layout.robot_start)
-    if hasattr(task, "on_reset"):
-        task.on_reset(world, layout)
-    return task, layout, world
-
-
 def test_pick_and_place_checker_reads_the_simulation():
-    task, layout, world = _world("pick_and_place", 0)
+    task, layout, world = task_world("pick_and_place", 0)
     assert task.check(world, layout) == [False, False, False]
     basket = world.body_pos("basket")
     world.set_body_pose("apple", basket + np.array([0.0, 0.0, 0.06]))
@@ -96,7 +84,7 @@ def test_pick_and_place_checker_reads_the_simulation():
 def test_closet_checker_needs_the_named_cell():
     from omega0.sim.tasks.common import region_from
 
-    task, layout, world = _world("arrange_fruit_in_the_closet", 1)
+    task, layout, world = task_world("arrange_fruit_in_the_closet", 1)
     target = layout.params["target_cell"]
     assert layout.params["row"] in task.instruction(layout) and layout.params["col"] in task.instruction(layout)
     regions = layout.records["closet"]["regions"]
@@ -110,7 +98,7 @@ def test_closet_checker_needs_the_named_cell():
 
 
 def test_drawer_starts_open_and_closed_checker():
-    task, layout, world = _world("put_apple_and_close_drawer", 2)
+    task, layout, world = task_world("put_apple_and_close_drawer", 2)
     joint = layout.records["drawer"]["joint"]
     assert world.joint_pos(joint) == pytest.approx(layout.params["opening"])
     assert task.check(world, layout)[3] is False
@@ -119,7 +107,7 @@ def test_drawer_starts_open_and_closed_checker():
 
 
 def test_fridge_door_opens_outward():
-    task, layout, world = _world("retrieve_from_fridge", 0)
+    task, layout, world = task_world("retrieve_from_fridge", 0)
     rec = layout.records["fridge"]
     closed = world.geom_pos(rec["handle_geom"])
     world.set_joint_pos(rec["joint"], 0.8)
@@ -131,7 +119,7 @@ def test_fridge_door_opens_outward():
 
 
 def test_wipe_checker_follows_stain_levels():
-    task, layout, world = _world("wipe_table", 0)
+    task, layout, world = task_world("wipe_table", 0)
     assert task.check(world, layout)[2] is False
     for st in layout.records["stains"]:
         assert world.stain(st["name"]) == 1.0
@@ -139,7 +127,7 @@ def test_wipe_checker_follows_stain_levels():
 
 
 def test_pick_garbage_layout_has_three_heights_and_a_distractor():
-    task, layout, world = _world("pick_garbage", 0)
+    task, layout, world = task_world("pick_garbage", 0)
     zs = sorted(world.body_pos(g["body"])[2] for g in layout.records["garbage"])
     assert zs[1] - zs[0] > 0.15 and zs[2] - zs[1] > 0.15
     assert "apple" in task.instruction(layout)

@@ -1,11 +1,12 @@
 """Checkers of pick_clothes_from_washing_machine and mop_floor read the simulation."""
 
 import numpy as np
-from test_tasks import _world  # tests/sim is on sys.path (tests/conftest.py)
+
+from sim_fixtures import task_world
 
 
 def test_washer_checker_follows_door_and_cloth():
-    task, layout, world = _world("pick_clothes_from_washing_machine", 0)
+    task, layout, world = task_world("pick_clothes_from_washing_machine", 0)
     joint = layout.records["washer"]["joint"]
     assert world.joint_pos(joint) == 0.0
     assert task.check(world, layout) == [False, False, False, True]  # closed, the cloth inside
@@ -25,7 +26,7 @@ def test_washer_checker_follows_door_and_cloth():
 
 
 def test_mop_stands_in_its_holder_and_checker_needs_a_held_moving_mop():
-    task, layout, world = _world("mop_floor", 0)
+    task, layout, world = task_world("mop_floor", 0)
     n = layout.params["num_stains"]
     assert 2 <= n <= 3 and str(n) in task.instruction(layout)
     world.hold(30)
