@@ -1,17 +1,18 @@
 """Child process for the signal tests: train the stand-in; optionally slow checkpoint writes.
 
 usage: _run_standin.py OUT STEPS SLOW_WRITES(0/1)
+
+test_trainer.py runs it as a script, so Python puts this folder first on sys.path and
+`standin` beside it imports by name.
 """
 
 import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
+import torch
 
-import torch  # noqa: E402
-
-torch.set_num_threads(1)
+torch.set_num_threads(1)  # before the training modules load
 
 from omega0.training import checkpoint as ckpt_io  # noqa: E402
 from omega0.training.config import TrainConfig  # noqa: E402

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import socket
-import sys
 from pathlib import Path
 
 import pytest
@@ -13,12 +12,11 @@ import torch
 import torch.multiprocessing as mp
 from safetensors.torch import load_file
 
-sys.path.insert(0, str(Path(__file__).parent))
-from omega0.training.config import TrainConfig  # noqa: E402
-from omega0.training.distributed import cleanup_distributed, init_distributed  # noqa: E402
-from omega0.training.trainer import Trainer  # noqa: E402
+from omega0.training.config import TrainConfig
+from omega0.training.distributed import cleanup_distributed, init_distributed
+from omega0.training.trainer import Trainer
 
-from standin import standin_recipe  # noqa: E402
+from standin import standin_recipe
 
 
 def _cfg(**kw):

@@ -18,8 +18,7 @@ from omega0.training import checkpoint as ckpt_io
 from omega0.training.config import TrainConfig, get_train_config, resolve_config
 from omega0.training.trainer import Trainer
 
-sys.path.insert(0, str(Path(__file__).parent))
-from standin import StandInModel, standin_recipe  # noqa: E402
+from standin import StandInModel, standin_recipe
 
 HERE = Path(__file__).parent
 
