@@ -44,6 +44,17 @@ def test_missing_parts_fail_loudly(norm_stats, tmp_path):
             Omega0Policy.from_pretrained(d)
 
 
+def test_one_checkpoint_error_for_policies_and_trainer_checkpoints(tmp_path):
+    """`except CheckpointError` catches a policy's and a trainer checkpoint's errors, imported from either."""
+    from omega0.training import checkpoint as ckpt_io
+
+    assert ckpt_io.CheckpointError is CheckpointError
+    with pytest.raises(CheckpointError, match="does not exist"):
+        ckpt_io.latest_checkpoint(tmp_path / "missing")
+    with pytest.raises(ckpt_io.CheckpointError, match="config.json"):
+        Omega0Policy.from_pretrained(tmp_path)
+
+
 def test_mismatches_fail_loudly(norm_stats, tmp_path):
     policy = make_policy(norm_stats)
     d = policy.save_pretrained(tmp_path / "a")

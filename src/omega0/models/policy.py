@@ -32,6 +32,7 @@ from torch import nn
 
 from omega0.data.keys import ACTION, STATE, TASK, VIEW_KEYS, VIEW_NAMES
 from omega0.embodiment import get_embodiment
+from omega0.errors import CheckpointError
 from omega0.fileio import atomic_write, atomic_write_json
 from omega0.models.config import Omega0Config
 from omega0.models.diffusion import NoiseSchedule, prefix_mask, sample_rtc_prefix, x0_loss
@@ -45,10 +46,6 @@ WEIGHTS, CONFIG, NORM_STATS = "model.safetensors", "config.json", "norm_stats.js
 FORMAT = "omega0-policy"
 FORMAT_VERSION = 1
 FEATURE_KEYS = ("features.image", "features.text", "features.text_mask", "features.vlm")
-
-
-class CheckpointError(RuntimeError):
-    """A policy directory is missing a part or does not match the model."""
 
 
 def _norm_stats_class():

@@ -38,6 +38,7 @@ import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
+from omega0.errors import CheckpointError  # the models' error too: one `except` catches both
 from omega0.fileio import atomic_write_json
 
 log = logging.getLogger(__name__)
@@ -46,10 +47,6 @@ STEP_RE = re.compile(r"^step-(\d{8})$")
 NEW_RE = re.compile(r"^\.tmp-step-(\d{8})-\d+$")  # a write in progress (complete once STATE_FILE exists)
 OLD_RE = re.compile(r"^\.tmp-old-step-(\d{8})-\d+$")  # a checkpoint moved aside to be replaced
 STATE_FILE = "trainer_state.json"
-
-
-class CheckpointError(RuntimeError):
-    pass
 
 
 def step_dir_name(step: int) -> str:
