@@ -27,6 +27,7 @@ import random
 import signal
 import time
 from collections.abc import Callable
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -335,7 +336,7 @@ class Trainer:
         self.model.eval()
         sums: dict[str, float] = {}
         count = 0
-        ctx = self.ema.applied(self.trained) if self.ema is not None else _nullcontext()
+        ctx = self.ema.applied(self.trained) if self.ema is not None else nullcontext()
         devices = [self.env.device.index or 0] if self.env.device.type == "cuda" else []
         with ctx, torch.random.fork_rng(devices=devices):
             torch.manual_seed(self.cfg.seed + 10_007)
@@ -481,11 +482,3 @@ def _barrier(env: DistEnv) -> None:
         import torch.distributed as dist
 
         dist.barrier()
-
-
-class _nullcontext:
-    def __enter__(self):
-        return None
-
-    def __exit__(self, *exc):
-        return False
