@@ -295,10 +295,6 @@ class World:
         self._wipe(wipe_before)
         self._steps += 1
 
-    def step(self, target: WholeBodyTarget) -> None:
-        """Alias of :meth:`apply_target`."""
-        self.apply_target(target)
-
     def hold(self, steps: int = 1, hand: np.ndarray | None = None) -> None:
         """Stand still for ``steps`` control steps (objects keep simulating)."""
         for _ in range(steps):
