@@ -132,7 +132,7 @@ def run_checkpoint(env, seed: int, policy, limit: int, frames: list | None, exec
 
     cfg = ExecutorConfig(simulated_delay=delay, **({} if execute is None else {"execute": execute}))
     executor = RecedingHorizonExecutor(policy, config=cfg, seed=seed)
-    state = {"reset": False, "stopped": None}
+    state = {"reset": False}
 
     def act(obs):
         if not state["reset"]:
@@ -141,7 +141,6 @@ def run_checkpoint(env, seed: int, policy, limit: int, frames: list | None, exec
         try:
             return executor.act(obs)
         except SafetyStop as exc:  # the runtime refused to go on: the trial ends where it is
-            state["stopped"] = str(exc)
             logger.warning("trial seed %d stopped by the runtime's safety guard: %s", seed, exc)
             return None
 
