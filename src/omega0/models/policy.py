@@ -49,7 +49,7 @@ FEATURE_KEYS = ("features.image", "features.text", "features.text_mask", "featur
 
 
 def _norm_stats_class():
-    from omega0.data.normalize import NormStats  # the data engineer's module
+    from omega0.data.normalize import NormStats  # imported when a checkpoint's norm stats are read
 
     return NormStats
 

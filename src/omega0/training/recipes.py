@@ -1,6 +1,6 @@
 """The three stages as trainer recipes: which model, which data, what is frozen, how to save.
 
-    stage1  omega0.models.vlm.ActionVLM (Stage-1 engineer's module): next-token loss on FAST
+    stage1  omega0.models.vlm.ActionVLM (the Stage-1 action VLM): next-token loss on FAST
             tokens of the normalized action chunk; raw images; FSDP2 when distributed.
     stage2  Omega0Policy with use_rtc=False: L_action + λ_video L_video; frozen encoders
             (`encoders.*`) never train and, with use_cache=true, never run (cached features).
