@@ -58,7 +58,8 @@ def first_close(env, seed: int, act) -> dict | None:
             w, side = env.world, int(closing[0])
             apple = w.body_pos("apple")
             palm = w.data.site_xpos[w.idx.palm_sites[side]].copy()
-            seen.update(step=env.steps, side=side, apple=_base_frame(w, apple), reach=_base_frame(w, palm) - _base_frame(w, apple))
+            seen.update(step=env.steps, side=side, apple=_base_frame(w, apple),
+                        reach=_base_frame(w, palm) - _base_frame(w, apple))
         return action
 
     run_episode(env, seed, watch, env.max_steps)

@@ -87,7 +87,8 @@ def main(argv: list[str] | None = None) -> int:
     run_dir = out / "stage3"
     run("train", "stage3", "--config", "sim", *[a for r in roots for a in ("--dataset", r)], "--out", str(run_dir),
         "--steps", str(args.steps), init, *TRAIN,
-        *(["--init-from", args.init_from] if args.init_from and not run_dir.exists() else []), *(["--resume", str(run_dir)] if run_dir.exists() else []))
+        *(["--init-from", args.init_from] if args.init_from and not run_dir.exists() else []),
+        *(["--resume", str(run_dir)] if run_dir.exists() else []))
     if args.install:
         from omega0.training.checkpoint import latest_checkpoint
 

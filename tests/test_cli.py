@@ -66,7 +66,8 @@ BAD_INVOCATIONS = {
     ("eval", "score"): [[X], ["{csv}", "--plot", "{csv}"]],
     ("eval", "offline"): [["--checkpoint", X, "--dataset", X]],
     ("eval", "rollout"): [["--policy", "expert", "--tasks", "bogus"]],
-    ("human", "replay"): [["--source", X, "--out", "{tmp}/h"], ["--source", "holosoma", "--wheel", X, "--out", "{tmp}/h"]],
+    ("human", "replay"): [["--source", X, "--out", "{tmp}/h"],
+                          ["--source", "holosoma", "--wheel", X, "--out", "{tmp}/h"]],
     ("human", "retarget"): [["--source", X]],
     ("human", "image"): [["--source", X, "--out", "{tmp}/h.png"]],
     ("bench", "paper"): [["--table", "main", "--tasks", "bogus", "--out", "{tmp}/b"],
@@ -111,7 +112,6 @@ def test_user_errors_are_one_line_and_exit_2(cmd, tmp_path, capsys, monkeypatch)
 
 def test_debug_shows_the_traceback_and_internal_errors_say_so(monkeypatch, capsys):
     import omega0.cli_support
-
     from omega0.sim import cli as sim_cli
 
     def broken(args):

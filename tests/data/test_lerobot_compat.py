@@ -2,6 +2,7 @@
 see scripts/make_lerobot_fixture.py), and writes the same layout LeRobot reads."""
 
 import json
+import os
 import subprocess
 from pathlib import Path
 
@@ -15,7 +16,8 @@ from omega0.data.keys import ACTION, IMAGE_EGO, STATE
 from omega0.data.validate import validate_dataset
 
 FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "lerobot_v30"
-LEROBOT_PY = Path("/work/lerobot-venv/bin/python")
+# The Python of a separate venv with LeRobot 0.4.4 (scripts/make_lerobot_fixture.py sets one up).
+LEROBOT_PY = Path(os.environ.get("OMEGA0_LEROBOT_PYTHON", "/work/lerobot-venv/bin/python"))
 
 pytestmark = pytest.mark.skipif(not (FIXTURE / "meta/info.json").exists(), reason="LeRobot fixture absent")
 
@@ -66,7 +68,8 @@ def test_omega0_layout_matches_lerobot(tiny_dataset):
     for k in ("codebase_version", "data_path", "video_path", "chunks_size", "fps"):
         assert ours[k] == theirs[k], k
     assert set(theirs["features"][IMAGE_EGO]["info"]) <= set(ours["features"][IMAGE_EGO]["info"])
-    assert ours["features"][IMAGE_EGO]["info"]["video.codec"] == theirs["features"][IMAGE_EGO]["info"]["video.codec"] == "av1"
+    assert (ours["features"][IMAGE_EGO]["info"]["video.codec"] == theirs["features"][IMAGE_EGO]["info"]["video.codec"]
+            == "av1")
     for rel in ("data/chunk-000/file-000.parquet", "meta/episodes/chunk-000/file-000.parquet", "meta/tasks.parquet"):
         a, b = (pq.read_schema(r / rel) for r in (tiny_dataset, FIXTURE))
         for name in b.names:
@@ -75,10 +78,12 @@ def test_omega0_layout_matches_lerobot(tiny_dataset):
             assert name in a.names, (rel, name)
             ta, tb = a.field(name).type, b.field(name).type
             if name == STATE:  # 49-D (g1_dex3) here, 47-D in the fixture: same kind of column
-                assert pa.types.is_fixed_size_list(ta) and pa.types.is_fixed_size_list(tb) and ta.value_type == tb.value_type
+                assert (pa.types.is_fixed_size_list(ta) and pa.types.is_fixed_size_list(tb)
+                        and ta.value_type == tb.value_type)
             else:
                 assert ta == tb, (rel, name, ta, tb)
-    assert set(pq.read_schema(FIXTURE / "meta/tasks.parquet").metadata) == set(pq.read_schema(tiny_dataset / "meta/tasks.parquet").metadata)
+    assert (set(pq.read_schema(FIXTURE / "meta/tasks.parquet").metadata)
+            == set(pq.read_schema(tiny_dataset / "meta/tasks.parquet").metadata))
 
 
 def _lerobot_available() -> bool:
@@ -88,7 +93,8 @@ def _lerobot_available() -> bool:
     return r.returncode == 0
 
 
-@pytest.mark.skipif(not _lerobot_available(), reason="the separate LeRobot venv (/work/lerobot-venv) is absent")
+@pytest.mark.skipif(not _lerobot_available(),
+                    reason=f"no LeRobot at {LEROBOT_PY} (set OMEGA0_LEROBOT_PYTHON to a venv's python with lerobot)")
 def test_lerobot_reads_omega0_output(tiny_dataset):
     """LeRobot's own metadata and frame-table reader on omega0's output (its video decoding does not
     work in that venv: torchvision 0.29 dropped VideoReader and torchcodec does not load)."""
@@ -135,10 +141,12 @@ def _to_image_mode(root: Path, key: str) -> None:
         blobs.append(buf.getvalue())
     path = root / "data/chunk-000/file-000.parquet"
     table = pq.read_table(path)
-    col = pa.StructArray.from_arrays([pa.array(blobs, pa.binary()), pa.array([None] * len(blobs), pa.string())], ["bytes", "path"])
+    col = pa.StructArray.from_arrays([pa.array(blobs, pa.binary()), pa.array([None] * len(blobs), pa.string())],
+                                     ["bytes", "path"])
     pq.write_table(table.append_column(key, col), path)
     info = json.loads((root / "meta/info.json").read_text())
-    info["features"][key] = {"dtype": "image", "shape": info["features"][key]["shape"], "names": ["height", "width", "channel"]}
+    info["features"][key] = {"dtype": "image", "shape": info["features"][key]["shape"],
+                             "names": ["height", "width", "channel"]}
     (root / "meta/info.json").write_text(json.dumps(info))
     shutil.rmtree(root / "videos" / key)
     return frames

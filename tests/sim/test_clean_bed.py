@@ -28,7 +28,8 @@ def test_layout_is_a_function_of_the_seed_and_the_balls_lie_on_the_bed():
         assert np.dot(world.body_pos(b["body"]) - world.body_pos("dustpan"), opening) > 0.1
     # The basket is on the robot's left.
     x, y, yaw = layout.robot_start
-    local = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]]) @ (world.body_pos("basket")[:2] - [x, y])
+    local = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]]) @ (world.body_pos("basket")[:2] - [x,
+                                                                                                                   y])
     assert local[1] > 0.5
     assert "3 paper balls" in make_task("clean_bed").instruction(layout)
 

@@ -31,7 +31,8 @@ class AppleTask:
         self.basket = S.add_basket(spec, "basket", (0.45, -0.6))
         apple = (0.6 + rng.uniform(-0.05, 0.05), 0.15 + rng.uniform(-0.05, 0.05), 0.79)
         S.add_item(spec, "apple", "apple", apple)
-        return _Layout(robot_start=(rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(-0.2, 0.2)), apple=apple)
+        return _Layout(robot_start=(rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(-0.2, 0.2)),
+                       apple=apple)
 
     def instruction(self, layout):
         return "put the apple in the basket"
@@ -68,7 +69,7 @@ def test_reset_determinism_and_obs():
             obs, *_ = e.step_target(t)
         runs.append((obs[STATE], e.world.body_pos("apple"), e.world.data.qpos.copy()))
         e.close()
-    for x, y in zip(*runs):
+    for x, y in zip(*runs, strict=False):
         np.testing.assert_array_equal(x, y)
 
 

@@ -18,8 +18,7 @@ from omega0.training import checkpoint as ckpt_io
 from omega0.training.config import TrainConfig, get_train_config, resolve_config
 from omega0.training.trainer import Trainer
 
-sys.path.insert(0, str(Path(__file__).parent))
-from standin import StandInModel, standin_recipe  # noqa: E402
+from standin import StandInModel, standin_recipe
 
 HERE = Path(__file__).parent
 
@@ -159,7 +158,8 @@ def _wait_for(cond, proc, timeout):
 
 
 def _lr_at(run: Path, step: int) -> float:
-    return json.loads((run / ckpt_io.step_dir_name(step) / "trainer_state.json").read_text())["scheduler"]["_last_lr"][0]
+    state = json.loads((run / ckpt_io.step_dir_name(step) / "trainer_state.json").read_text())
+    return state["scheduler"]["_last_lr"][0]
 
 
 def test_resume_with_more_steps_extends_the_schedule(tmp_path, caplog):

@@ -24,8 +24,8 @@ import io
 import logging
 import os
 from collections import OrderedDict
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 import av
 import numpy as np
@@ -66,7 +66,7 @@ def load_image_column(meta: DatasetMeta, key: str) -> np.ndarray:
         if pa.types.is_struct(col.type):
             col = col.field("bytes")
         vals = col.to_pylist()
-        blobs.extend(v for v, k in zip(vals, keep) if k)
+        blobs.extend(v for v, k in zip(vals, keep, strict=True) if k)
         index.append(column_to_numpy(table, "index", {"dtype": "int64", "shape": [1]})[keep])
     order = np.argsort(np.concatenate(index), kind="stable") if index else np.zeros(0, np.int64)
     out = np.empty(len(blobs), dtype=object)
@@ -140,7 +140,8 @@ def _read_frame_table(meta: DatasetMeta, keys: list[str]) -> dict[str, np.ndarra
     out = {k: v[order] for k, v in out.items()}
     n = meta.num_frames
     if len(out["index"]) != n:
-        raise DatasetError(f"{meta.root}: the episode table lists {n} frames but the data files hold {len(out['index'])}")
+        raise DatasetError(f"{meta.root}: the episode table lists {n} frames but the data files hold "
+                           f"{len(out['index'])}")
     for ep in meta.episodes:
         a, b = int(ep["dataset_from_index"]), int(ep["dataset_to_index"])
         e = int(ep["episode_index"])

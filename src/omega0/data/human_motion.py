@@ -157,8 +157,9 @@ class HumanMotion:
     def frames(self) -> int:
         return int(self.keypoints.shape[0])
 
-    def slice(self, start: int, stop: int) -> "HumanMotion":
-        return HumanMotion(self.name, self.source, self.keypoints[start:stop], self.fps, self.scale, self.subject_height)
+    def slice(self, start: int, stop: int) -> HumanMotion:
+        return HumanMotion(self.name, self.source, self.keypoints[start:stop], self.fps, self.scale,
+                           self.subject_height)
 
 
 def skeleton_of(names, where: str = "motion") -> str:
@@ -273,7 +274,8 @@ def save_npz(path: str | os.PathLike, raw: RawMotion) -> Path:
                                                    up=np.array(raw.up), **extra), suffix=".npz")
 
 
-def joints_from_smpl(motion_file: str | os.PathLike, model_dir: str | os.PathLike, model_type: str = "smplx") -> RawMotion:
+def joints_from_smpl(motion_file: str | os.PathLike, model_dir: str | os.PathLike,
+                     model_type: str = "smplx") -> RawMotion:
     """SMPL-family parameters (an AMASS .npz: poses, trans, betas, gender, mocap frame rate) to joint
     positions with the optional `smplx` package and the user's body-model files. AMASS is z-up."""
     try:
@@ -348,7 +350,7 @@ def _literal_tables(source: str, names: tuple[str, ...]) -> dict:
 def _literal(node: ast.AST):
     """ast.literal_eval, recursing into dicts so that a non-literal value (an expression) becomes None."""
     if isinstance(node, ast.Dict):
-        return {_literal(k): _literal(v) for k, v in zip(node.keys, node.values)}
+        return {_literal(k): _literal(v) for k, v in zip(node.keys, node.values, strict=True)}
     try:
         return ast.literal_eval(node)
     except ValueError:
@@ -379,7 +381,7 @@ class HolosomaData:
     omomo: tuple[str, ...]  # member paths of the OMOMO .pt files
 
     @classmethod
-    def open(cls, wheel: str | os.PathLike | None = None) -> "HolosomaData":
+    def open(cls, wheel: str | os.PathLike | None = None) -> HolosomaData:
         path = find_holosoma_wheel(wheel)
         if path is None:
             raise FileNotFoundError(f"the holosoma-retargeting wheel was not found (give --wheel, set ${HOLOSOMA_ENV}, "

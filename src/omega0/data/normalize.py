@@ -38,7 +38,7 @@ class _Moments:
     max: np.ndarray
 
     @classmethod
-    def from_running(cls, r: RunningStats) -> "_Moments":
+    def from_running(cls, r: RunningStats) -> _Moments:
         if r.count == 0:
             raise ValueError("no frames to compute statistics from")
         return cls(int(r.count), r.mean.copy(), r.std.copy(), r.min.copy(), r.max.copy())
@@ -47,10 +47,11 @@ class _Moments:
         return RunningStats.from_moments(self.count, self.mean, self.std, self.min, self.max)
 
     def to_dict(self) -> dict:
-        return {"count": self.count, "mean": self.mean.tolist(), "std": self.std.tolist(), "min": self.min.tolist(), "max": self.max.tolist()}
+        return {"count": self.count, "mean": self.mean.tolist(), "std": self.std.tolist(), "min": self.min.tolist(),
+                "max": self.max.tolist()}
 
     @classmethod
-    def from_dict(cls, d: dict, dim: int, what: str) -> "_Moments":
+    def from_dict(cls, d: dict, dim: int, what: str) -> _Moments:
         try:
             m = cls(int(d["count"]), *(np.asarray(d[k], dtype=np.float64) for k in ("mean", "std", "min", "max")))
         except KeyError as exc:
@@ -71,7 +72,8 @@ class NormStats:
         self._emb = emb
         self.state, self.action, self.eps = state, action, float(eps)
         if state.mean.shape != (emb.state_dim,):
-            raise ValueError(f"norm stats: state has {state.mean.shape[0]} dims, embodiment {emb.name!r} needs {emb.state_dim}")
+            raise ValueError(f"norm stats: state has {state.mean.shape[0]} dims, embodiment {emb.name!r} needs "
+                             f"{emb.state_dim}")
         if action.mean.shape != (ACTION_DIM,):
             raise ValueError(f"norm stats: action has {action.mean.shape[0]} dims, expected {ACTION_DIM}")
         # offset and scale per dimension: y = (x - offset) / scale
@@ -94,7 +96,7 @@ class NormStats:
         return self._emb.state_dim
 
     @classmethod
-    def from_arrays(cls, state: np.ndarray, action: np.ndarray, embodiment: str | Embodiment) -> "NormStats":
+    def from_arrays(cls, state: np.ndarray, action: np.ndarray, embodiment: str | Embodiment) -> NormStats:
         """From arrays (N, S) and (N, 66) (or lists of such arrays, e.g. per episode)."""
         emb = embodiment if isinstance(embodiment, Embodiment) else get_embodiment(embodiment)
         rs, ra = RunningStats(emb.state_dim), RunningStats(ACTION_DIM)
@@ -110,7 +112,7 @@ class NormStats:
         return cls(emb, _Moments.from_running(rs), _Moments.from_running(ra))
 
     @classmethod
-    def from_dataset(cls, root: str | Path, embodiment: str | Embodiment | None = None) -> "NormStats":
+    def from_dataset(cls, root: str | Path, embodiment: str | Embodiment | None = None) -> NormStats:
         """Stream a dataset's frame tables (one data file at a time)."""
         from omega0.data.dataset import iter_frame_tables
         from omega0.data.format import DatasetMeta
@@ -127,7 +129,7 @@ class NormStats:
         return cls(meta.embodiment, _Moments.from_running(runs[STATE]), _Moments.from_running(runs[ACTION]))
 
     @classmethod
-    def merge(cls, stats: list["NormStats"]) -> "NormStats":
+    def merge(cls, stats: list[NormStats]) -> NormStats:
         """Statistics of the union of the datasets (exact, from count/mean/std/min/max)."""
         stats = list(stats)
         if not stats:
@@ -194,14 +196,15 @@ class NormStats:
         }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "NormStats":
+    def from_dict(cls, d: dict) -> NormStats:
         if not isinstance(d, dict) or "embodiment" not in d:
             raise ValueError("norm stats: expected a dict with 'embodiment', 'state' and 'action'")
         if int(d.get("version", 0)) != NORM_STATS_VERSION:
             raise ValueError(f"norm stats version {d.get('version')!r} is not {NORM_STATS_VERSION}")
         emb = get_embodiment(d["embodiment"])
         if int(d.get("state_dim", emb.state_dim)) != emb.state_dim:
-            raise ValueError(f"norm stats: state_dim {d['state_dim']} does not match embodiment {emb.name!r} ({emb.state_dim})")
+            raise ValueError(f"norm stats: state_dim {d['state_dim']} does not match embodiment {emb.name!r} "
+                             f"({emb.state_dim})")
         if int(d.get("action_dim", ACTION_DIM)) != ACTION_DIM:
             raise ValueError(f"norm stats: action_dim {d['action_dim']} is not {ACTION_DIM}")
         return cls(
@@ -215,7 +218,7 @@ class NormStats:
         atomic_write_json(Path(path), self.to_dict())
 
     @classmethod
-    def load(cls, path: str | Path) -> "NormStats":
+    def load(cls, path: str | Path) -> NormStats:
         path = Path(path)
         if not path.exists():
             raise FileNotFoundError(f"{path}: norm stats file missing")
@@ -233,4 +236,5 @@ class NormStats:
         return isinstance(other, NormStats) and self.to_dict() == other.to_dict()
 
     def __repr__(self) -> str:
-        return f"NormStats(embodiment={self.embodiment!r}, frames={self.state.count}, fingerprint={self.fingerprint()[:12]})"
+        return (f"NormStats(embodiment={self.embodiment!r}, frames={self.state.count}, "
+                f"fingerprint={self.fingerprint()[:12]})")

@@ -48,7 +48,7 @@ class RunningStats:
         other = RunningStats(self.dim, len(x), x.mean(0), ((x - x.mean(0)) ** 2).sum(0), x.min(0), x.max(0))
         self.merge_(other)
 
-    def merge_(self, o: "RunningStats") -> None:
+    def merge_(self, o: RunningStats) -> None:
         if o.dim != self.dim:
             raise ValueError(f"cannot merge statistics of {self.dim} and {o.dim} dimensions")
         if o.count == 0:
@@ -67,10 +67,11 @@ class RunningStats:
         return np.sqrt(np.maximum(self.m2 / max(self.count, 1), 0.0))
 
     @classmethod
-    def from_moments(cls, count: int, mean, std, min, max) -> "RunningStats":
+    def from_moments(cls, count: int, mean, std, min, max) -> RunningStats:
         mean = np.asarray(mean, dtype=np.float64).reshape(-1)
         std = np.asarray(std, dtype=np.float64).reshape(-1)
-        return cls(len(mean), int(count), mean, std**2 * int(count), np.asarray(min, np.float64).reshape(-1), np.asarray(max, np.float64).reshape(-1))
+        return cls(len(mean), int(count), mean, std**2 * int(count), np.asarray(min, np.float64).reshape(-1),
+                   np.asarray(max, np.float64).reshape(-1))
 
 
 class Reservoir:
@@ -98,7 +99,7 @@ class Reservoir:
         if len(self.rows) == 0:
             return {name: np.zeros(self.dim) for name in QUANTILE_NAMES}
         qs = np.quantile(self.rows, QUANTILES, axis=0)  # (Q, D)
-        return dict(zip(QUANTILE_NAMES, qs))
+        return dict(zip(QUANTILE_NAMES, qs, strict=True))
 
 
 def stats_dict(x: np.ndarray) -> dict[str, list]:
@@ -113,7 +114,7 @@ def stats_dict(x: np.ndarray) -> dict[str, list]:
         "std": x.std(0).tolist(),
         "count": [int(len(x))],
     }
-    for name, q in zip(QUANTILE_NAMES, np.quantile(x, QUANTILES, axis=0)):
+    for name, q in zip(QUANTILE_NAMES, np.quantile(x, QUANTILES, axis=0), strict=True):
         out[name] = q.tolist()
     return out
 
@@ -133,7 +134,8 @@ def image_stats_dict(frames: np.ndarray, max_frames: int = 32) -> dict[str, list
     return out
 
 
-def episode_stats_columns(arrays: dict[str, np.ndarray], images: dict[str, np.ndarray] | None = None) -> dict[str, list]:
+def episode_stats_columns(arrays: dict[str, np.ndarray],
+                          images: dict[str, np.ndarray] | None = None) -> dict[str, list]:
     """Per-episode stats as the episode table's `stats/<key>/<stat>` columns (LeRobot's layout)."""
     cols = {}
     for key, frames in (images or {}).items():
@@ -146,7 +148,8 @@ def episode_stats_columns(arrays: dict[str, np.ndarray], images: dict[str, np.nd
     return cols
 
 
-def compute_stats(root: str | Path, reservoir: int = 100_000, image_frames_per_episode: int = 4, embodiment=None) -> dict:
+def compute_stats(root: str | Path, reservoir: int = 100_000, image_frames_per_episode: int = 4,
+                  embodiment=None) -> dict:
     """Stream a dataset's frame tables (and a few decoded frames per episode for the views) into
     LeRobot-style statistics: {feature: {min, max, mean, std, count, q01, ..., q99}}.
 
@@ -172,7 +175,7 @@ def compute_stats(root: str | Path, reservoir: int = 100_000, image_frames_per_e
                 res[key] = Reservoir(arr.shape[1], reservoir, seed=len(run))
             run[key].update(arr)
             res[key].update(arr)
-    short = [(int(ep["episode_index"]), int(n), int(ep["length"])) for ep, n in zip(meta.episodes, rows)
+    short = [(int(ep["episode_index"]), int(n), int(ep["length"])) for ep, n in zip(meta.episodes, rows, strict=True)
              if n != int(ep["length"])]
     if short:
         e, n, length = short[0]
@@ -181,7 +184,8 @@ def compute_stats(root: str | Path, reservoir: int = 100_000, image_frames_per_e
                            "statistics over part of the data are refused (`omega0 data validate` lists the problems)")
     out: dict[str, dict] = {}
     for key, r in run.items():
-        out[key] = {"min": r.min.tolist(), "max": r.max.tolist(), "mean": r.mean.tolist(), "std": r.std.tolist(), "count": [int(r.count)]}
+        out[key] = {"min": r.min.tolist(), "max": r.max.tolist(), "mean": r.mean.tolist(), "std": r.std.tolist(),
+                    "count": [int(r.count)]}
         out[key].update({k: v.tolist() for k, v in res[key].quantiles().items()})
     if image_frames_per_episode > 0 and meta.views:
         out.update(_view_stats(meta, image_frames_per_episode))
@@ -200,6 +204,11 @@ def _refuse_non_finite(path: Path, key: str, arr: np.ndarray, episode: np.ndarra
     raise DatasetError(f"{path}: episode {e}, frame {int(frame[row])}, field {key}[{dim}]: {kind} value "
                        f"({len(frames)} bad frames in this episode, {int(bad.any(1).sum())} in the file); statistics "
                        "would be NaN/inf, refused (`omega0 data validate` lists every bad value)")
+
+
+def _c11(v, c: int) -> list:
+    """A per-channel statistic as (C, 1, 1) nested lists, as LeRobot stores image statistics."""
+    return np.asarray(v).reshape(c, 1, 1).tolist()
 
 
 def _view_stats(meta, per_episode: int) -> dict:
@@ -225,9 +234,9 @@ def _view_stats(meta, per_episode: int) -> dict:
         for r in readers.values():
             r.close()
         c = run.dim
-        shape = lambda v: np.asarray(v).reshape(c, 1, 1).tolist()  # noqa: E731  (C, 1, 1) as LeRobot
-        out[key] = {"min": shape(run.min), "max": shape(run.max), "mean": shape(run.mean), "std": shape(run.std), "count": [int(run.count)]}
-        out[key].update({k: shape(v) for k, v in sample.quantiles().items()})
+        out[key] = {"min": _c11(run.min, c), "max": _c11(run.max, c), "mean": _c11(run.mean, c),
+                    "std": _c11(run.std, c), "count": [int(run.count)]}
+        out[key].update({k: _c11(v, c) for k, v in sample.quantiles().items()})
     return out
 
 

@@ -92,7 +92,8 @@ def codec_family(encoder: str) -> str:
     )
 
 
-def encode_video(path: str | Path, frames: np.ndarray, fps: int, depth: bool = False, cfg: VideoConfig | None = None) -> dict:
+def encode_video(path: str | Path, frames: np.ndarray, fps: int, depth: bool = False,
+                 cfg: VideoConfig | None = None) -> dict:
     """Write frames (T, H, W, 3) uint8, or (T, H, W) uint16 for depth, to a new MP4 at `path`.
 
     Returns the `info` dict describing the encoding (for info.json).
@@ -218,7 +219,7 @@ def frame_timestamps(path: str | Path) -> np.ndarray:
 # Decoder state (FFmpeg contexts, codec threads) must not be inherited by a forked process
 # (DataLoader workers): a child that used it would hang. Every open reader is closed in the
 # parent just before a fork; it reopens lazily, keeping its cache of decoded frames.
-_OPEN_READERS: "weakref.WeakSet[VideoReader]" = weakref.WeakSet()
+_OPEN_READERS: weakref.WeakSet[VideoReader] = weakref.WeakSet()
 
 
 def _close_open_readers() -> None:

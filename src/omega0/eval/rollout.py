@@ -127,13 +127,12 @@ def run_checkpoint(env, seed: int, policy, limit: int, frames: list | None, exec
     None measures wall-clock latency as on the robot, which makes the rollout depend on load.
     """
     from omega0.runtime.executor import ExecutorConfig, RecedingHorizonExecutor
-
     from omega0.runtime.safety import SafetyStop
     from omega0.sim.episode import run_episode
 
     cfg = ExecutorConfig(simulated_delay=delay, **({} if execute is None else {"execute": execute}))
     executor = RecedingHorizonExecutor(policy, config=cfg, seed=seed)
-    state = {"reset": False, "stopped": None}
+    state = {"reset": False}
 
     def act(obs):
         if not state["reset"]:
@@ -142,7 +141,6 @@ def run_checkpoint(env, seed: int, policy, limit: int, frames: list | None, exec
         try:
             return executor.act(obs)
         except SafetyStop as exc:  # the runtime refused to go on: the trial ends where it is
-            state["stopped"] = str(exc)
             logger.warning("trial seed %d stopped by the runtime's safety guard: %s", seed, exc)
             return None
 
@@ -230,7 +228,9 @@ def run_trials(cfg: RolloutConfig, progress: bool = True, workers: int | None = 
         recs = [r for r in records if r["task"] == task]
         ex = {"steps": [r["steps"] for r in recs], "seconds": [r["seconds"] for r in recs],
               "expert_stages": [r["expert_stages"] for r in recs if r["expert_stages"] is not None]}
-        ex.update({"video": r["video"] for r in recs if r["video"]})
+        videos = [r["video"] for r in recs if r["video"]]
+        if videos:
+            ex["video"] = videos[-1]  # the task's last recorded trial
         if ex["expert_stages"]:
             ex["expert_success_rate"] = float(np.mean([all(st) for st in ex["expert_stages"]]))
         extras[task] = ex

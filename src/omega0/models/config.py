@@ -17,13 +17,11 @@ Top-level fields are the ablation switches and the ones the trainer overrides
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-
 import dataclasses
 import typing
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-from omega0.registry import lookup
 from omega0.data.keys import DEPTH_EXO, IMAGE_EGO, IMAGE_EXO, VIEW_KEYS
 from omega0.embodiment import EMBODIMENTS
 from omega0.models.diffusion import DiffusionConfig
@@ -33,6 +31,7 @@ from omega0.models.image_encoders import VJEPAConfig, WanConfig
 from omega0.models.predictor import PredictorConfig
 from omega0.models.prefix_adapter import VLMPrefixConfig
 from omega0.models.text_encoder import T5Config
+from omega0.registry import lookup
 
 VIEW_MODES = ("ego", "omni")
 IMAGE_ENCODERS = ("vjepa", "wan")
@@ -86,7 +85,8 @@ class Omega0Config:
         if self.horizon < 2:
             errors.append(f"horizon must be >= 2, got {self.horizon}")
         if self.use_video_queries and (self.future_frames < 4 or self.future_frames % 4):
-            errors.append(f"future_frames must be a positive multiple of 4 (Wan's temporal factor), got {self.future_frames}")
+            errors.append("future_frames must be a positive multiple of 4 (Wan's temporal factor), got "
+                          f"{self.future_frames}")
         if self.image_encoder not in IMAGE_ENCODERS:
             errors.append(f"image_encoder must be one of {IMAGE_ENCODERS}, got {self.image_encoder!r}")
         if self.view_mode not in VIEW_MODES:

@@ -272,7 +272,7 @@ class WanVideoEncoder(nn.Module):
                 x = x.reshape(B * 2, C, T // 2, h, w)  # phases into the batch: b' = 2 b + phase
         mid = enc.mid_block
         x = _residual(mid.resnets[0], x)
-        for attn, res in zip(mid.attentions, mid.resnets[1:]):
+        for attn, res in zip(mid.attentions, mid.resnets[1:], strict=False):
             x = _residual(res, attn(x))
         x = _causal_conv(enc.conv_out, torch.nn.functional.silu(_rms_norm(enc.norm_out, x), inplace=True))
         z = vae.quant_conv(x)[:, : self.channels]  # the posterior mean (B', 16, T/4, h, w)
@@ -321,7 +321,8 @@ class WanVideoEncoder(nn.Module):
         """
         K, T = int(future_frames), frames.shape[0]
         if K % self.temporal or K <= 0:
-            raise ValueError(f"future_frames K={K} must be a positive multiple of Wan's temporal factor {self.temporal}")
+            raise ValueError(f"future_frames K={K} must be a positive multiple of Wan's temporal factor "
+                             f"{self.temporal}")
         z = self.encode_stream(frames, window)  # (16, T, h, w)
         ends = torch.arange(T, device=z.device)[:, None] + self.temporal * torch.arange(1, K // self.temporal + 1,
                                                                                         device=z.device)

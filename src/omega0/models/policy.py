@@ -32,6 +32,7 @@ from torch import nn
 
 from omega0.data.keys import ACTION, STATE, TASK, VIEW_KEYS, VIEW_NAMES
 from omega0.embodiment import get_embodiment
+from omega0.errors import CheckpointError
 from omega0.fileio import atomic_write, atomic_write_json
 from omega0.models.config import Omega0Config
 from omega0.models.diffusion import NoiseSchedule, prefix_mask, sample_rtc_prefix, x0_loss
@@ -47,12 +48,8 @@ FORMAT_VERSION = 1
 FEATURE_KEYS = ("features.image", "features.text", "features.text_mask", "features.vlm")
 
 
-class CheckpointError(RuntimeError):
-    """A policy directory is missing a part or does not match the model."""
-
-
 def _norm_stats_class():
-    from omega0.data.normalize import NormStats  # the data engineer's module
+    from omega0.data.normalize import NormStats  # imported when a checkpoint's norm stats are read
 
     return NormStats
 
@@ -88,7 +85,8 @@ class Omega0Policy(nn.Module):
         )
         self.predictor = JointPredictor(config.predictor, shapes)
         d = config.dit
-        self.state_encoder = StateEncoder(self.embodiment.state_dim, d.width, d.state_hidden) if config.use_state else None
+        self.state_encoder = (StateEncoder(self.embodiment.state_dim, d.width, d.state_hidden)
+                              if config.use_state else None)
         self.fusion = ConditionFusion(config.predictor.width, enc.text_dim, d.width, d.heads, d.fusion_depth,
                                       config.horizon, config.use_state, d.mlp_ratio)
         self.dit = ActionDiT(d, self.embodiment.action_dim, config.horizon)
@@ -145,7 +143,8 @@ class Omega0Policy(nn.Module):
         t = batch[TASK]
         return [t] * B if isinstance(t, str) else list(t)
 
-    def _gather_images(self, batch: Mapping, keys: list[str], prefix: str = "") -> dict[str, tuple[list[int], torch.Tensor]]:
+    def _gather_images(self, batch: Mapping, keys: list[str],
+                       prefix: str = "") -> dict[str, tuple[list[int], torch.Tensor]]:
         """Group examples by view key: {key: (indices, images of those examples)}."""
         groups: dict[str, list[int]] = {}
         for i, k in enumerate(keys):
@@ -216,8 +215,9 @@ class Omega0Policy(nn.Module):
             else:
                 out["features.future"] = torch.as_tensor(obs["features.future"]).to(dev).float()
                 m = obs.get("features.future_mask")
-                out["features.future_mask"] = (torch.ones(out["features.future"].shape[:3:2], dtype=torch.bool,
-                                                          device=dev) if m is None else torch.as_tensor(m).to(dev).bool())
+                out["features.future_mask"] = (
+                    torch.ones(out["features.future"].shape[:3:2], dtype=torch.bool, device=dev) if m is None
+                    else torch.as_tensor(m).to(dev).bool())
         return out
 
     # ------------------------------------------------------------------ the network

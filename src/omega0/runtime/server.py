@@ -160,7 +160,7 @@ class PolicyServer:
     def url(self) -> str:
         return f"ws://{self.config.host}:{self.port}"
 
-    def start(self, timeout: float = 10.0) -> "PolicyServer":
+    def start(self, timeout: float = 10.0) -> PolicyServer:
         """Serve from a background thread; returns once the socket is bound."""
         ready = threading.Event()
         failure: list[BaseException] = []
@@ -197,7 +197,7 @@ class PolicyServer:
         finally:
             self._pool.shutdown(wait=False, cancel_futures=True)
 
-    def __enter__(self) -> "PolicyServer":
+    def __enter__(self) -> PolicyServer:
         return self.start() if self._thread is None else self
 
     def __exit__(self, *exc) -> None:
@@ -254,7 +254,7 @@ class PolicyServer:
             while True:
                 try:
                     raw = await asyncio.wait_for(ws.recv(), self.config.idle_timeout_s)
-                except asyncio.TimeoutError:
+                except TimeoutError:
                     logger.info("client %d: idle for %s s; closing", session.id, self.config.idle_timeout_s)
                     await ws.close(code=1001, reason=f"idle for {self.config.idle_timeout_s} s")
                     break
@@ -514,8 +514,9 @@ def _optional_array(msg: dict[str, Any], name: str, shape: tuple[int | None, ...
         raise ProtocolError(f"'{name}' must be a float array or absent")
     if arr.ndim == len(shape) - 1:
         arr = arr[None]
-    if arr.ndim != len(shape) or any(w is not None and s != w for s, w in zip(arr.shape, shape)):
-        raise ProtocolError(f"'{name}': shape {tuple(arr.shape)}, expected {tuple('M' if w is None else w for w in shape)}")
+    if arr.ndim != len(shape) or any(w is not None and s != w for s, w in zip(arr.shape, shape, strict=True)):
+        raise ProtocolError(f"'{name}': shape {tuple(arr.shape)}, expected "
+                            f"{tuple('M' if w is None else w for w in shape)}")
     if max_len is not None and arr.shape[1] > max_len:
         raise ProtocolError(f"'{name}': length {arr.shape[1]} exceeds the horizon {max_len}")
     return _finite_float32(arr, f"'{name}'")

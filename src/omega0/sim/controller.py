@@ -46,9 +46,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from omega0.registry import lookup
 from omega0.embodiment import LATENT_DIM, LATENT_TOKEN_DIM, LATENT_TOKENS, get_embodiment
 from omega0.fileio import atomic_write, atomic_write_json
+from omega0.registry import lookup
 
 logger = logging.getLogger(__name__)
 
@@ -348,7 +348,8 @@ class MotionCodec(nn.Module):
         expected = set(codec.state_dict())
         missing, extra = expected - set(state), set(state) - expected
         if missing or extra:
-            raise ValueError(f"{w_path}: tensors do not match the config (missing {sorted(missing)}, extra {sorted(extra)})")
+            raise ValueError(f"{w_path}: tensors do not match the config (missing {sorted(missing)}, extra "
+                             f"{sorted(extra)})")
         try:
             codec.load_state_dict(state)
         except RuntimeError as exc:

@@ -28,9 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
-from omega0.registry import lookup
 from omega0.data.keys import STATE, TASK, VIEW_KEYS
 from omega0.embodiment import ACTION_DIM, HAND_COMMAND_DIM, LATENT_DIM
+from omega0.registry import lookup
 from omega0.sim.scene import SceneConfig, new_scene
 from omega0.sim.types import WholeBodyTarget
 from omega0.sim.world import World, WorldConfig
@@ -168,7 +168,8 @@ class HouseholdEnv:
         if a.shape != (ACTION_DIM,):
             raise ValueError(f"HouseholdEnv.step: action must have shape ({ACTION_DIM},), got {a.shape}")
         if not np.all(np.isfinite(a)):
-            raise ValueError(f"HouseholdEnv.step: action is not finite at indices {np.flatnonzero(~np.isfinite(a)).tolist()}")
+            raise ValueError("HouseholdEnv.step: action is not finite at indices "
+                             f"{np.flatnonzero(~np.isfinite(a)).tolist()}")
         ctrl = self.controller
         if getattr(ctrl, "world", self.world) is not self.world:
             ctrl.world = self.world
@@ -193,7 +194,7 @@ class HouseholdEnv:
             self.world.close()
             self.world = None
 
-    def __enter__(self) -> "HouseholdEnv":
+    def __enter__(self) -> HouseholdEnv:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -214,7 +215,8 @@ class HouseholdEnv:
     def _conditions(self) -> list[bool]:
         cond = [bool(c) for c in self.task.check(self.world, self.layout)]
         if len(cond) != len(self.stages):
-            raise ValueError(f"task {self.task.name!r}: check() returned {len(cond)} conditions for {len(self.stages)} stages")
+            raise ValueError(f"task {self.task.name!r}: check() returned {len(cond)} conditions for {len(self.stages)} "
+                             "stages")
         return cond
 
     def _update_stages(self) -> int:

@@ -37,7 +37,7 @@ import numpy as np
 
 from omega0.data.human_motion import KEYPOINTS, KP, HumanMotion
 from omega0.embodiment import G1_BODY_JOINTS
-from omega0.sim.robot import BODY_VELOCITY_LIMITS, FOOT_GEOMS, FOOT_SITES, RobotConfig, STAND_JOINTS, build_robot_spec
+from omega0.sim.robot import BODY_VELOCITY_LIMITS, FOOT_GEOMS, FOOT_SITES, STAND_JOINTS, RobotConfig, build_robot_spec
 
 # G1 point of each keypoint: (body, offset in the body frame). Offsets put sites where the human
 # joint centres fall on the robot: the pelvis keypoint between the hip-pitch joints, the toe
@@ -148,7 +148,8 @@ def detect_contacts(keypoints: np.ndarray, fps: float, cfg: RetargetConfig) -> n
     out = np.zeros((keypoints.shape[0], 2), dtype=bool)
     for k, side in enumerate(SIDES):
         toe = keypoints[:, KP[f"{side}_toe"]]
-        speed = np.linalg.norm(np.gradient(toe[:, :2], 1.0 / fps, axis=0), axis=1) if len(toe) > 1 else np.zeros(len(toe))
+        speed = (np.linalg.norm(np.gradient(toe[:, :2], 1.0 / fps, axis=0), axis=1) if len(toe) > 1
+                 else np.zeros(len(toe)))
         low = np.minimum(toe[:, 2], keypoints[:, KP[f"{side}_ankle"], 2]) < cfg.contact_height
         planted = low & (speed < cfg.contact_speed)
         # fill short lifts (jitter), then drop short plants
@@ -178,7 +179,7 @@ def _runs(contacts: np.ndarray) -> list[tuple[int, int]]:
     """[start, stop) runs of frames with the same contact state."""
     change = np.flatnonzero(np.any(contacts[1:] != contacts[:-1], axis=1)) + 1
     edges = [0, *change.tolist(), len(contacts)]
-    return list(zip(edges[:-1], edges[1:]))
+    return list(zip(edges[:-1], edges[1:], strict=True))
 
 
 def gaussian_smooth(x: np.ndarray, sigma: float) -> np.ndarray:
@@ -233,7 +234,7 @@ class Retargeter:
         self.posture_task.set_target(q0)
         self.limits = [mink.ConfigurationLimit(m)]
         if cfg.velocity_limits:
-            self.limits.append(mink.VelocityLimit(m, dict(zip(G1_BODY_JOINTS, BODY_VELOCITY_LIMITS))))
+            self.limits.append(mink.VelocityLimit(m, dict(zip(G1_BODY_JOINTS, BODY_VELOCITY_LIMITS, strict=True))))
         self._limits_first = [mink.ConfigurationLimit(m)]
         self._foot_site_z = None
 
@@ -286,7 +287,7 @@ class Retargeter:
                 task.set_target(mink.SE3.from_translation(kp[t, i]))
             self.pelvis_task.set_target(mink.SE3.from_rotation(mink.SO3.from_rpy_radians(0.0, 0.0, float(yaw_h[t]))))
             tasks = [self.pelvis_task, self.posture_task]
-            for k, side in enumerate(SIDES):
+            for k in range(len(SIDES)):
                 if contacts[t, k] and t > 0:
                     if anchors[k] is None:  # contact begins: hold the foot flat where it is now
                         d = self.configuration.data

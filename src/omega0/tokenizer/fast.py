@@ -29,15 +29,15 @@ from __future__ import annotations
 import json
 import logging
 import os
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
-from omega0.registry import lookup
 from omega0.embodiment import ACTION_DIM
 from omega0.fileio import atomic_write_json, atomic_write_text
+from omega0.registry import lookup
 
 logger = logging.getLogger(__name__)
 
@@ -146,7 +146,7 @@ class FastTokenizer:
         config: FastTokenizerConfig | None = None,
         norm_stats_fingerprint: str | None = None,
         embodiment: str | None = None,
-    ) -> "FastTokenizer":
+    ) -> FastTokenizer:
         """Fit the integer range and the BPE merges on normalized chunks (N, H, D).
 
         Deterministic: the same chunks and config give the same tokenizer.json.
@@ -176,7 +176,8 @@ class FastTokenizer:
             show_progress=False,
         )
         texts = _to_text(q, lo, hi)
-        logger.info("fitting FAST BPE on %d chunks (alphabet %d, vocab %d)", len(texts), alphabet_size, config.vocab_size)
+        logger.info("fitting FAST BPE on %d chunks (alphabet %d, vocab %d)", len(texts), alphabet_size,
+                    config.vocab_size)
         bpe.train_from_iterator(texts, trainer=trainer, length=len(texts))
         return cls(config, bpe, lo, hi, norm_stats_fingerprint, embodiment, num_fit_chunks=len(texts))
 
@@ -266,7 +267,7 @@ class FastTokenizer:
         return d
 
     @classmethod
-    def load(cls, directory: str | os.PathLike) -> "FastTokenizer":
+    def load(cls, directory: str | os.PathLike) -> FastTokenizer:
         """Load a directory written by `save`; a missing or mismatched part is a clear error."""
         from tokenizers import Tokenizer
 
@@ -281,7 +282,8 @@ class FastTokenizer:
         if meta.get("format") != FORMAT_NAME:
             raise ValueError(f"{d / CONFIG_FILE} is not a FAST tokenizer config (format={meta.get('format')!r})")
         if meta.get("version") != FORMAT_VERSION:
-            raise ValueError(f"{d / CONFIG_FILE}: unsupported version {meta.get('version')!r} (expected {FORMAT_VERSION})")
+            raise ValueError(f"{d / CONFIG_FILE}: unsupported version {meta.get('version')!r} (expected "
+                             f"{FORMAT_VERSION})")
         known = {f.name for f in fields(FastTokenizerConfig)}
         unknown = set(meta["config"]) - known
         if unknown:
@@ -319,7 +321,8 @@ def _as_batch(chunks, config: FastTokenizerConfig, what: str) -> np.ndarray:
         a = a[None]
     expected = (config.horizon, config.action_dim)
     if a.ndim != 3 or a.shape[1:] != expected:
-        raise ValueError(f"FastTokenizer.{what}: expected chunks of shape (B, {expected[0]}, {expected[1]}), got {np.shape(chunks)}")
+        raise ValueError(f"FastTokenizer.{what}: expected chunks of shape (B, {expected[0]}, {expected[1]}), got "
+                         f"{np.shape(chunks)}")
     if not np.isfinite(a).all():
         raise ValueError(f"FastTokenizer.{what}: chunks contain NaN or inf")
     return a

@@ -1,6 +1,6 @@
 """The three stages as trainer recipes: which model, which data, what is frozen, how to save.
 
-    stage1  omega0.models.vlm.ActionVLM (Stage-1 engineer's module): next-token loss on FAST
+    stage1  omega0.models.vlm.ActionVLM (the Stage-1 action VLM): next-token loss on FAST
             tokens of the normalized action chunk; raw images; FSDP2 when distributed.
     stage2  Omega0Policy with use_rtc=False: L_action + λ_video L_video; frozen encoders
             (`encoders.*`) never train and, with use_cache=true, never run (cached features).
@@ -129,7 +129,8 @@ def build_policy(cfg: TrainConfig, norm_stats):
     policy = Omega0Policy(model_config(cfg), norm_stats)
     if cfg.vision_init:
         if policy.encoders.vjepa is None or policy.config.encoders.vjepa.path:
-            raise ValueError("vision_init= needs a random-init V-JEPA image encoder (image_encoder='vjepa', no vjepa.path)")
+            raise ValueError("vision_init= needs a random-init V-JEPA image encoder (image_encoder='vjepa', no "
+                             "vjepa.path)")
         from omega0.training.vision import load_vision_init
 
         load_vision_init(policy.encoders.vjepa, cfg.vision_init)

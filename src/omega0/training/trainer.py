@@ -26,9 +26,10 @@ import math
 import random
 import signal
 import time
+from collections.abc import Callable
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
@@ -335,7 +336,7 @@ class Trainer:
         self.model.eval()
         sums: dict[str, float] = {}
         count = 0
-        ctx = self.ema.applied(self.trained) if self.ema is not None else _nullcontext()
+        ctx = self.ema.applied(self.trained) if self.ema is not None else nullcontext()
         devices = [self.env.device.index or 0] if self.env.device.type == "cuda" else []
         with ctx, torch.random.fork_rng(devices=devices):
             torch.manual_seed(self.cfg.seed + 10_007)
@@ -419,7 +420,7 @@ class Trainer:
         self.step += 1
         keys = sorted(metrics)
         vals = all_mean([float(loss.detach())] + [float(metrics[k]) for k in keys], env)
-        return vals[0], dict(zip(keys, vals[1:])), gnorm
+        return vals[0], dict(zip(keys, vals[1:], strict=True)), gnorm
 
     def _log_train(self, loss: float, metrics: dict[str, float], gnorm: float, samples_per_s: float) -> None:
         if self.writer is None or self.step % max(self.cfg.log_every, 1) != 0:
@@ -481,11 +482,3 @@ def _barrier(env: DistEnv) -> None:
         import torch.distributed as dist
 
         dist.barrier()
-
-
-class _nullcontext:
-    def __enter__(self):
-        return None
-
-    def __exit__(self, *exc):
-        return False

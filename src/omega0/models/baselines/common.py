@@ -150,7 +150,7 @@ class ResNetBackbone(nn.Module):
         self.stem = nn.Sequential(nn.Conv2d(3, w0, 7, 2, 3, bias=False), nn.GroupNorm(_groups(w0, gs), w0),
                                   nn.ReLU(), nn.MaxPool2d(3, 2, 1))
         stages, cin = [], w0
-        for i, (w, n) in enumerate(zip(config.widths, config.blocks)):
+        for i, (w, n) in enumerate(zip(config.widths, config.blocks, strict=True)):
             blocks = [BasicBlock(cin, w, 1 if i == 0 else 2, gs)] + [BasicBlock(w, w, 1, gs) for _ in range(n - 1)]
             stages.append(nn.Sequential(*blocks))
             cin = w
@@ -280,7 +280,8 @@ class BaselinePolicy(nn.Module):
         meta = {"format": FORMAT, "version": FORMAT_VERSION, "policy": self.kind,
                 "config": dataclasses.asdict(self.config), "norm_stats_fingerprint": self.norm_stats.fingerprint()}
         tensors = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
-        atomic_write(d / WEIGHTS, lambda p: save_file(tensors, str(p), metadata={"format": FORMAT, "policy": self.kind}))
+        atomic_write(d / WEIGHTS, lambda p: save_file(tensors, str(p),
+                                                      metadata={"format": FORMAT, "policy": self.kind}))
         self.norm_stats.save(d / NORM_STATS)  # atomic itself
         atomic_write_json(d / CONFIG, meta, indent=2, sort_keys=True)
         return d

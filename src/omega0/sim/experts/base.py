@@ -15,7 +15,7 @@ state is read lazily, when a helper starts, i.e. about W frames before its frame
 from __future__ import annotations
 
 import logging
-from typing import Iterator
+from collections.abc import Iterator
 
 import numpy as np
 
@@ -179,7 +179,8 @@ class ScriptedExpert:
         for attempt in range(attempts):
             last = attempt == attempts - 1
             if attempt:  # straight up first, clear of the object, then over it again
-                yield from self.planner.move(palms={side: self.planner.palm_world(side) + np.array([0.0, 0.0, approach])})
+                above = self.planner.palm_world(side) + np.array([0.0, 0.0, approach])
+                yield from self.planner.move(palms={side: above})
             yield from self.planner.move(palms={side: top + np.array([0.0, 0.0, approach])})
             top = np.asarray(point_fn(), dtype=np.float64) + ahead * fwd  # re-read: the object may have settled
             yield from self.planner.move(palms={side: top + np.array([0.0, 0.0, clearance])})
@@ -212,7 +213,14 @@ class ScriptedExpert:
         undone, and once the world has caught up the object's measured error is cancelled in one
         correction step (as :meth:`servo` does for a palm).
         """
-        goal = point if callable(point) else (lambda p=np.asarray(point, dtype=np.float64): p)
+        if callable(point):
+            goal = point
+        else:
+            fixed = np.asarray(point, dtype=np.float64)
+
+            def goal():
+                return fixed
+
         point = np.asarray(goal(), dtype=np.float64)
         if body is not None:
             if self.held(side) != body:

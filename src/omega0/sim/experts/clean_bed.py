@@ -70,7 +70,8 @@ class CleanBedExpert(ScriptedExpert):
         z = surface + SWEEP_CLEAR
         a = c + o * start_along + side * lateral
         a[2] = z
-        end = c + o * (PAN_HALF[1] - INTO_PAN + BRUSH_HALF[1]) + side * float(np.clip(lateral, -LATERAL_MAX, LATERAL_MAX))
+        end = c + o * (PAN_HALF[1] - INTO_PAN + BRUSH_HALF[1]) + side * float(np.clip(lateral, -LATERAL_MAX,
+                                                                                      LATERAL_MAX))
         end[2] = z
         yield from self.brush_to(self.world.body_pos("brush") + np.array([0.0, 0.0, 0.06]))
         yield from self.brush_to(a + np.array([0.0, 0.0, 0.07]))
@@ -96,10 +97,12 @@ class CleanBedExpert(ScriptedExpert):
         # 1. The brush (right hand), then the dustpan (left hand) after a side step.
         bar = w.geom_pos(rec_brush["bar_geom"])
         yield from self.walk_to(self.stance_for(bar, "right", 0.0))
-        yield from self.grasp_top("right", "brush", lambda: self.world.geom_pos(rec_brush["bar_geom"]) + BAR_TOP, lift=0.10)
+        yield from self.grasp_top("right", "brush", lambda: self.world.geom_pos(rec_brush["bar_geom"]) + BAR_TOP,
+                                  lift=0.10)
         bar = w.geom_pos(rec_pan["bar_geom"])
         yield from self.walk_to(self.stance_for(bar, "left", 0.0, lateral=0.22), carry=("right",))
-        yield from self.grasp_top("left", "dustpan", lambda: self.world.geom_pos(rec_pan["bar_geom"]) + BAR_TOP, lift=0.0)
+        yield from self.grasp_top("left", "dustpan", lambda: self.world.geom_pos(rec_pan["bar_geom"]) + BAR_TOP,
+                                  lift=0.0)
         # 2. Sweep: from beyond the farthest ball into the dustpan; again for any ball left out.
         for attempt in range(3):
             left = self.outside()
@@ -116,7 +119,8 @@ class CleanBedExpert(ScriptedExpert):
         # 3. The brush out of the way (back over the bed, right of the dustpan), then lift the
         #    dustpan level, turn left and step to the basket with the dustpan over it.
         _, o = self.pan_frame()
-        yield from self.planner.move(palms={"right": self.planner.palm_world("right") + 0.25 * o + np.array([0.0, 0.0, 0.05])})
+        yield from self.planner.move(palms={"right": self.planner.palm_world("right") + 0.25 * o + np.array([0.0, 0.0,
+                                                                                                             0.05])})
         up = self.planner.palm_world("left") + np.array([0.0, 0.0, CARRY_LIFT])
         yield from self.planner.move(palms={"left": up}, frames=60)
         basket = w.body_pos("basket")

@@ -13,7 +13,8 @@ import functools
 import mujoco
 
 from omega0.embodiment import G1_BODY_JOINTS
-from omega0.sim.robot import FOOT_GEOMS, PALM_SITES as _PALM, RobotConfig, STAND_HEIGHT, STAND_JOINTS, build_robot_spec
+from omega0.sim.robot import FOOT_GEOMS, STAND_HEIGHT, STAND_JOINTS, RobotConfig, build_robot_spec
+from omega0.sim.robot import PALM_SITES as _PALM
 
 PALM_SITES = {"left_palm": _PALM[0], "right_palm": _PALM[1]}
 FOOT_SITES = {"left_foot": "left_foot", "right_foot": "right_foot"}
@@ -35,7 +36,7 @@ def _compiled() -> tuple[str, float]:
     data = mujoco.MjData(model)
     data.qpos[0:3] = (0.0, 0.0, STAND_HEIGHT)
     data.qpos[3:7] = (1.0, 0.0, 0.0, 0.0)
-    for name, val in zip(G1_BODY_JOINTS, STAND_JOINTS):
+    for name, val in zip(G1_BODY_JOINTS, STAND_JOINTS, strict=True):
         data.qpos[model.jnt_qposadr[model.joint(name).id]] = val
     mujoco.mj_kinematics(model, data)
     feet = [model.geom(n).id for n in FOOT_GEOMS if n.startswith("left_")]

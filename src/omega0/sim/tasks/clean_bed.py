@@ -24,7 +24,7 @@ import mujoco
 import numpy as np
 
 from omega0.sim import scene
-from omega0.sim.scene import MOVABLE, META_PREFIX, Region
+from omega0.sim.scene import META_PREFIX, MOVABLE, Region
 from omega0.sim.tasks.base import Layout, Task
 from omega0.sim.tasks.common import held_by_any, record, region_from, resting_in
 
@@ -76,7 +76,8 @@ def add_dustpan(spec: mujoco.MjSpec, name: str, pos, yaw: float = 0.0) -> dict:
     b.add_geom(name=f"{name}_back", type=box, pos=[0, sy - t / 2, h / 2], size=[sx, t / 2, h / 2], rgba=col, mass=0.03,
                **MOVABLE)
     for s in (-1, 1):
-        b.add_geom(name=f"{name}_side{'ab'[s > 0]}", type=box, pos=[s * (sx - t / 2), 0, h / 2], size=[t / 2, sy, h / 2],
+        b.add_geom(name=f"{name}_side{'ab'[s > 0]}", type=box, pos=[s * (sx - t / 2), 0, h / 2], size=[t / 2, sy,
+                                                                                                       h / 2],
                    rgba=col, mass=0.02, **MOVABLE)
     grey = [0.3, 0.3, 0.32, 1.0]
     b.add_geom(name=f"{name}_post", type=cap, fromto=[0, sy + 0.01, h, 0, sy + 0.01, PAN_GRIP], size=[0.009, 0, 0],
@@ -84,7 +85,8 @@ def add_dustpan(spec: mujoco.MjSpec, name: str, pos, yaw: float = 0.0) -> dict:
     b.add_geom(name=f"{name}_bar", type=cap, fromto=[-0.05, sy + 0.01, PAN_GRIP, 0.05, sy + 0.01, PAN_GRIP],
                size=[0.01, 0, 0], rgba=grey, mass=0.02, **MOVABLE)
     _meta_graspable(spec, name)
-    inside = Region(f"{name}_inside", (0.0, -0.005, (PAN_WALL + 0.01) / 2), (sx - t, sy - 0.005 - t / 2, (PAN_WALL + 0.01) / 2),
+    inside = Region(f"{name}_inside", (0.0, -0.005, (PAN_WALL + 0.01) / 2), (sx - t, sy - 0.005 - t / 2,
+                                                                             (PAN_WALL + 0.01) / 2),
                     body=name)
     return {"name": name, "body": name, "bar_geom": f"{name}_bar", "inside": record(inside),
             "bar": [0.0, sy + 0.01, PAN_GRIP], "half": [sx, sy], "wall": h}
@@ -101,7 +103,8 @@ def add_brush(spec: mujoco.MjSpec, name: str, pos, yaw: float = 0.0) -> dict:
     blue = [0.2, 0.2, 0.6, 1.0]
     b.add_geom(name=f"{name}_post", type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=[0, 0, 2 * bz, 0, 0, BRUSH_GRIP],
                size=[0.009, 0, 0], rgba=blue, mass=0.02, **MOVABLE)
-    b.add_geom(name=f"{name}_bar", type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=[-0.05, 0, BRUSH_GRIP, 0.05, 0, BRUSH_GRIP],
+    b.add_geom(name=f"{name}_bar", type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=[-0.05, 0, BRUSH_GRIP, 0.05, 0,
+                                                                               BRUSH_GRIP],
                size=[0.01, 0, 0], rgba=blue, mass=0.02, **MOVABLE)
     _meta_graspable(spec, name)
     return {"name": name, "body": name, "block_geom": f"{name}_block", "bar_geom": f"{name}_bar",

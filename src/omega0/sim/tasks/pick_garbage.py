@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 
 from omega0.sim import scene
-from omega0.sim.scene import MOVABLE, META_PREFIX, Region
+from omega0.sim.scene import META_PREFIX, MOVABLE, Region
 from omega0.sim.tasks.base import Layout, Task
 from omega0.sim.tasks.common import held_by_any, record, region_from, rest_height
 
@@ -39,7 +39,8 @@ def add_hand_bin(spec: mujoco.MjSpec, name: str, pos, yaw: float = 0.0) -> dict:
     t = 0.008
     h = BIN_HEIGHT
     col = [0.25, 0.3, 0.3, 1.0]
-    b = spec.worldbody.add_body(name=name, pos=list(pos), quat=[float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))])
+    b = spec.worldbody.add_body(name=name, pos=list(pos),
+                                quat=[float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))])
     b.add_freejoint(name=f"{name}_free")
     box = mujoco.mjtGeom.mjGEOM_BOX
     b.add_geom(name=f"{name}_bottom", type=box, pos=[0, 0, t / 2], size=[sx, sy, t / 2], rgba=col, mass=0.08, **MOVABLE)
@@ -74,7 +75,7 @@ class PickGarbage(Task):
         order = [str(k) for k in rng.permutation(list(STAND_HEIGHTS))]
         kinds = [str(k) for k in rng.permutation(list(GARBAGE))]
         stands, items, stand_y, stand_h = [], [], [], []
-        for i, (level, kind) in enumerate(zip(order, kinds)):
+        for i, (level, kind) in enumerate(zip(order, kinds, strict=True)):
             y = float(-0.05 + 0.80 * i + rng.uniform(-0.04, 0.04))
             h = STAND_HEIGHTS[level] + float(rng.uniform(-0.02, 0.02))
             stands.append(record(scene.add_table(spec, f"stand{i}", (x_front + 0.2, y), size=(0.4, 0.36), height=h)))
