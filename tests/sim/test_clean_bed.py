@@ -1,11 +1,12 @@
 """clean_bed: the layout, and a checker that reads the simulation (constructed states)."""
 
 import numpy as np
-from test_tasks import _world  # tests/sim is on sys.path (tests/conftest.py)
 
 from omega0.sim.tasks import make_task
 from omega0.sim.tasks.clean_bed import BALL_RADIUS, PAN_FLOOR, heading_error
 from omega0.sim.tasks.common import region_from
+
+from sim_fixtures import task_world
 
 
 def test_layout_is_a_function_of_the_seed_and_the_balls_lie_on_the_bed():
@@ -15,7 +16,7 @@ def test_layout_is_a_function_of_the_seed_and_the_balls_lie_on_the_bed():
     a = task.build(new_scene(), np.random.default_rng(7)).to_json()
     assert a == task.build(new_scene(), np.random.default_rng(7)).to_json()
     assert a != task.build(new_scene(), np.random.default_rng(8)).to_json()
-    _, layout, world = _world("clean_bed", 0)
+    _, layout, world = task_world("clean_bed", 0)
     world.hold(30)
     bed_h = layout.params["bed_height"]
     for b in layout.records["balls"]:
@@ -39,7 +40,7 @@ def _weld(world, side: str, body: str) -> None:
 
 
 def test_clean_bed_checker_reads_the_simulation():
-    task, layout, world = _world("clean_bed", 1)
+    task, layout, world = task_world("clean_bed", 1)
     assert task.check(world, layout) == [False, False, False, False]
     balls = [b["body"] for b in layout.records["balls"]]
     # Obtained: one hand holds the brush, the other the dustpan (either way round); one is not enough.
