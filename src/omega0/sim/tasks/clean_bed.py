@@ -23,6 +23,7 @@ import json
 import mujoco
 import numpy as np
 
+from omega0.data.rotations import wrap_angle
 from omega0.sim import scene
 from omega0.sim.scene import META_PREFIX, MOVABLE, Region
 from omega0.sim.tasks.base import Layout, Task
@@ -124,7 +125,7 @@ def heading_error(world, target_xy) -> float:
     """|angle| between the robot's heading and the direction from the pelvis to a point."""
     x, y, yaw, _ = world.base_pose()
     want = np.arctan2(target_xy[1] - y, target_xy[0] - x)
-    return float(abs(np.arctan2(np.sin(want - yaw), np.cos(want - yaw))))
+    return float(abs(wrap_angle(want - yaw)))
 
 
 class CleanBed(Task):
