@@ -18,8 +18,10 @@ Every step is an `omega0` command, printed before it runs (the same commands wor
     finds them by default.
 
 Evaluation seeds (README) start at 7000 and never overlap the training seeds. What this recipe
-reached when it was run (3 of 40 trials, all on put_clothes_into_bucket; 82 min of training with
---vision src/omega0/sim/assets/vision) is in the README, "Learning on the benchmark".
+reached when it was last run to the end, before the second pick_and_place set was added (3 of 40
+trials, all on put_clothes_into_bucket; 82 min of training with --vision src/omega0/sim/assets/vision),
+and what 4,000 steps from that policy on today's data reached (2 of 40, --init-from), are in the
+README, "Learning on the benchmark".
 """
 
 from __future__ import annotations
