@@ -46,7 +46,6 @@ from omega0.training.cache import (  # noqa: E402
     FINGERPRINT_NAME,
     FeatureCache,
     build_cache,
-    cache_fingerprints,
     policy_cache_spec,
 )
 
@@ -114,7 +113,7 @@ def main() -> None:
                         views=(IMAGE_EGO,), seed=0)
         meta = DatasetMeta.load(root)
         policy = build_policy(resolve_config(args.config, "stage2", []), NormStats.from_dataset(root)).eval()
-        fps = cache_fingerprints(policy)
+        fps = policy.encoder_fingerprints()
         K = int(policy.config.future_frames)
         views = (IMAGE_EGO,)
         rows = []

@@ -67,11 +67,11 @@ def main(argv: list[str] | None = None) -> int:
 
     from omega0.eval.offline import offline_report
     from omega0.eval.rollout import RolloutConfig, run_trials
+    from omega0.models import Omega0Policy
     from omega0.training.checkpoint import latest_checkpoint
-    from omega0.training.recipes import load_policy
 
     ckpt = latest_checkpoint(run)
-    policy = load_policy(ckpt).eval()
+    policy = Omega0Policy.from_pretrained(ckpt).eval()
     torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
     rep = offline_report(policy, data, {"train": [0]}, batches=0, samples=1, seed=0)["groups"]["train"]
     results, extras = run_trials(RolloutConfig(policy="checkpoint", tasks=(TASK,), trials=1, seed=args.seed,

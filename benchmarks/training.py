@@ -84,7 +84,7 @@ def main() -> int:
     from omega0.data import NormStats
     from omega0.data.keys import IMAGE_EGO
     from omega0.data.synth import write_synthetic
-    from omega0.training.cache import ENCODERS, FINGERPRINT_NAME, build_cache, cache_fingerprints, policy_cache_spec
+    from omega0.training.cache import ENCODERS, FINGERPRINT_NAME, build_cache, policy_cache_spec
     from omega0.training.config import resolve_config
     from omega0.training.recipes import build_policy
 
@@ -95,7 +95,7 @@ def main() -> int:
         cached_cfg = resolve_config("sim", "stage3", base + ["use_cache=true"])
         online_cfg = resolve_config("sim", "stage3", base + ["use_cache=false"])
         policy = build_policy(cached_cfg, NormStats.from_dataset(root))
-        fps = cache_fingerprints(policy)
+        fps = policy.encoder_fingerprints()
         t0 = time.perf_counter()
         for enc in ENCODERS:
             if FINGERPRINT_NAME[enc] in fps:

@@ -31,7 +31,7 @@ def checkpoint(dataset, tmp_path_factory):
     """A tiny Stage-2 policy whose DiT output is not zero (a fresh one predicts exactly the mean)."""
     from omega0.data import NormStats
     from omega0.training.config import get_train_config
-    from omega0.training.recipes import build_policy, save_policy
+    from omega0.training.recipes import build_policy
 
     policy = build_policy(get_train_config("tiny", "stage2"), NormStats.from_dataset(dataset))
     g = torch.Generator().manual_seed(1)
@@ -39,18 +39,18 @@ def checkpoint(dataset, tmp_path_factory):
         for p in policy.dit.parameters():
             p.add_(0.2 * torch.randn(p.shape, generator=g))
     d = tmp_path_factory.mktemp("ckpt") / "policy"
-    save_policy(policy, d)
+    policy.save_pretrained(d)
     return d
 
 
 @pytest.fixture(scope="module")
 def cached_dataset(dataset, checkpoint):
     """`dataset` with the checkpoint's feature caches built (the raw path stays usable with --no-cache)."""
-    from omega0.training.cache import ENCODERS, FINGERPRINT_NAME, build_cache, cache_fingerprints, policy_cache_spec
-    from omega0.training.recipes import load_policy
+    from omega0.models import Omega0Policy
+    from omega0.training.cache import ENCODERS, FINGERPRINT_NAME, build_cache, policy_cache_spec
 
-    policy = load_policy(checkpoint)
-    fps = cache_fingerprints(policy)
+    policy = Omega0Policy.from_pretrained(checkpoint)
+    fps = policy.encoder_fingerprints()
     for enc in ENCODERS:
         if FINGERPRINT_NAME[enc] in fps:
             build_cache(dataset, policy_cache_spec(policy, enc, VIEWS), batch_size=8, progress=False)
@@ -144,9 +144,9 @@ class OracleDiT(nn.Module):
 def _policy_and_batch(checkpoint, dataset):
     """The checkpoint and one batch holding every frame of every episode (chunks run into padding)."""
     from omega0.eval.offline import group_batches, group_dataset
-    from omega0.training.recipes import load_policy
+    from omega0.models import Omega0Policy
 
-    policy = load_policy(checkpoint).eval()
+    policy = Omega0Policy.from_pretrained(checkpoint).eval()
     batch = next(iter(group_batches(group_dataset(policy, dataset, [0, 1, 2], None), 0, 4096, seed=0)))
     assert batch["action_is_pad"].any() and not batch["action_is_pad"].all()
     return policy, batch

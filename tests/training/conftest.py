@@ -21,12 +21,12 @@ def tiny_dataset(tmp_path_factory):
 def tiny_cached(tiny_dataset):
     """tiny_dataset with every cache the `tiny` Stage-2/3 policy reads (built in-process)."""
     from omega0.data import NormStats
-    from omega0.training.cache import ENCODERS, FINGERPRINT_NAME, build_cache, cache_fingerprints, policy_cache_spec
+    from omega0.training.cache import ENCODERS, FINGERPRINT_NAME, build_cache, policy_cache_spec
     from omega0.training.config import get_train_config
     from omega0.training.recipes import build_policy
 
     policy = build_policy(get_train_config("tiny", "stage2"), NormStats.from_dataset(tiny_dataset))
-    fps = cache_fingerprints(policy)
+    fps = policy.encoder_fingerprints()
     for enc in ENCODERS:
         if FINGERPRINT_NAME[enc] in fps:
             build_cache(tiny_dataset, policy_cache_spec(policy, enc, VIEWS), batch_size=8, progress=False)

@@ -10,7 +10,7 @@ import torch
 
 from omega0.data import NormStats
 from omega0.data.keys import IMAGE_EGO, IMAGE_EXO
-from omega0.training.cache import CacheError, FeatureCache, build_cache, cache_fingerprints, policy_cache_spec
+from omega0.training.cache import CacheError, FeatureCache, build_cache, policy_cache_spec
 from omega0.training.config import get_train_config, resolve_config
 from omega0.training.data import FINGERPRINT_TO_CACHE, CacheSet, FrameViewDataset, collate
 from omega0.training.recipes import build_policy, make_recipe
@@ -22,7 +22,7 @@ def _items(root, policy, frames, cached: bool):
     norm = policy.norm_stats
     caches = None
     if cached:
-        fps = cache_fingerprints(policy)
+        fps = policy.encoder_fingerprints()
         caches = CacheSet({FINGERPRINT_TO_CACHE[k]: v for k, v in fps.items()}, policy.config.future_frames).open(root)
     ds = FrameViewDataset(root, frames, VIEWS, horizon=policy.config.horizon, future_frames=policy.config.future_frames,
                           norm_stats=norm, caches=caches, load_future=True)
@@ -67,7 +67,7 @@ def test_action_vlm_features_read_back_identical(tiny_dataset, tmp_path):
     root = tmp_path / "ds"
     shutil.copytree(tiny_dataset, root, ignore=shutil.ignore_patterns("cache"))
     build_cache(root, policy_cache_spec(policy, "vlm", (IMAGE_EGO,)), batch_size=4, progress=False)
-    fp = cache_fingerprints(policy)["vlm"]
+    fp = policy.encoder_fingerprints()["vlm"]
     cache = FeatureCache(root, "vlm", fp, policy.config.future_frames)
     from omega0.data import OmegaDataset
 
@@ -83,7 +83,7 @@ def test_action_vlm_features_read_back_identical(tiny_dataset, tmp_path):
     ckpt2 = other.save_pretrained(tmp_path / "vlm2")
     p2 = build_policy(resolve_config("tiny", "stage2", [f"vlm_checkpoint={ckpt2}"]), policy.norm_stats)
     with pytest.raises(CacheError, match="stale"):
-        FeatureCache(root, "vlm", cache_fingerprints(p2)["vlm"], 8)
+        FeatureCache(root, "vlm", p2.encoder_fingerprints()["vlm"], 8)
 
 
 def test_missing_and_stale_caches_print_the_command(tiny_cached, tmp_path):

@@ -35,7 +35,7 @@ def _learnable_dataset(root, episodes: int = 6, frames: int = 30):
 @pytest.mark.slow
 def test_sim_stage3_validation_action_mse_falls(tmp_path):
     from omega0.data import NormStats
-    from omega0.training.cache import ENCODERS, FINGERPRINT_NAME, build_cache, cache_fingerprints, policy_cache_spec
+    from omega0.training.cache import ENCODERS, FINGERPRINT_NAME, build_cache, policy_cache_spec
     from omega0.training.config import resolve_config
     from omega0.training.recipes import build_policy, make_recipe
     from omega0.training.trainer import Trainer
@@ -46,7 +46,7 @@ def test_sim_stage3_validation_action_mse_falls(tmp_path):
                                            "num_workers=0", "tensorboard=false", "ema_decay=0.9", "val_episodes=2",
                                            "val_at_start=true"])
     policy = build_policy(cfg, NormStats.from_dataset(root))
-    fps = cache_fingerprints(policy)
+    fps = policy.encoder_fingerprints()
     for enc in ENCODERS:
         if FINGERPRINT_NAME[enc] in fps:
             build_cache(root, policy_cache_spec(policy, enc, (IMAGE_EGO,)), batch_size=16, progress=False)

@@ -9,9 +9,10 @@ import pytest
 import torch
 
 from omega0.data import NormStats
+from omega0.models import Omega0Policy
 from omega0.training.checkpoint import latest_checkpoint
 from omega0.training.config import resolve_config
-from omega0.training.recipes import load_policy, make_recipe
+from omega0.training.recipes import make_recipe
 from omega0.training.sampler import MixtureSampler
 from omega0.training.trainer import Trainer
 
@@ -28,7 +29,7 @@ def test_stage2_and_stage3_train_save_resume(tiny_cached, tmp_path):
     common = [f"datasets={tiny_cached}", "steps=4", "tensorboard=true", "batch_size=2"]
     cfg2 = resolve_config("tiny", "stage2", common)
     _, s2 = _train_resume(cfg2, tmp_path / "s2")
-    p2 = load_policy(s2.checkpoint)
+    p2 = Omega0Policy.from_pretrained(s2.checkpoint)
     assert p2.config.use_rtc is False and p2.config.lambda_video == cfg2.lambda_video
     assert {"loss_action", "loss_video"} <= set(s2.val_history[-1])
     assert list((tmp_path / "s2" / "tb").glob("events.out.tfevents.*"))
@@ -42,7 +43,7 @@ def test_stage2_and_stage3_train_save_resume(tiny_cached, tmp_path):
     _, s3 = _train_resume(cfg3, tmp_path / "s3")
     val = s3.val_history[-1]
     assert "loss_rtc" in val and "action_mse" in val and val["action_mse"] > 0
-    policy = load_policy(latest_checkpoint(tmp_path / "s3"))
+    policy = Omega0Policy.from_pretrained(latest_checkpoint(tmp_path / "s3"))
     obs = {"observation.images.ego": torch.zeros(32, 32, 3, dtype=torch.uint8),
            "observation.state": np.zeros(policy.embodiment.state_dim, np.float32), "task": "pick up the cup"}
     assert policy.sample_actions(obs).shape == (1, policy.config.horizon, 66)

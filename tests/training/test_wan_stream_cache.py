@@ -18,7 +18,6 @@ from omega0.training.cache import (
     CacheError,
     FeatureCache,
     build_cache,
-    cache_fingerprints,
     cache_key,
     policy_cache_spec,
 )
@@ -94,7 +93,7 @@ def test_streamed_cache_matches_the_reference_cache(tmp_path):
 
     root = write_synthetic(tmp_path / "ds", episodes=2, frames=20, image_size=(32, 32), views=(IMAGE_EGO,), seed=0)
     policy = build_policy(get_train_config("tiny", "stage2"), NormStats.from_dataset(root))
-    fp, K = cache_fingerprints(policy)["future"], policy.config.future_frames
+    fp, K = policy.encoder_fingerprints()["future"], policy.config.future_frames
     assert cache_key("wan", fp, K, "stream") != cache_key("wan", fp, K, "reference")
     views = (IMAGE_EGO,)
     build_cache(root, policy_cache_spec(policy, "wan", views, wan_mode="reference"), batch_size=8, progress=False)

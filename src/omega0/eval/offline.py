@@ -90,10 +90,10 @@ def episode_groups(num_episodes: int, val_episodes: int, episodes: list[int] | N
 
 def open_caches(policy, root: Path):
     """The dataset's caches of the features the diagnostics read (image, text, vlm), or None."""
-    from omega0.training.cache import CacheError, cache_fingerprints
+    from omega0.training.cache import CacheError
     from omega0.training.data import FINGERPRINT_TO_CACHE, CacheSet
 
-    fps = {FINGERPRINT_TO_CACHE[k]: v for k, v in cache_fingerprints(policy).items() if k != "future"}
+    fps = {FINGERPRINT_TO_CACHE[k]: v for k, v in policy.encoder_fingerprints().items() if k != "future"}
     try:
         return CacheSet(fps, policy.config.future_frames).open(root)
     except CacheError as exc:
@@ -190,16 +190,15 @@ def _int_list(spec: str | None, what: str) -> list[int] | None:
 
 def run_offline(args) -> int:
     from omega0.data import DatasetMeta
-    from omega0.models import CheckpointError
+    from omega0.models import CheckpointError, Omega0Policy
     from omega0.training.cache import CacheError
     from omega0.training.checkpoint import CheckpointError as RunError
-    from omega0.training.recipes import load_policy
 
     try:
         episodes = _int_list(args.episodes, "--episodes")
         timesteps = _int_list(args.timesteps, "--timesteps")
         ckpt = resolve_checkpoint(args.checkpoint)
-        policy = load_policy(ckpt).to(args.device)
+        policy = Omega0Policy.from_pretrained(ckpt).to(args.device)
         if getattr(policy, "kind", None) in ("act", "dp"):
             raise ValueError(f"{ckpt} holds the {policy.kind} baseline; eval offline diagnoses ω-0 policies "
                              "(evaluate a baseline with `omega0 eval rollout --policy checkpoint`)")

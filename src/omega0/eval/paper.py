@@ -282,7 +282,7 @@ def ensure_caches(configs, roots: list[str]) -> None:
     """Feature caches of every ω-0 row, each holding the views of all rows that read it (an Ego
     and an Omni row share their encoders' caches; `build_caches` alone would build the first
     row's views only)."""
-    from omega0.training.cache import CacheError, FeatureCache, build_cache, cache_fingerprints, policy_cache_spec
+    from omega0.training.cache import CacheError, FeatureCache, build_cache, policy_cache_spec
     from omega0.training.data import FINGERPRINT_TO_CACHE, merged_norm_stats
     from omega0.training.recipes import build_policy, resolve_views
 
@@ -291,7 +291,7 @@ def ensure_caches(configs, roots: list[str]) -> None:
     for cfg in configs:
         policy = build_policy(cfg, norm)
         views = resolve_views(cfg, policy.config)[0]
-        for k, fp in cache_fingerprints(policy).items():
+        for k, fp in policy.encoder_fingerprints().items():
             entry = need.setdefault((FINGERPRINT_TO_CACHE[k], fp), (policy, set()))
             entry[1].update(views)
     for (name, fp), (policy, views) in need.items():

@@ -131,7 +131,7 @@ def build_cache(
     progress: bool = True,
 ) -> Path:
     """Compute `spec`'s features for every frame x view (or instruction) of the dataset."""
-    from omega0.data import DatasetMeta, OmegaDataset
+    from omega0.data import DatasetMeta
 
     if spec.encoder not in ENCODERS:
         raise ValueError(f"unknown encoder {spec.encoder!r}; known: {ENCODERS}")
@@ -142,73 +142,122 @@ def build_cache(
     if final.is_dir() and (final / "index.json").is_file() and not overwrite:
         log.info("cache %s exists; nothing to do", final)
         return final
-    (root / "cache").mkdir(exist_ok=True)
-    tmp = root / "cache" / f".tmp-{final.name}-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
-    from tqdm import tqdm
-
-    shards, info_keys = [], {}
+    tmp = _fresh_tmp_dir(root, final)
     if spec.encoder == "t5":
-        tasks = sorted({str(e["task"]) for e in meta.episodes} | set(meta.tasks or []))
-        rows = {k: [] for k in FEATURE_KEYS["t5"]}
-        for i in tqdm(range(0, len(tasks), batch_size), desc="cache t5", disable=not progress):
-            out = spec.encode({"task": tasks[i: i + batch_size]})
-            for k in rows:
-                rows[k].append(out[k].detach().cpu())
-        tensors = _pad_cat(rows)
-        save_file(tensors, str(tmp / "shard-00000.safetensors"))
-        shards.append({"file": "shard-00000.safetensors", "start": 0, "stop": len(tasks)})
-        info_keys = {k: {"shape": list(v.shape[1:]), "dtype": str(v.dtype)} for k, v in tensors.items()}
-        extra = {"tasks": tasks}
+        shards, info_keys, extra = _build_text(meta, spec, tmp, batch_size, progress)
     elif spec.streamed:
         shards, info_keys = _build_streamed(root, meta, spec, tmp, shard_rows, progress)
         extra = {"wan_mode": "stream"}
     else:
-        need_future = spec.encoder == "wan"
-        bases = [OmegaDataset(root, horizon=horizon, future_frames=spec.future_frames if need_future else 0,
-                              views=(v,), load_future=need_future) for v in spec.views]
-        V, F = len(spec.views), meta.num_frames
-        total = F * V
-        buf: dict[str, list[torch.Tensor]] = {}
-        buffered, start = 0, 0
-        bar = tqdm(total=total, desc=f"cache {spec.encoder}", unit="row", disable=not progress)
-        for f0 in range(0, F, batch_size):
-            frames = list(range(f0, min(F, f0 + batch_size)))
-            per_view = []
-            for v_i, view in enumerate(spec.views):
-                items = [bases[v_i][f] for f in frames]
-                batch = torch.utils.data.default_collate(items)
-                batch["view"] = torch.full((len(frames),), view_index(view), dtype=torch.long)
-                batch["view_key"] = view
-                out = spec.encode(batch)
-                per_view.append({k: out[k].detach().cpu() for k in FEATURE_KEYS[spec.encoder]})
-            for k in FEATURE_KEYS[spec.encoder]:
-                stacked = torch.stack([pv[k] for pv in per_view], dim=1)  # (B, V, ...)
-                buf.setdefault(k, []).append(stacked.reshape(-1, *stacked.shape[2:]))  # (B*V, ...) frame-major
-            buffered += len(frames) * V
-            bar.update(len(frames) * V)
-            if buffered >= shard_rows or f0 + batch_size >= F:
-                name = f"shard-{len(shards):05d}.safetensors"
-                tensors = {k: torch.cat(v).contiguous() for k, v in buf.items()}
-                save_file(tensors, str(tmp / name))
-                shards.append({"file": name, "start": start, "stop": start + buffered})
-                if not info_keys:
-                    info_keys = {k: {"shape": list(v.shape[1:]), "dtype": str(v.dtype)} for k, v in tensors.items()}
-                start += buffered
-                buf, buffered = {}, 0
-        bar.close()
+        shards, info_keys = _build_per_frame(root, meta, spec, tmp, horizon, batch_size, shard_rows, progress)
         extra = {"wan_mode": "reference"} if spec.encoder == "wan" else {}
-    info = {
+    _write_index(tmp, _index_info(spec, key, meta, info_keys, shards, extra))
+    _move_into_place(root, tmp, final)
+    log.info("wrote cache %s (%s rows)", final, shards[-1]["stop"] if shards else 0)
+    return final
+
+
+def _fresh_tmp_dir(root: Path, final: Path) -> Path:
+    """An empty `DIR/cache/.tmp-<name>-<pid>` to build `final` in."""
+    (root / "cache").mkdir(exist_ok=True)
+    tmp = root / "cache" / f".tmp-{final.name}-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    return tmp
+
+
+def _feature_info(tensors: dict[str, torch.Tensor]) -> dict[str, dict]:
+    """{feature key: per-row shape and dtype} of a shard's tensors (index.json "features")."""
+    return {k: {"shape": list(v.shape[1:]), "dtype": str(v.dtype)} for k, v in tensors.items()}
+
+
+def _write_shard(tmp: Path, shards: list[dict], buf: dict[str, list[torch.Tensor]], rows: int) -> dict[str, dict]:
+    """Write the buffered `rows` rows as the next shard, append its row range to `shards`;
+    return its features' shapes and dtypes."""
+    start = shards[-1]["stop"] if shards else 0
+    name = f"shard-{len(shards):05d}.safetensors"
+    tensors = {k: torch.cat(v).contiguous() for k, v in buf.items()}
+    save_file(tensors, str(tmp / name))
+    shards.append({"file": name, "start": start, "stop": start + rows})
+    return _feature_info(tensors)
+
+
+def _build_text(meta, spec: CacheSpec, tmp: Path, batch_size: int,
+                progress: bool) -> tuple[list[dict], dict, dict]:
+    """The t5 cache: one row per instruction (the episodes' and the dataset's tasks, sorted), one shard."""
+    from tqdm import tqdm
+
+    tasks = sorted({str(e["task"]) for e in meta.episodes} | set(meta.tasks or []))
+    rows = {k: [] for k in FEATURE_KEYS["t5"]}
+    for i in tqdm(range(0, len(tasks), batch_size), desc="cache t5", disable=not progress):
+        out = spec.encode({"task": tasks[i: i + batch_size]})
+        for k in rows:
+            rows[k].append(out[k].detach().cpu())
+    tensors = _pad_cat(rows)
+    save_file(tensors, str(tmp / "shard-00000.safetensors"))
+    shards = [{"file": "shard-00000.safetensors", "start": 0, "stop": len(tasks)}]
+    return shards, _feature_info(tensors), {"tasks": tasks}
+
+
+def _build_per_frame(root: Path, meta, spec: CacheSpec, tmp: Path, horizon: int, batch_size: int,
+                     shard_rows: int, progress: bool) -> tuple[list[dict], dict]:
+    """A per-(frame, view) cache from dataset items (vjepa, vlm, reference wan), rows frame-major."""
+    from tqdm import tqdm
+
+    from omega0.data import OmegaDataset
+
+    need_future = spec.encoder == "wan"
+    bases = [OmegaDataset(root, horizon=horizon, future_frames=spec.future_frames if need_future else 0,
+                          views=(v,), load_future=need_future) for v in spec.views]
+    V, F = len(spec.views), meta.num_frames
+    shards, info_keys = [], {}
+    buf: dict[str, list[torch.Tensor]] = {}
+    buffered = 0
+    bar = tqdm(total=F * V, desc=f"cache {spec.encoder}", unit="row", disable=not progress)
+    for f0 in range(0, F, batch_size):
+        frames = list(range(f0, min(F, f0 + batch_size)))
+        per_view = [_encode_frames(spec, bases[v_i], frames, view) for v_i, view in enumerate(spec.views)]
+        for k in FEATURE_KEYS[spec.encoder]:
+            stacked = torch.stack([pv[k] for pv in per_view], dim=1)  # (B, V, ...)
+            buf.setdefault(k, []).append(stacked.reshape(-1, *stacked.shape[2:]))  # (B*V, ...) frame-major
+        buffered += len(frames) * V
+        bar.update(len(frames) * V)
+        if buffered >= shard_rows or f0 + batch_size >= F:
+            shard_info = _write_shard(tmp, shards, buf, buffered)
+            info_keys = info_keys or shard_info
+            buf, buffered = {}, 0
+    bar.close()
+    return shards, info_keys
+
+
+def _encode_frames(spec: CacheSpec, base, frames: list[int], view: str) -> dict[str, torch.Tensor]:
+    """`spec.encode` of one view's dataset items at `frames`, {feature key: (B, ...) on the CPU}."""
+    batch = torch.utils.data.default_collate([base[f] for f in frames])
+    batch["view"] = torch.full((len(frames),), view_index(view), dtype=torch.long)
+    batch["view_key"] = view
+    out = spec.encode(batch)
+    return {k: out[k].detach().cpu() for k in FEATURE_KEYS[spec.encoder]}
+
+
+def _index_info(spec: CacheSpec, key: str, meta, info_keys: dict, shards: list[dict], extra: dict) -> dict:
+    """index.json: what was cached, for which dataset, in which shards."""
+    return {
         "version": CACHE_VERSION, "encoder": spec.encoder, "fingerprint": spec.fingerprint, "key": key,
         "views": list(spec.views), "future_frames": spec.future_frames, "features": info_keys,
         "num_frames": meta.num_frames, "num_episodes": meta.num_episodes,
         "episode_lengths": [int(e["length"]) for e in meta.episodes], "shards": shards, **extra,
     }
+
+
+def _write_index(tmp: Path, info: dict) -> None:
     with open(tmp / "index.json", "w") as f:
         json.dump(info, f, indent=1)
         f.flush()
         os.fsync(f.fileno())
+
+
+def _move_into_place(root: Path, tmp: Path, final: Path) -> None:
+    """Rename the complete build `tmp` to `final`, replacing an old cache there."""
     if final.exists():
         old = root / "cache" / f".tmp-old-{final.name}-{os.getpid()}"
         os.replace(final, old)
@@ -216,8 +265,6 @@ def build_cache(
         shutil.rmtree(old, ignore_errors=True)
     else:
         os.replace(tmp, final)
-    log.info("wrote cache %s (%s rows)", final, shards[-1]["stop"] if shards else 0)
-    return final
 
 
 def _build_streamed(root: Path, meta, spec: CacheSpec, tmp: Path, shard_rows: int,
@@ -230,7 +277,7 @@ def _build_streamed(root: Path, meta, spec: CacheSpec, tmp: Path, shard_rows: in
     ds = OmegaDataset(root, horizon=1, future_frames=0, views=tuple(spec.views), load_future=False)
     keys = FEATURE_KEYS["wan"]
     V = len(spec.views)
-    shards, info_keys, buf, buffered, start, expect = [], {}, {k: [] for k in keys}, 0, 0, 0
+    shards, info_keys, buf, buffered, expect = [], {}, {k: [] for k in keys}, 0, 0
     bar = tqdm(total=meta.num_frames * V, desc="cache wan (stream)", unit="row", disable=not progress)
     order = sorted(range(meta.num_episodes), key=lambda e: int(meta.episodes[e]["dataset_from_index"]))
     for n, e in enumerate(order):
@@ -248,13 +295,8 @@ def _build_streamed(root: Path, meta, spec: CacheSpec, tmp: Path, shard_rows: in
         buffered += rows
         bar.update(rows)
         if buffered >= shard_rows or n == len(order) - 1:
-            name = f"shard-{len(shards):05d}.safetensors"
-            tensors = {k: torch.cat(v).contiguous() for k, v in buf.items()}
-            save_file(tensors, str(tmp / name))
-            shards.append({"file": name, "start": start, "stop": start + buffered})
-            info_keys = info_keys or {k: {"shape": list(v.shape[1:]), "dtype": str(v.dtype)}
-                                      for k, v in tensors.items()}
-            start += buffered
+            shard_info = _write_shard(tmp, shards, buf, buffered)
+            info_keys = info_keys or shard_info
             buf, buffered = {k: [] for k in keys}, 0
     bar.close()
     if expect != meta.num_frames:
@@ -363,7 +405,7 @@ def policy_cache_spec(policy, encoder: str, views: tuple[str, ...], wan_mode: st
     """
     if encoder not in ENCODERS:
         raise ValueError(f"unknown encoder {encoder!r}; known: {ENCODERS}")
-    fps = cache_fingerprints(policy)
+    fps = policy.encoder_fingerprints()
     name = FINGERPRINT_NAME[encoder]
     if name not in fps:
         raise ValueError(f"this policy has no '{encoder}' encoder to cache (it uses: "
@@ -404,34 +446,3 @@ def policy_cache_spec(policy, encoder: str, views: tuple[str, ...], wan_mode: st
                      wan_mode=wan_mode if encoder == "wan" else "stream",
                      encode_episode=encode_episode if streamed else None)
 
-
-def cache_fingerprints(policy) -> dict[str, str]:
-    """Process-stable fingerprints of the policy's frozen encoders, {fingerprint name: hash}.
-
-    The names are those of `policy.encoder_fingerprints()`. WORKAROUND: those hashes include
-    diffusers' `config["_use_default_values"]`, a list built from a set, whose order changes
-    between Python processes (string hash randomization), so the Wan fingerprint differs from
-    one run to the next. Here each encoder is hashed from its omega0 config dataclass and its
-    weights' bytes instead (same weights + same config -> same hash in every process).
-    """
-    import dataclasses as dc
-
-    enc = policy.encoders
-    cfg = policy.config
-    modules = {"text": enc.text_encoder, "future": enc.wan, "vlm": enc.vlm_prefix,
-               "image": enc.vjepa if enc.vjepa is not None else enc.wan}
-    sub = {"text": cfg.encoders.t5, "future": cfg.encoders.wan, "vlm": cfg.encoders.vlm,
-           "image": cfg.encoders.vjepa if enc.vjepa is not None else cfg.encoders.wan}
-    out = {}
-    for name in policy.encoder_fingerprints():
-        h = hashlib.sha256(json.dumps({"name": name, "image_encoder": cfg.image_encoder,
-                                       "config": dc.asdict(sub[name])}, sort_keys=True, default=str).encode())
-        module = modules[name]
-        inner = getattr(getattr(module, "module", None), "fingerprint", None)
-        if callable(inner):  # the Stage-1 ActionVLM's own fingerprint (config + weights)
-            h.update(str(inner()).encode())
-        for key, t in sorted(module.state_dict().items()):
-            h.update(f"{key}:{t.dtype}:{tuple(t.shape)}".encode())
-            h.update(t.detach().cpu().contiguous().view(torch.uint8).numpy().tobytes())
-        out[name] = h.hexdigest()[:16]
-    return out

@@ -40,7 +40,7 @@ def _build(args) -> int:
     import torch
 
     from omega0.data import DatasetMeta, NormStats
-    from omega0.training.cache import ENCODERS, FINGERPRINT_NAME, build_cache, cache_fingerprints, policy_cache_spec
+    from omega0.training.cache import ENCODERS, FINGERPRINT_NAME, build_cache, policy_cache_spec
     from omega0.training.config import resolve_config
     from omega0.training.recipes import build_policy
 
@@ -58,7 +58,7 @@ def _build(args) -> int:
     dev = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
     policy.to(dev).eval()
     views = tuple(v.strip() for v in args.views.split(",")) if args.views else tuple(meta.views)
-    fps = cache_fingerprints(policy)
+    fps = policy.encoder_fingerprints()
     encoders = [e for e in ENCODERS if FINGERPRINT_NAME[e] in fps] if args.encoder == "all" else [args.encoder]
     try:
         for enc in encoders:

@@ -20,7 +20,6 @@ from pathlib import Path
 import torch
 
 from omega0.data.keys import ACTION, IMAGE_EGO, STATE
-from omega0.training.cache import cache_fingerprints
 from omega0.training.config import TrainConfig, coerce_nested, parse_overrides
 from omega0.training.data import FINGERPRINT_TO_CACHE, CacheSet, build_mixture, collate, merged_norm_stats
 from omega0.training.trainer import Recipe
@@ -60,62 +59,13 @@ def cache_command_suffix(cfg: TrainConfig) -> str:
     return s
 
 
-STABLE_FINGERPRINTS = "encoder_cache_fingerprints.json"
-
-
-def save_policy(policy, d) -> None:
-    """save_pretrained, plus the process-stable encoder fingerprints (see load_policy)."""
-    import json
-
-    policy.save_pretrained(d)
-    (Path(d) / STABLE_FINGERPRINTS).write_text(json.dumps(cache_fingerprints(policy), indent=1, sort_keys=True))
-
-
-def load_policy(d):
-    """Omega0Policy.from_pretrained(d), with a WORKAROUND for its encoder-fingerprint check.
-
-    The policy's Wan fingerprint hashes diffusers' `_use_default_values`, a list built from a
-    set whose order changes between Python processes, so from_pretrained can refuse a
-    checkpoint written by another process ("frozen encoder 'future' has fingerprint ...").
-    When that happens and the checkpoint carries our process-stable fingerprints
-    (STABLE_FINGERPRINTS, written by save_policy), those are checked instead and the weights
-    are loaded the same way from_pretrained loads them (same files, same strictness).
-    """
-    import json
-
-    from safetensors.torch import load_file
-
-    from omega0.data import NormStats
-    from omega0.models import CheckpointError, Omega0Config, Omega0Policy
-
-    d = Path(d)
-    try:
-        return Omega0Policy.from_pretrained(d)
-    except CheckpointError as exc:
-        stable = d / STABLE_FINGERPRINTS
-        if "frozen encoder" not in str(exc) or not stable.is_file():
-            raise
-        meta = json.loads((d / "config.json").read_text())
-        policy = Omega0Policy(Omega0Config.from_dict(meta["config"]), NormStats.load(d / "norm_stats.json"))
-        tensors = load_file(str(d / "model.safetensors"))
-        expected = policy._saved_state()
-        if set(expected) != set(tensors):
-            raise CheckpointError(f"{d / 'model.safetensors'}: weights do not match the config") from exc
-        policy.load_state_dict(tensors, strict=False)
-        want, now = json.loads(stable.read_text()), cache_fingerprints(policy)
-        if want != now:
-            raise CheckpointError(f"{d}: frozen encoders differ from the saved ones ({want} vs {now})") from exc
-        log.info("%s: loaded with the process-stable encoder fingerprints (see load_policy)", d)
-        return policy
-
-
 def build_policy(cfg: TrainConfig, norm_stats):
     """The policy to train: fresh (seeded by init_seed) or initialized from `init_from`."""
     from omega0.models import Omega0Policy
 
     torch.manual_seed(cfg.init_seed)  # random-init frozen encoders must match their caches
     if cfg.init_from:
-        src = load_policy(cfg.init_from)
+        src = Omega0Policy.from_pretrained(cfg.init_from)
         mc = model_config(cfg, base=src.config)
         policy = Omega0Policy(mc, norm_stats)
         missing, unexpected = policy.load_state_dict(src.state_dict(), strict=False)
@@ -149,6 +99,8 @@ def resolve_views(cfg: TrainConfig, mc) -> tuple[tuple[str, ...], object]:
 
 def policy_recipe(cfg: TrainConfig) -> Recipe:
     """Stages 2 and 3."""
+    from omega0.models import Omega0Policy
+
     roots = [str(r) for r in cfg.datasets]
     if not roots:
         raise ValueError(f"{cfg.stage} needs a dataset: pass --dataset DIR (repeat to mix several)")
@@ -156,7 +108,7 @@ def policy_recipe(cfg: TrainConfig) -> Recipe:
     first = {"policy": build_policy(cfg, norm)}
     policy = first["policy"]
     mc = policy.config
-    fps = cache_fingerprints(policy)
+    fps = policy.encoder_fingerprints()
     caches = None
     if cfg.use_cache:
         caches = CacheSet({FINGERPRINT_TO_CACHE[k]: v for k, v in fps.items()}, mc.future_frames,
@@ -189,8 +141,8 @@ def policy_recipe(cfg: TrainConfig) -> Recipe:
 
     return Recipe(
         build_model=build,
-        load_model=load_policy,
-        save_model=save_policy,
+        load_model=Omega0Policy.from_pretrained,
+        save_model=lambda model, d: model.save_pretrained(d),
         train_dataset=mix.train, sizes=mix.sizes,
         weights=tuple(cfg.dataset_weights) or None,
         val_dataset=mix.val, collate=collate, validate_extra=validate_extra,
