@@ -71,12 +71,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--checkpoint", default=None, help="policy checkpoint (default: the shipped one)")
     ap.add_argument("--seed", type=int, default=7000)
     ap.add_argument("--trials", type=int, default=4)
+    ap.add_argument("--noise-scale", type=float, default=1.0, help="the executor's sampling temperature")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     import torch
 
-    from omega0.eval.rollout import load_checkpoint_policy, shipped_checkpoint
-    from omega0.runtime.executor import ExecutorConfig, RecedingHorizonExecutor
+    from omega0.eval.rollout import checkpoint_driver, load_checkpoint_policy, shipped_checkpoint
     from omega0.sim.collect import load_codec, make_env
     from omega0.sim.episode import ExpertDriver
 
@@ -89,19 +89,11 @@ def main(argv: list[str] | None = None) -> int:
         for i in range(args.trials):
             seed = args.seed + i
             expert = first_close(env, seed, ExpertDriver(env, seed, codec))
-            executor = RecedingHorizonExecutor(policy, config=ExecutorConfig(simulated_delay=0), seed=seed)
-            started = []
-
-            def act(obs, executor=executor, started=started):
-                if not started:
-                    executor.reset(obs["task"])
-                    started.append(True)
-                return executor.act(obs)
-
+            act, close = checkpoint_driver(policy, seed, noise_scale=args.noise_scale)
             try:
                 pol = first_close(env, seed, act)
             finally:
-                executor.close()
+                close()
             row = {"seed": seed, "closes": pol is not None}
             if expert is not None:
                 row.update(expert_step=expert["step"], expert_apple=expert["apple"].round(3).tolist(),

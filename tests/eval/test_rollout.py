@@ -60,6 +60,8 @@ def test_bad_arguments_are_refused(tmp_path, capsys, monkeypatch):
     assert "no policy is shipped yet" in capsys.readouterr().err
     assert run_rollout(_args(tmp_path, "expert", delay=-1)) == 2
     assert "--delay" in capsys.readouterr().err
+    assert run_rollout(_args(tmp_path, "expert", noise_scale=1.5)) == 2
+    assert "--noise-scale" in capsys.readouterr().err
     assert run_rollout(_args(tmp_path, "expert", tasks="pick_and_plice")) == 2
     assert "did you mean 'pick_and_place'" in capsys.readouterr().err
 

@@ -41,12 +41,12 @@ def test_checkpoint_policy_defaults_to_the_shipped_one(tmp_path, monkeypatch):
     shipped.mkdir()
     monkeypatch.setattr("omega0.sim.assets.shipped_policy_dir", lambda: shipped)
     cfg = _captured_config(monkeypatch, _parse("--policy", "checkpoint", "--tasks", "pick_and_place"))
-    assert cfg.checkpoint == str(shipped) and cfg.delay == 0
+    assert cfg.checkpoint == str(shipped) and cfg.delay == 0 and cfg.noise_scale == 1.0
     other = tmp_path / "mine"
     other.mkdir()
     cfg = _captured_config(monkeypatch, _parse("--policy", "checkpoint", "--checkpoint", str(other),
-                                               "--tasks", "pick_and_place", "--delay", "3"))
-    assert cfg.checkpoint == str(other) and cfg.delay == 3
+                                               "--tasks", "pick_and_place", "--delay", "3", "--noise-scale", "0"))
+    assert cfg.checkpoint == str(other) and cfg.delay == 3 and cfg.noise_scale == 0.0
 
 
 def test_missing_shipped_policy_says_how_to_get_one(tmp_path, monkeypatch, capsys):

@@ -97,6 +97,21 @@ def test_noise_is_passed_and_episodes_differ(norm_stats):
     assert not np.allclose(n0, n1)  # a new episode draws new noise
 
 
+def test_noise_scale_is_the_sampling_temperature(norm_stats):
+    def noises(scale, seed=3):
+        policy = ScriptedPolicy(norm_stats=norm_stats)
+        run(RecedingHorizonExecutor(policy, ExecutorConfig(prefix=0, noise_scale=scale), seed=seed), 9)
+        return [c["noise"] for c in policy.log]
+
+    full, half, zero = noises(1.0), noises(0.5), noises(0.0)
+    assert len(full) == 2  # two updates in 9 steps at K = 8
+    for f, h, z in zip(full, half, zero, strict=True):
+        np.testing.assert_allclose(h, 0.5 * f, rtol=1e-6)  # the same draw, scaled
+        assert not z.any()
+    with pytest.raises(ValueError, match="noise_scale"):
+        ExecutorConfig(noise_scale=1.5)
+
+
 def test_auto_prefix_follows_measured_delay(norm_stats):
     # every inference takes >= 70 ms: at 30 Hz that is ceil(2.1) >= 3 control steps
     policy = ScriptedPolicy(delays={0: 0.07, 1: 0.07}, norm_stats=norm_stats)

@@ -50,6 +50,7 @@ class RolloutConfig:
     video: bool = True
     execute: int | None = None  # executor's K (default: the executor's own)
     delay: int = 0  # simulated inference latency in control steps (ExecutorConfig.simulated_delay)
+    noise_scale: float = 1.0  # sampling temperature (ExecutorConfig.noise_scale)
     workers: int = 1  # parallel processes (trials are split among them)
 
     def __post_init__(self) -> None:
@@ -65,6 +66,8 @@ class RolloutConfig:
             raise ValueError(f"rollout: --max-steps must be >= 1, got {self.max_steps}")
         if self.delay < 0:
             raise ValueError(f"rollout: --delay must be >= 0 control steps, got {self.delay}")
+        if not 0.0 <= self.noise_scale <= 1.0:
+            raise ValueError(f"rollout: --noise-scale must be in [0, 1], got {self.noise_scale}")
         if self.workers < 1:
             raise ValueError(f"rollout: --workers must be >= 1, got {self.workers}")
 
@@ -119,18 +122,21 @@ def load_checkpoint_policy(directory: str):
     return policy
 
 
-def run_checkpoint(env, seed: int, policy, limit: int, frames: list | None, execute: int | None,
-                   delay: int | None = 0):
-    """The policy through the runtime's receding-horizon executor (never a second executor here).
+def checkpoint_driver(policy, seed: int, execute: int | None = None, delay: int | None = 0,
+                      noise_scale: float = 1.0):
+    """The policy as an `act(obs)` for `run_episode`, through the runtime's receding-horizon
+    executor (never a second executor here); returns (act, close).
 
     `delay` is the simulated inference latency in control steps (ExecutorConfig.simulated_delay);
     None measures wall-clock latency as on the robot, which makes the rollout depend on load.
+    `noise_scale` is the sampling temperature (ExecutorConfig.noise_scale). The executor is reset
+    with the task on the first observation; a `SafetyStop` ends the trial where it is (None).
     """
     from omega0.runtime.executor import ExecutorConfig, RecedingHorizonExecutor
     from omega0.runtime.safety import SafetyStop
-    from omega0.sim.episode import run_episode
 
-    cfg = ExecutorConfig(simulated_delay=delay, **({} if execute is None else {"execute": execute}))
+    cfg = ExecutorConfig(simulated_delay=delay, noise_scale=noise_scale,
+                         **({} if execute is None else {"execute": execute}))
     executor = RecedingHorizonExecutor(policy, config=cfg, seed=seed)
     state = {"reset": False}
 
@@ -144,10 +150,19 @@ def run_checkpoint(env, seed: int, policy, limit: int, frames: list | None, exec
             logger.warning("trial seed %d stopped by the runtime's safety guard: %s", seed, exc)
             return None
 
+    return act, executor.close
+
+
+def run_checkpoint(env, seed: int, policy, limit: int, frames: list | None, execute: int | None,
+                   delay: int | None = 0, noise_scale: float = 1.0):
+    """One trial of the policy (see `checkpoint_driver`); (stages, steps)."""
+    from omega0.sim.episode import run_episode
+
+    act, close = checkpoint_driver(policy, seed, execute, delay, noise_scale)
     try:
         run = run_episode(env, seed, act, limit, observe=_frame_recorder(frames))
     finally:
-        executor.close()
+        close()
     return run.stages, run.steps
 
 
@@ -181,7 +196,8 @@ def _run_job(job: tuple[RolloutConfig, str, list[int]]) -> list[dict]:
                 rec["expert_stages"], _, actions = run_expert(env, seed, codec, limit, None)
                 stages, steps = run_replay(env, seed, actions, limit, frames)
             else:
-                stages, steps = run_checkpoint(env, seed, policy, limit, frames, cfg.execute, cfg.delay)
+                stages, steps = run_checkpoint(env, seed, policy, limit, frames, cfg.execute, cfg.delay,
+                                              cfg.noise_scale)
             rec.update(stages=stages, steps=steps, seconds=round(time.time() - t0, 2))
             if frames:
                 from omega0.sim.env import render_video
