@@ -71,7 +71,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--checkpoint", default=None, help="policy checkpoint (default: the shipped one)")
     ap.add_argument("--seed", type=int, default=7000)
     ap.add_argument("--trials", type=int, default=4)
-    ap.add_argument("--noise-scale", type=float, default=1.0, help="the executor's sampling temperature")
+    ap.add_argument("--noise-scale", type=float, default=None,
+                    help="the executor's sampling temperature (default: the checkpoint's)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     import torch

@@ -41,7 +41,7 @@ def test_checkpoint_policy_defaults_to_the_shipped_one(tmp_path, monkeypatch):
     shipped.mkdir()
     monkeypatch.setattr("omega0.sim.assets.shipped_policy_dir", lambda: shipped)
     cfg = _captured_config(monkeypatch, _parse("--policy", "checkpoint", "--tasks", "pick_and_place"))
-    assert cfg.checkpoint == str(shipped) and cfg.delay == 0 and cfg.noise_scale == 1.0
+    assert cfg.checkpoint == str(shipped) and cfg.delay == 0 and cfg.noise_scale is None
     other = tmp_path / "mine"
     other.mkdir()
     cfg = _captured_config(monkeypatch, _parse("--policy", "checkpoint", "--checkpoint", str(other),

@@ -157,6 +157,22 @@ def test_unbatched_numpy_observation(norm_stats):
     assert torch.equal(policy.sample_actions(single, noise=noise), policy.sample_actions(obs, noise=noise))
 
 
+def test_sampling_temperature_is_the_checkpoints(norm_stats, tmp_path):
+    cold = make_policy(norm_stats, **{"diffusion.sample_noise_scale": 0.0})
+    obs = raw_observation(B=1)
+    torch.manual_seed(1)
+    a = cold.sample_actions(obs)
+    torch.manual_seed(2)
+    b = cold.sample_actions(obs)
+    assert torch.equal(a, b)  # temperature 0: no randomness left
+    assert torch.equal(a, cold.sample_actions(obs, noise=torch.zeros(1, 25, 66)))
+    cold.save_pretrained(tmp_path / "cold")
+    assert Omega0Policy.from_pretrained(tmp_path / "cold").sample_noise_scale == 0.0
+    assert make_policy(norm_stats).sample_noise_scale == 1.0
+    with pytest.raises(ValueError, match="sample_noise_scale"):
+        get_config("tiny", **{"diffusion.sample_noise_scale": -0.5})
+
+
 def test_state_is_normalized_by_the_policy(norm_stats):
     policy = make_policy(norm_stats)
     for p in policy.state_encoder.parameters():

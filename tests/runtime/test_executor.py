@@ -98,16 +98,21 @@ def test_noise_is_passed_and_episodes_differ(norm_stats):
 
 
 def test_noise_scale_is_the_sampling_temperature(norm_stats):
-    def noises(scale, seed=3):
+    def noises(scale, policy_scale=None, seed=3):
         policy = ScriptedPolicy(norm_stats=norm_stats)
+        if policy_scale is not None:
+            policy.sample_noise_scale = policy_scale  # what a checkpoint's config.diffusion says
         run(RecedingHorizonExecutor(policy, ExecutorConfig(prefix=0, noise_scale=scale), seed=seed), 9)
         return [c["noise"] for c in policy.log]
 
-    full, half, zero = noises(1.0), noises(0.5), noises(0.0)
+    full, half, zero = noises(None), noises(0.5), noises(0.0)
+    own, overridden = noises(None, policy_scale=0.25), noises(1.0, policy_scale=0.25)
     assert len(full) == 2  # two updates in 9 steps at K = 8
-    for f, h, z in zip(full, half, zero, strict=True):
+    for f, h, z, o, v in zip(full, half, zero, own, overridden, strict=True):
         np.testing.assert_allclose(h, 0.5 * f, rtol=1e-6)  # the same draw, scaled
         assert not z.any()
+        np.testing.assert_allclose(o, 0.25 * f, rtol=1e-6)  # the policy's own temperature by default
+        np.testing.assert_array_equal(v, f)  # the executor's setting wins
     with pytest.raises(ValueError, match="noise_scale"):
         ExecutorConfig(noise_scale=1.5)
 

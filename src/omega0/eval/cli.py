@@ -57,8 +57,9 @@ def add_rollout_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--delay", type=int, default=0,
                    help="executor: simulated inference latency in control steps (sets the RTC prefix; "
                         "no wall-clock time enters a rollout)")
-    p.add_argument("--noise-scale", type=float, default=1.0,
-                   help="executor: sampling temperature, the DDIM start noise's std in [0, 1] (default 1)")
+    p.add_argument("--noise-scale", type=float, default=None,
+                   help="executor: sampling temperature, the DDIM start noise's std in [0, 1] (default: the "
+                        "checkpoint's diffusion.sample_noise_scale)")
     p.add_argument("--no-video", action="store_true", help="do not write the MP4s")
     p.add_argument("--workers", type=int, default=1, help="parallel processes (trials are split among them)")
     p.add_argument("--out", default=None, help="write the CSV, report, plots and videos here")
@@ -105,7 +106,7 @@ def run_rollout(args: argparse.Namespace) -> int:
             policy=args.policy, tasks=parse_tasks(args.tasks), trials=args.trials, seed=args.seed,
             checkpoint=checkpoint, out=args.out, max_steps=args.max_steps,
             controller_dir=args.controller, video=not args.no_video, execute=args.execute,
-            delay=getattr(args, "delay", 0), noise_scale=getattr(args, "noise_scale", 1.0),
+            delay=getattr(args, "delay", 0), noise_scale=getattr(args, "noise_scale", None),
             workers=max(1, getattr(args, "workers", 1)),
         )
     except (ValueError, KeyError, FileNotFoundError) as exc:

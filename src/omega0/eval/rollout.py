@@ -50,7 +50,7 @@ class RolloutConfig:
     video: bool = True
     execute: int | None = None  # executor's K (default: the executor's own)
     delay: int = 0  # simulated inference latency in control steps (ExecutorConfig.simulated_delay)
-    noise_scale: float = 1.0  # sampling temperature (ExecutorConfig.noise_scale)
+    noise_scale: float | None = None  # sampling temperature (ExecutorConfig.noise_scale; None: the policy's)
     workers: int = 1  # parallel processes (trials are split among them)
 
     def __post_init__(self) -> None:
@@ -66,7 +66,7 @@ class RolloutConfig:
             raise ValueError(f"rollout: --max-steps must be >= 1, got {self.max_steps}")
         if self.delay < 0:
             raise ValueError(f"rollout: --delay must be >= 0 control steps, got {self.delay}")
-        if not 0.0 <= self.noise_scale <= 1.0:
+        if self.noise_scale is not None and not 0.0 <= self.noise_scale <= 1.0:
             raise ValueError(f"rollout: --noise-scale must be in [0, 1], got {self.noise_scale}")
         if self.workers < 1:
             raise ValueError(f"rollout: --workers must be >= 1, got {self.workers}")
@@ -123,7 +123,7 @@ def load_checkpoint_policy(directory: str):
 
 
 def checkpoint_driver(policy, seed: int, execute: int | None = None, delay: int | None = 0,
-                      noise_scale: float = 1.0):
+                      noise_scale: float | None = None):
     """The policy as an `act(obs)` for `run_episode`, through the runtime's receding-horizon
     executor (never a second executor here); returns (act, close).
 
@@ -154,7 +154,7 @@ def checkpoint_driver(policy, seed: int, execute: int | None = None, delay: int 
 
 
 def run_checkpoint(env, seed: int, policy, limit: int, frames: list | None, execute: int | None,
-                   delay: int | None = 0, noise_scale: float = 1.0):
+                   delay: int | None = 0, noise_scale: float | None = None):
     """One trial of the policy (see `checkpoint_driver`); (stages, steps)."""
     from omega0.sim.episode import run_episode
 

@@ -38,6 +38,9 @@ class DiffusionConfig:
     # uniform sampling spends ~80 % of steps where copying z_tau is nearly enough.
     high_noise_share: float = 0.5
     high_noise_from: float = 0.8  # "high" = t >= high_noise_from * num_train_timesteps
+    # Deployment's sampling temperature: DDIM starts from N(0, sample_noise_scale²). Below 1 trades
+    # the chunk's sample variance for precision (0: deterministic, near the conditional mean).
+    sample_noise_scale: float = 1.0
 
     def __post_init__(self) -> None:
         if self.schedule not in SCHEDULES:
@@ -48,6 +51,8 @@ class DiffusionConfig:
             raise ValueError(f"sample_steps must be in [1, {self.num_train_timesteps}], got {self.sample_steps}")
         if self.eta < 0:
             raise ValueError(f"eta must be >= 0, got {self.eta}")
+        if not 0 <= self.sample_noise_scale <= 1:
+            raise ValueError(f"sample_noise_scale must be in [0, 1], got {self.sample_noise_scale}")
         if not 0 <= self.high_noise_share <= 1 or not 0 <= self.high_noise_from < 1:
             raise ValueError(f"need 0 <= high_noise_share <= 1 and 0 <= high_noise_from < 1, got "
                              f"{self.high_noise_share}, {self.high_noise_from}")

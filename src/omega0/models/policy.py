@@ -282,8 +282,9 @@ class Omega0Policy(nn.Module):
                        noise: torch.Tensor | None = None, steps: int | None = None) -> torch.Tensor:
         """A NORMALIZED action chunk (B, H, 66) for a raw observation (state unnormalized).
 
-        ``prefix`` (B, M, 66) normalized clean frames, reproduced exactly; ``noise`` (B, H, 66)
-        makes the result deterministic; ``steps`` DDIM steps (default config.diffusion.sample_steps).
+        ``prefix`` (B, M, 66) normalized clean frames, reproduced exactly; ``noise`` (B, H, 66), the
+        DDIM start, makes the result deterministic (drawn from N(0, sample_noise_scale²) when None);
+        ``steps`` DDIM steps (default config.diffusion.sample_steps).
         """
         obs = _batchify(observation)
         B = _batch_size(obs)
@@ -296,7 +297,7 @@ class Omega0Policy(nn.Module):
         cond, cmask, pooled, _ = self.condition(feats, state, video=False)
         H, A = self.config.horizon, self.embodiment.action_dim
         if noise is None:
-            noise = torch.randn(B, H, A, device=dev)
+            noise = torch.randn(B, H, A, device=dev) * self.sample_noise_scale
         noise = torch.as_tensor(noise).to(dev).float()
         if noise.dim() == 2:
             noise = noise.unsqueeze(0)
@@ -322,6 +323,11 @@ class Omega0Policy(nn.Module):
         """Start of an episode. The policy keeps no per-episode state (the RTC prefix lives in the
         executor; the text cache is keyed by instruction and stays valid), so this only logs."""
         log.debug("Omega0Policy.reset")
+
+    @property
+    def sample_noise_scale(self) -> float:
+        """The sampling temperature this checkpoint is deployed with (config.diffusion)."""
+        return self.config.diffusion.sample_noise_scale
 
     def encoder_fingerprints(self) -> dict[str, str]:
         return self.encoders.fingerprints()

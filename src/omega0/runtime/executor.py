@@ -78,7 +78,8 @@ class ExecutorConfig:
     steps: int | None = None  # denoising steps passed to sample_actions (None: the policy's default)
     # Sampling temperature: the DDIM start noise is N(0, noise_scale²). Below 1 trades the
     # chunk's sample variance for precision (0: deterministic, near the conditional mean).
-    noise_scale: float = 1.0
+    # None: the policy's own `sample_noise_scale` (its checkpoint's), else 1.
+    noise_scale: float | None = None
     safety: SafetyConfig = field(default_factory=SafetyConfig)
 
     def __post_init__(self) -> None:
@@ -103,7 +104,7 @@ class ExecutorConfig:
             raise ValueError(f"ExecutorConfig.delay_window must be >= 1, got {self.delay_window}")
         if self.deadline_s is not None and not self.deadline_s > 0:
             raise ValueError(f"ExecutorConfig.deadline_s must be positive or None, got {self.deadline_s}")
-        if not 0.0 <= self.noise_scale <= 1.0:
+        if self.noise_scale is not None and not 0.0 <= self.noise_scale <= 1.0:
             raise ValueError(f"ExecutorConfig.noise_scale must be in [0, 1], got {self.noise_scale}")
         if self.simulated_delay is not None and self.simulated_delay < 0:
             raise ValueError(f"ExecutorConfig.simulated_delay must be None or >= 0, got {self.simulated_delay}")
@@ -174,6 +175,8 @@ class RecedingHorizonExecutor:
         self.config = config or ExecutorConfig()
         self.seed = int(seed)
         self.guard = CommandGuard(self.config.safety, policy.norm_stats)
+        scale = self.config.noise_scale
+        self.noise_scale = float(getattr(policy, "sample_noise_scale", 1.0) if scale is None else scale)
         self._pool: concurrent.futures.ThreadPoolExecutor | None = None
         self._episode = -1
         self.task: str | None = None
@@ -277,7 +280,7 @@ class RecedingHorizonExecutor:
             k = t - self._plan_start
             M = max(0, min(M, H - k))  # only what the current plan still covers
             prefix = self._plan[k : k + M].copy() if M else None  # (M, 66) unexecuted, normalized
-        noise = self.rng.standard_normal((1, H, ACTION_DIM)) * self.config.noise_scale  # (B=1, H, 66)
+        noise = self.rng.standard_normal((1, H, ACTION_DIM)) * self.noise_scale  # (B=1, H, 66)
         noise = noise.astype(np.float32)
         record = UpdateRecord(obs_step=t, prefix_len=0 if prefix is None else len(prefix))
         self.updates.append(record)
