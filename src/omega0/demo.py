@@ -110,8 +110,9 @@ def main(argv: list[str] | None = None) -> int:
 
     # 3. The whole-body FAST tokenizer.
     tok = out / "tokenizer"
-    _run(["tokenizer", "fit", str(data), "--out", str(tok)], log)
-    tok_report = _last_json(_run(["tokenizer", "eval", str(tok), str(data), "--json"], log, capture=True))
+    _run(["tokenizer", "fit", "--dataset", str(data), "--out", str(tok)], log)
+    tok_report = _last_json(_run(["tokenizer", "eval", "--tokenizer", str(tok), "--dataset", str(data), "--json"],
+                                 log, capture=True))
 
     # 4. Frozen features, computed once.
     # The demo trains ω-0_Ego (egocentric images only), so only the ego view is encoded.

@@ -49,7 +49,7 @@ def test_served_policy_runs_one_sim_episode(tiny_policy):
 
 
 def test_serve_loads_a_checkpoint(tiny_policy, tmp_path):
-    """The path `omega0 serve --checkpoint DIR` takes: from_pretrained, then serve."""
+    """The path `omega0 serve policy --checkpoint DIR` takes: from_pretrained, then serve."""
     from omega0.models import Omega0Policy
 
     loaded = Omega0Policy.from_pretrained(tiny_policy.save_pretrained(tmp_path / "tiny")).eval()
@@ -76,14 +76,14 @@ def test_serve_cli(tmp_path, capsys):
     parser = argparse.ArgumentParser(prog="omega0")
     sub = parser.add_subparsers(dest="command")
     register(sub, "serve", "serve a policy over WebSocket")
-    args = parser.parse_args(["serve", "--checkpoint", str(tmp_path / "missing")])
+    args = parser.parse_args(["serve", "policy", "--checkpoint", str(tmp_path / "missing")])
     assert (args.host, args.port) == ("127.0.0.1", 8765)
     assert args.func(args) == 2
     assert "does not exist" in capsys.readouterr().err
     with pytest.raises(SystemExit):
-        parser.parse_args(["serve"])  # --checkpoint is required
+        parser.parse_args(["serve", "policy"])  # --checkpoint is required
     pytest.importorskip("omega0.models")
     (tmp_path / "empty").mkdir()
-    args = parser.parse_args(["serve", "--checkpoint", str(tmp_path / "empty")])
+    args = parser.parse_args(["serve", "policy", "--checkpoint", str(tmp_path / "empty")])
     assert args.func(args) == 2
     assert "missing 'config.json'" in capsys.readouterr().err  # a loud failure, never a silent default

@@ -47,12 +47,12 @@ def test_cli_fit_then_eval(dataset, tmp_path, capsys):
     from omega0.cli import main
 
     out = tmp_path / "tok"
-    assert main(["tokenizer", "fit", str(dataset), "--out", str(out), "--horizon", "8", "--vocab", "512",
+    assert main(["tokenizer", "fit", "--dataset", str(dataset), "--out", str(out), "--horizon", "8", "--vocab", "512",
                  "--stride", "3"]) == 0
     assert ((out / "config.json").is_file() and (out / "tokenizer.json").is_file()
             and (out / "norm_stats.json").is_file())
     capsys.readouterr()
-    assert main(["tokenizer", "eval", str(out), str(dataset), "--json"]) == 0
+    assert main(["tokenizer", "eval", "--tokenizer", str(out), "--dataset", str(dataset), "--json"]) == 0
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert report["horizon"] == 8 and report["malformed"] == 0
     assert 0 < report["tokens_per_chunk"] < 8 * 66 and report["l1"] <= 0.02 and report["chunks_per_s"] > 0

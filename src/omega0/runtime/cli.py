@@ -1,4 +1,4 @@
-"""`omega0 serve`: serve a trained checkpoint over WebSocket."""
+"""`omega0 serve policy`: serve a trained checkpoint over WebSocket."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import os
 import sys
 from pathlib import Path
 
-from omega0.cli_support import UsageError
+from omega0.cli_support import UsageError, add_group
 
 logger = logging.getLogger(__name__)
 
@@ -16,9 +16,10 @@ KEY_ENV = "OMEGA0_API_KEY"
 
 
 def register(subparsers, name: str, help_text: str) -> None:
-    p = subparsers.add_parser(
-        name,
-        help=help_text,
+    _, sub = add_group(subparsers, name, help_text)
+    p = sub.add_parser(
+        "policy",
+        help="serve a policy checkpoint directory",
         description="Serve an Omega0Policy checkpoint directory (model.safetensors, config.json, "
         "norm_stats.json) over WebSocket with msgpack messages. Health check: GET /healthz.",
     )
@@ -83,16 +84,16 @@ def _serve(args) -> int:
         key = api_key(args)
         check_exposure(args.host, key, args.insecure)
     except UsageError as exc:
-        print(f"omega0 serve: {exc}", file=sys.stderr)
+        print(f"omega0 serve policy: {exc}", file=sys.stderr)
         return 2
 
     try:
         from omega0.models import CheckpointError, Omega0Policy
     except ImportError as exc:
-        print(f"omega0 serve: the policy package is unavailable: {exc}", file=sys.stderr)
+        print(f"omega0 serve policy: the policy package is unavailable: {exc}", file=sys.stderr)
         return 2
     if not os.path.isdir(args.checkpoint):
-        print(f"omega0 serve: checkpoint directory {args.checkpoint!r} does not exist", file=sys.stderr)
+        print(f"omega0 serve policy: checkpoint directory {args.checkpoint!r} does not exist", file=sys.stderr)
         return 2
     if args.threads:
         import torch
@@ -106,7 +107,7 @@ def _serve(args) -> int:
                               max_message_bytes=int(args.max_message_mb * 2**20),
                               idle_timeout_s=args.idle_timeout if args.idle_timeout > 0 else None)
     except (CheckpointError, FileNotFoundError, ValueError, KeyError) as exc:
-        print(f"omega0 serve: cannot load {args.checkpoint}: {exc}", file=sys.stderr)
+        print(f"omega0 serve policy: cannot load {args.checkpoint}: {exc}", file=sys.stderr)
         return 2
     server = PolicyServer(policy, config)
     print(f"serving {args.checkpoint} on ws://{args.host}:{args.port} (Ctrl-C stops)", flush=True)

@@ -14,8 +14,8 @@ def register(subparsers, name: str, help_text: str) -> None:
     _, sub = add_group(subparsers, name, help_text)
 
     p = sub.add_parser("fit", help="fit a FAST tokenizer on a dataset's normalized action chunks")
-    p.add_argument("dataset", nargs="+", help="dataset root(s) (ω-HOME / LeRobot v3.0); several: a mixture, merged "
-                                              "stats")
+    p.add_argument("--dataset", action="append", required=True, metavar="DIR",
+                   help="an ω-HOME / LeRobot v3.0 dataset (repeat to mix several: merged stats)")
     p.add_argument("--out", required=True, help="output directory (config.json, tokenizer.json, norm_stats.json)")
     p.add_argument("--scale", type=float, default=10.0, help="DCT coefficient scale before rounding (default 10)")
     p.add_argument("--vocab", type=int, default=1024, help="BPE vocabulary size (default 1024)")
@@ -26,8 +26,8 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.set_defaults(func=_fit)
 
     p = sub.add_parser("eval", help="tokens per chunk, L1 (L_tok) and chunks/s of a tokenizer on a dataset")
-    p.add_argument("tokenizer", help="tokenizer directory written by `omega0 tokenizer fit`")
-    p.add_argument("dataset", help="dataset root")
+    p.add_argument("--tokenizer", required=True, metavar="DIR", help="a directory written by `omega0 tokenizer fit`")
+    p.add_argument("--dataset", required=True, metavar="DIR", help="an ω-HOME dataset")
     p.add_argument("--stride", type=int, default=1)
     p.add_argument("--max-chunks", type=int, default=20_000)
     p.add_argument("--seed", type=int, default=0)
