@@ -244,6 +244,14 @@ def test_depth_view_via_explicit_view_key(norm_stats):
     assert feats["view"].tolist() == [2] and feats["features.image"].shape == (1, 4, 32)
 
 
+@pytest.mark.parametrize("view", [DEPTH_EXO, "exo_depth", 2, [2], torch.tensor([2.0]), torch.tensor([[2]]),
+                                  torch.tensor([7])])
+def test_view_is_a_long_index_tensor_only(norm_stats, view):
+    obs = dict(raw_observation(), view=view)
+    with pytest.raises(ValueError, match="view"):
+        make_policy(norm_stats).encode_observation(obs)
+
+
 def test_norm_stats_must_match_the_embodiment(norm_stats):
     rng = np.random.default_rng(0)
     inspire = NormStats.from_arrays(rng.normal(size=(50, 47)).astype(np.float32),

@@ -13,8 +13,16 @@ Cost per update: encoders and the predictor run ONCE; only the DiT runs per DDIM
 Batch keys read by ``compute_loss`` (normalized STATE and ACTION, as OmegaDataset gives them
 with norm_stats): ACTION (B,H,66), "action_is_pad" (B,H) optional, STATE (B,S) and either
 precomputed "features.image", "features.text", "features.text_mask", "features.vlm",
-"features.future", "features.future_mask", "view" or the raw keys (view images, "task",
+"features.future", "features.future_mask" or the raw keys (view images, "task",
 f"future.{view}", "future_is_pad"). Optional "rtc_prefix_len" (B,) long fixes M per example.
+
+State: ``compute_loss`` reads the NORMALIZED state of a dataset batch; ``sample_actions`` takes a
+raw observation (state as the robot gives it) and normalizes it with the checkpoint's norm stats.
+Both return / train on NORMALIZED actions.
+
+View: optional "view", a (B,) long tensor of view indices (VIEW_INDEX: ego 0, exo 1, exo_depth 2),
+as FrameViewDataset and the feature caches write it; without it each example gets the view mode's
+choice for its task. Any other form is a ValueError.
 """
 
 from __future__ import annotations
@@ -46,6 +54,7 @@ WEIGHTS, CONFIG, NORM_STATS = "model.safetensors", "config.json", "norm_stats.js
 FORMAT = "omega0-policy"
 FORMAT_VERSION = 1
 FEATURE_KEYS = ("features.image", "features.text", "features.text_mask", "features.vlm")
+VIEW_KEY_OF_INDEX = {VIEW_INDEX[VIEW_NAMES[k]]: k for k in VIEW_KEYS}  # predictor view index -> view key
 
 
 def _norm_stats_class():
@@ -115,26 +124,16 @@ class Omega0Policy(nn.Module):
         return self.dit.inp.weight.device
 
     def _view_keys(self, batch: Mapping, B: int) -> list[str]:
-        """The view key of each example: batch "view" (names/keys/ints) or the view mode's choice."""
-        if "view" in batch:
-            v = batch["view"]
-            inv = {i: k for k, i in ((k, VIEW_INDEX[VIEW_NAMES[k]]) for k in VIEW_KEYS)}
-            if isinstance(v, (str, int)):
-                v = [v] * B
-            if torch.is_tensor(v):
-                v = v.reshape(-1).tolist()
-            out = []
-            for x in v:
-                if isinstance(x, str):
-                    x = x if x in VIEW_KEYS else {n: k for k, n in VIEW_NAMES.items()}.get(x, x)
-                    if x not in VIEW_KEYS:
-                        raise ValueError(f"unknown view {x!r}; use one of {list(VIEW_KEYS)} or {list(VIEW_INDEX)}")
-                    out.append(x)
-                else:
-                    out.append(inv[int(x)])
-            return out
-        tasks = self._tasks(batch, B)
-        return [self.config.view_for_task(t) for t in tasks]
+        """The view key of each example: batch "view" or, without it, the view mode's choice per task."""
+        if "view" not in batch:
+            return [self.config.view_for_task(t) for t in self._tasks(batch, B)]
+        v = batch["view"]
+        if not (torch.is_tensor(v) and v.dtype == torch.long and tuple(v.shape) == (B,)):
+            raise ValueError(f'batch "view" must be a ({B},) long tensor of view indices {VIEW_INDEX}, got {v!r}')
+        bad = [i for i in v.tolist() if i not in VIEW_KEY_OF_INDEX]
+        if bad:
+            raise ValueError(f'batch "view" has unknown view index {bad[0]}; known: {VIEW_INDEX}')
+        return [VIEW_KEY_OF_INDEX[i] for i in v.tolist()]
 
     @staticmethod
     def _tasks(batch: Mapping, B: int) -> list[str]:
@@ -174,12 +173,7 @@ class Omega0Policy(nn.Module):
         groups = self._gather_images(obs, keys) if (need_img or need_vlm or need_fut) else {}
         tasks = self._tasks(obs, B) if ("features.text" not in obs or need_vlm) else None
         if need_img:
-            feats = None
-            for idx, imgs in groups.values():
-                f = self.encoders.image(imgs.to(dev))
-                feats = f.new_zeros(B, *f.shape[1:]) if feats is None else feats
-                feats[idx] = f
-            out["features.image"] = feats
+            out["features.image"] = _per_view(groups, B, lambda k, idx, imgs: self.encoders.image(imgs.to(dev)))
         else:
             out["features.image"] = torch.as_tensor(obs["features.image"]).to(dev).float()
         if "features.text" in obs:
@@ -191,27 +185,20 @@ class Omega0Policy(nn.Module):
             out["features.text"], out["features.text_mask"] = (x.to(dev) for x in self.encoders.text(tasks))
         if self.encoders.vlm_prefix is not None:
             if need_vlm:
-                feats = None
-                for idx, imgs in groups.values():
-                    f = self.encoders.vlm(out["view"][idx], imgs.to(dev), [tasks[i] for i in idx])
-                    feats = f.new_zeros(B, *f.shape[1:]) if feats is None else feats
-                    feats[idx] = f
-                out["features.vlm"] = feats
+                out["features.vlm"] = _per_view(groups, B, lambda k, idx, imgs: self.encoders.vlm(
+                    out["view"][idx], imgs.to(dev), [tasks[i] for i in idx]))
             else:
                 out["features.vlm"] = torch.as_tensor(obs["features.vlm"]).to(dev).float()
         if future and self.config.use_video_queries:
             if need_fut:
-                fut_groups = self._gather_images(obs, keys, prefix="future.")
+                fut = self._gather_images(obs, keys, prefix="future.")
                 pad = obs.get("future_is_pad")
-                lat = mask = None
-                for k, (idx, fut) in fut_groups.items():
+
+                def encode_future(k, idx, imgs):
                     p = None if pad is None else torch.as_tensor(pad)[idx]
-                    z, m = self.encoders.future(groups[k][1].to(dev), fut.to(dev), p)
-                    if lat is None:
-                        lat = z.new_zeros(B, *z.shape[1:])
-                        mask = torch.zeros(B, z.shape[2], dtype=torch.bool, device=dev)
-                    lat[idx], mask[idx] = z, m
-                out["features.future"], out["features.future_mask"] = lat, mask
+                    return self.encoders.future(imgs.to(dev), fut[k][1].to(dev), p)
+
+                out["features.future"], out["features.future_mask"] = _per_view(groups, B, encode_future)
             else:
                 out["features.future"] = torch.as_tensor(obs["features.future"]).to(dev).float()
                 m = obs.get("features.future_mask")
@@ -405,6 +392,20 @@ class Omega0Policy(nn.Module):
                 raise CheckpointError(f"{d}: frozen encoder {name!r} has fingerprint {fp}, the policy was saved "
                                       f"with {saved_fp.get(name)} (different weights or config)")
         return policy.to(map_location)
+
+
+def _per_view(groups: Mapping[str, tuple[list[int], torch.Tensor]], B: int, fn):
+    """Run `fn(view key, indices, images)` once per view group and scatter its result(s) back to
+    batch order: a (B, ...) tensor, or a tuple of them when `fn` returns a tuple."""
+    outs = None
+    for k, (idx, imgs) in groups.items():
+        res = fn(k, idx, imgs)
+        parts = res if isinstance(res, tuple) else (res,)
+        if outs is None:
+            outs = tuple(r.new_zeros(B, *r.shape[1:]) for r in parts)
+        for o, r in zip(outs, parts, strict=True):
+            o[idx] = r
+    return outs if isinstance(res, tuple) else outs[0]
 
 
 def _batch_size(obs: Mapping) -> int:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import torch
 
-from omega0.data.keys import ACTION, IMAGE_EGO, STATE
+from omega0.data.keys import ACTION, IMAGE_EGO
 from omega0.training.config import TrainConfig, coerce_nested, parse_overrides
 from omega0.training.data import FINGERPRINT_TO_CACHE, CacheSet, build_mixture, collate, merged_norm_stats
 from omega0.training.trainer import Recipe
@@ -169,12 +169,12 @@ def build_missing_caches(policy, roots, views, caches: CacheSet) -> None:
 def sampled_action_mse(policy, batch) -> float:
     """MSE (normalized units, valid frames) of DDIM-sampled chunks against the data's chunks.
 
-    sample_actions takes raw observations (state unnormalized), so the batch's normalized state
-    is mapped back first; cached features in the batch are used as they are.
+    sample_actions takes raw observations: the batch goes through diagnostics.raw_observation
+    (state unnormalized); cached features in the batch are used as they are.
     """
-    obs = {k: v for k, v in batch.items() if k not in (ACTION, "action_is_pad")}
-    obs[STATE] = policy.norm_stats.unnormalize_state(batch[STATE].cpu().double()).float()
-    pred = policy.sample_actions(obs)  # (B, H, 66) normalized
+    from omega0.models.diagnostics import raw_observation
+
+    pred = policy.sample_actions(raw_observation(policy, batch))  # (B, H, 66) normalized
     target = batch[ACTION].to(pred.device).float()
     valid = ~batch["action_is_pad"].to(pred.device).bool() if "action_is_pad" in batch else torch.ones(
         target.shape[:2], dtype=torch.bool, device=pred.device)
