@@ -66,8 +66,7 @@ def _reference_update(policy, obs, noise, steps):
     from omega0.data.keys import STATE
 
     feats = policy.encode_observation(obs)
-    state = torch.as_tensor(policy.norm_stats.normalize_state(obs[STATE])).float()
-    c, m, p, _ = policy.condition(feats, state, video=False)
+    c, m, p, _ = policy.condition(feats, obs[STATE].float(), video=False)  # the state comes normalized
     prepared = policy.dit.prepare(c, m, p)
     return policy.schedule.ddim_sample_reference(lambda z, t, clean: policy.dit(z, t, clean, prepared=prepared),
                                                  noise, steps=steps)
@@ -97,10 +96,11 @@ def bench_sim(iters: int, train_iters: int) -> dict:
     g = torch.Generator().manual_seed(0)
     obs = {IMAGE_EGO: torch.randint(0, 256, (1, size, size, 3), dtype=torch.uint8, generator=g),
            STATE: torch.randn(1, emb.state_dim, generator=g), TASK: ["pick up the apple and place it into the basket"]}
+    obs[STATE] = torch.as_tensor(policy.norm_stats.normalize_state(obs[STATE])).float()  # as the executor passes it
     out: dict = {"steps": {}}
     with torch.no_grad():
         feats = policy.encode_observation(obs)
-        state = torch.as_tensor(policy.norm_stats.normalize_state(obs[STATE])).float()
+        state = obs[STATE]
         cond = policy.condition(feats, state, video=False)
         enc_ms = _median_ms(lambda: policy.encode_observation(obs), iters)
         pred_ms = _median_ms(lambda: policy.condition(feats, state, video=False), iters)
@@ -164,6 +164,7 @@ def bench_full_device(device: str, iters: int) -> dict:
     policy = Omega0Policy(cfg, _norm_stats(emb)).to(device=device, dtype=torch.bfloat16).eval()
     obs = {IMAGE_EGO: torch.randint(0, 256, (1, 256, 256, 3), dtype=torch.uint8), STATE: torch.randn(1, emb.state_dim),
            TASK: ["pick up the apple and place it into the basket"]}
+    obs[STATE] = torch.as_tensor(policy.norm_stats.normalize_state(obs[STATE])).float()  # as the executor passes it
 
     def run():
         policy.sample_actions(obs)

@@ -93,7 +93,8 @@ class SmoothStandIn:
         self.phase = np.linspace(0, np.pi, LATENT_DIM)
 
     def sample_actions(self, observation, prefix=None, noise=None, steps=None):
-        t0 = float(torch.as_tensor(observation[STATE]).reshape(-1)[0])  # the control step
+        # the control step, from the state the executor normalized (an integer: rounding undoes the round trip)
+        t0 = float(round(float(self.norm_stats.unnormalize_state(torch.as_tensor(observation[STATE]))[0, 0])))
         n = torch.as_tensor(noise).numpy()[0]  # (H, 66)
         j = np.arange(H)[:, None]
         plan = np.sin(2 * np.pi * self.freq * (t0 + j) + self.phase)  # (H, 64) the "true" motion
@@ -119,6 +120,7 @@ def bench_latency(policy, n: int) -> dict:
     noise = rng.standard_normal((1, H, ACTION_DIM)).astype(np.float32)
     prefix = rng.standard_normal((1, 5, ACTION_DIM)).astype(np.float32)
     obs = observation()
+    obs[STATE] = np.asarray(policy.norm_stats.normalize_state(obs[STATE]), np.float32)  # as the executor sends it
     tobs = {IMAGE_EGO: torch.from_numpy(obs[IMAGE_EGO][None]), STATE: torch.from_numpy(obs[STATE][None]),
             TASK: [obs[TASK]]}
     local = []

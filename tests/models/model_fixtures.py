@@ -73,7 +73,9 @@ def golden_case() -> dict[str, torch.Tensor]:
     loss, metrics = policy.compute_loss(batch)
     noise = torch.randn(2, 25, EMB.action_dim, generator=torch.Generator().manual_seed(5))
     prefix = batch[ACTION][:, :3]
-    actions = policy.sample_actions(raw_observation(B=2, seed=4), prefix=prefix, noise=noise)
+    obs = raw_observation(B=2, seed=4)
+    obs[STATE] = ns.normalize_state(obs[STATE])  # sample_actions takes the normalized state
+    actions = policy.sample_actions(obs, prefix=prefix, noise=noise)
     return {
         "loss": loss.detach().reshape(1),
         "loss_rtc": torch.tensor([metrics["loss_rtc"]]),

@@ -173,7 +173,7 @@ def test_sampling_temperature_is_the_checkpoints(norm_stats, tmp_path):
         get_config("tiny", **{"diffusion.sample_noise_scale": -0.5})
 
 
-def test_state_is_normalized_by_the_policy(norm_stats):
+def test_the_state_reaches_the_state_encoder_normalized_once(norm_stats):
     policy = make_policy(norm_stats)
     for p in policy.state_encoder.parameters():
         torch.nn.init.normal_(p, std=0.5)
@@ -181,8 +181,8 @@ def test_state_is_normalized_by_the_policy(norm_stats):
     seen = []
     policy.state_encoder.register_forward_pre_hook(lambda m, a: seen.append(a[0]))
     obs = raw_observation()
-    policy.sample_actions(obs, steps=1)
     expected = torch.as_tensor(norm_stats.normalize_state(obs[STATE]))
+    policy.sample_actions(dict(obs, **{STATE: expected}), steps=1)  # the caller (the executor) normalizes
     assert torch.allclose(seen[0], expected.float())
 
 

@@ -20,7 +20,8 @@ STATE_DIM = get_embodiment(EMBODIMENT).state_dim
 
 class FakeNormStats:
     """A NormStats look-alike with round numbers: latent mean 1 / std 2, hands min 0 / max 1,
-    so that a missing or doubled denormalization shows exactly. Server tests use the real one."""
+    so that a missing or doubled denormalization shows exactly; the state is left as it is.
+    Server tests use the real one."""
 
     def __init__(self, mean=1.0, std=2.0, hand_min=0.0, hand_max=1.0, embodiment=EMBODIMENT):
         self.mean = np.full(LATENT_DIM, mean, np.float32)
@@ -28,6 +29,11 @@ class FakeNormStats:
         self.hand_min = np.full(2, hand_min, np.float32)
         self.hand_max = np.full(2, hand_max, np.float32)
         self.embodiment = embodiment
+
+    def normalize_state(self, x):
+        """The identity, so that the executor's state normalization leaves ScriptedPolicy's step
+        counter (state[..., 0]) as it is."""
+        return x
 
     def unnormalize_action(self, x):
         x = np.asarray(x, np.float32)
@@ -61,7 +67,8 @@ class FakeNormStats:
 class ScriptedPolicy:
     """A chunk policy whose output encodes time, so tests can check alignment.
 
-    The observation's state carries the control step t0 (state[..., 0]). Row j of the
+    The observation's state carries the control step t0 (state[..., 0]; the executor passes it
+    through FakeNormStats' identity normalize_state). Row j of the
     chunk is, in normalized latent units, ramp*(t0 + j) + offset*call (+ noise_scale*noise);
     hands are 0.5. With `honor_prefix` the clean prefix is reproduced exactly (as an
     RTC-trained policy's contract says); without it the executor must still keep it.

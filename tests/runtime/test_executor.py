@@ -148,3 +148,31 @@ def test_act_before_reset_and_bad_policy_output(norm_stats):
     ex.reset("t")
     with pytest.raises(ValueError, match="shape"):
         ex.act(observation(0))
+
+
+def test_the_state_is_normalized_once_before_the_policy(real_norm_stats):
+    """The policy gets `norm_stats.normalize_state(state)` (float32), never the raw state, and the
+    observation the caller passed is left as it was."""
+    import torch
+
+    from omega0.data.keys import STATE
+
+    class Recorder(ScriptedPolicy):
+        def sample_actions(self, observation, prefix=None, noise=None, steps=None):
+            self.states.append(observation[STATE].clone())
+            return super().sample_actions(observation, prefix=prefix, noise=noise, steps=steps)
+
+    policy = Recorder(norm_stats=real_norm_stats)
+    policy.states = []
+    ex = RecedingHorizonExecutor(policy, ExecutorConfig(execute=8, prefix=0, overlap=0), seed=0)
+    ex.reset("test task")
+    raw = [observation(t) for t in range(9)]
+    for obs in raw:
+        obs[STATE] = obs[STATE] * 0.5 + 3.0
+        before = obs[STATE].copy()
+        ex.act(obs)
+        np.testing.assert_array_equal(obs[STATE], before)
+    assert len(policy.states) == 2
+    for got, t in zip(policy.states, (0, 8), strict=True):
+        want = real_norm_stats.normalize_state(torch.from_numpy(raw[t][STATE][None]))
+        assert got.dtype == torch.float32 and torch.equal(got, want)

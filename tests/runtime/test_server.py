@@ -66,6 +66,20 @@ def test_infer_matches_local_and_reports_timing(server, client):
         assert client.last_timing[key] >= 0
 
 
+def test_a_client_refuses_a_server_of_another_protocol_version(real_norm_stats):
+    """Protocol 2 changed the units of "infer" (normalized state): a version mismatch is an error on
+    connect, never a reply in the wrong units."""
+    from omega0.runtime.protocol import PROTOCOL_VERSION
+    from omega0.runtime.server import policy_metadata
+
+    assert PROTOCOL_VERSION == 2
+    policy = ScriptedPolicy(norm_stats=real_norm_stats)
+    old = {**policy_metadata(policy), "protocol": 1}
+    with PolicyServer(policy, ServerConfig(port=0), metadata=old) as srv:
+        with pytest.raises(RemoteError, match="server speaks protocol 1, this client 2"):
+            PolicyClient(srv.url)
+
+
 def test_remote_executor_equals_local_executor(server, client):
     cfg = ExecutorConfig(prefix=3, overlap=3)
     local = RecedingHorizonExecutor(server.policy, cfg, seed=11)

@@ -3,8 +3,9 @@
     from omega0.models import Omega0Policy, Omega0Config, get_config
 
     policy = Omega0Policy(get_config("sim"), norm_stats)
-    loss, metrics = policy.compute_loss(batch)
+    loss, metrics = policy.compute_loss(batch)                                           # normalized state
     actions = policy.sample_actions(observation, prefix=None, noise=None, steps=None)  # (B, H, 66) normalized
+    # (observation: normalized state, as in a batch; the runtime's executor normalizes it)
 """
 
 from omega0.models.config import PRESETS, Omega0Config, get_config

@@ -157,24 +157,16 @@ def x0_error_high_noise(policy, batch: Mapping, *, generator: torch.Generator | 
     return {k: sum(e[k] for e in errs) / len(errs) for k in GROUPS}
 
 
-def raw_observation(policy, batch: Mapping) -> dict:
-    """The batch as `sample_actions` takes it: no action keys, the state unnormalized (raw)."""
-    obs = {k: v for k, v in batch.items() if k not in (ACTION, "action_is_pad")}
-    if STATE in batch:
-        obs[STATE] = policy.norm_stats.unnormalize_state(torch.as_tensor(batch[STATE]).cpu().double()).float()
-    return obs
-
-
 @torch.no_grad()
 def sample_chunks(policy, batch: Mapping, samples: int = 1, *, generator: torch.Generator | None = None,
                   steps: int | None = None) -> torch.Tensor:
-    """(N, B, H, 66) normalized chunks from `policy.sample_actions`, noise drawn from `generator`."""
+    """(N, B, H, 66) normalized chunks from `policy.sample_actions` on the batch as it is (it takes
+    the normalized state, as compute_loss does), noise drawn from `generator`."""
     if samples < 1:
         raise ValueError(f"samples must be >= 1, got {samples}")
     g = _generator(generator)
-    obs = raw_observation(policy, batch)
     B, H, A = torch.as_tensor(batch[ACTION]).shape
-    out = [policy.sample_actions(obs, noise=torch.randn(B, H, A, generator=g), steps=steps) for _ in range(samples)]
+    out = [policy.sample_actions(batch, noise=torch.randn(B, H, A, generator=g), steps=steps) for _ in range(samples)]
     return torch.stack(out)  # (N, B, H, A)
 
 

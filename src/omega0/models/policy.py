@@ -16,9 +16,10 @@ precomputed "features.image", "features.text", "features.text_mask", "features.v
 "features.future", "features.future_mask" or the raw keys (view images, "task",
 f"future.{view}", "future_is_pad"). Optional "rtc_prefix_len" (B,) long fixes M per example.
 
-State: ``compute_loss`` reads the NORMALIZED state of a dataset batch; ``sample_actions`` takes a
-raw observation (state as the robot gives it) and normalizes it with the checkpoint's norm stats.
-Both return / train on NORMALIZED actions.
+State: both entry points take the NORMALIZED state (``norm_stats.normalize_state``), as OmegaDataset
+gives it with norm_stats and as the runtime's executor passes it (it normalizes each observation
+once, with the checkpoint's norm stats, as CommandGuard denormalizes each command once). Both
+train on / return NORMALIZED actions. The policy itself never normalizes or denormalizes.
 
 View: optional "view", a (B,) long tensor of view indices (VIEW_INDEX: ego 0, exo 1, exo_depth 2),
 as FrameViewDataset and the feature caches write it; without it each example gets the view mode's
@@ -216,6 +217,15 @@ class Omega0Policy(nn.Module):
         cond, mask, pooled = self.fusion(h_m, feats["features.text"], feats["features.text_mask"], f_state)
         return cond, mask, pooled, pred
 
+    def _state(self, batch: Mapping) -> torch.Tensor | None:
+        """The batch's NORMALIZED state (B, S) on the policy's device; None without use_state."""
+        if not self.config.use_state:
+            return None
+        state = torch.as_tensor(batch[STATE]).to(self.device).float()
+        if state.shape[-1] != self.embodiment.state_dim:
+            raise ValueError(f"batch {STATE!r} has dim {state.shape[-1]}; expected {self.embodiment.state_dim}")
+        return state
+
     def compute_loss(self, batch: Mapping) -> tuple[torch.Tensor, dict[str, float]]:
         """L_action (or L_RTC with use_rtc) + λ_video L_video on a normalized training batch."""
         cfg = self.config
@@ -226,12 +236,7 @@ class Omega0Policy(nn.Module):
             raise ValueError(f"batch {ACTION!r} has shape {tuple(z0.shape)}; expected (B, {cfg.horizon}, "
                              f"{self.embodiment.action_dim})")
         feats = self.encode_observation(batch, future=True)
-        state = None
-        if cfg.use_state:
-            state = torch.as_tensor(batch[STATE]).to(dev).float()
-            if state.shape[-1] != self.embodiment.state_dim:
-                raise ValueError(f"batch {STATE!r} has dim {state.shape[-1]}; expected {self.embodiment.state_dim}")
-        cond, cmask, pooled, pred = self.condition(feats, state)
+        cond, cmask, pooled, pred = self.condition(feats, self._state(batch))
 
         t = self.schedule.sample_timesteps(B, device=dev)
         z_t = self.schedule.add_noise(z0, torch.randn_like(z0), t)
@@ -267,7 +272,8 @@ class Omega0Policy(nn.Module):
     @torch.no_grad()
     def sample_actions(self, observation: Mapping, prefix: torch.Tensor | None = None,
                        noise: torch.Tensor | None = None, steps: int | None = None) -> torch.Tensor:
-        """A NORMALIZED action chunk (B, H, 66) for a raw observation (state unnormalized).
+        """A NORMALIZED action chunk (B, H, 66) for an observation with the NORMALIZED state (raw
+        uint8 images or cached features, as in a batch; see the module docstring).
 
         ``prefix`` (B, M, 66) normalized clean frames, reproduced exactly; ``noise`` (B, H, 66), the
         DDIM start, makes the result deterministic (drawn from N(0, sample_noise_scale²) when None);
@@ -277,11 +283,7 @@ class Omega0Policy(nn.Module):
         B = _batch_size(obs)
         dev = self.device
         feats = self.encode_observation(obs)
-        state = None
-        if self.config.use_state:
-            raw = torch.as_tensor(obs[STATE]).float()
-            state = torch.as_tensor(self.norm_stats.normalize_state(raw)).to(dev).float()
-        cond, cmask, pooled, _ = self.condition(feats, state, video=False)
+        cond, cmask, pooled, _ = self.condition(feats, self._state(obs), video=False)
         H, A = self.config.horizon, self.embodiment.action_dim
         if noise is None:
             noise = torch.randn(B, H, A, device=dev) * self.sample_noise_scale
@@ -418,7 +420,7 @@ def _batch_size(obs: Mapping) -> int:
 
 
 def _batchify(obs: Mapping) -> dict:
-    """Add the batch dimension to an unbatched raw observation (state (S,), image (H,W,3), task str)."""
+    """Add the batch dimension to an unbatched observation (state (S,), image (H,W,3), task str)."""
     out = dict(obs)
     state = out.get(STATE)
     unbatched = state is not None and np.ndim(state) == 1

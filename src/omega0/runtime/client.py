@@ -5,7 +5,8 @@
         executor.reset("put the apple in the drawer")
         action = executor.act(observation)         # one (66,) command per control step
 
-The executor runs here, beside the robot's clock; the server only samples chunks.
+The executor runs here, beside the robot's clock: it normalizes each observation's state and
+denormalizes each command with the server's norm stats; the server only samples chunks.
 """
 
 from __future__ import annotations
@@ -48,8 +49,9 @@ class PolicyClient:
         if self.metadata.get("type") != "metadata":
             raise RemoteError(f"{url}: expected a metadata message on connect, got {self.metadata.get('type')!r}")
         if self.metadata.get("protocol") != PROTOCOL_VERSION:
-            raise RemoteError(f"{url}: server speaks protocol {self.metadata.get('protocol')}, "
-                              f"this client {PROTOCOL_VERSION}")
+            raise RemoteError(f"{url}: server speaks protocol {self.metadata.get('protocol')}, this client "
+                              f"{PROTOCOL_VERSION}; run the same omega0 version on both sides (the units of "
+                              f"'infer' differ between versions)")
         self._ids = itertools.count(1)
         self.last_timing: dict[str, float] = {}
 
@@ -68,7 +70,9 @@ class PolicyClient:
         return reply
 
     def infer(self, observation: dict[str, Any], prefix=None, noise=None, steps: int | None = None) -> np.ndarray:
-        """(B, H, 66) normalized actions for a raw observation (see the server's docstring)."""
+        """(B, H, 66) normalized actions for an observation with the NORMALIZED state (the policy's
+        interface; see the server's docstring). `RecedingHorizonExecutor` over `RemotePolicy`
+        normalizes it; `act` takes the raw observation instead."""
         msg: dict[str, Any] = {"type": "infer", "observation": self._observation(observation)}
         if prefix is not None and np.shape(prefix)[-2] > 0:
             msg["prefix"] = np.asarray(_numpy(prefix), dtype=np.float32)
@@ -118,7 +122,8 @@ class PolicyClient:
 
 
 class RemotePolicy:
-    """`sample_actions` + `norm_stats` over a `PolicyClient`, for `RecedingHorizonExecutor`."""
+    """`sample_actions` + `norm_stats` over a `PolicyClient`, for `RecedingHorizonExecutor` (which
+    normalizes the state with these norm stats, the server's, before calling it)."""
 
     def __init__(self, client: PolicyClient, norm_stats_type=None) -> None:
         self.client = client

@@ -36,8 +36,9 @@ and the settings, never on the machine's load:
     async arrival     chunk observed at s is taken up at exactly s + d (inference inline)
     deadline_s        dropped iff d / fps > deadline_s, while a chunk runs (no timeout)
 
-Everything is done in NORMALIZED action space (the policy's output); each command is
-denormalized exactly once, in `CommandGuard.filter`, with `policy.norm_stats`. The noise of
+Everything is done in NORMALIZED space, with `policy.norm_stats`: each observation's state is
+normalized exactly once, in `_policy_observation`, before the policy sees it, and each command
+(the policy's output is normalized) is denormalized exactly once, in `CommandGuard.filter`. The noise of
 every update comes from one seeded generator, so with a fixed `prefix` or a
 `simulated_delay` the executor is deterministic given its seed.
 """
@@ -165,7 +166,9 @@ class RecedingHorizonExecutor:
     once a chunk is running; a late result is dropped and the current chunk continues).
     With `simulated_delay` set, d is that many steps whatever inference really takes.
     Any object with `sample_actions(observation, prefix=None, noise=None, steps=None)` and
-    `norm_stats` works as policy (a local `Omega0Policy`, or `RemotePolicy` for a server).
+    `norm_stats` works as policy (a local `Omega0Policy`, or `RemotePolicy` for a server); it
+    gets the observation with the state normalized by `norm_stats.normalize_state` and returns
+    normalized actions.
     """
 
     asynchronous = False
@@ -399,7 +402,8 @@ class RecedingHorizonExecutor:
         return out[0], time.perf_counter()
 
     def _policy_observation(self, observation: dict[str, Any]) -> dict[str, Any]:
-        """Raw observation with a batch dim of 1 (images uint8, state unnormalized)."""
+        """The observation as the policy takes it: a batch dim of 1, images as given (uint8), the
+        state NORMALIZED with `policy.norm_stats` (float32; the one place it is normalized)."""
         import torch
 
         if STATE not in observation:
@@ -412,6 +416,8 @@ class RecedingHorizonExecutor:
                 out[key] = torch.from_numpy(np.array(value)[None])  # (1, ...) own writable copy
             elif hasattr(value, "unsqueeze"):
                 out[key] = value.unsqueeze(0)
+        state = out[STATE].float() if STATE in out else torch.as_tensor(np.asarray(observation[STATE]))[None].float()
+        out[STATE] = torch.as_tensor(self.policy.norm_stats.normalize_state(state)).float()  # (1, S)
         out[TASK] = [self.task]
         return out
 

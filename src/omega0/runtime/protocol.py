@@ -16,7 +16,9 @@ from typing import Any
 import msgpack
 import numpy as np
 
-PROTOCOL_VERSION = 1
+# 2: "infer" carries the NORMALIZED state (the robot-side executor normalizes it with the
+#    served norm stats); 1 carried the raw state. A client refuses a server of another version.
+PROTOCOL_VERSION = 2
 ARRAY_MARKER = "__ndarray__"
 
 # Plain numeric dtypes only (little-endian on the wire); nothing that could carry objects.

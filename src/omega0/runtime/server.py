@@ -13,6 +13,13 @@ Protocol (msgpack maps, arrays as raw bytes, see `omega0.runtime.protocol`):
     {"type": "ping", "id"}     -> {"type": "pong", "id"}
     anything wrong             -> {"type": "error", "id", "error": "<what and where>"}
 
+Units. "infer" is the policy's own interface: its observation's state is NORMALIZED (with the
+advertised "norm_stats"), like its prefix, noise and reply; `RemotePolicy` under the robot-side
+executor sends it so. "act" takes the robot's observation as it is (raw state) and replies with an
+unnormalized command: the session's executor normalizes and denormalizes, once each. Protocol 2
+(`PROTOCOL_VERSION`); protocol 1 sent the raw state in "infer", and a client refuses a server whose
+"protocol" differs from its own.
+
 Episode state. "infer" is stateless: the robot-side `RecedingHorizonExecutor` over a
 `RemotePolicy` keeps the episode (prefix, blending, safety live beside the robot's clock;
 this is the deployment path). "reset"/"act" give each connection its own server-side

@@ -169,12 +169,10 @@ def build_missing_caches(policy, roots, views, caches: CacheSet) -> None:
 def sampled_action_mse(policy, batch) -> float:
     """MSE (normalized units, valid frames) of DDIM-sampled chunks against the data's chunks.
 
-    sample_actions takes raw observations: the batch goes through diagnostics.raw_observation
-    (state unnormalized); cached features in the batch are used as they are.
+    sample_actions takes the batch as it is (normalized state, cached features or raw views), as
+    compute_loss does.
     """
-    from omega0.models.diagnostics import raw_observation
-
-    pred = policy.sample_actions(raw_observation(policy, batch))  # (B, H, 66) normalized
+    pred = policy.sample_actions(batch)  # (B, H, 66) normalized
     target = batch[ACTION].to(pred.device).float()
     valid = ~batch["action_is_pad"].to(pred.device).bool() if "action_is_pad" in batch else torch.ones(
         target.shape[:2], dtype=torch.bool, device=pred.device)

@@ -5,6 +5,7 @@
     policy = make_baseline("act", get_baseline_config("act", "sim"), norm_stats)
     loss, metrics = policy.compute_loss(batch)               # normalized batch, raw uint8 images
     chunk = policy.sample_actions(observation, prefix=None, noise=None, steps=None)  # (B, H, 66) normalized
+                                                             # (observation: normalized state, as in a batch)
     policy.save_pretrained(d); load_baseline(d)              # Omega0Policy.from_pretrained(d) too
 
 Both read the raw camera frame of one view (default ego) and the robot state, predict the

@@ -155,7 +155,7 @@ class ACTPolicy(BaselinePolicy):
         """L1 on the normalized chunk (padded frames excluded) + kl_weight * KL; the batch holds
         the normalized state and action (as OmegaDataset gives them with norm_stats)."""
         a, w = self._targets(batch)
-        state = self._state(batch, normalized=True)
+        state = self._state(batch)
         img = self._image_tokens(self._images(batch))
         if not (a.shape[0] == state.shape[0] == img.shape[0]):
             raise ValueError(f"batch sizes differ: action {a.shape[0]}, state {state.shape[0]}, image {img.shape[0]}")
@@ -170,14 +170,14 @@ class ACTPolicy(BaselinePolicy):
     @torch.no_grad()
     def sample_actions(self, observation: Mapping, prefix: torch.Tensor | None = None,
                        noise: torch.Tensor | None = None, steps: int | None = None) -> torch.Tensor:
-        """A NORMALIZED chunk (B, H, 66) for a raw observation (uint8 image, raw state).
+        """A NORMALIZED chunk (B, H, 66) for an observation (uint8 image, NORMALIZED state).
 
         Deterministic: z = 0. ``noise`` and ``prefix`` are checked for shape only and
         ``steps`` is ignored (see the module docstring)."""
         B = batch_size(observation, self.config.view)
         self._check_noise(noise, B)
         self._check_prefix(prefix, B)
-        state = self._state(observation, normalized=False)
+        state = self._state(observation)
         img = self._image_tokens(self._images(observation))
         if not state.shape[0] == img.shape[0] == B:
             raise ValueError(f"observation batch sizes differ: state {state.shape[0]}, image {img.shape[0]}")

@@ -223,8 +223,8 @@ class BaselinePolicy(nn.Module):
             x = x[None]
         return x
 
-    def _state(self, batch: Mapping, *, normalized: bool) -> torch.Tensor:
-        """(B, S) normalized state; `normalized=False` means the batch holds the raw state."""
+    def _state(self, batch: Mapping) -> torch.Tensor:
+        """(B, S) the batch's state, NORMALIZED (as the dataset and the runtime's executor give it)."""
         if STATE not in batch:
             raise KeyError(f"batch has no {STATE!r}")
         s = torch.as_tensor(batch[STATE])
@@ -232,8 +232,6 @@ class BaselinePolicy(nn.Module):
             s = s[None]
         if s.dim() != 2 or s.shape[-1] != self.embodiment.state_dim:
             raise ValueError(f"{STATE!r} has shape {tuple(s.shape)}; expected (B, {self.embodiment.state_dim})")
-        if not normalized:
-            s = torch.as_tensor(self.norm_stats.normalize_state(s.double()))
         return s.to(self.device).float()
 
     def _targets(self, batch: Mapping) -> tuple[torch.Tensor, torch.Tensor]:

@@ -220,7 +220,7 @@ class DiffusionPolicy(BaselinePolicy):
     def compute_loss(self, batch: Mapping) -> tuple[torch.Tensor, dict[str, float]]:
         """Noise-prediction MSE on the normalized chunk (padded frames excluded)."""
         a, w = self._targets(batch)
-        cond = self._condition(self._images(batch), self._state(batch, normalized=True))
+        cond = self._condition(self._images(batch), self._state(batch))
         if cond.shape[0] != a.shape[0]:
             raise ValueError(f"batch sizes differ: action {a.shape[0]}, observation {cond.shape[0]}")
         t = self.schedule.sample_timesteps(a.shape[0], device=a.device)
@@ -232,7 +232,7 @@ class DiffusionPolicy(BaselinePolicy):
     @torch.no_grad()
     def sample_actions(self, observation: Mapping, prefix: torch.Tensor | None = None,
                        noise: torch.Tensor | None = None, steps: int | None = None) -> torch.Tensor:
-        """A NORMALIZED chunk (B, H, 66) for a raw observation (uint8 image, raw state), by DDIM.
+        """A NORMALIZED chunk (B, H, 66) for an observation (uint8 image, NORMALIZED state), by DDIM.
 
         ``noise`` (B, H, 66) makes it deterministic; ``prefix`` (B, M, 66) normalized frames are
         inpainted and kept exactly; ``steps`` DDIM steps (default config.diffusion.sample_steps)."""
@@ -242,7 +242,7 @@ class DiffusionPolicy(BaselinePolicy):
         if noise is None:
             noise = torch.randn(B, H, A, device=self.device)
         prefix = self._check_prefix(prefix, B)
-        cond = self._condition(self._images(observation), self._state(observation, normalized=False))
+        cond = self._condition(self._images(observation), self._state(observation))
         if cond.shape[0] != B:
             raise ValueError(f"observation batch sizes differ: {cond.shape[0]} vs {B}")
         M = 0 if prefix is None else prefix.shape[1]
