@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from omega0.registry import lookup
 
 LATENT_TOKENS = 2
@@ -115,3 +117,23 @@ EMBODIMENTS: dict[str, Embodiment] = {
 def get_embodiment(name: str) -> Embodiment:
     """Look an embodiment up by name; an unknown name suggests the closest one."""
     return lookup(EMBODIMENTS, name, "embodiment")
+
+
+def check_norm_stats(ns, embodiment, who: str) -> None:
+    """Refuse missing norm stats, or stats of another embodiment or size (``who``: the model, for the
+    message). Any object with ``embodiment``, ``normalize_state`` and ``normalize_action`` is checked."""
+    if ns is None:
+        raise ValueError(f"{who} needs norm_stats (never run a policy un-normalized)")
+    name = getattr(ns, "embodiment", None)
+    name = getattr(name, "name", name)
+    if name != embodiment.name:
+        raise ValueError(f"norm stats are for embodiment {name!r}, the policy for {embodiment.name!r}")
+    S, A = embodiment.state_dim, embodiment.action_dim
+    try:
+        s = ns.normalize_state(np.zeros((1, S), np.float32))
+        a = ns.normalize_action(np.zeros((1, A), np.float32))
+    except Exception as exc:  # noqa: BLE001 - report which part does not fit
+        raise ValueError(f"norm stats do not fit state dim {S} / action dim {A}: {exc}") from exc
+    if np.shape(s)[-1] != S or np.shape(a)[-1] != A:
+        raise ValueError(f"norm stats give state dim {np.shape(s)[-1]} / action dim {np.shape(a)[-1]}; "
+                         f"expected {S} / {A}")

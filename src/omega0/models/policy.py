@@ -40,7 +40,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from omega0.data.keys import ACTION, STATE, TASK, VIEW_KEYS, VIEW_NAMES
-from omega0.embodiment import get_embodiment
+from omega0.embodiment import check_norm_stats, get_embodiment
 from omega0.errors import CheckpointError
 from omega0.fileio import atomic_write, atomic_write_json
 from omega0.models.config import Omega0Config
@@ -81,7 +81,7 @@ class Omega0Policy(nn.Module):
         self.config = config
         self.embodiment = get_embodiment(config.embodiment)
         self.norm_stats = norm_stats
-        self._check_norm_stats(norm_stats)
+        check_norm_stats(norm_stats, self.embodiment, "Omega0Policy")
         self.encoders = FrozenEncoders(config.encoders, image_encoder=config.image_encoder,
                                        use_vlm_prefix=config.use_vlm_prefix,
                                        use_video_queries=config.use_video_queries, vlm=vlm)
@@ -103,23 +103,6 @@ class Omega0Policy(nn.Module):
         self.schedule = NoiseSchedule(config.diffusion)
 
     # ------------------------------------------------------------------ checks and inputs
-    def _check_norm_stats(self, ns) -> None:
-        if ns is None:
-            raise ValueError("Omega0Policy needs norm_stats (never run a policy un-normalized)")
-        name = getattr(ns, "embodiment", None)
-        name = getattr(name, "name", name)
-        if name != self.embodiment.name:
-            raise ValueError(f"norm stats are for embodiment {name!r}, the policy for {self.embodiment.name!r}")
-        S, A = self.embodiment.state_dim, self.embodiment.action_dim
-        try:
-            s = ns.normalize_state(np.zeros((1, S), np.float32))
-            a = ns.normalize_action(np.zeros((1, A), np.float32))
-        except Exception as exc:  # noqa: BLE001 - report which part does not fit
-            raise ValueError(f"norm stats do not fit state dim {S} / action dim {A}: {exc}") from exc
-        if np.shape(s)[-1] != S or np.shape(a)[-1] != A:
-            raise ValueError(f"norm stats give state dim {np.shape(s)[-1]} / action dim {np.shape(a)[-1]}; "
-                             f"expected {S} / {A}")
-
     @property
     def device(self) -> torch.device:
         return self.dit.inp.weight.device

@@ -37,7 +37,8 @@ import numpy as np
 
 from omega0.data.human_motion import KEYPOINTS, KP, HumanMotion
 from omega0.embodiment import G1_BODY_JOINTS
-from omega0.sim.robot import BODY_VELOCITY_LIMITS, FOOT_GEOMS, FOOT_SITES, STAND_JOINTS, RobotConfig, build_robot_spec
+from omega0.sim.motion.robot_model import kinematic_spec
+from omega0.sim.robot import BODY_VELOCITY_LIMITS, FOOT_SITES, STAND_JOINTS
 
 # G1 point of each keypoint: (body, offset in the body frame). Offsets put sites where the human
 # joint centres fall on the robot: the pelvis keypoint between the hip-pitch joints, the toe
@@ -125,14 +126,7 @@ class Retargeted:
 
 @functools.lru_cache(maxsize=1)
 def _model_xml() -> str:
-    spec = build_robot_spec(RobotConfig(lowpoly=False))
-    for geom in list(spec.geoms):
-        if geom.name not in FOOT_GEOMS:
-            spec.delete(geom)
-    for mesh in list(spec.meshes):
-        spec.delete(mesh)
-    for cam in list(spec.cameras):
-        spec.delete(cam)
+    spec = kinematic_spec()
     for name, (body, offset) in ROBOT_KEYPOINTS.items():
         spec.body(body).add_site(name=f"kp_{name}", pos=list(offset), size=[0.01, 0, 0])
     return spec.to_xml()

@@ -37,19 +37,19 @@ from torch import nn
 
 from omega0.data.keys import IMAGE_EGO
 from omega0.models.baselines.common import (
+    BaselineConfig,
     BaselinePolicy,
     ResNetBackbone,
     ResNetConfig,
     batch_size,
     check_io_fields,
     prepare_images,
-    replace_config,
 )
 from omega0.registry import lookup
 
 
 @dataclass(frozen=True)
-class ACTConfig:
+class ACTConfig(BaselineConfig):
     name: str = "custom"
     embodiment: str = "g1_dex3"
     horizon: int = 25  # chunk length H (ω-0's)
@@ -83,13 +83,6 @@ class ACTConfig:
         if errors:
             raise ValueError("invalid ACTConfig: " + "; ".join(errors))
 
-    def to_dict(self) -> dict:
-        import dataclasses
-
-        return dataclasses.asdict(self)
-
-    def replace(self, **overrides) -> ACTConfig:
-        return replace_config(self, overrides)
 
 
 def _stack(kind: str, dim: int, heads: int, ff: int, layers: int, dropout: float) -> nn.Module:

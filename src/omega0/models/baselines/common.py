@@ -26,7 +26,7 @@ import os
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import ClassVar
+from typing import ClassVar, Self
 
 import numpy as np
 import torch
@@ -35,7 +35,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from omega0.data.keys import ACTION, DEPTH_EXO, STATE, TASK, VIEW_KEYS
-from omega0.embodiment import get_embodiment
+from omega0.embodiment import check_norm_stats, get_embodiment
 from omega0.fileio import atomic_write, atomic_write_json
 
 FORMAT = "omega0-baseline"
@@ -97,6 +97,16 @@ def replace_config(cfg, overrides: Mapping[str, object]):
     if unknown:
         raise ValueError(f"unknown {type(cfg).__name__} fields {unknown}; known: {sorted(names)}")
     return dataclasses.replace(cfg, **flat)
+
+
+class BaselineConfig:
+    """``to_dict`` and ``replace`` (dotted overrides, validated) for the baselines' frozen config dataclasses."""
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def replace(self, **overrides) -> Self:
+        return replace_config(self, overrides)
 
 
 def check_io_fields(cfg) -> list[str]:
@@ -332,25 +342,6 @@ class BaselinePolicy(nn.Module):
         return policy.to(map_location)
 
 
-def check_norm_stats(ns, embodiment, who: str) -> None:
-    """Refuse missing norm stats, or stats of another embodiment or size."""
-    if ns is None:
-        raise ValueError(f"{who} needs norm_stats (never run a policy un-normalized)")
-    name = getattr(ns, "embodiment", None)
-    name = getattr(name, "name", name)
-    if name != embodiment.name:
-        raise ValueError(f"norm stats are for embodiment {name!r}, the policy for {embodiment.name!r}")
-    S, A = embodiment.state_dim, embodiment.action_dim
-    try:
-        s = ns.normalize_state(np.zeros((1, S), np.float32))
-        a = ns.normalize_action(np.zeros((1, A), np.float32))
-    except Exception as exc:  # noqa: BLE001 - report which part does not fit
-        raise ValueError(f"norm stats do not fit state dim {S} / action dim {A}: {exc}") from exc
-    if np.shape(s)[-1] != S or np.shape(a)[-1] != A:
-        raise ValueError(f"norm stats give state dim {np.shape(s)[-1]} / action dim {np.shape(a)[-1]}; "
-                         f"expected {S} / {A}")
-
-
 def batch_size(obs: Mapping, view: str) -> int:
     for k in (STATE, view, ACTION):
         if k in obs:
@@ -369,5 +360,5 @@ def sinusoidal(t: torch.Tensor, dim: int) -> torch.Tensor:
     return torch.cat([arg.sin(), arg.cos()], dim=-1)
 
 
-__all__ = ["BaselinePolicy", "ResNetBackbone", "ResNetConfig", "prepare_images", "replace_config",
-           "config_from_dict", "check_norm_stats", "FORMAT"]
+__all__ = ["BaselineConfig", "BaselinePolicy", "ResNetBackbone", "ResNetConfig", "prepare_images", "replace_config",
+           "config_from_dict", "FORMAT"]

@@ -30,7 +30,6 @@ GroupNorm; the U-Net's up path resizes to each skip's length, so any H works unp
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -40,13 +39,13 @@ from torch import nn
 
 from omega0.data.keys import IMAGE_EGO
 from omega0.models.baselines.common import (
+    BaselineConfig,
     BaselinePolicy,
     ResNetBackbone,
     ResNetConfig,
     batch_size,
     check_io_fields,
     prepare_images,
-    replace_config,
     sinusoidal,
 )
 from omega0.models.diffusion import DiffusionConfig, NoiseSchedule
@@ -59,7 +58,7 @@ def _dp_diffusion() -> DiffusionConfig:
 
 
 @dataclass(frozen=True)
-class DPConfig:
+class DPConfig(BaselineConfig):
     name: str = "custom"
     embodiment: str = "g1_dex3"
     horizon: int = 25
@@ -97,11 +96,6 @@ class DPConfig:
         if errors:
             raise ValueError("invalid DPConfig: " + "; ".join(errors))
 
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    def replace(self, **overrides) -> DPConfig:
-        return replace_config(self, overrides)
 
 
 # ------------------------------------------------------------------------------ network

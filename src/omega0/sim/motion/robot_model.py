@@ -20,8 +20,9 @@ PALM_SITES = {"left_palm": _PALM[0], "right_palm": _PALM[1]}
 FOOT_SITES = {"left_foot": "left_foot", "right_foot": "right_foot"}
 
 
-@functools.lru_cache(maxsize=1)
-def _compiled() -> tuple[str, float]:
+def kinematic_spec() -> mujoco.MjSpec:
+    """A new spec of the G1 + Dex3 with only the foot contact spheres left of its geoms, no meshes
+    and no cameras (add sites to it before compiling)."""
     spec = build_robot_spec(RobotConfig(lowpoly=False))
     for geom in list(spec.geoms):
         if geom.name not in FOOT_GEOMS:
@@ -30,6 +31,12 @@ def _compiled() -> tuple[str, float]:
         spec.delete(mesh)
     for cam in list(spec.cameras):
         spec.delete(cam)
+    return spec
+
+
+@functools.lru_cache(maxsize=1)
+def _compiled() -> tuple[str, float]:
+    spec = kinematic_spec()
     model = spec.compile()
     # Foot-site height above the floor with the foot flat: in the stand pose the lowest foot
     # contact sphere touches the floor.
