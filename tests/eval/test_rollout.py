@@ -86,3 +86,29 @@ def test_checkpoint_policy_runs_through_the_runtime_executor(tmp_path, capsys):
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert report["tasks"]["pick_and_place"]["mean_steps"] == 10.0  # ran to the step cap
     assert len(read_trials_csv(tmp_path / "out" / "trials.csv")) == 1
+
+
+def test_a_run_directory_loads_its_latest_checkpoint(tmp_path):
+    """`--checkpoint RUN` (a training run directory) means its newest complete step-XXXXXXXX."""
+    import numpy as np
+    import torch
+
+    from omega0.data import NormStats
+    from omega0.eval.rollout import load_checkpoint_policy
+    from omega0.models import Omega0Policy, get_config
+    from omega0.training.checkpoint import STATE_FILE, CheckpointError
+
+    rng = np.random.default_rng(0)
+    stats = NormStats.from_arrays(rng.normal(size=(64, 49)).astype(np.float32),
+                                  rng.normal(size=(64, 66)).astype(np.float32), "g1_dex3")
+    run = tmp_path / "run"
+    for step in (1, 2):
+        torch.manual_seed(step)
+        d = Omega0Policy(get_config("tiny"), stats).save_pretrained(run / f"step-{step:08d}")
+        (d / STATE_FILE).write_text(json.dumps({"step": step}))
+    torch.manual_seed(2)
+    newest = Omega0Policy(get_config("tiny"), stats).state_dict()
+    loaded = load_checkpoint_policy(str(run)).state_dict()
+    assert all(torch.equal(loaded[k], v) for k, v in newest.items() if not k.startswith("encoders."))
+    with pytest.raises(CheckpointError, match="no complete checkpoint"):
+        load_checkpoint_policy(str(tmp_path))

@@ -54,14 +54,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 # ------------------------------------------------------------------------------ inputs
-def resolve_checkpoint(path: str | Path) -> Path:
-    """`path` if it holds a policy (config.json), else the latest complete checkpoint of the run `path`."""
-    from omega0.training.checkpoint import latest_checkpoint
-
-    path = Path(path)
-    return path if (path / "config.json").is_file() else latest_checkpoint(path)
-
-
 def checkpoint_val_episodes(ckpt: Path, default: int = 1) -> int:
     """The `val_episodes` the checkpoint was trained with (trainer_state.json or the run's train_config.json)."""
     for f in (ckpt / "trainer_state.json", ckpt.parent / "train_config.json"):
@@ -193,6 +185,7 @@ def run_offline(args) -> int:
     from omega0.models import CheckpointError, Omega0Policy
     from omega0.training.cache import CacheError
     from omega0.training.checkpoint import CheckpointError as RunError
+    from omega0.training.checkpoint import resolve_checkpoint
 
     try:
         episodes = _int_list(args.episodes, "--episodes")

@@ -115,9 +115,11 @@ def run_replay(env, seed: int, actions: np.ndarray, limit: int, frames: list | N
 
 
 def load_checkpoint_policy(directory: str):
+    """The policy in `directory`: a checkpoint, or a run directory (its latest checkpoint)."""
     from omega0.models import Omega0Policy
+    from omega0.training.checkpoint import resolve_checkpoint
 
-    policy = Omega0Policy.from_pretrained(directory)
+    policy = Omega0Policy.from_pretrained(resolve_checkpoint(directory))
     policy.eval()
     return policy
 

@@ -127,6 +127,13 @@ def latest_checkpoint(path: str | Path) -> Path:
     return found[-1]
 
 
+def resolve_checkpoint(path: str | Path) -> Path:
+    """`path` if it holds a policy (config.json, e.g. the shipped one), else the latest complete
+    checkpoint of the run `path`."""
+    path = Path(path)
+    return path if (path / "config.json").is_file() else latest_checkpoint(path)
+
+
 def _fsync_dir(path: Path) -> None:
     try:
         fd = os.open(path, os.O_RDONLY)
