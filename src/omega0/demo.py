@@ -36,9 +36,43 @@ from pathlib import Path
 DEFAULT_TASKS = ("pick_and_place", "wipe_table")
 
 
-def _run(cmd: list[str], log: list[str], capture: bool = False) -> str:
+# Seconds per unit of each step, measured on a fresh clone on this project's 2-core CPU machine
+# (2026-12-21, `make demo` at its default sizes): the estimate of the time left.
+SECONDS_PER_UNIT = {
+    "collect": 9.3,  # per episode
+    "merge": 2.3,  # per episode
+    "data": 4.0, "tokenizer": 19.0, "cache": 91.0,  # per command
+    "train": 0.44,  # per step
+    "eval": 4.0, "eval policy": 20.0,  # per trial: the expert (early success), a policy (to the time limit)
+}
+
+
+class Progress:
+    """The demo's steps in order, each (kind, units); before each step it prints how far the demo
+    is and about how long is left: the remaining steps' measured seconds per unit, scaled by how much
+    faster or slower this run has been so far."""
+
+    def __init__(self, plan: list[tuple[str, float]]):
+        self.plan, self.done, self.spent, self.t0 = plan, 0, 0.0, time.perf_counter()
+
+    def _expected(self, steps) -> float:
+        return sum(SECONDS_PER_UNIT[kind] * units for kind, units in steps)
+
+    def start(self) -> str:
+        done = self._expected(self.plan[: self.done])
+        pace = min(3.0, max(0.5, self.spent / done)) if self.done and done > 0 else 1.0
+        left = pace * self._expected(self.plan[self.done:])
+        return (f"[step {self.done + 1}/{len(self.plan)}, {self.spent / 60:.1f} min so far, "
+                f"about {left / 60:.0f} min left]")
+
+    def finish(self) -> None:
+        self.done += 1
+        self.spent = time.perf_counter() - self.t0
+
+
+def _run(cmd: list[str], log: list[str], progress: Progress, capture: bool = False) -> str:
     shown = "omega0 " + " ".join(shlex.quote(c) for c in cmd)
-    print(f"\n$ {shown}", flush=True)
+    print(f"\n{progress.start()}\n$ {shown}", flush=True)
     log.append(shown)
     t0 = time.perf_counter()
     proc = subprocess.run(
@@ -50,6 +84,7 @@ def _run(cmd: list[str], log: list[str], capture: bool = False) -> str:
         print(proc.stdout, end="")
     if proc.returncode != 0:
         raise SystemExit(f"demo: step failed with exit code {proc.returncode}: {shown}")
+    progress.finish()
     print(f"  ({time.perf_counter() - t0:.1f} s)", flush=True)
     return proc.stdout or ""
 
@@ -88,49 +123,59 @@ def main(argv: list[str] | None = None) -> int:
     print(f"tasks: {', '.join(tasks)}; {args.episodes} demonstrations each; {args.steps} Stage-3 steps; "
           f"{args.trials} trials per task and policy; working folder {out}")
 
+    from omega0.sim.assets import shipped_policy_dir, shipped_vision_dir
+
+    shipped = shipped_policy_dir().is_dir()
+    n_trials = len(tasks) * args.trials
+    progress = Progress(
+        [("collect", args.episodes)] * len(tasks) + [("merge", args.episodes * len(tasks))] * (len(tasks) > 1)
+        + [("data", 1)] * 3 + [("tokenizer", 1)] * 2 + [("cache", 1)]
+        + [("train", max(2, args.steps // 2)), ("train", args.steps)]
+        + [("eval", n_trials)] * 2 + [("eval policy", n_trials)] * (2 if shipped else 1) + [("data", 1)])
+
     # 1. Demonstrations through the latent controller.
     parts = []
     collected = {}
     for i, task in enumerate(tasks):
         part = out / f"data_{task}"
         text = _run(["sim", "collect", "--task", task, "--episodes", str(args.episodes), "--out", str(part),
-                     "--workers", str(args.workers), "--seed", str(1000 * (i + 1)), "--json"], log, capture=True)
+                     "--workers", str(args.workers), "--seed", str(1000 * (i + 1)), "--json"], log, progress,
+                    capture=True)
         collected[task] = _last_json(text)
         parts.append(str(part))
     data = out / "data"
     if len(parts) > 1:
-        _run(["sim", "merge", str(data), *parts], log)
+        _run(["sim", "merge", str(data), *parts], log, progress)
     else:
         Path(parts[0]).rename(data)
 
     # 2. The dataset.
-    _run(["data", "validate", str(data)], log)
-    _run(["data", "stats", str(data)], log)
-    _run(["data", "info", str(data)], log)
+    _run(["data", "validate", str(data)], log, progress)
+    _run(["data", "stats", str(data)], log, progress)
+    _run(["data", "info", str(data)], log, progress)
 
     # 3. The whole-body FAST tokenizer.
     tok = out / "tokenizer"
-    _run(["tokenizer", "fit", "--dataset", str(data), "--out", str(tok)], log)
+    _run(["tokenizer", "fit", "--dataset", str(data), "--out", str(tok)], log, progress)
     tok_report = _last_json(_run(["tokenizer", "eval", "--tokenizer", str(tok), "--dataset", str(data), "--json"],
-                                 log, capture=True))
+                                 log, progress, capture=True))
 
     # 4. Frozen features, computed once.
     # The demo trains ω-0_Ego (egocentric images only), so only the ego view is encoded.
     # The V-JEPA encoder is the sim preset's self-supervised one that ships with omega0 (omega0 train vision).
-    from omega0.sim.assets import shipped_policy_dir, shipped_vision_dir
-
     view = "observation.images.ego"
     init = [f"vision_init={shipped_vision_dir()}"] if shipped_vision_dir().is_dir() else []
-    _run(["cache", "build", "--dataset", str(data), "--encoder", "all", "--config", "sim", "--views", view, *init], log)
+    _run(["cache", "build", "--dataset", str(data), "--encoder", "all", "--config", "sim", "--views", view, *init],
+         log, progress)
 
     # 5. Stage 2, then Stage 3 (training-time RTC) initialized from it.
     from omega0.training.checkpoint import latest_checkpoint
 
     s2, s3 = out / "stage2", out / "stage3"
     _run(["train", "stage2", "--config", "sim", "--dataset", str(data), "--out", str(s2),
-          "--steps", str(max(2, args.steps // 2)), f"views={view}", *init], log)
+          "--steps", str(max(2, args.steps // 2)), f"views={view}", *init], log, progress)
     _run(["train", "stage3", "--config", "sim", "--dataset", str(data), "--out", str(s3),
-          "--steps", str(args.steps), "--init-from", str(latest_checkpoint(s2)), f"views={view}"], log)
+          "--steps", str(args.steps), "--init-from", str(latest_checkpoint(s2)), f"views={view}"], log, progress)
     checkpoint = latest_checkpoint(s3)
 
     # 6. Closed-loop evaluation with the paper's metrics.
@@ -138,17 +183,17 @@ def main(argv: list[str] | None = None) -> int:
     # through the same command (--policy checkpoint without --checkpoint loads the shipped one).
     reports = {}
     runs = [("expert", []), ("replay", []), ("checkpoint", ["--checkpoint", str(checkpoint)])]
-    if shipped_policy_dir().is_dir():
+    if shipped:
         runs.append(("shipped", []))
     for name, extra in runs:
         policy = "checkpoint" if name == "shipped" else name
         cmd = ["eval", "rollout", "--policy", policy, "--tasks", ",".join(tasks), "--trials", str(args.trials),
-               "--seed", "7000", "--out", str(out / f"eval_{name}"), "--json", *extra]
+               "--seed", "7000", "--out", str(out / f"eval_{name}"), "--workers", str(args.workers), "--json", *extra]
         if policy != "checkpoint":
             cmd.append("--no-video")
-        reports[name] = _last_json(_run(cmd, log, capture=True))
+        reports[name] = _last_json(_run(cmd, log, progress, capture=True))
     _run(["eval", "score", str(out / "eval_checkpoint" / "trials.csv"), "--plot",
-          str(out / "eval_checkpoint" / "plots")], log)
+          str(out / "eval_checkpoint" / "plots")], log, progress)
 
     print("\n== summary (all computed by this run)")
     for task, c in collected.items():

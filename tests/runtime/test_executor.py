@@ -176,3 +176,42 @@ def test_the_state_is_normalized_once_before_the_policy(real_norm_stats):
     for got, t in zip(policy.states, (0, 8), strict=True):
         want = real_norm_stats.normalize_state(torch.from_numpy(raw[t][STATE][None]))
         assert got.dtype == torch.float32 and torch.equal(got, want)
+
+
+def test_only_the_views_the_policy_reads_are_passed_to_it(norm_stats):
+    """A policy with `image_keys(task)` gets those views alone: the others are never read (a lazy
+    simulator observation then never renders them); one without it gets every view."""
+    from omega0.data.keys import DEPTH_EXO, IMAGE_EGO, IMAGE_EXO
+    from omega0.data.keys import VIEW_KEYS as VIEWS
+
+    class Recorder(ScriptedPolicy):
+        def sample_actions(self, observation, prefix=None, noise=None, steps=None):
+            self.seen.append(sorted(k for k in observation if k in VIEWS))
+            return super().sample_actions(observation, prefix=prefix, noise=noise, steps=steps)
+
+    class Counting(dict):
+        def __init__(self, *a):
+            super().__init__(*a)
+            self.read = set()
+
+        def __getitem__(self, key):
+            self.read.add(key)
+            return super().__getitem__(key)
+
+    def obs():
+        o = observation(0)
+        o[IMAGE_EXO] = o[IMAGE_EGO].copy()
+        o[DEPTH_EXO] = np.zeros(o[IMAGE_EGO].shape[:2], np.uint16)
+        return Counting(o)
+
+    for image_keys, want in (((IMAGE_EXO,), [IMAGE_EXO]), (None, sorted([IMAGE_EGO, IMAGE_EXO, DEPTH_EXO]))):
+        policy = Recorder(norm_stats=norm_stats)
+        policy.seen, asked = [], []
+        if image_keys is not None:
+            policy.image_keys = lambda task, keys=image_keys, asked=asked: asked.append(task) or keys
+        ex = RecedingHorizonExecutor(policy, ExecutorConfig(execute=8, prefix=0, overlap=0), seed=0)
+        ex.reset("wipe the table")
+        o = obs()
+        ex.act(o)
+        assert policy.seen == [want] and sorted(k for k in o.read if k in VIEWS) == want
+        assert asked == (["wipe the table"] if image_keys else [])

@@ -192,3 +192,34 @@ def test_presets_and_registered_task_errors():
         get_env_config("tiyn")
     with pytest.raises(KeyError, match="unknown view"):
         HouseholdEnv(task=AppleTask(), views=("observation.images.wrist",))
+
+
+def test_lazy_images_are_the_eager_pixels_rendered_only_when_read():
+    """`lazy_images=True`: the same keys and pixels as eager rendering, one render pass per group
+    read (ego alone; exo RGB with exo depth), and an image read after the env stepped on raises."""
+    eager, lazy = HouseholdEnv(task=AppleTask()), HouseholdEnv(task=AppleTask(), lazy_images=True)
+    try:
+        want, obs = eager.reset(seed=5), lazy.reset(seed=5)
+        assert list(obs) == list(want) and len(obs) == len(want) and IMAGE_EXO in obs
+        calls = []
+        render = lazy.world.render
+        lazy.world.render = lambda views: calls.append(tuple(views)) or render(views)
+        np.testing.assert_array_equal(obs[STATE], want[STATE])
+        assert obs[TASK] == want[TASK] and calls == []
+        for key in (IMAGE_EGO, IMAGE_EGO, DEPTH_EXO, IMAGE_EXO):
+            np.testing.assert_array_equal(obs[key], want[key])
+        assert calls == [(IMAGE_EGO,), (IMAGE_EXO, DEPTH_EXO)]
+        t = lazy.world.current_target(np.array([0.0, 0.0]))
+        eager.step_target(t)
+        nxt, *_ = lazy.step_target(t)
+        np.testing.assert_array_equal(obs[IMAGE_EGO], want[IMAGE_EGO])  # read before: kept
+        stale = lazy.reset(seed=5)
+        lazy.step_target(lazy.world.current_target(np.array([0.0, 0.0])))
+        for o in (nxt, stale):
+            with pytest.raises(RuntimeError, match="read after the env stepped on"):
+                o[IMAGE_EGO]
+        with pytest.raises(KeyError):
+            obs["observation.images.nope"]
+    finally:
+        eager.close()
+        lazy.close()

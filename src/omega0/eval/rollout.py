@@ -179,8 +179,10 @@ def _run_job(job: tuple[RolloutConfig, str, list[int]]) -> list[dict]:
     torch.set_num_threads(1)
     codec = load_codec(cfg.controller_dir)
     policy = load_checkpoint_policy(cfg.checkpoint) if cfg.policy == "checkpoint" else None
-    # Images are rendered only where a policy or a video needs them (a second env for the video trial).
-    fast_env = make_env(task, codec=codec, max_steps=cfg.max_steps, render=cfg.policy == "checkpoint")
+    # Images are rendered only where a policy or a video needs them (a second env for the video trial);
+    # for a policy, only the views it reads at the steps it reads them (lazy images, the same pixels).
+    fast_env = make_env(task, codec=codec, max_steps=cfg.max_steps, render=cfg.policy == "checkpoint",
+                        lazy_images=True)
     want_video = cfg.video and cfg.out and 0 in trials
     video_env = make_env(task, codec=codec, max_steps=cfg.max_steps, render=True) if want_video else None
     records = []

@@ -291,6 +291,11 @@ class Omega0Policy(nn.Module):
 
         return self.schedule.ddim_sample(denoise, noise, steps=steps, prefix=prefix)
 
+    def image_keys(self, task: str) -> tuple[str, ...]:
+        """The camera views an observation for `task` (name or instruction) must carry: the one the
+        view mode picks (the runtime reads, and a lazy simulator renders, only these)."""
+        return (self.config.view_for_task(task),)
+
     def reset(self) -> None:
         """Start of an episode. The policy keeps no per-episode state (the RTC prefix lives in the
         executor; the text cache is keyed by instruction and stays valid), so this only logs."""

@@ -55,7 +55,7 @@ from typing import Any
 
 import numpy as np
 
-from omega0.data.keys import FPS, STATE, TASK
+from omega0.data.keys import FPS, STATE, TASK, VIEW_KEYS
 from omega0.embodiment import ACTION_DIM
 from omega0.registry import lookup
 from omega0.runtime.safety import CommandGuard, SafetyConfig
@@ -402,16 +402,20 @@ class RecedingHorizonExecutor:
         return out[0], time.perf_counter()
 
     def _policy_observation(self, observation: dict[str, Any]) -> dict[str, Any]:
-        """The observation as the policy takes it: a batch dim of 1, images as given (uint8), the
-        state NORMALIZED with `policy.norm_stats` (float32; the one place it is normalized)."""
+        """The observation as the policy takes it: a batch dim of 1, the images the policy reads
+        (`policy.image_keys`, where it has one; else all) as given (uint8), the state NORMALIZED
+        with `policy.norm_stats` (float32; the one place it is normalized)."""
         import torch
 
         if STATE not in observation:
             raise KeyError(f"observation has no {STATE!r} (keys: {sorted(observation)})")
+        reads = getattr(self.policy, "image_keys", None)  # views the policy reads; others are not copied
+        skip = set(VIEW_KEYS).difference(reads(self.task)) if reads is not None else set()
         out: dict[str, Any] = {}
-        for key, value in observation.items():
-            if key == TASK:
+        for key in observation:
+            if key == TASK or key in skip:
                 continue
+            value = observation[key]
             if isinstance(value, np.ndarray):
                 out[key] = torch.from_numpy(np.array(value)[None])  # (1, ...) own writable copy
             elif hasattr(value, "unsqueeze"):

@@ -77,11 +77,11 @@ def load_codec(controller_dir: str | None = None):
     return MotionCodec.load(controller_dir) if controller_dir else MotionCodec.load_default()
 
 
-def make_env(task: str, codec=None, max_steps: int | None = None, render: bool = True):
+def make_env(task: str, codec=None, max_steps: int | None = None, render: bool = True, lazy_images: bool = False):
     """The HouseholdEnv for `task`, decoding latents with `codec` (default: the shipped one)."""
     from omega0.sim.env import HouseholdEnv
 
-    return HouseholdEnv(task, codec=codec, max_steps=max_steps, render=render)
+    return HouseholdEnv(task, codec=codec, max_steps=max_steps, render=render, lazy_images=lazy_images)
 
 
 @dataclass

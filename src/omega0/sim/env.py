@@ -18,17 +18,24 @@ only once it has been false and becomes true again: a mark means the policy achi
 ``reward`` is the number of stages newly latched this step; ``terminated`` when all are latched;
 ``truncated`` at the time limit.
 The same seed gives the same layout, whatever the policy.
+
+With ``lazy_images=True`` an observation renders each image when it is first read (a
+:class:`LazyObservation`): a policy that looks every K steps, and only at its own view, pays for
+one render pass in K instead of two every step. Its images must be read before the env steps
+again (reading one later raises: it would show another moment); the images are the same as
+eagerly rendered ones.
 """
 
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from omega0.data.keys import STATE, TASK, VIEW_KEYS
+from omega0.data.keys import DEPTH_EXO, IMAGE_EXO, STATE, TASK, VIEW_KEYS
 from omega0.embodiment import ACTION_DIM, HAND_COMMAND_DIM, LATENT_DIM
 from omega0.registry import lookup
 from omega0.sim.scene import SceneConfig, new_scene
@@ -70,7 +77,8 @@ class HouseholdEnv:
     controller: anything with ``step(latent (64,), hand (2,))`` that drives ``env.world`` (e.g.
     ``omega0.sim.controller.SimLatentController``); or give ``codec=`` (a MotionCodec) and the env
     wraps it. Without either, the shipped default codec is loaded on the first ``step``.
-    views: which images observations carry; ``render=False`` gives state-only observations.
+    views: which images observations carry; ``render=False`` gives state-only observations;
+    ``lazy_images=True`` renders each image only when it is read (see the module docstring).
     config: an :class:`EnvConfig` or a preset name ("sim", "tiny").
     """
 
@@ -78,7 +86,7 @@ class HouseholdEnv:
 
     def __init__(self, task_name: str | None = None, seed: int | None = None, controller=None, views=VIEW_KEYS,
                  config: EnvConfig | None = None, task=None, codec=None, max_steps: int | None = None,
-                 render: bool = True):
+                 render: bool = True, lazy_images: bool = False):
         if task is None:
             if task_name is None:
                 raise ValueError("HouseholdEnv needs a task_name or a task object")
@@ -94,6 +102,8 @@ class HouseholdEnv:
         if unknown:
             raise KeyError(f"HouseholdEnv: unknown view(s) {unknown}; known: {list(VIEW_KEYS)}")
         self.views = tuple(views) if render else ()
+        self.lazy_images = bool(lazy_images)
+        self._moment = 0  # counts resets and steps: which moment a LazyObservation shows
         self._controller = controller
         self._codec = codec
         self._max_steps_override = max_steps
@@ -159,6 +169,7 @@ class HouseholdEnv:
                 self._controller.world = self.world  # the controller follows the env's rebuilt world
             self._controller.reset()
         self._armed = [not ok for ok in self._conditions()]
+        self._moment += 1
         return self._observation()
 
     def step(self, action: np.ndarray):
@@ -206,6 +217,7 @@ class HouseholdEnv:
             raise RuntimeError("HouseholdEnv: call reset() before step()")
 
     def _after_step(self):
+        self._moment += 1
         self.steps += 1
         newly = self._update_stages()
         terminated = bool(self.stages) and all(self.stages)
@@ -241,11 +253,49 @@ class HouseholdEnv:
             "time_s": self.steps / self.fps,
         }
 
-    def _observation(self) -> dict:
+    def _observation(self) -> dict | LazyObservation:
+        if self.lazy_images and self.views:
+            return LazyObservation(self, {STATE: self.world.robot_state(), TASK: self.instruction})
         obs = self.world.render(self.views) if self.views else {}
         obs[STATE] = self.world.robot_state()
         obs[TASK] = self.instruction
         return obs
+
+
+class LazyObservation(Mapping):
+    """An observation of a ``HouseholdEnv(lazy_images=True)``: state and task at once, each image
+    rendered when first read (exo RGB and exo depth together: they are one render pass). Its keys
+    are those of the eager observation; reading an unrendered image after the env has stepped or
+    been reset raises a RuntimeError."""
+
+    def __init__(self, env: HouseholdEnv, values: dict) -> None:
+        self._env, self._moment = env, env._moment
+        self._views = env.views
+        self._values = values
+
+    def __getitem__(self, key):
+        if key in self._values:
+            return self._values[key]
+        if key not in self._views:
+            raise KeyError(key)
+        env = self._env
+        if env._moment != self._moment or env.world is None:
+            raise RuntimeError(f"observation image {key!r} read after the env stepped on: read the images of an "
+                               "observation before the next step (or use HouseholdEnv(lazy_images=False))")
+        group = (key,) if key not in (IMAGE_EXO, DEPTH_EXO) else tuple(
+            v for v in self._views if v in (IMAGE_EXO, DEPTH_EXO) and v not in self._values)
+        self._values.update(env.world.render(group))
+        return self._values[key]
+
+    def __contains__(self, key) -> bool:
+        return key in self._views or key in self._values
+
+    def __iter__(self) -> Iterator[str]:
+        yield from self._views
+        yield from (k for k in self._values if k not in self._views)
+
+    def __len__(self) -> int:
+        return len(self._views) + sum(k not in self._views for k in self._values)
 
 
 def video_frame(obs: dict, views=VIEW_KEYS) -> np.ndarray:

@@ -277,6 +277,10 @@ class BaselinePolicy(nn.Module):
                              f"{self.embodiment.action_dim})")
         return p if p.shape[1] else None
 
+    def image_keys(self, task: str) -> tuple[str, ...]:
+        """The camera views an observation must carry: the one configured (`model.view`), for every task."""
+        return (self.config.view,)
+
     def reset(self) -> None:
         """Start of an episode (subclasses with per-episode state clear it)."""
 
