@@ -36,6 +36,7 @@ path, and hold zeros (the per-row path encodes the clamped, repeated last frame 
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -256,9 +257,15 @@ class WanVideoEncoder(nn.Module):
         (equal to its chunk-by-chunk ``_encode``) but skip the temporal downsampling; here each
         downsampling is a stride-1 causal conv whose outputs are split by phase into the batch.
         """
-        vae, enc = self.vae, self.vae.encoder
+        vae = self.vae
         if getattr(vae.config, "patch_size", None) is not None or getattr(vae.config, "is_residual", False):
             raise ValueError("streamed Wan encoding supports the Wan 2.1 VAE only (no patchify, no residual blocks)")
+        # Channels-last 3-D convolutions are ~2x faster on CPU (oneDNN); the per-row path is left as it was.
+        with _channels_last_3d(vae):
+            return self._stream_layers(x.contiguous(memory_format=torch.channels_last_3d))
+
+    def _stream_layers(self, x: torch.Tensor) -> torch.Tensor:
+        vae, enc = self.vae, self.vae.encoder
         downsamples = self._downsamples()
         x = enc.conv_in(x)
         for layer in enc.down_blocks:
@@ -334,10 +341,23 @@ class WanVideoEncoder(nn.Module):
         return fingerprint(self.vae, self._meta)
 
 
+@contextlib.contextmanager
+def _channels_last_3d(module: nn.Module):
+    """The module's 5-D (conv3d) weights in channels-last memory order while inside (values unchanged)."""
+    saved = [(p, p.data) for p in module.parameters() if p.dim() == 5]
+    try:
+        for p, data in saved:
+            p.data = data.contiguous(memory_format=torch.channels_last_3d)
+        yield
+    finally:
+        for p, data in saved:
+            p.data = data
+
+
 def _rms_norm(norm, x: torch.Tensor) -> torch.Tensor:
     """diffusers' WanRMS_norm (channel-first, float32) as x / max(|x|_2, 1e-12) over channels,
-    with the norm as a plain sum of squares: ~3x faster on CPU than ``F.normalize`` over dim 1."""
-    inv = torch.rsqrt(x.square().sum(1, keepdim=True).clamp_min_(1e-24))  # (B, 1, T, h, w)
+    the norm one reduction (``vector_norm``): several times faster on CPU than ``F.normalize`` over dim 1."""
+    inv = torch.linalg.vector_norm(x, 2, dim=1, keepdim=True).clamp_min_(1e-12).reciprocal_()  # (B, 1, T, h, w)
     out = (x * inv).mul_(norm.scale * norm.gamma)
     return out.add_(norm.bias) if torch.is_tensor(norm.bias) else out
 
