@@ -58,6 +58,7 @@ def test_shapes_and_loss_terms(kind, norm_stats):
     # an unbatched observation (as the runtime sends it), at another image size (resized)
     one = {IMAGE_EGO: np.zeros((48, 48, 3), np.uint8), STATE: np.zeros(EMB.state_dim, np.float32), TASK: "x"}
     assert policy.sample_actions(one).shape == (1, 25, EMB.action_dim)
+    assert policy.image_keys("mop the floor") == (IMAGE_EGO,)  # its one configured camera, for every task
 
 
 def test_act_padded_frames_do_not_enter_the_loss(norm_stats):

@@ -233,6 +233,9 @@ def test_omni_view_mode_picks_the_view_per_task(norm_stats):
     assert torch.isfinite(p.compute_loss(batch)[0])
     ego = make_policy(norm_stats)
     assert ego.encode_observation(batch)["view"].tolist() == [0, 0]
+    # what the runtime passes on (and a lazy simulator renders): the view the mode picks, alone
+    assert p.image_keys("Mop the floor") == (IMAGE_EXO,) and p.image_keys("wipe the table") == (IMAGE_EGO,)
+    assert ego.image_keys("Mop the floor") == (IMAGE_EGO,)
 
 
 def test_depth_view_via_explicit_view_key(norm_stats):

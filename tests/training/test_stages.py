@@ -155,3 +155,21 @@ def test_cli_train_and_missing_cache(tiny_cached, tmp_path, capsys):
     assert main([*base, "--resume", str(empty)]) == 2
     err = capsys.readouterr().err
     assert "Traceback" not in err and "--resume: no complete checkpoint" in err
+
+
+def test_omni_views_are_those_the_datasets_tasks_pick(tiny_dataset, tmp_path):
+    """Omni mode trains on (and caches) the views its datasets' instructions map to; without a
+    readable dataset, every view the mode can pick."""
+    import dataclasses
+
+    from omega0.data.keys import IMAGE_EGO, IMAGE_EXO
+    from omega0.training.recipes import model_config, resolve_views
+
+    cfg = resolve_config("tiny", "stage3", ["model.view_mode=omni", f"datasets={tiny_dataset}"])
+    mc = model_config(cfg)
+    assert resolve_views(cfg, mc)[0] == (IMAGE_EGO,)  # no synthetic instruction maps to the exo camera
+    fridge = dataclasses.replace(mc, task_views=(("fridge", IMAGE_EXO),))
+    views, pick = resolve_views(cfg, fridge)
+    assert views == (IMAGE_EGO, IMAGE_EXO) and pick("open the fridge door") == IMAGE_EXO
+    missing = resolve_config("tiny", "stage3", ["model.view_mode=omni", f"datasets={tmp_path / 'none'}"])
+    assert resolve_views(missing, mc)[0] == tuple(sorted({mc.default_view, *(v for _, v in mc.task_views)}))

@@ -89,12 +89,20 @@ def build_policy(cfg: TrainConfig, norm_stats):
 
 
 def resolve_views(cfg: TrainConfig, mc) -> tuple[tuple[str, ...], object]:
-    """(views, per-task view function or None): explicit cfg.views, or the model's view mode."""
+    """(views, per-task view function or None): explicit cfg.views, or the model's view mode. In
+    omni mode, the views its datasets' task strings pick (all of them where a dataset cannot say)."""
     if cfg.views:
         return tuple(cfg.views), None
     if mc.view_mode == "ego":
         return (IMAGE_EGO,), None
-    return tuple(sorted({mc.default_view, *(v for _, v in mc.task_views)})), mc.view_for_task
+    from omega0.data.format import DatasetMeta
+
+    try:
+        tasks = {t for root in cfg.datasets for t in DatasetMeta.load(root).tasks}
+    except (OSError, ValueError, KeyError):
+        tasks = set()
+    views = {mc.view_for_task(t) for t in tasks} or {mc.default_view, *(v for _, v in mc.task_views)}
+    return tuple(sorted(views)), mc.view_for_task
 
 
 def policy_recipe(cfg: TrainConfig) -> Recipe:
