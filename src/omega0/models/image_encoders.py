@@ -260,14 +260,16 @@ class WanVideoEncoder(nn.Module):
         vae = self.vae
         if getattr(vae.config, "patch_size", None) is not None or getattr(vae.config, "is_residual", False):
             raise ValueError("streamed Wan encoding supports the Wan 2.1 VAE only (no patchify, no residual blocks)")
-        # Channels-last 3-D convolutions are ~2x faster on CPU (oneDNN); the per-row path is left as it was.
-        with _channels_last_3d(vae):
-            return self._stream_layers(x.contiguous(memory_format=torch.channels_last_3d))
+        # Channels-last 3-D convolutions are ~2x faster on CPU (oneDNN), except the 3-channel input
+        # one (a slow fallback there); the per-row path is left as it was.
+        x = _input_conv(vae.encoder.conv_in, x).contiguous(memory_format=torch.channels_last_3d)
+        with _channels_last_3d(vae, skip=vae.encoder.conv_in):
+            return self._stream_layers(x)
 
     def _stream_layers(self, x: torch.Tensor) -> torch.Tensor:
+        """After conv_in: the down blocks, the mid block and the head, one latent per frame."""
         vae, enc = self.vae, self.vae.encoder
         downsamples = self._downsamples()
-        x = enc.conv_in(x)
         for layer in enc.down_blocks:
             x = _residual(layer, x) if hasattr(layer, "conv_shortcut") else layer(x)  # downsample3d: spatial only
             if any(layer is d for d in downsamples):
@@ -342,9 +344,11 @@ class WanVideoEncoder(nn.Module):
 
 
 @contextlib.contextmanager
-def _channels_last_3d(module: nn.Module):
-    """The module's 5-D (conv3d) weights in channels-last memory order while inside (values unchanged)."""
-    saved = [(p, p.data) for p in module.parameters() if p.dim() == 5]
+def _channels_last_3d(module: nn.Module, skip: nn.Module | None = None):
+    """The module's 5-D (conv3d) weights, but those of `skip`, in channels-last memory order while
+    inside (values unchanged)."""
+    skipped = {id(p) for p in skip.parameters()} if skip is not None else set()
+    saved = [(p, p.data) for p in module.parameters() if p.dim() == 5 and id(p) not in skipped]
     try:
         for p, data in saved:
             p.data = data.contiguous(memory_format=torch.channels_last_3d)
@@ -356,8 +360,8 @@ def _channels_last_3d(module: nn.Module):
 
 def _rms_norm(norm, x: torch.Tensor) -> torch.Tensor:
     """diffusers' WanRMS_norm (channel-first, float32) as x / max(|x|_2, 1e-12) over channels,
-    the norm one reduction (``vector_norm``): several times faster on CPU than ``F.normalize`` over dim 1."""
-    inv = torch.linalg.vector_norm(x, 2, dim=1, keepdim=True).clamp_min_(1e-12).reciprocal_()  # (B, 1, T, h, w)
+    with the norm as a plain sum of squares: ~3x faster on CPU than ``F.normalize`` over dim 1."""
+    inv = torch.rsqrt(x.square().sum(1, keepdim=True).clamp_min_(1e-24))  # (B, 1, T, h, w)
     out = (x * inv).mul_(norm.scale * norm.gamma)
     return out.add_(norm.bias) if torch.is_tensor(norm.bias) else out
 
@@ -371,6 +375,21 @@ def _causal_conv(conv, x: torch.Tensor) -> torch.Tensor:
         return conv(x)
     pad = (kt - 1, conv._padding[2], conv._padding[0])  # (time, h, w)
     return torch.nn.functional.conv3d(x, conv.weight, conv.bias, 1, pad)[:, :, :T]
+
+
+def _input_conv(conv, x: torch.Tensor) -> torch.Tensor:
+    """The 3-channel input WanCausalConv3d over (1, C, T, H, W), T even, as two half-length clips in a
+    batch of 2 (each with its 2 frames of causal context): the same outputs, but PyTorch then picks
+    oneDNN, where a single short clip falls back to its ~4x slower reference 3-D convolution."""
+    kt, T = conv.kernel_size[0], x.shape[2]
+    if x.shape[0] != 1 or T % 2 or T < 2 * kt:
+        return conv(x)
+    pad = conv._padding  # (w, w, h, h, time before, time after)
+    xp = torch.nn.functional.pad(x, pad)  # (1, C, T + kt - 1, H + 2, W + 2)
+    half = T // 2
+    pair = torch.cat([xp[:, :, : half + kt - 1], xp[:, :, half:]], 0)  # (2, C, T/2 + kt - 1, ...)
+    y = torch.nn.functional.conv3d(pair, conv.weight, conv.bias)  # (2, C', T/2, H, W)
+    return torch.cat([y[:1], y[1:]], 2)
 
 
 def _residual(block, x: torch.Tensor) -> torch.Tensor:
