@@ -15,6 +15,21 @@ def _args(out, policy, **kw):
     return argparse.Namespace(**base)
 
 
+def _tiny_checkpoint(tmp_path):
+    """A tiny, untrained Omega0Policy checkpoint."""
+    import numpy as np
+    import torch
+
+    from omega0.data import NormStats
+    from omega0.models import Omega0Policy, get_config
+
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    stats = NormStats.from_arrays(rng.normal(size=(64, 49)).astype(np.float32),
+                                  rng.normal(size=(64, 66)).astype(np.float32), "g1_dex3")
+    return Omega0Policy(get_config("tiny"), stats).save_pretrained(tmp_path / "ckpt")
+
+
 @pytest.mark.parametrize("policy", ["expert", "replay"])
 def test_rollout_writes_csv_report_and_video(tmp_path, policy, capsys):
     from omega0.eval.cli import run_rollout
@@ -68,20 +83,11 @@ def test_bad_arguments_are_refused(tmp_path, capsys, monkeypatch):
 
 def test_checkpoint_policy_runs_through_the_runtime_executor(tmp_path, capsys):
     """A (tiny, untrained) Omega0Policy checkpoint is loaded and driven by RecedingHorizonExecutor."""
-    import numpy as np
-    import torch
-
-    from omega0.data import NormStats
     from omega0.eval.cli import run_rollout
     from omega0.eval.metrics import read_trials_csv
-    from omega0.models import Omega0Policy, get_config
 
-    torch.manual_seed(0)
-    rng = np.random.default_rng(0)
-    stats = NormStats.from_arrays(rng.normal(size=(64, 49)).astype(np.float32),
-                                  rng.normal(size=(64, 66)).astype(np.float32), "g1_dex3")
-    Omega0Policy(get_config("tiny"), stats).save_pretrained(tmp_path / "ckpt")
-    args = _args(tmp_path / "out", "checkpoint", checkpoint=str(tmp_path / "ckpt"), max_steps=10, no_video=True)
+    args = _args(tmp_path / "out", "checkpoint", checkpoint=str(_tiny_checkpoint(tmp_path)), max_steps=10,
+                 no_video=True)
     assert run_rollout(args) == 0
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert report["tasks"]["pick_and_place"]["mean_steps"] == 10.0  # ran to the step cap
@@ -112,3 +118,17 @@ def test_a_run_directory_loads_its_latest_checkpoint(tmp_path):
     assert all(torch.equal(loaded[k], v) for k, v in newest.items() if not k.startswith("encoders."))
     with pytest.raises(CheckpointError, match="no complete checkpoint"):
         load_checkpoint_policy(str(tmp_path))
+
+
+def test_trials_spread_over_workers_give_the_same_results(tmp_path):
+    """Two worker processes, one job per trial: the same stages and steps, in the same order, as
+    one process (a trial depends on its seed and settings only), and trial 0's video is recorded."""
+    from omega0.eval.rollout import RolloutConfig, run_trials
+
+    cfg = RolloutConfig(policy="checkpoint", checkpoint=str(_tiny_checkpoint(tmp_path)),
+                        tasks=("pick_and_place", "wipe_table"), trials=2, seed=3, max_steps=12, out=str(tmp_path / "o"))
+    one, ex_one = run_trials(cfg, progress=False, workers=1)
+    two, ex_two = run_trials(cfg, progress=False, workers=2)
+    assert [(r.task, r.trial, r.completed) for r in one] == [(r.task, r.trial, r.completed) for r in two]
+    assert {t: e["steps"] for t, e in ex_one.items()} == {t: e["steps"] for t, e in ex_two.items()}
+    assert all(e["video"].endswith(f"{t}.mp4") for t, e in ex_two.items())

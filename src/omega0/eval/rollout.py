@@ -169,16 +169,29 @@ def run_checkpoint(env, seed: int, policy, limit: int, frames: list | None, exec
 
 
 # ------------------------------------------------------------------------------- running
+_LOADED: dict = {}  # this process's (codec, policy) of the last job, reused by the next one with the same config
+
+
+def _codec_and_policy(cfg: RolloutConfig):
+    from omega0.sim.collect import load_codec
+
+    key = (cfg.controller_dir, cfg.checkpoint if cfg.policy == "checkpoint" else None)
+    if key not in _LOADED:
+        _LOADED.clear()
+        _LOADED[key] = (load_codec(cfg.controller_dir),
+                        load_checkpoint_policy(cfg.checkpoint) if cfg.policy == "checkpoint" else None)
+    return _LOADED[key]
+
+
 def _run_job(job: tuple[RolloutConfig, str, list[int]]) -> list[dict]:
     """Run some trials of one task (in this process); one record per trial."""
     cfg, task, trials = job
     import torch
 
-    from omega0.sim.collect import load_codec, make_env
+    from omega0.sim.collect import make_env
 
     torch.set_num_threads(1)
-    codec = load_codec(cfg.controller_dir)
-    policy = load_checkpoint_policy(cfg.checkpoint) if cfg.policy == "checkpoint" else None
+    codec, policy = _codec_and_policy(cfg)
     # Images are rendered only where a policy or a video needs them (a second env for the video trial);
     # for a policy, only the views it reads at the steps it reads them (lazy images, the same pixels).
     fast_env = make_env(task, codec=codec, max_steps=cfg.max_steps, render=cfg.policy == "checkpoint",
@@ -222,11 +235,15 @@ def run_trials(cfg: RolloutConfig, progress: bool = True, workers: int | None = 
     from tqdm import tqdm
 
     from omega0.eval.metrics import TrialResult
+    from omega0.sim.tasks import make_task
 
     workers = cfg.workers if workers is None else workers
-    per_task = max(1, min(cfg.trials, -(-workers // len(cfg.tasks))))  # chunks per task
-    jobs = [(cfg, task, [int(i) for i in chunk]) for task in cfg.tasks
-            for chunk in np.array_split(np.arange(cfg.trials), per_task) if len(chunk)]
+    if workers <= 1:  # one job per task
+        jobs = [(cfg, task, list(range(cfg.trials))) for task in cfg.tasks]
+    else:  # one job per trial, the longest first (video trials, then the longest time limits): balanced workers
+        limit = {t: make_task(t).time_limit_s for t in cfg.tasks}
+        jobs = sorted(((cfg, task, [i]) for task in cfg.tasks for i in range(cfg.trials)),
+                      key=lambda j: (not (cfg.video and cfg.out and j[2][0] == 0), -limit[j[1]]))
     records: list[dict] = []
     bar = tqdm(total=len(cfg.tasks) * cfg.trials, desc=f"rollout {cfg.policy}", disable=not progress)
     if workers <= 1:
@@ -240,6 +257,7 @@ def run_trials(cfg: RolloutConfig, progress: bool = True, workers: int | None = 
                 records.extend(job_records)
                 bar.update(len(job_records))
     bar.close()
+    _LOADED.clear()
     order = {t: k for k, t in enumerate(cfg.tasks)}
     records.sort(key=lambda r: (order[r["task"]], r["trial"]))
     results = [TrialResult(r["task"], r["trial"], tuple(r["stages"])) for r in records]
