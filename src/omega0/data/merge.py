@@ -19,7 +19,8 @@ def merge_datasets(out: str | os.PathLike, inputs, progress: bool = True) -> int
     """Append every episode of `inputs` (in order) to a new dataset at `out`; returns the episode count.
 
     The inputs must agree on embodiment, fps, views and image size; episodes keep their task
-    strings and stage marks.
+    strings and stage marks. Videos encoded as the first input's are copied packet by packet (no
+    re-encoding, the slow part: the merged frames are the inputs' exactly); others are encoded again.
     """
     out = Path(out)
     if out.exists():
@@ -56,14 +57,16 @@ def merge_datasets(out: str | os.PathLike, inputs, progress: bool = True) -> int
             bar = tqdm(total=total, desc="merge", disable=not progress)
             for p, m in zip(inputs, metas, strict=True):
                 ds = OmegaDataset(p, views=tuple(m.views), load_future=False)
+                copy = _same_encoding(m, first)  # copy the videos' packets, or decode and encode
                 for idx in range(m.num_episodes):
-                    keys = [*m.views, STATE, ACTION] + ([SMPL] if has_smpl else [])
+                    keys = [*m.views, STATE, ACTION] + ([SMPL] if has_smpl else [])  # frames: for the stats
                     arrays = ds.read_episode(idx, keys=keys + ["task", "stages"])
                     rec = {k: arrays[k] for k in keys}
                     rec["task"] = arrays["task"]
                     if arrays.get("stages") is not None:
                         rec["stages"] = arrays["stages"]
-                    writer.add_episode(rec)
+                    encoded = _cut_videos(m, idx, tmp, first.fps) if copy else None
+                    writer.add_episode(rec, encoded=encoded)
                     n += 1
                     bar.update(1)
             bar.close()
@@ -72,3 +75,23 @@ def merge_datasets(out: str | os.PathLike, inputs, progress: bool = True) -> int
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return n
+
+
+def _same_encoding(meta: DatasetMeta, first: DatasetMeta) -> bool:
+    """Whether `meta`'s videos are encoded as the merged dataset encodes them (its first input's
+    settings), so that their packets can be copied as they are."""
+    feats = lambda m: [m.info["features"][k].get("info") for k in m.views]  # noqa: E731
+    return meta.info.get("video_encoding") == first.info.get("video_encoding") and feats(meta) == feats(first)
+
+
+def _cut_videos(meta: DatasetMeta, episode: int, tmp: Path, fps: int) -> dict[str, Path]:
+    """Each view of one episode cut out of its shared file into a file of its own (no re-encoding)."""
+    from omega0.data.video import extract_video
+
+    length = int(meta.episodes[episode]["length"])
+    out = {}
+    for key in meta.views:
+        src, from_ts = meta.episode_video(episode, key)
+        out[key] = tmp / f"cut.{key}.mp4"
+        extract_video(src, out[key], from_ts, length, fps)
+    return out

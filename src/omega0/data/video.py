@@ -155,25 +155,27 @@ def _packets(container) -> list:
     return [p for p in container.demux(stream) if p.pts is not None]
 
 
-def _remux(out_path: Path, template_path: Path, segments: list[tuple[Path, float, float | None]]) -> None:
-    """Write `out_path` from the packets of several files, each (path, shift_s, keep_until_s)."""
+def _remux(out_path: Path, template_path: Path, segments: list[tuple]) -> None:
+    """Write `out_path` from the packets of several files, each (path, shift_s, keep_until_s[, keep_from_s])."""
     with av.open(str(template_path)) as tpl, av.open(str(out_path), "w", format="mp4") as out:
         in_stream = tpl.streams.video[0]
         out_stream = out.add_stream_from_template(in_stream, opaque=True)
-        for seg_path, shift_s, until_s in segments:
+        for seg_path, shift_s, until_s, *since in segments:
+            since_s = since[0] if since else None
             with av.open(str(seg_path)) as src:
                 s = src.streams.video[0]
                 tb = s.time_base
+                tb_s = float(tb)  # float seconds per tick: Fraction arithmetic per packet is slow
+                rescale = None if tb == out_stream.time_base else tb / out_stream.time_base
+                shift = round(shift_s / tb_s)
                 for p in _packets(src):
-                    t = float(p.pts * tb)
-                    if until_s is not None and t >= until_s - 1e-6:
+                    t = p.pts * tb_s
+                    if (until_s is not None and t >= until_s - 1e-6) or (since_s is not None and t < since_s - 1e-6):
                         continue
-                    shift = round(shift_s / tb)
                     pts, dts = p.pts + shift, (p.dts if p.dts is not None else p.pts) + shift
                     p.stream = out_stream
-                    if tb != out_stream.time_base:
-                        pts = round(pts * tb / out_stream.time_base)
-                        dts = round(dts * tb / out_stream.time_base)
+                    if rescale is not None:
+                        pts, dts = round(pts * rescale), round(dts * rescale)
                     p.pts, p.dts = pts, dts
                     out.mux(p)
 
@@ -192,6 +194,16 @@ def append_video(dst: Path, episode_file: Path, dst_frames: int, fps: int) -> fl
     atomic_write(dst, lambda tmp: _remux(tmp, dst, [(dst, 0.0, from_ts), (episode_file, from_ts, None)]), suffix=".mp4")
     os.unlink(episode_file)
     return from_ts
+
+
+def extract_video(src: Path, dst: Path, from_ts: float, n_frames: int, fps: int) -> None:
+    """The `n_frames` frames of `src` from `from_ts` on into their own file `dst`, starting at 0:
+    packets copied, nothing re-encoded. An episode's frames start at a keyframe (each episode is
+    encoded on its own before it is appended), so cutting one out of a shared file is exact."""
+    _remux(Path(dst), Path(src), [(Path(src), -from_ts, from_ts + n_frames / fps, from_ts)])
+    got = count_frames(dst)
+    if got != n_frames:
+        raise ValueError(f"{src}: {got} frames from t={from_ts:.3f} s, expected {n_frames}")
 
 
 def truncate_video(path: Path, n_frames: int, fps: int) -> None:

@@ -256,7 +256,7 @@ class DatasetWriter:
             atomic_write_parquet(path, table.slice(0, rows))
 
     # ----------------------------------------------------------------------------- writing
-    def _check_episode(self, ep: dict) -> int:
+    def _check_episode(self, ep: dict, encoded: dict) -> int:
         if not isinstance(ep, dict):
             raise TypeError(f"an episode is a dict of arrays, got {type(ep).__name__}")
         idx = self.info["total_episodes"]
@@ -293,6 +293,12 @@ class DatasetWriter:
             raise ValueError(f"{where}: hand command {['left', 'right'][d]} = {hand[t, d]:g} at frame {t} is outside "
                              "[0, 1]")
         h, w = self.features[self.views[0]]["shape"][:2] if self.views else (0, 0)
+        for key, path in encoded.items():
+            if key not in self.views:
+                raise ValueError(f"{where}: encoded video for {key!r}, which is not a view of this dataset")
+            if count_frames(path) != T:
+                raise ValueError(f"{where}: the encoded {key!r} video {path} has {count_frames(path)} frames, "
+                                 f"the episode {T}")
         for key in self.views:
             a = np.asarray(ep[key])
             want = (T, h, w) if key == DEPTH_EXO else (T, h, w, 3)
@@ -309,14 +315,20 @@ class DatasetWriter:
                 raise ValueError(f"{where}: stage marks must be one 0/1 per stage name, got {stages!r}")
         return T
 
-    def add_episode(self, ep: dict) -> int:
-        """Append one episode (see the module docstring for the keys); returns its index."""
+    def add_episode(self, ep: dict, encoded: dict[str, Path] | None = None) -> int:
+        """Append one episode (see the module docstring for the keys); returns its index.
+
+        `encoded`: views already encoded as this dataset encodes them (view key -> an MP4 of the
+        episode's frames alone, e.g. cut out of another dataset by `extract_video`), appended as
+        they are instead of encoding `ep`'s frames (which still give the episode's image
+        statistics); the files are consumed."""
         if self._closed:
             raise RuntimeError("DatasetWriter is closed")
-        T = self._check_episode(ep)  # 1.
+        encoded = dict(encoded or {})
+        T = self._check_episode(ep, encoded)  # 1.
         slot = self._plan(T)
         self._mark_pending(slot)  # 2.
-        staged = self._encode_views(ep)
+        staged = {**self._encode_views(ep, skip=encoded), **encoded}
         task = ep[TASK]
         task_index = self.tasks.index(task) if task in self.tasks else len(self.tasks)
         self._append_frames(ep, slot, task_index)  # 3.
@@ -359,12 +371,14 @@ class DatasetWriter:
             },
         )
 
-    def _encode_views(self, ep: dict) -> dict[str, Path]:
+    def _encode_views(self, ep: dict, skip=()) -> dict[str, Path]:
         """Encode each view (the slow part) into a staging file, outside any shared file."""
         staging = self.root / STAGING_DIR
         staging.mkdir(parents=True, exist_ok=True)
         staged = {}
         for key in self.views:
+            if key in skip:
+                continue
             path = staging / f"{key}.mp4"
             encode_video(path, np.asarray(ep[key]), self.fps, depth=key == DEPTH_EXO, cfg=self.video_config)
             staged[key] = path
