@@ -6,8 +6,9 @@
 One policy update = encoders once (V-JEPA current frame + VLM prefix; the T5 instruction
 features come from the per-instruction cache), predictor + condition fusion once, the DiT
 once per DDIM step. Reported: median ms over --iters calls after warm-up, split into those
-three parts, for 5, 10 and 20 DDIM steps; the sim training step (batch 32, cached features,
-forward + backward + AdamW); the full preset's FLOPs per update (meta device) and the time
+three parts, for 5, 10 and 20 DDIM steps; the sim update's FLOPs and the time they take at this
+CPU's measured matmul rate on the DiT's shapes (the floor of the update); the sim training step
+(batch 32, cached features, forward + backward + AdamW); the full preset's FLOPs per update (meta device) and the time
 they imply on an H100 at 40% of its 989 TFLOPS dense bf16 peak, beside the paper's 0.14 s.
 The sim encoders are random-init small configs (no pretrained weights here): their timing
 is that of the architecture, not of the pretrained checkpoints.
@@ -152,6 +153,21 @@ def bench_full_flops() -> dict:
             "implied_h100_ms": implied_h100_seconds(s.total_gflops) * 1e3, "paper_ms": PAPER_FORWARD_S * 1e3}
 
 
+def bench_sim_flop_bound(iters: int = 2000) -> dict:
+    """The sim update's FLOPs (meta device) and the time they take at this CPU's measured matmul rate
+    on the DiT's own shapes (its MLP over 25 tokens): a floor no per-op overhead removal goes below."""
+    from omega0.models.summary import summarize
+
+    s = summarize("sim")
+    g = torch.Generator().manual_seed(0)
+    x, w1, b1 = torch.randn(25, 128, generator=g), torch.randn(512, 128, generator=g), torch.randn(512, generator=g)
+    h, w2, b2 = torch.randn(25, 512, generator=g), torch.randn(128, 512, generator=g), torch.randn(128, generator=g)
+    ms = _median_ms(lambda: (torch.addmm(b1, x, w1.t()), torch.addmm(b2, h, w2.t())), iters)
+    rate = 2 * 2 * 25 * 128 * 512 / (ms * 1e-3) / 1e9  # GFLOP/s
+    return {"gflops": s.gflops, "total_gflops": s.total_gflops, "matmul_gflops_per_s": rate,
+            "update_ms_flop_bound": s.total_gflops / rate * 1e3}
+
+
 def bench_full_device(device: str, iters: int) -> dict:
     """The full preset at full size, random weights, bf16, on ``device`` (a GPU)."""
     from omega0.data.keys import IMAGE_EGO, STATE, TASK
@@ -189,6 +205,7 @@ def main(argv=None) -> int:
     load0 = os.getloadavg()[0]
     sim = bench_sim(args.iters, args.train_iters)
     full = bench_full_flops()
+    bound = bench_sim_flop_bound()
     load1 = os.getloadavg()[0]
     print(f"sim preset, one policy update, {args.threads} CPU threads, median of {args.iters} (ms); no GPU used")
     print(f"machine load average {load0:.1f} -> {load1:.1f} on {os.cpu_count()} cores "
@@ -205,6 +222,10 @@ def main(argv=None) -> int:
           "(adaLN per step, float64 DDIM); max|diff| = the two updates' largest chunk difference (normalized units)")
     print(f"goal <= 12 ms at 10 steps: {'met' if u10 <= 12 else 'NOT met'} ({u10:.1f} ms; reference "
           f"{sim['steps'][10]['update_ms_reference']:.1f} ms)")
+    print(f"sim update: {bound['total_gflops'] * 1e3:.0f} MFLOP ("
+          + ", ".join(f"{k} {v * 1e3:.0f}" for k, v in bound["gflops"].items())
+          + f"); this CPU's matmul rate on the DiT's MLP shapes: {bound['matmul_gflops_per_s']:.1f} GFLOP/s -> "
+          f"{bound['update_ms_flop_bound']:.1f} ms for the FLOPs alone (the update's floor at this rate)")
     print(f"sim training step, batch 32, cached features (fwd+bwd+AdamW): {sim['train_step_ms']:.0f} ms "
           f"(cpu {sim['train_step_cpu_ms']:.0f} ms; goal <= 500 ms); {sim['trainable_params']:,} trainable parameters")
     print(f"full preset: {full['total_gflops']:.0f} GFLOP per update -> {full['implied_h100_ms']:.2f} ms on an H100 "
@@ -219,7 +240,9 @@ def main(argv=None) -> int:
               "update_cpu_ms": sim["steps"][10]["update_cpu_ms"], "update_min_ms": sim["steps"][10]["update_min_ms"],
               "train_step_ms_b32": sim["train_step_ms"], "train_step_cpu_ms_b32": sim["train_step_cpu_ms"],
               "load_average": [load0, load1], "full_implied_h100_ms": full["implied_h100_ms"],
-              "paper_forward_ms": full["paper_ms"], "threads": args.threads}
+              "paper_forward_ms": full["paper_ms"], "threads": args.threads,
+              "sim_gflops_per_update": bound["total_gflops"], "matmul_gflops_per_s": bound["matmul_gflops_per_s"],
+              "update_ms_flop_bound": bound["update_ms_flop_bound"]}
     if args.full_device:
         dev = bench_full_device(args.full_device, args.iters)
         print(f"full preset on {dev['device']}: {dev['update_ms']:.1f} ms per update (bf16; {dev['note']})")
