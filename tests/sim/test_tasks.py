@@ -141,3 +141,17 @@ def test_pick_garbage_layout_has_three_heights_and_a_distractor():
     world.set_body_pose("distractor", c + np.array([0.06, 0.0, 0.12]))
     world.hold(30)
     assert task.check(world, layout)[4] is False
+
+
+@pytest.mark.parametrize("seed", [0, 5])
+def test_omni_picks_the_same_view_for_a_task_name_and_its_instructions(seed):
+    """ω-0_Omni chooses its camera per task, by name or by instruction (what training and the
+    runtime see): both must agree for every household task."""
+    from omega0.models import get_config
+    from omega0.sim.scene import new_scene
+
+    cfg = get_config("sim", view_mode="omni")
+    for name in sorted(TASKS):
+        task = make_task(name)
+        instruction = task.instruction(task.build(new_scene(), np.random.default_rng(seed)))
+        assert cfg.view_for_task(instruction) == cfg.view_for_task(name), (name, instruction)

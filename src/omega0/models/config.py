@@ -49,6 +49,8 @@ OMNI_TASK_VIEWS: tuple[tuple[str, str], ...] = (
     ("mop", IMAGE_EXO),
     ("different heights", IMAGE_EXO),
     ("drawer", IMAGE_EXO),
+    ("cloth from the bed", IMAGE_EXO),  # the household's put_clothes_into_bucket instruction
+    ("trash bin", IMAGE_EXO),  # the household's pick_garbage instruction
 )
 
 
