@@ -146,9 +146,11 @@ def write_synthetic(
     has_smpl: bool = True,
     fps: int = 30,
     vary_length: bool = True,
+    first_task: int = 0,
     **writer_kwargs,
 ) -> Path:
-    """Write a synthetic dataset of `episodes` episodes (lengths vary +-25% around `frames`)."""
+    """Write a synthetic dataset of `episodes` episodes (lengths vary +-25% around `frames`);
+    episode i has the instruction TASKS[(first_task + i) % len(TASKS)]."""
     from omega0.data.writer import DatasetWriter
 
     try:
@@ -168,6 +170,7 @@ def write_synthetic(
             it = tqdm(it, desc="synth episodes", unit="ep")
         for i in it:
             T = frames if not vary_length else max(2, int(round(frames * rng.uniform(0.75, 1.25))))
-            w.add_episode(synth_episode(rng, embodiment, T, image_size, tuple(views), has_smpl, fps, task_id=i))
+            w.add_episode(synth_episode(rng, embodiment, T, image_size, tuple(views), has_smpl, fps,
+                                        task_id=first_task + i))
     log.info("wrote %d synthetic episodes to %s", episodes, out)
     return out

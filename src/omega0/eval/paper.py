@@ -22,11 +22,19 @@ share one trained model, and the table says so.
 Resumable: data, finished training runs and finished evaluations are reused; a training run
 that was stopped resumes from its newest checkpoint. Nothing is deleted.
 
+The pre-training data table (`--table data --pretrain-human DIR --pretrain-robot DIR`): Stage 3
+alone, and Stage 2 first on human motion (an `omega0 human replay` dataset), without and with
+robot data of tasks outside the evaluation (the paper's ω-HOME pool; a pre-training dataset that
+holds an evaluated instruction is refused), each Stage 2 at the scale's steps, then Stage 3 from
+its last checkpoint. Ego rows only.
+
+    DIR/runs/<hash>/                  also each pre-training (Stage-2) run
+
 Differences from the paper's protocol, as they stand: "w/o RTC" drops training-time RTC only;
 every row, that one included, runs through the same executor (its prefix comes from the
-simulated delay). The pre-training data table (`--table data`) is not built: it needs
-pre-training datasets this benchmark does not have. Score is over the chosen tasks' stages,
-not the paper's 41.
+simulated delay). The paper's Stage 2 of the "w/o" rows is not known to us beyond "public human
+data"; ours is the human-replay dataset alone. Score is over the chosen tasks' stages, not the
+paper's 41.
 """
 
 from __future__ import annotations
@@ -53,6 +61,7 @@ class Row:
     label: str
     overrides: tuple[str, ...] = ()  # TrainConfig overrides (model.* included)
     paper: tuple[float, float, float] | None = None  # the paper's SR (%), score (of 41), progress (%)
+    pretrain: tuple[str, ...] = ()  # Stage 2 first, on these pre-training sources ("human", "robot")
 
     @property
     def policy(self) -> str:
@@ -81,7 +90,17 @@ TABLES: dict[str, tuple[Row, ...]] = {
             (63.6, 30.9, 77.3)),
         EGO, OMNI,
     ),
+    # The paper's pre-training data table: Stage 2 on public human motion, without and with real robot
+    # data of tasks outside the evaluation (its ω-HOME pool), then Stage 3; plus Stage 3 alone.
+    "data": (
+        Row("scratch", "ω-0 Ego, Stage 3 only", ("model.view_mode=ego",)),
+        Row("pretrain_human", "ω-0 Ego, Stage 2 on human motion", ("model.view_mode=ego",), (79.1, 35.8, 88.7),
+            ("human",)),
+        Row("pretrain_human_robot", "ω-0 Ego, Stage 2 on human motion + other tasks' robot data",
+            ("model.view_mode=ego",), (80.4, 36.9, 89.7), ("human", "robot")),
+    ),
 }
+PRETRAIN_SOURCES = ("human", "robot")
 
 
 @dataclass(frozen=True)
@@ -114,6 +133,7 @@ class Bench:
     scale: Scale
     seeds: tuple[int, ...] = (0,)
     datasets: tuple[str, ...] = ()  # given datasets (else collected into out/data)
+    pretrain: dict = field(default_factory=dict)  # the data table's Stage-2 sources: {"human"|"robot": (DIR, ...)}
     video: bool = True
     workers: int = 1
     # The three steps, replaceable (tests); defaults run the real commands.
@@ -132,6 +152,16 @@ class Bench:
         if not self.seeds:
             raise ValueError("no seeds given")
         self.out = Path(self.out)
+        unknown = set(self.pretrain) - set(PRETRAIN_SOURCES)
+        if unknown:
+            raise ValueError(f"unknown pre-training source(s) {sorted(unknown)}; known: {PRETRAIN_SOURCES}")
+        needed = {s for row in TABLES[self.table] for s in row.pretrain}
+        missing = sorted(s for s in needed if not self.pretrain.get(s))
+        if missing:
+            raise ValueError(
+                f"the {self.table!r} table pre-trains on {missing} data: pass --pretrain-{missing[0]} DIR (human: "
+                "`omega0 human replay --source holosoma --out DIR`; robot: `omega0 sim collect` of tasks that are not "
+                "evaluated)")
 
 
 # ------------------------------------------------------------------------------ steps
@@ -179,19 +209,44 @@ def _evaluate(checkpoint: Path, tasks: tuple[str, ...], trials: int, seed: int, 
 
 
 # ------------------------------------------------------------------------------ the run
-def row_config(bench: Bench, row: Row, roots: list[str]):
-    """The row's TrainConfig: the scale's recipe + the row's switches."""
+def row_config(bench: Bench, row: Row, roots: list[str], stage: str = "stage3", init_from: str | None = None):
+    """The row's TrainConfig: the scale's recipe + the row's switches (`stage2`: its pre-training run
+    on its pre-training sources; `init_from`: the Stage-2 checkpoint its Stage 3 starts from)."""
     from omega0.training.config import resolve_config
 
     s = bench.scale
+    if stage == "stage2":
+        roots = [d for src in row.pretrain for d in bench.pretrain[src]]
     overrides = [f"datasets={','.join(roots)}", f"steps={s.steps}", f"batch_size={s.batch_size}", *s.train,
                  *row.overrides]
+    if init_from is not None:
+        overrides.append(f"init_from={init_from}")
     if row.policy == "omega0":
         overrides.append("build_caches=true")
         vision = _shipped_vision(s.preset)
         if vision and "model.image_encoder=wan" not in row.overrides:
             overrides.append(f"vision_init={vision}")
-    return resolve_config(s.preset, "stage3", overrides)
+    return resolve_config(s.preset, stage, overrides)
+
+
+def _pretrain_run(bench: Bench, row: Row, roots: list[str]):
+    """(Stage-2 config, its run directory, the checkpoint its Stage 3 starts from) of a pre-trained row."""
+    cfg = row_config(bench, row, roots, stage="stage2")
+    run_dir = bench.out / "runs" / config_hash(cfg)
+    return cfg, run_dir, run_dir / f"step-{cfg.steps:08d}"
+
+
+def check_no_task_leakage(pretrain_roots, roots) -> None:
+    """The paper keeps its evaluation tasks out of the pre-training pool: no instruction of a
+    pre-training robot dataset may be one of the evaluated datasets'."""
+    from omega0.data.format import DatasetMeta
+
+    evaluated = {t for r in roots for t in DatasetMeta.load(r).tasks}
+    for r in pretrain_roots:
+        shared = sorted(evaluated & set(DatasetMeta.load(r).tasks))
+        if shared:
+            raise ValueError(f"{r}: pre-training data holds evaluated instructions {shared[:3]}; the paper excludes "
+                             "the evaluation tasks from the Stage-2 pool")
 
 
 def _shipped_vision(preset: str) -> str | None:
@@ -236,9 +291,15 @@ def run_bench(bench: Bench) -> dict:
                 collect(task, root, s, bench.workers)
                 bench.done.append(("collect", task))
             roots.append(str(root))
-    rows, first_of = [], {}
+    if bench.pretrain.get("robot"):
+        check_no_task_leakage(bench.pretrain["robot"], roots)
+    rows, first_of, pretrain = [], {}, {}
     for row in TABLES[bench.table]:
-        cfg = row_config(bench, row, roots)
+        init = None
+        if row.pretrain:
+            pretrain[row.key] = _pretrain_run(bench, row, roots)
+            init = str(pretrain[row.key][2])
+        cfg = row_config(bench, row, roots, init_from=init)
         h = config_hash(cfg)
         rows.append((row, cfg, h, first_of.setdefault(h, row.key)))
     if bench.train is None and any(_latest(out / "runs" / h)[1] < cfg.steps for _, cfg, h, _ in rows):
@@ -250,6 +311,11 @@ def run_bench(bench: Bench) -> dict:
             run_dir = out / "runs" / h
             ckpt, step = _latest(run_dir)
             if ckpt is None or step < cfg.steps:  # a finished run is reused; a stopped one resumes
+                if row.key in pretrain:  # its Stage 2 first (shared by rows that pre-train alike)
+                    cfg2, run2, _ = pretrain[row.key]
+                    if _latest(run2)[1] < cfg2.steps:
+                        train(cfg2, run2)
+                        bench.done.append(("pretrain", row.key))
                 ckpt = Path(train(cfg, run_dir))
                 bench.done.append(("train", row.key))
             checkpoints[h] = ckpt
@@ -289,7 +355,8 @@ def ensure_caches(configs, roots: list[str]) -> None:
     norm = merged_norm_stats(roots)
     need: dict[tuple[str, str], tuple[object, set]] = {}
     for cfg in configs:
-        policy = build_policy(cfg, norm)
+        # the encoders are frozen and built alike with or without a Stage-2 start (which may not exist yet)
+        policy = build_policy(replace(cfg, init_from=None), norm)
         views = resolve_views(cfg, policy.config)[0]
         for k, fp in policy.encoder_fingerprints().items():
             entry = need.setdefault((FINGERPRINT_TO_CACHE[k], fp), (policy, set()))
@@ -411,6 +478,10 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--steps", type=int, default=None, help="training steps (default: the scale's)")
     p.add_argument("--dataset", action="append", default=[], metavar="DIR",
                    help="train on these datasets instead of collecting demonstrations (repeatable)")
+    p.add_argument("--pretrain-human", action="append", default=[], metavar="DIR",
+                   help="data table: Stage-2 human-motion data (`omega0 human replay --out DIR`; repeatable)")
+    p.add_argument("--pretrain-robot", action="append", default=[], metavar="DIR",
+                   help="data table: Stage-2 robot data of tasks that are not evaluated (repeatable)")
     p.add_argument("--max-steps", type=int, default=None, help="cap on control steps per trial")
     p.add_argument("--no-video", action="store_true")
     p.add_argument("--workers", type=int, default=1, help="processes for collection and rollouts")
@@ -445,7 +516,9 @@ def _main(args) -> int:
                 raise UsageError(f"--{name.replace('_', '-')} must be >= 1, got {v}")
             scale = replace(scale, **{name: v})
     bench = Bench(table=args.table, tasks=_tasks(args.tasks), out=Path(args.out), scale=scale, seeds=seeds,
-                  datasets=tuple(args.dataset), video=not args.no_video, workers=max(1, args.workers))
+                  datasets=tuple(args.dataset), video=not args.no_video, workers=max(1, args.workers),
+                  pretrain={k: tuple(v) for k, v in (("human", args.pretrain_human), ("robot", args.pretrain_robot))
+                            if v})
     table = run_bench(bench)
     print(markdown(table))
     return 0
