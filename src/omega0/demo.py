@@ -39,11 +39,11 @@ DEFAULT_TASKS = ("pick_and_place", "wipe_table")
 # Seconds per unit of each step, measured on a fresh clone on this project's 2-core CPU machine
 # (2026-12-21, `make demo` at its default sizes): the estimate of the time left.
 SECONDS_PER_UNIT = {
-    "collect": 9.3,  # per episode
-    "merge": 2.3,  # per episode
-    "data": 4.0, "tokenizer": 19.0, "cache": 91.0,  # per command
-    "train": 0.44,  # per step
-    "eval": 4.0, "eval policy": 20.0,  # per trial: the expert (early success), a policy (to the time limit)
+    "collect": 8.6,  # per episode
+    "merge": 1.6,  # per episode
+    "data": 4.0, "tokenizer": 9.3, "cache": 76.0,  # per command
+    "train": 0.5,  # per step
+    "eval": 3.4, "eval policy": 16.0,  # per trial: the expert (early success), a policy (to the time limit)
 }
 
 
@@ -102,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="outputs/demo", help="working folder (replaced)")
     ap.add_argument("--tasks", default=",".join(DEFAULT_TASKS), help="comma-separated task names")
     ap.add_argument("--episodes", type=int, default=8, help="expert demonstrations per task")
-    ap.add_argument("--steps", type=int, default=400, help="Stage-3 training steps (Stage 2 gets half)")
+    ap.add_argument("--steps", type=int, default=300, help="Stage-3 training steps (Stage 2 gets half)")
     ap.add_argument("--trials", type=int, default=3, help="closed-loop trials per task and policy")
     ap.add_argument("--workers", type=int, default=max(1, min(2, os.cpu_count() or 1)))
     ap.add_argument("--quick", action="store_true", help="a smoke run: 2 episodes, 20 steps, 1 trial")
@@ -175,9 +175,10 @@ def main(argv: list[str] | None = None) -> int:
 
     s2, s3 = out / "stage2", out / "stage3"
     _run(["train", "stage2", "--config", "sim", "--dataset", str(data), "--out", str(s2),
-          "--steps", str(max(2, args.steps // 2)), f"views={view}", *init], log, progress)
+          "--steps", str(max(2, args.steps // 2)), f"views={view}", "val_every=0", *init], log, progress)
     _run(["train", "stage3", "--config", "sim", "--dataset", str(data), "--out", str(s3),
-          "--steps", str(args.steps), "--init-from", str(latest_checkpoint(s2)), f"views={view}"], log, progress)
+          "--steps", str(args.steps), "--init-from", str(latest_checkpoint(s2)), f"views={view}", "val_every=0"],
+         log, progress)
     checkpoint = latest_checkpoint(s3)
 
     # 6. Closed-loop evaluation with the paper's metrics.
@@ -187,11 +188,12 @@ def main(argv: list[str] | None = None) -> int:
     runs = [("expert", []), ("replay", []), ("checkpoint", ["--checkpoint", str(checkpoint)])]
     if shipped:
         runs.append(("shipped", []))
+    filmed = "shipped" if shipped else "checkpoint"  # one video per task, of the policy that can do something
     for name, extra in runs:
         policy = "checkpoint" if name == "shipped" else name
         cmd = ["eval", "rollout", "--policy", policy, "--tasks", ",".join(tasks), "--trials", str(args.trials),
                "--seed", "7000", "--out", str(out / f"eval_{name}"), "--workers", str(args.workers), "--json", *extra]
-        if policy != "checkpoint":
+        if name != filmed:
             cmd.append("--no-video")
         reports[name] = _last_json(_run(cmd, log, progress, capture=True))
     _run(["eval", "score", str(out / "eval_checkpoint" / "trials.csv"), "--plot",
