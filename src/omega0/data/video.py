@@ -199,11 +199,9 @@ def append_video(dst: Path, episode_file: Path, dst_frames: int, fps: int) -> fl
 def extract_video(src: Path, dst: Path, from_ts: float, n_frames: int, fps: int) -> None:
     """The `n_frames` frames of `src` from `from_ts` on into their own file `dst`, starting at 0:
     packets copied, nothing re-encoded. An episode's frames start at a keyframe (each episode is
-    encoded on its own before it is appended), so cutting one out of a shared file is exact."""
+    encoded on its own before it is appended), so cutting one out of a shared file is exact.
+    (`DatasetWriter.add_episode(encoded=...)` checks the cut's frame count.)"""
     _remux(Path(dst), Path(src), [(Path(src), -from_ts, from_ts + n_frames / fps, from_ts)])
-    got = count_frames(dst)
-    if got != n_frames:
-        raise ValueError(f"{src}: {got} frames from t={from_ts:.3f} s, expected {n_frames}")
 
 
 def truncate_video(path: Path, n_frames: int, fps: int) -> None:

@@ -296,9 +296,9 @@ class DatasetWriter:
         for key, path in encoded.items():
             if key not in self.views:
                 raise ValueError(f"{where}: encoded video for {key!r}, which is not a view of this dataset")
-            if count_frames(path) != T:
-                raise ValueError(f"{where}: the encoded {key!r} video {path} has {count_frames(path)} frames, "
-                                 f"the episode {T}")
+            n = count_frames(path)
+            if n != T:
+                raise ValueError(f"{where}: the encoded {key!r} video {path} has {n} frames, the episode {T}")
         for key in self.views:
             a = np.asarray(ep[key])
             want = (T, h, w) if key == DEPTH_EXO else (T, h, w, 3)

@@ -183,6 +183,11 @@ def _codec_and_policy(cfg: RolloutConfig):
     return _LOADED[key]
 
 
+def _filmed(cfg: RolloutConfig, trial: int) -> bool:
+    """Whether a trial is recorded as the task's MP4 (trial 0, with --out and video on)."""
+    return bool(cfg.video and cfg.out) and trial == 0
+
+
 def _run_job(job: tuple[RolloutConfig, str, list[int]]) -> list[dict]:
     """Run some trials of one task (in this process); one record per trial."""
     cfg, task, trials = job
@@ -196,13 +201,13 @@ def _run_job(job: tuple[RolloutConfig, str, list[int]]) -> list[dict]:
     # for a policy, only the views it reads at the steps it reads them (lazy images, the same pixels).
     fast_env = make_env(task, codec=codec, max_steps=cfg.max_steps, render=cfg.policy == "checkpoint",
                         lazy_images=True)
-    want_video = cfg.video and cfg.out and 0 in trials
+    want_video = any(_filmed(cfg, i) for i in trials)
     video_env = make_env(task, codec=codec, max_steps=cfg.max_steps, render=True) if want_video else None
     records = []
     try:
         for i in trials:
             seed = cfg.seed + i
-            frames = [] if (video_env is not None and i == 0) else None
+            frames = [] if _filmed(cfg, i) else None
             env = video_env if frames is not None else fast_env
             limit = env.max_steps
             t0 = time.time()
@@ -243,7 +248,7 @@ def run_trials(cfg: RolloutConfig, progress: bool = True, workers: int | None = 
     else:  # one job per trial, the longest first (video trials, then the longest time limits): balanced workers
         limit = {t: make_task(t).time_limit_s for t in cfg.tasks}
         jobs = sorted(((cfg, task, [i]) for task in cfg.tasks for i in range(cfg.trials)),
-                      key=lambda j: (not (cfg.video and cfg.out and j[2][0] == 0), -limit[j[1]]))
+                      key=lambda j: (not _filmed(cfg, j[2][0]), -limit[j[1]]))
     records: list[dict] = []
     bar = tqdm(total=len(cfg.tasks) * cfg.trials, desc=f"rollout {cfg.policy}", disable=not progress)
     if workers <= 1:
