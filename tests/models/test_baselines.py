@@ -92,6 +92,44 @@ def test_dp_sampling_is_deterministic_given_noise_and_keeps_the_prefix(norm_stat
     assert policy.sample_actions(obs, noise=noise, steps=3).shape == (2, 25, EMB.action_dim)
 
 
+def test_dp_sampled_chunks_reproduce_a_memorized_toy_batch(norm_stats):
+    # The control that matters for acting: after training on a batch, DDIM's samples must come back
+    # to its chunks (a low diffusion loss alone does not show it; see benchmarks/dp_prediction.py).
+    torch.set_num_threads(1)
+    policy = _policy("dp", norm_stats, down_dims=(32, 64))
+    assert policy.config.prediction == "sample"
+    batch = _batch(B=4)
+    t = torch.linspace(0, 1, 25)[None, :, None]
+    g = torch.Generator().manual_seed(0)
+    batch[ACTION] = 1.5 * torch.sin(3 * t * (1 + 2 * torch.rand(4, 1, EMB.action_dim, generator=g))
+                                    + 6.28 * torch.rand(4, 1, EMB.action_dim, generator=g))
+    batch["action_is_pad"][:] = False
+    opt = torch.optim.AdamW(policy.parameters(), lr=3e-3)
+    for _ in range(150):
+        loss, _ = policy.compute_loss(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    policy.eval()
+    obs = {k: v for k, v in batch.items() if k not in (ACTION, "action_is_pad")}
+    chunk = policy.sample_actions(obs, noise=torch.randn(4, 25, EMB.action_dim, generator=g))
+    mse, mean_mse = ((chunk - batch[ACTION]) ** 2).mean().item(), (batch[ACTION] ** 2).mean().item()
+    assert mse < 0.3 * mean_mse, (mse, mean_mse)
+
+
+def test_dp_checkpoints_from_before_the_prediction_field_predicted_noise(norm_stats, tmp_path):
+    d = _policy("dp", norm_stats).save_pretrained(tmp_path / "ck")
+    meta = json.loads((d / "config.json").read_text())
+    assert meta["config"]["prediction"] == "sample"
+    del meta["config"]["prediction"]
+    (d / "config.json").write_text(json.dumps(meta))
+    assert load_baseline(d).config.prediction == "epsilon"
+    meta["config"]["prediction"] = "v"
+    (d / "config.json").write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="prediction must be"):
+        load_baseline(d)
+
+
 def test_act_is_deterministic_and_ignores_noise(norm_stats):
     policy = _policy("act", norm_stats).eval()
     obs = _obs(B=2)

@@ -299,6 +299,11 @@ class BaselinePolicy(nn.Module):
         return d
 
     @classmethod
+    def upgrade_config(cls, config: dict) -> dict:
+        """A saved config.json "config" as this version reads it (fields whose default changed)."""
+        return config
+
+    @classmethod
     def from_pretrained(cls, directory: str | os.PathLike, *, map_location: str | torch.device = "cpu"):
         """Load a baseline checkpoint; on BaselinePolicy itself, the class named in config.json."""
         from omega0.data.normalize import NormStats
@@ -318,7 +323,8 @@ class BaselinePolicy(nn.Module):
         if cls is not BaselinePolicy and target is not cls:
             raise CheckpointError(f"{d}: holds a {kind!r} policy, not a {cls.kind!r} one")
         try:
-            config = config_from_dict(target.config_class, meta["config"], target.config_class.__name__)
+            config = config_from_dict(target.config_class, target.upgrade_config(meta["config"]),
+                                      target.config_class.__name__)
         except (KeyError, TypeError, ValueError) as exc:
             raise CheckpointError(f"{d / CONFIG}: bad {kind} config: {exc}") from exc
         try:

@@ -4,10 +4,18 @@ and on the robot state; adapted to the humanoid action (64 latent + 2 hand comma
 ω-0's chunk length H.
 
     condition  c = [spatial_softmax(ResNet(crop(image))) -> linear, normalized state]
-    training   eps ~ N(0, I), t ~ U{0..T-1}: loss = || eps - U-Net(sqrt(abar_t) a + sqrt(1 - abar_t) eps, t, c) ||^2
-               (padded frames excluded); DDPM, squared-cosine betas, T = 100 (the paper's)
+    training   eps ~ N(0, I), t ~ U{0..T-1}, z_t = sqrt(abar_t) a + sqrt(1 - abar_t) eps:
+               loss = || a - U-Net(z_t, t, c) ||^2 (prediction="sample", the default), or
+               || eps - U-Net(z_t, t, c) ||^2 (prediction="epsilon", the published default);
+               padded frames excluded; DDPM, squared-cosine betas, T = 100 (the paper's)
     inference  DDIM (eta 0) from ``noise`` in ``steps`` steps (default sample_steps = 10);
                deterministic given ``noise``; x0 clipped to +-clip_sample each step
+
+Why x0 by default: the original code offers both targets. With epsilon, x0 = (z - sqrt(1 - abar) eps_hat)
+/ sqrt(abar) multiplies the U-Net's error by 1 / sqrt(abar) = 2,000 at DDIM's first step (t = 99), and
+on this machine's budgets the U-Net never learned eps = z there closely enough: on a toy batch of 8
+chunks the `sim` preset's sampled chunks stayed pinned at the clip bound (MSE 23 after 300 steps)
+where x0-prediction memorized them (MSE 0.007); `benchmarks/dp_prediction.py` measures it.
 
 Timing contract, as run by the receding-horizon executor (H = 25, execute K, prefix M):
 
@@ -74,6 +82,9 @@ class DPConfig(BaselineConfig):
     step_embed_dim: int = 128
     diffusion: DiffusionConfig = field(default_factory=_dp_diffusion)
     clip_sample: float | None = 5.0  # |x0| bound in normalized units while sampling (None: off)
+    # What the U-Net predicts: "sample" (the clean chunk x0) or "epsilon" (the noise, Diffusion
+    # Policy's published default; see the module docstring for why it is not ours).
+    prediction: str = "sample"
 
     def __post_init__(self) -> None:
         errors = check_io_fields(self)
@@ -91,6 +102,8 @@ class DPConfig(BaselineConfig):
         side = self.crop_size or self.image_size
         if side >= 16 and self.backbone.grid(side) < 1:
             errors.append(f"a {side} px input is too small for the backbone")
+        if self.prediction not in ("epsilon", "sample"):
+            errors.append(f"prediction must be 'epsilon' or 'sample', got {self.prediction!r}")
         if self.clip_sample is not None and self.clip_sample <= 0:
             errors.append(f"clip_sample must be None or > 0, got {self.clip_sample}")
         if errors:
@@ -204,6 +217,11 @@ class DiffusionPolicy(BaselinePolicy):
                                    c.step_embed_dim)
         self.schedule = NoiseSchedule(c.diffusion)
 
+    @classmethod
+    def upgrade_config(cls, config: dict) -> dict:
+        # checkpoints saved before `prediction` existed predicted the noise
+        return config if "prediction" in config else {**config, "prediction": "epsilon"}
+
     def _condition(self, images: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
         x = prepare_images(images, self.config.image_size, crop=self.config.crop_size, train=self.training)
         f = self.image_out(self.keypoints(self.backbone(x.to(self.device))))  # (B, image_feature_dim)
@@ -212,15 +230,16 @@ class DiffusionPolicy(BaselinePolicy):
         return torch.cat([f, state], dim=-1)
 
     def compute_loss(self, batch: Mapping) -> tuple[torch.Tensor, dict[str, float]]:
-        """Noise-prediction MSE on the normalized chunk (padded frames excluded)."""
+        """x0- (or noise-) prediction MSE on the normalized chunk (padded frames excluded)."""
         a, w = self._targets(batch)
         cond = self._condition(self._images(batch), self._state(batch))
         if cond.shape[0] != a.shape[0]:
             raise ValueError(f"batch sizes differ: action {a.shape[0]}, observation {cond.shape[0]}")
         t = self.schedule.sample_timesteps(a.shape[0], device=a.device)
         eps = torch.randn_like(a)
-        eps_hat = self.unet(self.schedule.add_noise(a, eps, t), t, cond)
-        loss = (((eps_hat - eps) ** 2) * w[..., None]).sum() / (w.sum() * a.shape[-1]).clamp(min=1.0)
+        out = self.unet(self.schedule.add_noise(a, eps, t), t, cond)
+        target = eps if self.config.prediction == "epsilon" else a
+        loss = (((out - target) ** 2) * w[..., None]).sum() / (w.sum() * a.shape[-1]).clamp(min=1.0)
         return loss, {"loss": float(loss.detach()), "loss_diffusion": float(loss.detach())}
 
     @torch.no_grad()
@@ -249,8 +268,13 @@ class DiffusionPolicy(BaselinePolicy):
             if M:  # the prefix, noised to this step's level
                 z[:, :M] = a_t.sqrt() * prefix.double() + (1 - a_t).sqrt() * noise[:, :M].double()
             tt = torch.full((B,), t, dtype=torch.long, device=noise.device)
-            eps = self.unet(z.float(), tt, cond).double()
-            x0 = (z - (1 - a_t).sqrt() * eps) / a_t.sqrt()
+            out = self.unet(z.float(), tt, cond).double()
+            if self.config.prediction == "epsilon":
+                eps = out
+                x0 = (z - (1 - a_t).sqrt() * eps) / a_t.sqrt()
+            else:
+                x0 = out
+                eps = (z - a_t.sqrt() * x0) / (1 - a_t).sqrt()
             if clip is not None:
                 x0 = x0.clamp(-clip, clip)
                 eps = (z - a_t.sqrt() * x0) / (1 - a_t).sqrt()
