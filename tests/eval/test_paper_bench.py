@@ -75,6 +75,26 @@ def test_ablation_table_collects_trains_each_row_and_formats(tmp_path):
     assert json.loads((out / "ablation.json").read_text())["seeds"] == [0, 5]
 
 
+def test_a_table_split_over_calls_by_rows(tmp_path):
+    """--rows runs some rows only; calls with other rows share the out dir, and a call over the
+    union reuses both (trained once, evaluated once)."""
+    from omega0.eval.metrics import TrialResult
+
+    def evaluate(ckpt, tasks, trials, seed, d, scale, video, workers):
+        return [TrialResult(t, i, (1, 0, 0)) for t in tasks for i in range(trials)]
+
+    data, out = _synthetic(tmp_path / "ds"), tmp_path / "bench"
+    calls = [Bench("main", ("pick_and_place",), out, TOY, datasets=(str(data),), rows=rows, evaluate=evaluate)
+             for rows in (("dp",), ("act",), ("act", "dp"))]
+    tables = [run_bench(b) for b in calls]
+    assert [r["key"] for r in tables[0]["rows"]] == ["dp"] and [r["key"] for r in tables[1]["rows"]] == ["act"]
+    assert [d[:2] for d in calls[0].done] == [("train", "dp"), ("evaluate", "dp")]
+    assert [r["key"] for r in tables[2]["rows"]] == ["act", "dp"] and calls[2].done == []  # the table's order
+    assert "ACT" in (out / "main.md").read_text() and "ω-0" not in (out / "main.md").read_text()
+    with pytest.raises(ValueError, match="no row.*'bc'.*its rows: act, dp, omega0_ego, omega0_omni"):
+        Bench("main", ("pick_and_place",), out, TOY, rows=("bc",))
+
+
 def test_rows_that_build_the_same_model_share_it():
     """On `sim` (no VLM prefix) "w/o VLM prefix" is ω-0 Ego itself; on `tiny` it is not."""
     bench = Bench("ablation", ("pick_and_place",), "unused", Scale(preset="sim"))

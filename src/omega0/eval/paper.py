@@ -20,7 +20,9 @@ share one trained model, and the table says so.
     DIR/plots/<table>_<metric>.png    per-task bars, one per row
 
 Resumable: data, finished training runs and finished evaluations are reused; a training run
-that was stopped resumes from its newest checkpoint. Nothing is deleted.
+that was stopped resumes from its newest checkpoint. Nothing is deleted. `--rows act,dp` runs
+some rows only (the table it writes holds those): calls with disjoint rows and the same --out
+and --dataset can run side by side, and a last call over all of them reuses their results.
 
 The pre-training data table (`--table data --pretrain-human DIR --pretrain-robot DIR`): Stage 3
 alone, and Stage 2 first on human motion (an `omega0 human replay` dataset), without and with
@@ -134,6 +136,7 @@ class Bench:
     seeds: tuple[int, ...] = (0,)
     datasets: tuple[str, ...] = ()  # given datasets (else collected into out/data)
     pretrain: dict = field(default_factory=dict)  # the data table's Stage-2 sources: {"human"|"robot": (DIR, ...)}
+    rows: tuple[str, ...] = ()  # row keys to run (empty: every row of the table)
     video: bool = True
     workers: int = 1
     # The three steps, replaceable (tests); defaults run the real commands.
@@ -152,16 +155,25 @@ class Bench:
         if not self.seeds:
             raise ValueError("no seeds given")
         self.out = Path(self.out)
+        keys = [r.key for r in TABLES[self.table]]
+        unknown_rows = [k for k in self.rows if k not in keys]
+        if unknown_rows:
+            raise ValueError(f"the {self.table!r} table has no row(s) {unknown_rows}; its rows: {', '.join(keys)}")
         unknown = set(self.pretrain) - set(PRETRAIN_SOURCES)
         if unknown:
             raise ValueError(f"unknown pre-training source(s) {sorted(unknown)}; known: {PRETRAIN_SOURCES}")
-        needed = {s for row in TABLES[self.table] for s in row.pretrain}
+        needed = {s for row in self.selected for s in row.pretrain}
         missing = sorted(s for s in needed if not self.pretrain.get(s))
         if missing:
             raise ValueError(
                 f"the {self.table!r} table pre-trains on {missing} data: pass --pretrain-{missing[0]} DIR (human: "
                 "`omega0 human replay --source holosoma --out DIR`; robot: `omega0 sim collect` of tasks that are not "
                 "evaluated)")
+
+    @property
+    def selected(self) -> tuple[Row, ...]:
+        """The table's rows this call runs, in the table's order."""
+        return tuple(r for r in TABLES[self.table] if not self.rows or r.key in self.rows)
 
 
 # ------------------------------------------------------------------------------ steps
@@ -294,7 +306,7 @@ def run_bench(bench: Bench) -> dict:
     if bench.pretrain.get("robot"):
         check_no_task_leakage(bench.pretrain["robot"], roots)
     rows, first_of, pretrain = [], {}, {}
-    for row in TABLES[bench.table]:
+    for row in bench.selected:
         init = None
         if row.pretrain:
             pretrain[row.key] = _pretrain_run(bench, row, roots)
@@ -475,6 +487,9 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--trials", type=int, default=None, help="trials per task and seed (default: the scale's)")
     p.add_argument("--seeds", default="0", help="comma-separated evaluation seeds (trial i of seed s: layout s+i)")
     p.add_argument("--scale", default="quick", choices=sorted(SCALES))
+    p.add_argument("--rows", default="", metavar="KEY,...",
+                   help="only these rows (default: all); calls with other rows and the same --out share its data "
+                        "and runs, so a table can be split over processes or machines")
     p.add_argument("--steps", type=int, default=None, help="training steps (default: the scale's)")
     p.add_argument("--dataset", action="append", default=[], metavar="DIR",
                    help="train on these datasets instead of collecting demonstrations (repeatable)")
@@ -515,7 +530,8 @@ def _main(args) -> int:
             if v < 1:
                 raise UsageError(f"--{name.replace('_', '-')} must be >= 1, got {v}")
             scale = replace(scale, **{name: v})
-    bench = Bench(table=args.table, tasks=_tasks(args.tasks), out=Path(args.out), scale=scale, seeds=seeds,
+    rows = tuple(k.strip() for k in args.rows.split(",") if k.strip())
+    bench = Bench(table=args.table, tasks=_tasks(args.tasks), out=Path(args.out), scale=scale, seeds=seeds, rows=rows,
                   datasets=tuple(args.dataset), video=not args.no_video, workers=max(1, args.workers),
                   pretrain={k: tuple(v) for k, v in (("human", args.pretrain_human), ("robot", args.pretrain_robot))
                             if v})
