@@ -108,7 +108,8 @@ PRETRAIN_SOURCES = ("human", "robot")
 @dataclass(frozen=True)
 class Scale:
     """How big a table's runs are. `quick` is sized to finish one table on a few tasks within an
-    hour on a 2-core CPU (not yet measured end to end); `full` is the sim recipe at its size."""
+    hour on a 2-core CPU; `full` is the learning recipe's Stage 3 (scripts/train_sim_policy.py:
+    20,000 steps at batch 32, lr 1e-3 after 300 warm-up steps), for every row alike."""
 
     preset: str = "sim"
     episodes: int = 60  # demonstrations collected per task (without --dataset)
@@ -123,7 +124,7 @@ class Scale:
 
 SCALES = {
     "quick": Scale(episodes=10, steps=300, batch_size=16, trials=3),
-    "full": Scale(),
+    "full": Scale(steps=20_000, train=("lr=1e-3", "warmup_steps=300", "val_every=2000", "save_every=2000")),
 }
 
 
