@@ -195,3 +195,26 @@ def test_the_mean_of_samples_is_no_worse_than_one_sample_and_evaluate_pools_fram
     r = dg.evaluate(policy, [batch], seed=0, samples=2)
     assert r == dg.evaluate(policy, [batch], seed=0, samples=2)
     assert r["frames"] == int((~batch["action_is_pad"]).sum())
+
+
+def test_samples_follow_the_checkpoints_temperature(capsys, checkpoint, dataset, tmp_path):
+    import shutil
+
+    r = _run(capsys, *_args(checkpoint, dataset, "--episodes", "0"))
+    assert r["noise_scale"] == 1.0
+    g = r["groups"]["train"]
+    assert g["mean_of_samples"]["latent"] < g["sampled_chunk"]["latent"]  # two different samples averaged
+    cold = tmp_path / "cold"
+    shutil.copytree(checkpoint, cold)
+    meta = json.loads((cold / "config.json").read_text())
+    meta["config"]["diffusion"]["sample_noise_scale"] = 0.0
+    (cold / "config.json").write_text(json.dumps(meta))
+    r = _run(capsys, *_args(cold, dataset, "--episodes", "0"))
+    g = r["groups"]["train"]
+    assert r["noise_scale"] == 0.0 and g["mean_of_samples"] == pytest.approx(g["sampled_chunk"])  # deterministic
+    assert _run(capsys, *_args(cold, dataset, "--episodes", "0", "--noise-scale", "1")) == {
+        **_run(capsys, *_args(checkpoint, dataset, "--episodes", "0")), "checkpoint": str(cold)}
+    from omega0.cli import main
+
+    assert main(["eval", "offline", *map(str, _args(cold, dataset, "--noise-scale", "2"))]) == 2
+    assert "--noise-scale must be in [0, 1]" in capsys.readouterr().err

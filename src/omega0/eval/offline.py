@@ -46,6 +46,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--timesteps", default=None, help="comma-separated timesteps of the x0 curve "
                    "(default 0,100,300,500,700,900,999)")
     p.add_argument("--seed", type=int, default=0, help="frames, noise and timesteps are drawn from this seed")
+    p.add_argument("--noise-scale", type=float, default=None,
+                   help="sampling temperature of the sampled chunks (default: the checkpoint's sample_noise_scale)")
     p.add_argument("--no-cache", action="store_true", help="run the encoders on raw frames even when caches exist")
     p.add_argument("--device", default="cpu")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object (last line)")
@@ -121,7 +123,7 @@ def group_batches(dataset, batches: int, batch_size: int, seed: int):
 # ------------------------------------------------------------------------------ the report
 def offline_report(policy, root: str | Path, groups: dict[str, list[int]], *, batches: int = 4,
                    batch_size: int = 32, samples: int = 4, seed: int = 0, timesteps=None,
-                   use_cache: bool = True) -> dict:
+                   use_cache: bool = True, noise_scale: float = 1.0) -> dict:
     """{"features": "cache" | "raw", "groups": {group: {"episodes", **diagnostics.evaluate(...)}}}."""
     from omega0.models.diagnostics import evaluate
 
@@ -131,7 +133,7 @@ def offline_report(policy, root: str | Path, groups: dict[str, list[int]], *, ba
     for name, eps in groups.items():
         ds = group_dataset(policy, root, eps, caches)
         res = evaluate(policy, group_batches(ds, batches, batch_size, seed), seed=seed, timesteps=timesteps,
-                       samples=samples)
+                       samples=samples, noise_scale=noise_scale)
         res["x0_by_timestep"] = {str(t): v for t, v in res.get("x0_by_timestep", {}).items()}
         out["groups"][name] = {"episodes": eps, **res}
     return out
@@ -161,7 +163,7 @@ def format_table(report: dict) -> str:
 
     eps = "; ".join(f"{GROUP_NAMES.get(g, g)} episodes {_ranges(groups[g]['episodes'])}" for g in groups)
     title = (f"{report['checkpoint']} on {report['dataset']} ({eps}; features from {report['features']}, "
-             f"{report['samples']} samples, seed {report['seed']})")
+             f"{report['samples']} samples at temperature {report['noise_scale']:g}, seed {report['seed']})")
     return "\n".join([title, line(head), line(["-" * w for w in widths]), *map(line, rows)])
 
 
@@ -200,11 +202,14 @@ def run_offline(args) -> int:
         groups = episode_groups(meta.num_episodes, val, episodes)
         if not groups:
             raise ValueError("no episode to evaluate")
+        scale = policy.sample_noise_scale if args.noise_scale is None else args.noise_scale
+        if not 0 <= scale <= 1:
+            raise ValueError(f"--noise-scale must be in [0, 1], got {scale}")
         report = {"checkpoint": str(ckpt), "dataset": str(args.dataset), "val_episodes": val,
-                  "seed": args.seed, "samples": args.samples}
+                  "seed": args.seed, "samples": args.samples, "noise_scale": scale}
         report.update(offline_report(policy, args.dataset, groups, batches=args.batches,
                                      batch_size=args.batch_size, samples=args.samples, seed=args.seed,
-                                     timesteps=timesteps, use_cache=not args.no_cache))
+                                     timesteps=timesteps, use_cache=not args.no_cache, noise_scale=scale))
     except (CheckpointError, RunError, CacheError, FileNotFoundError, ValueError, KeyError) as exc:
         print(f"omega0 eval offline: {exc}", file=sys.stderr)
         return 2

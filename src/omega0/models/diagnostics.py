@@ -159,14 +159,16 @@ def x0_error_high_noise(policy, batch: Mapping, *, generator: torch.Generator | 
 
 @torch.no_grad()
 def sample_chunks(policy, batch: Mapping, samples: int = 1, *, generator: torch.Generator | None = None,
-                  steps: int | None = None) -> torch.Tensor:
+                  steps: int | None = None, noise_scale: float = 1.0) -> torch.Tensor:
     """(N, B, H, 66) normalized chunks from `policy.sample_actions` on the batch as it is (it takes
-    the normalized state, as compute_loss does), noise drawn from `generator`."""
+    the normalized state, as compute_loss does), DDIM's starting noise drawn from `generator`
+    and scaled by `noise_scale` (the sampling temperature)."""
     if samples < 1:
         raise ValueError(f"samples must be >= 1, got {samples}")
     g = _generator(generator)
     B, H, A = torch.as_tensor(batch[ACTION]).shape
-    out = [policy.sample_actions(batch, noise=torch.randn(B, H, A, generator=g), steps=steps) for _ in range(samples)]
+    out = [policy.sample_actions(batch, noise=noise_scale * torch.randn(B, H, A, generator=g), steps=steps)
+           for _ in range(samples)]
     return torch.stack(out)  # (N, B, H, A)
 
 
@@ -227,13 +229,14 @@ METRICS = ("x0_high_noise", "sampled_chunk", "mean_of_samples", "baseline_mean",
 
 @torch.no_grad()
 def evaluate_batch(policy, batch: Mapping, *, timesteps: Sequence[int] | None = None, samples: int = 4,
-                   generator: torch.Generator | None = None, high_noise_draws: int = 1) -> dict:
+                   generator: torch.Generator | None = None, high_noise_draws: int = 1,
+                   noise_scale: float = 1.0) -> dict:
     """Every diagnostic on one batch.
 
     Returns {"frames": valid frames, "x0_by_timestep": {t: Errors}, "x0_high_noise",
     "sampled_chunk", "mean_of_samples", "baseline_mean", "baseline_hold_last": Errors}.
     `samples=0` skips sampling (the two sampled entries are then absent): the cheap part,
-    for training-time validation.
+    for training-time validation. Chunks are sampled at temperature `noise_scale`.
     """
     g = _generator(generator)
     c = condition_batch(policy, batch)
@@ -241,7 +244,7 @@ def evaluate_batch(policy, batch: Mapping, *, timesteps: Sequence[int] | None = 
            "x0_by_timestep": x0_errors(policy, batch, timesteps, generator=g, conditioned=c),
            "x0_high_noise": x0_error_high_noise(policy, batch, generator=g, conditioned=c, draws=high_noise_draws)}
     if samples > 0:
-        chunks = sample_chunks(policy, batch, samples, generator=g)
+        chunks = sample_chunks(policy, batch, samples, generator=g, noise_scale=noise_scale)
         out["sampled_chunk"] = sampled_chunk_mse(policy, batch, chunks=chunks)
         out["mean_of_samples"] = mean_of_samples_mse(policy, batch, chunks=chunks)
     out["baseline_mean"] = mean_baseline(policy, batch)
@@ -270,7 +273,7 @@ def aggregate(results: Sequence[dict]) -> dict:
 
 @torch.no_grad()
 def evaluate(policy, batches: Iterable[Mapping], *, seed: int = 0, timesteps: Sequence[int] | None = None,
-             samples: int = 4, high_noise_draws: int = 1) -> dict:
+             samples: int = 4, high_noise_draws: int = 1, noise_scale: float = 1.0) -> dict:
     """`evaluate_batch` on every batch with one generator seeded by `seed`, pooled (`aggregate`).
 
     Runs in eval mode and restores the policy's mode afterwards.
@@ -280,7 +283,7 @@ def evaluate(policy, batches: Iterable[Mapping], *, seed: int = 0, timesteps: Se
     policy.eval()
     try:
         res = [evaluate_batch(policy, b, timesteps=timesteps, samples=samples, generator=g,
-                              high_noise_draws=high_noise_draws) for b in batches]
+                              high_noise_draws=high_noise_draws, noise_scale=noise_scale) for b in batches]
     finally:
         policy.train(was_training)
     return aggregate(res)
