@@ -93,6 +93,16 @@ def test_a_table_split_over_calls_by_rows(tmp_path):
     assert "ACT" in (out / "main.md").read_text() and "ω-0" not in (out / "main.md").read_text()
     with pytest.raises(ValueError, match="no row.*'bc'.*its rows: act, dp, omega0_ego, omega0_omni"):
         Bench("main", ("pick_and_place",), out, TOY, rows=("bc",))
+    # a checkpoint trained elsewhere joins the table as a row of its own: evaluated alike, never trained
+    ckpt = str(out / "runs" / tables[1]["rows"][0]["run"] / "step-00000002")
+    given = Bench("main", ("pick_and_place",), out, TOY, datasets=(str(data),), rows=("act",), evaluate=evaluate,
+                  given=(("ω-0 shipped", ckpt),))
+    table = run_bench(given)
+    assert [r["key"] for r in table["rows"]] == ["act", "given___0_shipped"]
+    assert given.done == [("evaluate", "given___0_shipped", 0)]
+    assert "ω-0 shipped (given checkpoint)" in markdown(table) and ckpt in markdown(table)
+    with pytest.raises(ValueError, match="not a policy checkpoint"):
+        Bench("main", ("pick_and_place",), out, TOY, given=(("x", str(tmp_path)),))
 
 
 def test_rows_that_build_the_same_model_share_it():

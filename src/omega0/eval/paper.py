@@ -138,6 +138,7 @@ class Bench:
     datasets: tuple[str, ...] = ()  # given datasets (else collected into out/data)
     pretrain: dict = field(default_factory=dict)  # the data table's Stage-2 sources: {"human"|"robot": (DIR, ...)}
     rows: tuple[str, ...] = ()  # row keys to run (empty: every row of the table)
+    given: tuple[tuple[str, str], ...] = ()  # (label, checkpoint dir): extra rows evaluated as they are, not trained
     video: bool = True
     workers: int = 1
     # The three steps, replaceable (tests); defaults run the real commands.
@@ -160,6 +161,9 @@ class Bench:
         unknown_rows = [k for k in self.rows if k not in keys]
         if unknown_rows:
             raise ValueError(f"the {self.table!r} table has no row(s) {unknown_rows}; its rows: {', '.join(keys)}")
+        for label, ckpt in self.given:
+            if not (Path(ckpt) / "config.json").is_file():
+                raise ValueError(f"given row {label!r}: {ckpt} is not a policy checkpoint (no config.json)")
         unknown = set(self.pretrain) - set(PRETRAIN_SOURCES)
         if unknown:
             raise ValueError(f"unknown pre-training source(s) {sorted(unknown)}; known: {PRETRAIN_SOURCES}")
@@ -318,6 +322,10 @@ def run_bench(bench: Bench) -> dict:
     if bench.train is None and any(_latest(out / "runs" / h)[1] < cfg.steps for _, cfg, h, _ in rows):
         ensure_caches([cfg for row, cfg, h, first in rows if row.policy == "omega0" and first == row.key], roots)
     checkpoints: dict[str, Path] = {}
+    for label, ckpt in bench.given:  # evaluated by the same protocol, never trained here
+        key = "given_" + "".join(c if c.isascii() and c.isalnum() else "_" for c in label.lower())
+        rows.append((Row(key, f"{label} (given checkpoint)"), None, f"given:{ckpt}", key))
+        checkpoints[f"given:{ckpt}"] = Path(ckpt)
     results_by_row: dict[str, list] = {}
     for row, cfg, h, _first in rows:
         if h not in checkpoints:
@@ -436,6 +444,10 @@ def markdown(table: dict) -> str:
     lines += ["", f"Tasks: {', '.join(table['tasks'])}; {s['trials']} trials per task and seed, seeds "
                   f"{', '.join(map(str, table['seeds']))}; preset {s['preset']}, {s['steps']} training steps at "
                   f"batch {s['batch_size']}. Best of each column in bold; rows sharing a model share its numbers."]
+    if any(r["run"].startswith("given:") for r in rows):
+        lines += ["", "Rows marked (given checkpoint) were evaluated as they are: trained elsewhere, by another recipe "
+                      "(" + "; ".join(f"{r['label']}: {r['run'][6:]}" for r in rows if r["run"].startswith("given:"))
+                  + ")."]
     return "\n".join(lines) + "\n"
 
 
@@ -498,6 +510,9 @@ def register(subparsers, name: str, help_text: str) -> None:
                    help="data table: Stage-2 human-motion data (`omega0 human replay --out DIR`; repeatable)")
     p.add_argument("--pretrain-robot", action="append", default=[], metavar="DIR",
                    help="data table: Stage-2 robot data of tasks that are not evaluated (repeatable)")
+    p.add_argument("--given-row", action="append", default=[], metavar="LABEL=DIR",
+                   help="also evaluate this trained checkpoint by the table's protocol, as a row of its own "
+                        "(not trained by the table's recipe; repeatable)")
     p.add_argument("--max-steps", type=int, default=None, help="cap on control steps per trial")
     p.add_argument("--no-video", action="store_true")
     p.add_argument("--workers", type=int, default=1, help="processes for collection and rollouts")
@@ -532,7 +547,14 @@ def _main(args) -> int:
                 raise UsageError(f"--{name.replace('_', '-')} must be >= 1, got {v}")
             scale = replace(scale, **{name: v})
     rows = tuple(k.strip() for k in args.rows.split(",") if k.strip())
+    given = []
+    for spec in args.given_row:
+        label, sep, ckpt = spec.partition("=")
+        if not sep or not label.strip() or not ckpt.strip():
+            raise UsageError(f"--given-row must be LABEL=DIR, got {spec!r}")
+        given.append((label.strip(), ckpt.strip()))
     bench = Bench(table=args.table, tasks=_tasks(args.tasks), out=Path(args.out), scale=scale, seeds=seeds, rows=rows,
+                  given=tuple(given),
                   datasets=tuple(args.dataset), video=not args.no_video, workers=max(1, args.workers),
                   pretrain={k: tuple(v) for k, v in (("human", args.pretrain_human), ("robot", args.pretrain_robot))
                             if v})
