@@ -443,12 +443,22 @@ def _resolve_embodiment(info: dict, embodiment: str | Embodiment | None, info_pa
     return emb
 
 
-def _read_episodes(root: Path, info: dict) -> list[dict]:
+def read_episode_stats(root: str | Path, keys) -> list[dict[str, dict]]:
+    """Per episode (in order), the episode table's stored statistics of `keys`: {key: {stat: value}}
+    (the `stats/<key>/<stat>` columns, as the writer computed them)."""
+    root = Path(root)
+    info = json.loads((root / INFO_PATH).read_text())
+    rows = _read_episodes(root, info, stats=True)
+    return [{k: {c.split("/", 2)[2]: v for c, v in r.items() if c.startswith(f"stats/{k}/")} for k in keys}
+            for r in rows]
+
+
+def _read_episodes(root: Path, info: dict, stats: bool = False) -> list[dict]:
     files = sorted((root / EPISODES_DIR).glob("chunk-*/file-*.parquet"))
     rows: list[dict] = []
     for path in files:
         table = read_parquet(path)
-        keep = [c for c in table.column_names if not c.startswith("stats/")]
+        keep = [c for c in table.column_names if stats or not c.startswith("stats/")]
         rows.extend(table.select(keep).to_pylist())
     total = int(info["total_episodes"])
     rows = [r for r in rows if int(r["episode_index"]) < total]  # rows past the commit point: partial

@@ -10,8 +10,9 @@ from pathlib import Path
 from tqdm import tqdm
 
 from omega0.data.dataset import OmegaDataset
-from omega0.data.format import DatasetMeta
+from omega0.data.format import DatasetMeta, read_episode_stats
 from omega0.data.keys import ACTION, SMPL, STATE
+from omega0.data.stats import IMAGE_STAT_NAMES
 from omega0.data.writer import DatasetWriter, video_config_from_info
 
 
@@ -20,7 +21,8 @@ def merge_datasets(out: str | os.PathLike, inputs, progress: bool = True) -> int
 
     The inputs must agree on embodiment, fps, views and image size; episodes keep their task
     strings and stage marks. Videos encoded as the first input's are copied packet by packet (no
-    re-encoding, the slow part: the merged frames are the inputs' exactly); others are encoded again.
+    re-encoding, the slow part: the merged frames are the inputs' exactly) with their episodes'
+    stored image statistics, so that none is decoded; others are decoded and encoded again.
     """
     out = Path(out)
     if out.exists():
@@ -58,15 +60,17 @@ def merge_datasets(out: str | os.PathLike, inputs, progress: bool = True) -> int
             for p, m in zip(inputs, metas, strict=True):
                 ds = OmegaDataset(p, views=tuple(m.views), load_future=False)
                 copy = _same_encoding(m, first)  # copy the videos' packets, or decode and encode
-                for idx in range(m.num_episodes):
-                    keys = [*m.views, STATE, ACTION] + ([SMPL] if has_smpl else [])  # frames: for the stats
+                stats = read_episode_stats(p, m.views) if copy else None
+                stored = copy and all(set(e[k]) == set(IMAGE_STAT_NAMES) for e in stats for k in m.views)
+                for idx in range(m.num_episodes):  # frames are read only to compute stats not stored
+                    keys = ([] if stored else [*m.views]) + [STATE, ACTION] + ([SMPL] if has_smpl else [])
                     arrays = ds.read_episode(idx, keys=keys + ["task", "stages"])
                     rec = {k: arrays[k] for k in keys}
                     rec["task"] = arrays["task"]
                     if arrays.get("stages") is not None:
                         rec["stages"] = arrays["stages"]
-                    encoded = _cut_videos(m, idx, tmp, first.fps) if copy else None
-                    writer.add_episode(rec, encoded=encoded)
+                    writer.add_episode(rec, encoded=_cut_videos(m, idx, tmp, first.fps) if copy else None,
+                                       image_stats=stats[idx] if stored else None)
                     n += 1
                     bar.update(1)
             bar.close()

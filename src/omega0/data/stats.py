@@ -134,12 +134,19 @@ def image_stats_dict(frames: np.ndarray, max_frames: int = 32) -> dict[str, list
     return out
 
 
-def episode_stats_columns(arrays: dict[str, np.ndarray],
-                          images: dict[str, np.ndarray] | None = None) -> dict[str, list]:
-    """Per-episode stats as the episode table's `stats/<key>/<stat>` columns (LeRobot's layout)."""
+IMAGE_STAT_NAMES = ("min", "max", "mean", "std", *QUANTILE_NAMES, "count")
+
+
+def episode_stats_columns(arrays: dict[str, np.ndarray], images: dict[str, np.ndarray] | None = None,
+                          image_stats: dict[str, dict] | None = None) -> dict[str, list]:
+    """Per-episode stats as the episode table's `stats/<key>/<stat>` columns (LeRobot's layout);
+    `image_stats`: views' stats computed before (`image_stats_dict`'s form), used as they are."""
     cols = {}
     for key, frames in (images or {}).items():
         for stat, v in image_stats_dict(frames).items():
+            cols[f"stats/{key}/{stat}"] = v
+    for key, st in (image_stats or {}).items():
+        for stat, v in st.items():
             cols[f"stats/{key}/{stat}"] = v
     for key, a in arrays.items():
         a = np.asarray(a)

@@ -55,7 +55,7 @@ from omega0.data.format import (
     tasks_table,
 )
 from omega0.data.keys import ACTION, DEPTH_EXO, IMAGE_EGO, IMAGE_EXO, SMPL, SMPL_DIM, STATE, TASK, VIEW_KEYS
-from omega0.data.stats import episode_stats_columns
+from omega0.data.stats import IMAGE_STAT_NAMES, episode_stats_columns
 from omega0.data.video import VideoConfig, append_video, count_frames, encode_video, truncate_video
 from omega0.embodiment import HAND_COMMAND_DIM, LATENT_DIM, get_embodiment
 from omega0.fileio import atomic_write_json
@@ -256,13 +256,19 @@ class DatasetWriter:
             atomic_write_parquet(path, table.slice(0, rows))
 
     # ----------------------------------------------------------------------------- writing
-    def _check_episode(self, ep: dict, encoded: dict) -> int:
+    def _check_episode(self, ep: dict, encoded: dict, image_stats: dict) -> int:
         if not isinstance(ep, dict):
             raise TypeError(f"an episode is a dict of arrays, got {type(ep).__name__}")
         idx = self.info["total_episodes"]
         where = f"episode {idx}"
+        for key, st in image_stats.items():
+            if key not in encoded:
+                raise ValueError(f"{where}: image_stats for {key!r}, which is not an encoded view of this episode")
+            if not isinstance(st, dict) or set(st) != set(IMAGE_STAT_NAMES):
+                raise ValueError(f"{where}: image_stats[{key!r}] must hold {list(IMAGE_STAT_NAMES)}, got "
+                                 f"{sorted(st) if isinstance(st, dict) else type(st).__name__}")
         for key in (STATE, ACTION) + self.views:
-            if key not in ep:
+            if key not in ep and key not in image_stats:
                 raise ValueError(f"{where}: missing {key!r}")
         task = ep.get(TASK)
         if not isinstance(task, str) or not task.strip():
@@ -300,6 +306,8 @@ class DatasetWriter:
             if n != T:
                 raise ValueError(f"{where}: the encoded {key!r} video {path} has {n} frames, the episode {T}")
         for key in self.views:
+            if key not in ep:  # encoded, its stats given
+                continue
             a = np.asarray(ep[key])
             want = (T, h, w) if key == DEPTH_EXO else (T, h, w, 3)
             dtype = np.uint16 if key == DEPTH_EXO else np.uint8
@@ -315,17 +323,21 @@ class DatasetWriter:
                 raise ValueError(f"{where}: stage marks must be one 0/1 per stage name, got {stages!r}")
         return T
 
-    def add_episode(self, ep: dict, encoded: dict[str, Path] | None = None) -> int:
+    def add_episode(self, ep: dict, encoded: dict[str, Path] | None = None,
+                    image_stats: dict[str, dict] | None = None) -> int:
         """Append one episode (see the module docstring for the keys); returns its index.
 
         `encoded`: views already encoded as this dataset encodes them (view key -> an MP4 of the
         episode's frames alone, e.g. cut out of another dataset by `extract_video`), appended as
-        they are instead of encoding `ep`'s frames (which still give the episode's image
-        statistics); the files are consumed."""
+        they are instead of encoding `ep`'s frames; the files are consumed. The episode's image
+        statistics come from `ep`'s frames, or, for an encoded view whose frames `ep` leaves out,
+        from `image_stats` (view key -> the stats the source computed, `stats.image_stats_dict`'s
+        form), so that nothing is decoded."""
         if self._closed:
             raise RuntimeError("DatasetWriter is closed")
         encoded = dict(encoded or {})
-        T = self._check_episode(ep, encoded)  # 1.
+        image_stats = dict(image_stats or {})
+        T = self._check_episode(ep, encoded, image_stats)  # 1.
         slot = self._plan(T)
         self._mark_pending(slot)  # 2.
         staged = {**self._encode_views(ep, skip=encoded), **encoded}
@@ -333,7 +345,7 @@ class DatasetWriter:
         task_index = self.tasks.index(task) if task in self.tasks else len(self.tasks)
         self._append_frames(ep, slot, task_index)  # 3.
         video_columns = self._append_videos(slot, staged)
-        self._append_episode_row(ep, slot, task_index, video_columns)  # 4.
+        self._append_episode_row(ep, slot, task_index, video_columns, image_stats)  # 4.
         if task_index == len(self.tasks):
             self.tasks.append(task)
             atomic_write_parquet(self.root / TASKS_PATH, tasks_table(self.tasks))
@@ -405,7 +417,8 @@ class DatasetWriter:
             columns[f"videos/{key}/to_timestamp"] = from_ts + slot.length / self.fps
         return columns
 
-    def _append_episode_row(self, ep: dict, slot: _Slot, task_index: int, video_columns: dict) -> None:
+    def _append_episode_row(self, ep: dict, slot: _Slot, task_index: int, video_columns: dict,
+                            image_stats: dict) -> None:
         """The episode table <- its old rows + this episode's (locations, stage marks, per-episode stats)."""
         T, idx, from_index = slot.length, slot.index, slot.from_index
         stages = ep.get("stages")
@@ -432,7 +445,8 @@ class DatasetWriter:
                     "index": np.arange(from_index, from_index + T),
                     "task_index": np.full(T, task_index),
                 },
-                images={k: np.asarray(ep[k]) for k in self.views},
+                images={k: np.asarray(ep[k]) for k in self.views if k in ep},
+                image_stats={k: image_stats[k] for k in self.views if k not in ep},
             ),
         }
         eps_path = slot.episodes_path(self.root)
