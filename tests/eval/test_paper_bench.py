@@ -30,9 +30,14 @@ def test_main_table_end_to_end_and_resume(tmp_path):
     table = run_bench(bench)
     keys = [r.key for r in TABLES["main"]]
     assert [r["key"] for r in table["rows"]] == keys
-    assert [d[0] for d in bench.done] == ["train", "evaluate"] * 4
+    # the synthetic instructions all take the ego view under Omni: ω-0 Omni is ω-0 Ego's model and trials
+    assert [d[:2] for d in bench.done] == [(a, k) for k in keys[:3] for a in ("train", "evaluate")]
+    assert table["rows"][3]["same_model_as"] == "omega0_ego"
+    assert {k: v for k, v in table["rows"][3].items() if k not in ("key", "label", "same_model_as", "paper")} == {
+        k: v for k, v in table["rows"][2].items() if k not in ("key", "label", "same_model_as", "paper")}
     for key in keys:
-        assert (out / "rows" / key / "seed-0" / "videos" / "pick_and_place.mp4").stat().st_size > 1000
+        if key != "omega0_omni":
+            assert (out / "rows" / key / "seed-0" / "videos" / "pick_and_place.mp4").stat().st_size > 1000
         assert (out / "rows" / key / "trials.csv").is_file()
     md = (out / "main.md").read_text()
     assert all(r.label in md for r in TABLES["main"]) and "**" in md and "79.1 / 35.8 / 88.7" in md
@@ -65,8 +70,9 @@ def test_ablation_table_collects_trains_each_row_and_formats(tmp_path):
     bench = Bench("ablation", ("pick_and_place",), out, TOY, collect=collect, evaluate=evaluate, seeds=(0, 5))
     table = run_bench(bench)
     assert collected == ["pick_and_place"]
-    assert sum(d[0] == "train" for d in bench.done) == 7  # on tiny every switch changes the model
-    assert sum(d[0] == "evaluate" for d in bench.done) == 14  # 7 rows x 2 seeds
+    # on tiny every switch changes the model, but Omni's: the synthetic instructions take the ego view
+    assert sum(d[0] == "train" for d in bench.done) == 6
+    assert sum(d[0] == "evaluate" for d in bench.done) == 12  # 6 models x 2 seeds; Omni reuses Ego's trials
     by = {r["key"]: r for r in table["rows"]}
     assert by["no_rtc"]["success_rate"] == 100.0 and by["omega0_ego"]["success_rate"] == 0.0
     assert by["no_rtc"]["trials"] == 2 and by["no_rtc"]["sr_ci95"] == pytest.approx(wilson(2, 2))
@@ -94,7 +100,9 @@ def test_a_table_split_over_calls_by_rows(tmp_path):
     with pytest.raises(ValueError, match="no row.*'bc'.*its rows: act, dp, omega0_ego, omega0_omni"):
         Bench("main", ("pick_and_place",), out, TOY, rows=("bc",))
     # a checkpoint trained elsewhere joins the table as a row of its own: evaluated alike, never trained
-    ckpt = str(out / "runs" / tables[1]["rows"][0]["run"] / "step-00000002")
+    import shutil
+
+    ckpt = str(shutil.copytree(out / "runs" / tables[1]["rows"][0]["run"] / "step-00000002", tmp_path / "elsewhere"))
     given = Bench("main", ("pick_and_place",), out, TOY, datasets=(str(data),), rows=("act",), evaluate=evaluate,
                   given=(("ω-0 shipped", ckpt),))
     table = run_bench(given)
@@ -111,6 +119,11 @@ def test_rows_that_build_the_same_model_share_it():
     rows = {r.key: r for r in TABLES["ablation"]}
     h = {k: config_hash(row_config(bench, r, ["/data"])) for k, r in rows.items()}
     assert h["no_vlm_prefix"] == h["omega0_ego"] and len(set(h.values())) == 6
+    # given the data's instructions, Ego and Omni share a model where Omni picks the ego view for all
+    ego, omni = (row_config(bench, r, ["/data"]) for r in (rows["omega0_ego"], TABLES["main"][3]))
+    apple, drawer = ["pick the apple and place it into the basket"], ["put the apple in the drawer and close it"]
+    assert config_hash(ego, apple) == config_hash(omni, apple) and config_hash(ego) != config_hash(omni)
+    assert config_hash(ego, apple + drawer) != config_hash(omni, apple + drawer)
     tiny = Bench("ablation", ("pick_and_place",), "unused", TOY)
     assert config_hash(row_config(tiny, rows["no_vlm_prefix"], ["/d"])) != config_hash(
         row_config(tiny, rows["omega0_ego"], ["/d"]))

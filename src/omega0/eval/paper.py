@@ -7,8 +7,9 @@ data (`omega0 train stage3` at the scale's preset and steps; ω-0 rows with the 
 self-supervised V-JEPA weights where the preset has them, baselines from scratch) and
 evaluated with the same protocol: the same tasks, `trials` per task, trial i of seed s on
 layout seed s+i for every row, through `omega0 eval rollout`'s own code. Rows whose training
-configurations coincide at a preset (e.g. "w/o VLM prefix" on `sim`, which has no VLM prefix)
-share one trained model, and the table says so.
+configurations coincide at a preset (e.g. "w/o VLM prefix" on `sim`, which has no VLM prefix;
+ω-0 Omni on tasks where it picks the ego view) share one trained model and its trials (the
+rollouts are deterministic), and the table says so.
 
     DIR/data/<task>/                  demonstrations (`omega0 sim collect`), unless --dataset
     DIR/runs/<hash>/                  one training run per distinct configuration
@@ -275,14 +276,21 @@ def _shipped_vision(preset: str) -> str | None:
     return str(d) if d.is_dir() else None
 
 
-def config_hash(cfg) -> str:
-    """Of the resolved training and model configs: rows that build the same run share it."""
+def config_hash(cfg, instructions=None) -> str:
+    """Of the resolved training and model configs: rows that build the same run share it. Given the
+    data's `instructions`, an ω-0 row's view mode counts only by the view it picks for each (on
+    tasks where Omni picks the ego view, ω-0 Omni trains and acts as ω-0 Ego does)."""
     d = cfg.to_dict()
     d.pop("model_overrides")
     if cfg.policy == "omega0":
         from omega0.training.recipes import model_config
 
-        d["model_config"] = model_config(cfg).to_dict()
+        mc = model_config(cfg)
+        d["model_config"] = mc.to_dict()
+        if instructions is not None:
+            for name in ("view_mode", "task_views", "default_view"):
+                d["model_config"].pop(name)
+            d["views"] = {i: mc.view_for_task(i) for i in sorted(instructions)}
     else:
         from omega0.training.baselines import baseline_model_config
 
@@ -310,6 +318,9 @@ def run_bench(bench: Bench) -> dict:
             roots.append(str(root))
     if bench.pretrain.get("robot"):
         check_no_task_leakage(bench.pretrain["robot"], roots)
+    from omega0.data.format import DatasetMeta
+
+    instructions = sorted({t for r in roots for t in DatasetMeta.load(r).tasks})
     rows, first_of, pretrain = [], {}, {}
     for row in bench.selected:
         init = None
@@ -317,11 +328,12 @@ def run_bench(bench: Bench) -> dict:
             pretrain[row.key] = _pretrain_run(bench, row, roots)
             init = str(pretrain[row.key][2])
         cfg = row_config(bench, row, roots, init_from=init)
-        h = config_hash(cfg)
+        h = config_hash(cfg, instructions)
         rows.append((row, cfg, h, first_of.setdefault(h, row.key)))
     if bench.train is None and any(_latest(out / "runs" / h)[1] < cfg.steps for _, cfg, h, _ in rows):
         ensure_caches([cfg for row, cfg, h, first in rows if row.policy == "omega0" and first == row.key], roots)
     checkpoints: dict[str, Path] = {}
+    evaluated: dict[str, list] = {}  # a checkpoint's trials on a seed, for rows that share the model
     for label, ckpt in bench.given:  # evaluated by the same protocol, never trained here
         key = "given_" + "".join(c if c.isascii() and c.isalnum() else "_" for c in label.lower())
         rows.append((Row(key, f"{label} (given checkpoint)"), None, f"given:{ckpt}", key))
@@ -346,10 +358,13 @@ def run_bench(bench: Bench) -> dict:
             d = out / "rows" / row.key / f"seed-{seed}"
             marker = d / "done.json"
             want = {"checkpoint": str(ckpt), "tasks": list(bench.tasks), "trials": s.trials, "seed": seed}
+            same = json.dumps(want, sort_keys=True)
             if marker.is_file() and json.loads(marker.read_text()) == want:
                 from omega0.eval.metrics import read_trials_csv
 
                 res = read_trials_csv(d / "trials.csv")
+            elif same in evaluated:  # the same checkpoint, tasks and seed: a deterministic rollout's same trials
+                res = evaluated[same]
             else:
                 d.mkdir(parents=True, exist_ok=True)
                 res = evaluate(ckpt, bench.tasks, s.trials, seed, d, s, bench.video and k == 0, bench.workers)
@@ -357,6 +372,7 @@ def run_bench(bench: Bench) -> dict:
                 atomic_write_json(d / "report.json", score_trials(res), indent=2)
                 atomic_write_json(marker, want, indent=2)
                 bench.done.append(("evaluate", row.key, seed))
+            evaluated[same] = res
             trials += [TrialResult(r.task, k * s.trials + r.trial, tuple(r.completed)) for r in res]
         write_trials_csv(out / "rows" / row.key / "trials.csv", trials)
         results_by_row[row.key] = trials
