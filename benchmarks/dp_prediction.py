@@ -40,7 +40,8 @@ def toy_batch(B: int, size: int, state_dim: int, action_dim: int, horizon: int, 
             "action_is_pad": torch.zeros(B, horizon, dtype=torch.bool), TASK: ["toy"] * B}
 
 
-def run(prediction: str, preset: str, steps: int, B: int) -> dict:
+def run(prediction: str, preset: str, steps: int, B: int) -> tuple[dict, float]:
+    """(the row, predicting-the-mean's MSE on the same batch)."""
     emb = get_embodiment("g1_dex3")
     rng = np.random.default_rng(0)
     action = rng.normal(size=(200, emb.action_dim)).astype(np.float32)
@@ -63,9 +64,10 @@ def run(prediction: str, preset: str, steps: int, B: int) -> dict:
     obs = {k: v for k, v in batch.items() if k not in (ACTION, "action_is_pad")}
     noise = torch.randn(B, cfg.horizon, emb.action_dim, generator=torch.Generator().manual_seed(1))
     chunk = policy.sample_actions(obs, noise=noise)
-    return {"prediction": prediction, "final_loss": float(loss.detach()), "train_seconds": round(seconds, 1),
-            "sampled_chunk_mse": float(((chunk - batch[ACTION]) ** 2).mean()),
-            "max_abs_action": float(chunk.abs().max()), "_target": batch[ACTION]}
+    row = {"prediction": prediction, "final_loss": float(loss.detach()), "train_seconds": round(seconds, 1),
+           "sampled_chunk_mse": float(((chunk - batch[ACTION]) ** 2).mean()),
+           "max_abs_action": float(chunk.abs().max())}
+    return row, float((batch[ACTION] ** 2).mean())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -76,9 +78,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
-    rows = [run(p, args.preset, args.steps, args.batch) for p in ("epsilon", "sample")]
-    mean_mse = float((rows[0].pop("_target") ** 2).mean())
-    rows[1].pop("_target")
+    (eps_row, mean_mse), (x0_row, _) = (run(p, args.preset, args.steps, args.batch) for p in ("epsilon", "sample"))
+    rows = [eps_row, x0_row]
     out = {"rows": rows, "mean_baseline_mse": mean_mse, "preset": args.preset, "steps": args.steps,
            "batch": args.batch}
     if args.json:

@@ -65,6 +65,7 @@ class Row:
     overrides: tuple[str, ...] = ()  # TrainConfig overrides (model.* included)
     paper: tuple[float, float, float] | None = None  # the paper's SR (%), score (of 41), progress (%)
     pretrain: tuple[str, ...] = ()  # Stage 2 first, on these pre-training sources ("human", "robot")
+    checkpoint: str | None = None  # a given row: this trained checkpoint, evaluated as it is (never trained here)
 
     @property
     def policy(self) -> str:
@@ -336,7 +337,7 @@ def run_bench(bench: Bench) -> dict:
     evaluated: dict[str, list] = {}  # a checkpoint's trials on a seed, for rows that share the model
     for label, ckpt in bench.given:  # evaluated by the same protocol, never trained here
         key = "given_" + "".join(c if c.isascii() and c.isalnum() else "_" for c in label.lower())
-        rows.append((Row(key, f"{label} (given checkpoint)"), None, f"given:{ckpt}", key))
+        rows.append((Row(key, f"{label} (given checkpoint)", checkpoint=ckpt), None, f"given:{ckpt}", key))
         checkpoints[f"given:{ckpt}"] = Path(ckpt)
     results_by_row: dict[str, list] = {}
     for row, cfg, h, _first in rows:
@@ -430,7 +431,8 @@ def build_table(bench: Bench, rows, results_by_row) -> dict:
         rep = score_trials(res)
         n, k = len(res), sum(r.success for r in res)
         out_rows.append({
-            "key": row.key, "label": row.label, "run": h, "same_model_as": None if first == row.key else first,
+            "key": row.key, "label": row.label, "run": h, "checkpoint": row.checkpoint,
+            "same_model_as": None if first == row.key else first,
             "success_rate": rep["overall"]["success_rate"], "sr_ci95": wilson(k, n), "trials": n,
             "score": rep["overall"]["score"], "score_max": rep["overall"]["score_max"],
             "progress": rep["overall"]["progress"], "tasks": rep["tasks"], "paper": row.paper,
@@ -460,9 +462,10 @@ def markdown(table: dict) -> str:
     lines += ["", f"Tasks: {', '.join(table['tasks'])}; {s['trials']} trials per task and seed, seeds "
                   f"{', '.join(map(str, table['seeds']))}; preset {s['preset']}, {s['steps']} training steps at "
                   f"batch {s['batch_size']}. Best of each column in bold; rows sharing a model share its numbers."]
-    if any(r["run"].startswith("given:") for r in rows):
+    given = [r for r in rows if r.get("checkpoint")]
+    if given:
         lines += ["", "Rows marked (given checkpoint) were evaluated as they are: trained elsewhere, by another recipe "
-                      "(" + "; ".join(f"{r['label']}: {r['run'][6:]}" for r in rows if r["run"].startswith("given:"))
+                      "(" + "; ".join(f"{r['label']}: {r['checkpoint']}" for r in given)
                   + ")."]
     return "\n".join(lines) + "\n"
 
