@@ -9,7 +9,7 @@ import pytest
 
 pytest.importorskip("mujoco")
 
-from omega0.eval.paper import TABLES, Bench, Scale, config_hash, markdown, row_config, run_bench, wilson  # noqa: E402
+from omega0.eval.paper import SCALES, TABLES, Bench, Scale, config_hash, markdown, row_config, run_bench, wilson  # noqa: E402
 
 TOY = Scale(preset="tiny", steps=2, batch_size=2, trials=1, max_steps=2, train=("tensorboard=false", "val_batches=1"))
 
@@ -96,6 +96,9 @@ def test_a_table_split_over_calls_by_rows(tmp_path):
     assert [r["key"] for r in tables[0]["rows"]] == ["dp"] and [r["key"] for r in tables[1]["rows"]] == ["act"]
     assert [d[:2] for d in calls[0].done] == [("train", "dp"), ("evaluate", "dp")]
     assert [r["key"] for r in tables[2]["rows"]] == ["act", "dp"] and calls[2].done == []  # the table's order
+    # each row carries its checkpoint's held-out validation; the baselines have no x0-at-high-noise metric
+    assert all("action_mse" in r["val"] and "x0_high_noise" not in r["val"] for r in tables[2]["rows"])
+    assert "| held-out chunk MSE |" in markdown(tables[2]) and "t ≥ 900" not in markdown(tables[2])
     assert "ACT" in (out / "main.md").read_text() and "ω-0" not in (out / "main.md").read_text()
     with pytest.raises(ValueError, match="no row.*'bc'.*its rows: act, dp, omega0_ego, omega0_omni"):
         Bench("main", ("pick_and_place",), out, TOY, rows=("bc",))
@@ -127,6 +130,30 @@ def test_rows_that_build_the_same_model_share_it():
     tiny = Bench("ablation", ("pick_and_place",), "unused", TOY)
     assert config_hash(row_config(tiny, rows["no_vlm_prefix"], ["/d"])) != config_hash(
         row_config(tiny, rows["omega0_ego"], ["/d"]))
+
+
+def test_markdown_shows_held_out_validation_lowest_in_bold():
+    def row(key, sr, val):
+        return {"key": key, "label": key, "same_model_as": None, "sr_ci95": (0.0, 50.0), "success_rate": sr,
+                "score": 0.0, "score_max": 3, "progress": 0.0, "paper": None, "val": val}
+
+    table = {"rows": [row("a", 10.0, {"action_mse": 0.25, "x0_high_noise": 0.5}), row("b", 0.0, {"action_mse": 0.125}),
+                      row("given", 0.0, None)],
+             "tasks": ["pick_and_place"], "seeds": [0], "scale": {"trials": 1, "preset": "sim", "steps": 2,
+                                                                  "batch_size": 2}}
+    lines = markdown(table).splitlines()
+    assert "| held-out chunk MSE | held-out x0, t ≥ 900 |" in lines[0]
+    assert lines[2].endswith("| 0.250 | **0.500** | – |") and lines[3].endswith("| **0.125** | – | – |")
+    assert lines[4].endswith("| – | – | – |")
+
+
+def test_full_scale_omega0_rows_sample_at_temperature_zero():
+    from omega0.training.recipes import model_config
+
+    bench = Bench("main", ("pick_and_place",), "unused", SCALES["full"])
+    ego, act = (row_config(bench, r, ["/data"]) for r in (TABLES["main"][2], TABLES["main"][0]))
+    assert model_config(ego).diffusion.sample_noise_scale == 0.0 and ego.steps == 20_000 and act.lr == 1e-3
+    assert not any("sample_noise_scale" in kv for kv in act.model_overrides)
 
 
 def test_wilson_interval():

@@ -15,8 +15,9 @@ rollouts are deterministic), and the table says so.
     DIR/runs/<hash>/                  one training run per distinct configuration
     DIR/rows/<row>/seed-<s>/          trials.csv, report.json, videos/<task>.mp4 (first seed)
     DIR/rows/<row>/trials.csv         every trial of the row (trial = seed index x trials + i)
-    DIR/<table>.md, <table>.json      the table: rows x (SR [95 % CI], score, progress), best in
-                                      bold, the paper's numbers beside them
+    DIR/<table>.md, <table>.json      the table: rows x (SR [95 % CI], score, progress, the held-out
+                                      validation of the row's checkpoint), best in bold, the
+                                      paper's numbers beside them
     DIR/<table>_trials.csv            row,task,trial,stage,completed
     DIR/plots/<table>_<metric>.png    per-task bars, one per row
 
@@ -111,7 +112,8 @@ PRETRAIN_SOURCES = ("human", "robot")
 class Scale:
     """How big a table's runs are. `quick` is sized to finish one table on a few tasks within an
     hour on a 2-core CPU; `full` is the learning recipe's Stage 3 (scripts/train_sim_policy.py:
-    20,000 steps at batch 32, lr 1e-3 after 300 warm-up steps), for every row alike."""
+    20,000 steps at batch 32, lr 1e-3 after 300 warm-up steps), for every row alike, and the ω-0 rows
+    sample at its temperature 0 (the baselines have no such setting)."""
 
     preset: str = "sim"
     episodes: int = 60  # demonstrations collected per task (without --dataset)
@@ -122,11 +124,14 @@ class Scale:
     trials: int = 10
     max_steps: int | None = None  # per trial (None: the task's time limit)
     train: tuple[str, ...] = ()  # further TrainConfig overrides for every row
+    omega0: tuple[str, ...] = ()  # and for the ω-0 rows only
 
 
 SCALES = {
     "quick": Scale(episodes=10, steps=300, batch_size=16, trials=3),
-    "full": Scale(steps=20_000, train=("lr=1e-3", "warmup_steps=300", "val_every=2000", "save_every=2000")),
+    # the recipe's ω-0 acts at sampling temperature 0 (README, "Learning on the benchmark", item 7)
+    "full": Scale(steps=20_000, train=("lr=1e-3", "warmup_steps=300", "val_every=2000", "save_every=2000"),
+                  omega0=("model.diffusion.sample_noise_scale=0",)),
 }
 
 
@@ -241,7 +246,7 @@ def row_config(bench: Bench, row: Row, roots: list[str], stage: str = "stage3", 
     if init_from is not None:
         overrides.append(f"init_from={init_from}")
     if row.policy == "omega0":
-        overrides.append("build_caches=true")
+        overrides += [*s.omega0, "build_caches=true"]
         vision = _shipped_vision(s.preset)
         if vision and "model.image_encoder=wan" not in row.overrides:
             overrides.append(f"vision_init={vision}")
@@ -340,6 +345,7 @@ def run_bench(bench: Bench) -> dict:
         rows.append((Row(key, f"{label} (given checkpoint)", checkpoint=ckpt), None, f"given:{ckpt}", key))
         checkpoints[f"given:{ckpt}"] = Path(ckpt)
     results_by_row: dict[str, list] = {}
+    validation: dict[str, dict | None] = {}
     for row, cfg, h, _first in rows:
         if h not in checkpoints:
             run_dir = out / "runs" / h
@@ -354,6 +360,7 @@ def run_bench(bench: Bench) -> dict:
                 bench.done.append(("train", row.key))
             checkpoints[h] = ckpt
         ckpt = checkpoints[h]
+        validation[row.key] = held_out_validation(ckpt)
         trials = []
         for k, seed in enumerate(bench.seeds):
             d = out / "rows" / row.key / f"seed-{seed}"
@@ -377,7 +384,7 @@ def run_bench(bench: Bench) -> dict:
             trials += [TrialResult(r.task, k * s.trials + r.trial, tuple(r.completed)) for r in res]
         write_trials_csv(out / "rows" / row.key / "trials.csv", trials)
         results_by_row[row.key] = trials
-    table = build_table(bench, rows, results_by_row)
+    table = build_table(bench, rows, results_by_row, validation)
     write_outputs(bench, table, results_by_row)
     return table
 
@@ -422,7 +429,23 @@ def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return (100.0 * max(0.0, mid - half), 100.0 * min(1.0, mid + half))
 
 
-def build_table(bench: Bench, rows, results_by_row) -> dict:
+# The held-out metrics a row's table shows, of its checkpoint's last validation: the sampled chunk
+# (every policy, as it acts) and ω-0's x0 at high noise (the part only the observation can give).
+VALIDATION_COLUMNS = (("action_mse", "held-out chunk MSE"), ("x0_high_noise", "held-out x0, t ≥ 900"))
+
+
+def held_out_validation(checkpoint: Path) -> dict | None:
+    """The validation metrics the trainer stored with `checkpoint` (None for a checkpoint without
+    trainer state, e.g. a given row's exported policy)."""
+    state = Path(checkpoint) / "trainer_state.json"
+    if not state.is_file():
+        return None
+    val = json.loads(state.read_text()).get("val")
+    return {k: float(v) for k, v in val.items()} if val else None
+
+
+def build_table(bench: Bench, rows, results_by_row, validation=None) -> dict:
+    """validation: row key -> its checkpoint's held-out metrics (held_out_validation), or None."""
     from omega0.eval.metrics import score_trials
 
     out_rows = []
@@ -436,32 +459,50 @@ def build_table(bench: Bench, rows, results_by_row) -> dict:
             "success_rate": rep["overall"]["success_rate"], "sr_ci95": wilson(k, n), "trials": n,
             "score": rep["overall"]["score"], "score_max": rep["overall"]["score_max"],
             "progress": rep["overall"]["progress"], "tasks": rep["tasks"], "paper": row.paper,
+            "val": (validation or {}).get(row.key),
         })
     return {"table": bench.table, "tasks": list(bench.tasks), "seeds": list(bench.seeds),
             "scale": dataclasses.asdict(bench.scale), "rows": out_rows}
 
 
 def markdown(table: dict) -> str:
-    """The paper's layout: one row per variant, SR / score / progress, the best of each in bold."""
+    """The paper's layout: one row per variant, SR / score / progress, the best of each in bold;
+    then the held-out validation metrics any row has (lower is better, the best in bold)."""
     rows = table["rows"]
     best = {m: max(r[m] for r in rows) for m in ("success_rate", "score", "progress")}
+    val_cols = [(k, name) for k, name in VALIDATION_COLUMNS if any(k in (r.get("val") or {}) for r in rows)]
+    best_val = {k: min(r["val"][k] for r in rows if k in (r.get("val") or {})) for k, _ in val_cols}
 
     def cell(r, m, fmt):
         text = format(r[m], fmt)
         return f"**{text}**" if r[m] == best[m] else text
 
+    def val_cell(r, k):
+        v = (r.get("val") or {}).get(k)
+        if v is None:
+            return "–"
+        return f"**{v:.3f}**" if v == best_val[k] else f"{v:.3f}"
+
     lines = [f"| variant | SR (%) [95 % CI] | score (of {rows[0]['score_max']}) | progress (%) "
-             "| paper: SR / score (of 41) / progress |", "|---|---:|---:|---:|---:|"]
+             + "".join(f"| {name} " for _, name in val_cols) + "| paper: SR / score (of 41) / progress |",
+             "|---|---:|---:|---:|" + "---:|" * len(val_cols) + "---:|"]
     for r in rows:
         lo, hi = r["sr_ci95"]
         label = r["label"] + (f" (same model as {r['same_model_as']})" if r["same_model_as"] else "")
         paper = " / ".join(f"{v:g}" for v in r["paper"]) if r["paper"] else "–"
         lines.append(f"| {label} | {cell(r, 'success_rate', '.1f')} [{lo:.0f}–{hi:.0f}] | {cell(r, 'score', '.2f')} "
-                     f"| {cell(r, 'progress', '.1f')} | {paper} |")
+                     f"| {cell(r, 'progress', '.1f')} " + "".join(f"| {val_cell(r, k)} " for k, _ in val_cols)
+                     + f"| {paper} |")
     s = table["scale"]
     lines += ["", f"Tasks: {', '.join(table['tasks'])}; {s['trials']} trials per task and seed, seeds "
                   f"{', '.join(map(str, table['seeds']))}; preset {s['preset']}, {s['steps']} training steps at "
                   f"batch {s['batch_size']}. Best of each column in bold; rows sharing a model share its numbers."]
+    if val_cols:
+        what = {"action_mse": "the sampled chunk's MSE as the policy acts",
+                "x0_high_noise": "ω-0's x0 error at diffusion time t ≥ 900 of 1000"}
+        lines += ["", "Held-out columns: the trainer's last validation of the row's checkpoint on the datasets' "
+                      "held-out episodes (normalized action units, lower is better): "
+                  + "; ".join(what[k] for k, _ in val_cols) + "."]
     given = [r for r in rows if r.get("checkpoint")]
     if given:
         lines += ["", "Rows marked (given checkpoint) were evaluated as they are: trained elsewhere, by another recipe "
