@@ -128,6 +128,36 @@ def test_consecutive_samples_finds_motion_boundaries():
     assert "latent_diff_sq" in report["final_train_metrics"]
 
 
+def test_decoder_only_fine_tune_keeps_the_latents(tmp_path):
+    """--init --decoder-only: the decoder learns, the encoder's latents stay bit for bit (a policy
+    trained on them keeps working); a fine-tune of the whole codec does change them."""
+    import copy
+
+    from omega0.sim.codec_train import (
+        FitConfig,
+        FitControllerConfig,
+        fit_codec,
+        fit_controller,
+        same_latents,
+        synthetic_samples,
+    )
+
+    small = dict(preset="tiny", source="synthetic", motions=4, closed_loop_motions=0, steps=30, track_episodes=0)
+    fit_controller(FitControllerConfig(out=str(tmp_path / "base"), **small))
+    report = fit_controller(FitControllerConfig(out=str(tmp_path / "ft"), init=str(tmp_path / "base"),
+                                                decoder_only=True, seed=3, **small))
+    base, ft = MotionCodec.load(tmp_path / "base"), MotionCodec.load(tmp_path / "ft")
+    ref, pro = synthetic_samples(2, 240, base.config.window, seed=11)
+    assert report["latents_unchanged"] and report["init"] == str(tmp_path / "base")
+    assert same_latents(base, ft, ref, pro)
+    assert not torch.equal(base.decoder[0].weight, ft.decoder[0].weight)  # the decoder did train
+    whole, _ = fit_codec(ref, pro, fit=FitConfig(steps=30, batch_size=64, seed=3), progress=False,
+                         init=copy.deepcopy(base))
+    assert not same_latents(base, whole, ref, pro)
+    with pytest.raises(ValueError, match="--init"):
+        FitControllerConfig(decoder_only=True)
+
+
 def test_proprio_reorder():
     p = torch.arange(33.0)
     f = proprio_to_frame(p)

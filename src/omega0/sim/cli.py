@@ -59,6 +59,11 @@ def register(subparsers, name: str, help_text: str) -> None:
                    help="weight of the consecutive-frame latent difference (a smoother latent)")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     p.add_argument("--workers", type=int, default=1, help="parallel processes for the expert episodes")
+    p.add_argument("--init", type=Path, default=None,
+                   help="fine-tune this codec checkpoint instead of a new one (its sizes and settings are kept)")
+    p.add_argument("--decoder-only", action="store_true",
+                   help="with --init: train its decoder alone; the encoder and its latents stay as they are, so "
+                        "policies trained on them keep working")
     p.add_argument("--json", action="store_true", help="print the report as one JSON line at the end")
     p.set_defaults(func=_fit_controller)
 
@@ -133,7 +138,8 @@ def _fit_controller(args: argparse.Namespace) -> int:
         motions=args.motions, closed_loop_motions=args.closed_loop_motions, expert_episodes=args.expert_episodes,
         tasks=tuple(t for t in args.tasks.split(",") if t), track_episodes=args.track_episodes, seed=args.seed,
         joints=args.joints, latent_noise=args.latent_noise, temporal_weight=args.temporal_weight,
-        threads=args.threads, workers=args.workers,
+        threads=args.threads, workers=args.workers, init=str(args.init) if args.init else None,
+        decoder_only=args.decoder_only,
     )
     report = fit_controller(cfg)
     print(format_report(report))

@@ -269,7 +269,8 @@ def fit_codec(
     if len(pool) == 0:
         raise ValueError("fit_codec: temporal_weight > 0 but no two consecutive samples of one motion were found")
     pool_t = torch.as_tensor(pool)
-    opt = torch.optim.AdamW(codec.parameters(), lr=fit.lr, weight_decay=fit.weight_decay)
+    trainable = [p for p in codec.parameters() if p.requires_grad]  # the decoder alone after freeze_latent
+    opt = torch.optim.AdamW(trainable, lr=fit.lr, weight_decay=fit.weight_decay)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=fit.lr, total_steps=fit.steps, pct_start=0.05)
     codec.train()
     t0 = time.time()
@@ -281,7 +282,7 @@ def fit_codec(
         loss, metrics = codec.compute_loss(r_t[idx], p_t[idx], *nxt)
         opt.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(codec.parameters(), 1.0)
+        torch.nn.utils.clip_grad_norm_(trainable, 1.0)
         opt.step()
         sched.step()
         if step % 50 == 0:
@@ -297,6 +298,21 @@ def fit_codec(
     }
     codec.training_report = report
     return codec, report
+
+
+def freeze_latent(codec: MotionCodec) -> MotionCodec:
+    """Freeze all but the decoder: the encoder (and so every latent it emits) stays as it is, and
+    the normalization statistics are buffers fit_codec keeps when it fine-tunes."""
+    for name, param in codec.named_parameters():
+        param.requires_grad_(name.startswith("decoder."))
+    return codec
+
+
+def same_latents(a: MotionCodec, b: MotionCodec, ref: np.ndarray, proprio: np.ndarray) -> bool:
+    """Whether two codecs encode these samples to the same latents, bit for bit."""
+    with torch.no_grad():
+        r, p = torch.as_tensor(ref), torch.as_tensor(proprio)
+        return bool(torch.equal(a.encode(r, p), b.encode(r, p)))
 
 
 def closed_loop_samples(
@@ -450,12 +466,18 @@ class FitControllerConfig:
     temporal_weight: float = 0.005  # weight of the consecutive-frame latent difference
     threads: int = 1  # torch CPU threads
     workers: int = 1  # parallel processes for the expert episodes
+    init: str | None = None  # fine-tune this codec checkpoint (its config and normalization kept)
+    # Fine-tune its decoder only: the encoder is frozen, so the latents it emits do not change and
+    # policies trained on them (and their datasets) stay valid; the decoder learns new motions.
+    decoder_only: bool = False
 
     def __post_init__(self) -> None:
+        if self.decoder_only and not self.init:
+            raise ValueError("--decoder-only fine-tunes an existing codec; give it with --init DIR")
         if self.source not in SOURCES:
-            raise ValueError(f"fit-controller: source must be one of {SOURCES}, got {self.source!r}")
+            raise ValueError(f"source must be one of {SOURCES}, got {self.source!r}")
         if self.joints not in ("absolute", "relative"):
-            raise ValueError(f"fit-controller: joints must be 'absolute' or 'relative', got {self.joints!r}")
+            raise ValueError(f"joints must be 'absolute' or 'relative', got {self.joints!r}")
 
 
 def fit_controller(cfg: FitControllerConfig) -> dict:
@@ -463,8 +485,15 @@ def fit_controller(cfg: FitControllerConfig) -> dict:
     from omega0.sim.controller import DEFAULT_DIR, get_codec_config
 
     torch.set_num_threads(max(1, cfg.threads))
-    config = dataclasses.replace(get_codec_config(cfg.preset), latent_noise=cfg.latent_noise,
-                                 temporal_weight=cfg.temporal_weight, relative_joints=cfg.joints == "relative")
+    init = None
+    if cfg.init:  # its config (sizes, joints, latent noise) is kept; --preset/--joints/... do not apply
+        init = MotionCodec.load(cfg.init)
+        config = init.config
+        if cfg.decoder_only:
+            freeze_latent(init)
+    else:
+        config = dataclasses.replace(get_codec_config(cfg.preset), latent_noise=cfg.latent_noise,
+                                     temporal_weight=cfg.temporal_weight, relative_joints=cfg.joints == "relative")
     fit = FitConfig(steps=cfg.steps, seed=cfg.seed, num_motions=cfg.motions)
     parts_r, parts_p, sources = [], [], {}
     if cfg.source in ("synthetic", "mixed"):
@@ -492,7 +521,7 @@ def fit_controller(cfg: FitControllerConfig) -> dict:
             tasks = []
     ref, proprio = np.concatenate(parts_r), np.concatenate(parts_p)
     logger.info("training the motion codec on %d samples (%s)", len(ref), sources)
-    codec, report = fit_codec(ref, proprio, config, fit)
+    codec, report = fit_codec(ref, proprio, config, fit, init=init)
     if cfg.closed_loop_motions > 0 or (tasks and cfg.expert_episodes > 0):
         # A DAgger-style round: add the states the World visits when tracking through this codec.
         if cfg.closed_loop_motions > 0:
@@ -512,6 +541,13 @@ def fit_controller(cfg: FitControllerConfig) -> dict:
     # Held-out synthetic motions (other seed) as a second reconstruction check.
     r, p = synthetic_samples(20, fit.motion_length, config.window, fit.seed + 7777)
     report["reconstruction_synthetic_heldout"] = reconstruction_error(codec, r, p)
+    if cfg.init:
+        report["init"] = str(cfg.init)
+        report["decoder_only"] = cfg.decoder_only
+    if cfg.decoder_only:
+        if not same_latents(MotionCodec.load(cfg.init), codec, r, p):
+            raise RuntimeError(f"fit-controller: the decoder-only fine-tune changed the latents of {cfg.init}")
+        report["latents_unchanged"] = True
     report["tracking_synthetic_heldout"] = synthetic_tracking_error(codec, 10, fit.motion_length, fit.seed + 8888)
     if tasks and cfg.track_episodes > 0:
         from omega0.sim.collect import tracking_error
