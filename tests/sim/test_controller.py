@@ -220,3 +220,16 @@ def test_sim_latent_controller_follows_an_encoded_reference():
             ctl.step(np.full(64, np.nan), np.zeros(2))
     finally:
         world.close()
+
+
+def test_per_task_expert_episodes_and_their_flag():
+    from omega0.sim.cli import _task_counts
+    from omega0.sim.codec_train import _episodes_of
+
+    counts = {"*": 4, **dict(_task_counts("clean_bed=16,mop_floor=0"))}
+    assert [_episodes_of(counts, t) for t in ("clean_bed", "mop_floor", "wipe_table")] == [16, 0, 4]
+    assert _episodes_of(3, "clean_bed") == 3
+    with pytest.raises(ValueError, match="'clean_bed16' is not TASK=N"):
+        _task_counts("clean_bed16")
+    with pytest.raises(ValueError, match="did you mean 'clean_bed'"):
+        _task_counts("clean_bd=2")

@@ -46,6 +46,8 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--closed-loop-motions", type=int, default=40,
                    help="synthetic motions tracked in the World through the first codec, added for a fine-tuning round")
     p.add_argument("--expert-episodes", type=int, default=4, help="expert episodes per task for expert motions")
+    p.add_argument("--task-episodes", default="", metavar="TASK=N,...",
+                   help="expert episodes of these tasks instead of --expert-episodes (e.g. clean_bed=16)")
     p.add_argument("--tasks", default="", help="comma-separated tasks for expert motions (default: all)")
     p.add_argument("--track-episodes", type=int, default=2, help="expert episodes per task for the tracking report")
     p.add_argument("--seed", type=int, default=0)
@@ -129,6 +131,22 @@ def _tasks(args: argparse.Namespace) -> int:
     return 0
 
 
+def _task_counts(spec: str) -> tuple[tuple[str, int], ...]:
+    """'clean_bed=16,mop_floor=8' -> (("clean_bed", 16), ("mop_floor", 8)); a clear error otherwise."""
+    from omega0.registry import unknown_name
+    from omega0.sim.tasks import TASKS
+
+    out = []
+    for item in filter(None, spec.split(",")):
+        task, sep, n = item.partition("=")
+        if not sep or not n.strip().isdigit():
+            raise ValueError(f"--task-episodes: {item!r} is not TASK=N")
+        if task not in TASKS:
+            raise unknown_name("task", task, TASKS, ValueError)
+        out.append((task, int(n)))
+    return tuple(out)
+
+
 def _fit_controller(args: argparse.Namespace) -> int:
     _setup_logging()
     from omega0.sim.codec_train import FitControllerConfig, fit_controller, format_report
@@ -139,7 +157,7 @@ def _fit_controller(args: argparse.Namespace) -> int:
         tasks=tuple(t for t in args.tasks.split(",") if t), track_episodes=args.track_episodes, seed=args.seed,
         joints=args.joints, latent_noise=args.latent_noise, temporal_weight=args.temporal_weight,
         threads=args.threads, workers=args.workers, init=str(args.init) if args.init else None,
-        decoder_only=args.decoder_only,
+        decoder_only=args.decoder_only, task_episodes=_task_counts(args.task_episodes),
     )
     report = fit_controller(cfg)
     print(format_report(report))

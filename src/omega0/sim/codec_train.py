@@ -421,22 +421,27 @@ def _run_expert_jobs(jobs, workers: int, desc: str) -> list:
 
 
 def expert_codec_samples(
-    codec: MotionCodec, tasks: list[str], episodes: int, seed: int, workers: int = 1
+    codec: MotionCodec, tasks: list[str], episodes: int | dict[str, int], seed: int, workers: int = 1
 ) -> tuple[np.ndarray, np.ndarray]:
     """(reference window, proprio) pairs visited when the experts run through `codec` (DAgger-style)."""
     with tempfile.TemporaryDirectory() as tmp:
         codec.save(tmp)
-        jobs = [(t, seed + i, tmp) for t in tasks for i in range(episodes)]
+        jobs = [(t, seed + i, tmp) for t in tasks for i in range(_episodes_of(episodes, t))]
         out = _run_expert_jobs(jobs, workers, "experts through the codec")
     for (task, s, _), (_, _, stages) in zip(jobs, out, strict=True):
         logger.info("closed-loop expert %s seed %d: stages %s", task, s, stages)
     return np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out])
 
 
-def expert_samples(tasks: list[str], episodes: int, window: int, seed: int,
+def _episodes_of(episodes: int | dict[str, int], task: str) -> int:
+    """Episodes of `task`: one count for every task, or a per-task dict with a "*" default."""
+    return episodes if isinstance(episodes, int) else episodes.get(task, episodes["*"])
+
+
+def expert_samples(tasks: list[str], episodes: int | dict[str, int], window: int, seed: int,
                    workers: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """(reference window, proprio) pairs from the task experts, the world tracking their raw references."""
-    jobs = [(t, seed + i, None) for t in tasks for i in range(episodes)]
+    jobs = [(t, seed + i, None) for t in tasks for i in range(_episodes_of(episodes, t))]
     out = _run_expert_jobs(jobs, workers, "expert motions")
     for (task, _, _), (r, _, _) in zip(jobs, out, strict=True):
         if r.shape[1] != window:
@@ -458,6 +463,7 @@ class FitControllerConfig:
     motions: int = 400  # synthetic motions (8 s each)
     closed_loop_motions: int = 40  # synthetic motions tracked through the first codec (fine-tuning round)
     expert_episodes: int = 4  # expert episodes per task for expert motions
+    task_episodes: tuple[tuple[str, int], ...] = ()  # (task, episodes): more (or fewer) for some tasks
     tasks: tuple[str, ...] = ()  # tasks for expert motions (default: all)
     track_episodes: int = 2  # expert episodes per task for the tracking report
     seed: int = 0
@@ -502,12 +508,13 @@ def fit_controller(cfg: FitControllerConfig) -> dict:
         parts_p.append(p)
         sources["synthetic"] = int(len(r))
     tasks: list[str] = []
+    episodes = {"*": cfg.expert_episodes, **dict(cfg.task_episodes)}
     if cfg.source in ("experts", "mixed"):
         try:
             from omega0.sim.tasks import TASKS
 
             tasks = list(cfg.tasks) or sorted(TASKS)
-            r, p = expert_samples(tasks, cfg.expert_episodes, config.window, fit.seed + 1000, cfg.workers)
+            r, p = expert_samples(tasks, episodes, config.window, fit.seed + 1000, cfg.workers)
             # Expert motions are what the codec must carry; weight them up by repetition.
             reps = max(1, sources.get("synthetic", 0) // max(1, len(r)))
             parts_r.append(np.concatenate([r] * reps))
@@ -529,7 +536,7 @@ def fit_controller(cfg: FitControllerConfig) -> dict:
             sources["closed_loop"] = int(len(r))
             ref, proprio = np.concatenate([ref, r]), np.concatenate([proprio, p])
         if tasks and cfg.expert_episodes > 0:
-            r, p = expert_codec_samples(codec, tasks, cfg.expert_episodes, fit.seed + 1000, cfg.workers)
+            r, p = expert_codec_samples(codec, tasks, episodes, fit.seed + 1000, cfg.workers)
             reps = max(1, sources.get("experts", 0) * sources.get("expert_repeat", 1) // max(1, len(r)))
             sources["closed_loop_experts"] = int(len(r))
             ref, proprio = np.concatenate([ref] + [r] * reps), np.concatenate([proprio] + [p] * reps)
