@@ -147,6 +147,14 @@ def test_markdown_shows_held_out_validation_lowest_in_bold():
     assert lines[4].endswith("| – | – | – |")
 
 
+def test_held_out_validation_reads_the_trainer_state(tmp_path):
+    from omega0.eval.paper import held_out_validation
+
+    (tmp_path / "trainer_state.json").write_text(json.dumps({"step": 5, "val": {"action_mse": 0.5, "loss": 1}}))
+    assert held_out_validation(tmp_path) == {"action_mse": 0.5, "loss": 1.0}
+    assert held_out_validation(tmp_path / "exported") is None  # e.g. a shipped policy: no trainer state
+
+
 def test_full_scale_omega0_rows_sample_at_temperature_zero():
     from omega0.training.recipes import model_config
 
