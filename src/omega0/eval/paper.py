@@ -431,7 +431,11 @@ def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
 
 # The held-out metrics a row's table shows, of its checkpoint's last validation: the sampled chunk
 # (every policy, as it acts) and ω-0's x0 at high noise (the part only the observation can give).
-VALIDATION_COLUMNS = (("action_mse", "held-out chunk MSE"), ("x0_high_noise", "held-out x0, t ≥ 900"))
+# (key, column header, what the table's footnote says it is)
+VALIDATION_COLUMNS = (
+    ("action_mse", "held-out chunk MSE", "the sampled chunk's MSE as the policy acts"),
+    ("x0_high_noise", "held-out x0, t ≥ 900", "ω-0's x0 error at diffusion time t ≥ 900 of 1000"),
+)
 
 
 def held_out_validation(checkpoint: Path) -> dict | None:
@@ -470,8 +474,8 @@ def markdown(table: dict) -> str:
     then the held-out validation metrics any row has (lower is better, the best in bold)."""
     rows = table["rows"]
     best = {m: max(r[m] for r in rows) for m in ("success_rate", "score", "progress")}
-    val_cols = [(k, name) for k, name in VALIDATION_COLUMNS if any(k in (r.get("val") or {}) for r in rows)]
-    best_val = {k: min(r["val"][k] for r in rows if k in (r.get("val") or {})) for k, _ in val_cols}
+    val_cols = [c for c in VALIDATION_COLUMNS if any(c[0] in (r.get("val") or {}) for r in rows)]
+    best_val = {k: min(r["val"][k] for r in rows if k in (r.get("val") or {})) for k, _, _ in val_cols}
 
     def cell(r, m, fmt):
         text = format(r[m], fmt)
@@ -484,25 +488,23 @@ def markdown(table: dict) -> str:
         return f"**{v:.3f}**" if v == best_val[k] else f"{v:.3f}"
 
     lines = [f"| variant | SR (%) [95 % CI] | score (of {rows[0]['score_max']}) | progress (%) "
-             + "".join(f"| {name} " for _, name in val_cols) + "| paper: SR / score (of 41) / progress |",
+             + "".join(f"| {name} " for _, name, _ in val_cols) + "| paper: SR / score (of 41) / progress |",
              "|---|---:|---:|---:|" + "---:|" * len(val_cols) + "---:|"]
     for r in rows:
         lo, hi = r["sr_ci95"]
         label = r["label"] + (f" (same model as {r['same_model_as']})" if r["same_model_as"] else "")
         paper = " / ".join(f"{v:g}" for v in r["paper"]) if r["paper"] else "–"
         lines.append(f"| {label} | {cell(r, 'success_rate', '.1f')} [{lo:.0f}–{hi:.0f}] | {cell(r, 'score', '.2f')} "
-                     f"| {cell(r, 'progress', '.1f')} " + "".join(f"| {val_cell(r, k)} " for k, _ in val_cols)
+                     f"| {cell(r, 'progress', '.1f')} " + "".join(f"| {val_cell(r, k)} " for k, _, _ in val_cols)
                      + f"| {paper} |")
     s = table["scale"]
     lines += ["", f"Tasks: {', '.join(table['tasks'])}; {s['trials']} trials per task and seed, seeds "
                   f"{', '.join(map(str, table['seeds']))}; preset {s['preset']}, {s['steps']} training steps at "
                   f"batch {s['batch_size']}. Best of each column in bold; rows sharing a model share its numbers."]
     if val_cols:
-        what = {"action_mse": "the sampled chunk's MSE as the policy acts",
-                "x0_high_noise": "ω-0's x0 error at diffusion time t ≥ 900 of 1000"}
         lines += ["", "Held-out columns: the trainer's last validation of the row's checkpoint on the datasets' "
                       "held-out episodes (normalized action units, lower is better): "
-                  + "; ".join(what[k] for k, _ in val_cols) + "."]
+                  + "; ".join(what for _, _, what in val_cols) + "."]
     given = [r for r in rows if r.get("checkpoint")]
     if given:
         lines += ["", "Rows marked (given checkpoint) were evaluated as they are: trained elsewhere, by another recipe "
