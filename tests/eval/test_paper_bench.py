@@ -172,8 +172,8 @@ def test_wilson_interval():
 
 def test_data_table_pretrains_then_fine_tunes_and_refuses_leakage(tmp_path):
     """The pre-training data table: Stage 3 alone, and Stage 2 on each row's sources then Stage 3
-    from its last checkpoint; a robot pre-training set holding an evaluated instruction is refused;
-    missing sources are named."""
+    from its last checkpoint (Stage 2 at its own step count); a robot pre-training set holding an
+    evaluated instruction is refused; missing sources are named."""
     from omega0.data.synth import write_synthetic
     from omega0.eval.metrics import TrialResult
 
@@ -187,14 +187,15 @@ def test_data_table_pretrains_then_fine_tunes_and_refuses_leakage(tmp_path):
     def train(cfg, run_dir):
         from omega0.eval.paper import _train
 
-        trained.append((cfg.stage, tuple(cfg.datasets), cfg.init_from))
+        trained.append((cfg.stage, tuple(cfg.datasets), cfg.init_from, cfg.steps))
         return _train(cfg, run_dir)
 
     def evaluate(ckpt, tasks, trials, seed, d, scale, video, workers):
         return [TrialResult(t, i, (0, 0, 0)) for t in tasks for i in range(trials)]
 
     out = tmp_path / "bench"
-    toy = Scale(**{**TOY.__dict__, "train": (*TOY.train, "val_episodes=0")})  # the robot set has one episode
+    toy = Scale(**{**TOY.__dict__, "train": (*TOY.train, "val_episodes=0"),  # the robot set has one episode
+                   "pretrain_steps": 3})
     bench = Bench("data", ("pick_and_place",), out, toy, datasets=(str(data),), train=train, evaluate=evaluate,
                   pretrain={"human": (str(human),), "robot": (str(robot),)})
     table = run_bench(bench)
@@ -202,9 +203,11 @@ def test_data_table_pretrains_then_fine_tunes_and_refuses_leakage(tmp_path):
     stage2 = [t for t in trained if t[0] == "stage2"]
     assert [t[1] for t in stage2] == [(str(human),), (str(human), str(robot))]
     stage3 = [t for t in trained if t[0] == "stage3"]
-    assert stage3[0][2] is None and all(t[2] and t[2].endswith("step-00000002") for t in stage3[1:])
+    assert stage3[0][2] is None and all(t[2] and t[2].endswith("step-00000003") for t in stage3[1:])
+    assert {t[3] for t in stage2} == {3} and {t[3] for t in stage3} == {2}
     assert [d[0] for d in bench.done if d[0] != "evaluate"] == ["train", "pretrain", "train", "pretrain", "train"]
     assert "80.4 / 36.9 / 89.7" in (out / "data.md").read_text()
+    assert "2 training steps at batch 2 (Stage 2: 3 steps)" in (out / "data.md").read_text()
     with pytest.raises(ValueError, match="excludes the evaluation tasks"):
         run_bench(Bench("data", ("pick_and_place",), tmp_path / "b2", TOY, datasets=(str(data),), evaluate=evaluate,
                         pretrain={"human": (str(human),), "robot": (str(data),)}))

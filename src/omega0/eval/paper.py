@@ -29,8 +29,8 @@ and --dataset can run side by side, and a last call over all of them reuses thei
 The pre-training data table (`--table data --pretrain-human DIR --pretrain-robot DIR`): Stage 3
 alone, and Stage 2 first on human motion (an `omega0 human replay` dataset), without and with
 robot data of tasks outside the evaluation (the paper's ω-HOME pool; a pre-training dataset that
-holds an evaluated instruction is refused), each Stage 2 at the scale's steps, then Stage 3 from
-its last checkpoint. Ego rows only.
+holds an evaluated instruction is refused), each Stage 2 at the scale's steps (or
+`--pretrain-steps`), then Stage 3 from its last checkpoint. Ego rows only.
 
     DIR/runs/<hash>/                  also each pre-training (Stage-2) run
 
@@ -120,6 +120,7 @@ class Scale:
     collect_seed: int = 100_000  # demonstration layouts, far from the evaluation seeds
     action_noise: float = 0.08  # DART noise while collecting (the shipped recipe's)
     steps: int = 2000
+    pretrain_steps: int | None = None  # the data table's Stage-2 runs (None: `steps`)
     batch_size: int = 32
     trials: int = 10
     max_steps: int | None = None  # per trial (None: the task's time limit)
@@ -239,9 +240,11 @@ def row_config(bench: Bench, row: Row, roots: list[str], stage: str = "stage3", 
     from omega0.training.config import resolve_config
 
     s = bench.scale
+    steps = s.steps
     if stage == "stage2":
         roots = [d for src in row.pretrain for d in bench.pretrain[src]]
-    overrides = [f"datasets={','.join(roots)}", f"steps={s.steps}", f"batch_size={s.batch_size}", *s.train,
+        steps = s.pretrain_steps or s.steps
+    overrides = [f"datasets={','.join(roots)}", f"steps={steps}", f"batch_size={s.batch_size}", *s.train,
                  *row.overrides]
     if init_from is not None:
         overrides.append(f"init_from={init_from}")
@@ -500,7 +503,9 @@ def markdown(table: dict) -> str:
     s = table["scale"]
     lines += ["", f"Tasks: {', '.join(table['tasks'])}; {s['trials']} trials per task and seed, seeds "
                   f"{', '.join(map(str, table['seeds']))}; preset {s['preset']}, {s['steps']} training steps at "
-                  f"batch {s['batch_size']}. Best of each column in bold; rows sharing a model share its numbers."]
+                  f"batch {s['batch_size']}"
+                  + (f" (Stage 2: {s.get('pretrain_steps') or s['steps']} steps)" if table["table"] == "data" else "")
+                  + ". Best of each column in bold; rows sharing a model share its numbers."]
     if val_cols:
         lines += ["", "Held-out columns: the trainer's last validation of the row's checkpoint on the datasets' "
                       "held-out episodes (normalized action units, lower is better): "
@@ -566,6 +571,8 @@ def register(subparsers, name: str, help_text: str) -> None:
                    help="only these rows (default: all); calls with other rows and the same --out share its data "
                         "and runs, so a table can be split over processes or machines")
     p.add_argument("--steps", type=int, default=None, help="training steps (default: the scale's)")
+    p.add_argument("--pretrain-steps", type=int, default=None,
+                   help="data table: Stage-2 steps of the pre-trained rows (default: --steps)")
     p.add_argument("--dataset", action="append", default=[], metavar="DIR",
                    help="train on these datasets instead of collecting demonstrations (repeatable)")
     p.add_argument("--pretrain-human", action="append", default=[], metavar="DIR",
@@ -602,7 +609,7 @@ def _main(args) -> int:
     except ValueError:
         raise UsageError(f"--seeds must be comma-separated integers, got {args.seeds!r}") from None
     scale = SCALES[args.scale]
-    for name in ("trials", "steps", "max_steps"):
+    for name in ("trials", "steps", "pretrain_steps", "max_steps"):
         v = getattr(args, name)
         if v is not None:
             if v < 1:
