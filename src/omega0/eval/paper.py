@@ -504,7 +504,8 @@ def markdown(table: dict) -> str:
     lines += ["", f"Tasks: {', '.join(table['tasks'])}; {s['trials']} trials per task and seed, seeds "
                   f"{', '.join(map(str, table['seeds']))}; preset {s['preset']}, {s['steps']} training steps at "
                   f"batch {s['batch_size']}"
-                  + (f" (Stage 2: {s.get('pretrain_steps') or s['steps']} steps)" if table["table"] == "data" else "")
+                  + (f" (Stage 2: {s.get('pretrain_steps') or s['steps']} steps)"
+                     if table.get("table") == "data" else "")
                   + ". Best of each column in bold; rows sharing a model share its numbers."]
     if val_cols:
         lines += ["", "Held-out columns: the trainer's last validation of the row's checkpoint on the datasets' "
