@@ -76,8 +76,10 @@ def test_expert_through_env_stages_latch_in_order():
 
 # Seeds on which earlier experts failed through the shipped latent controller (a door swung
 # faster than the gait could step, a grasp that pushed the cloth away, an item dropped on the
-# bin's rim); each exercises a recovery the experts now have.
-@pytest.mark.parametrize("name,seed", [("wipe_table", 105), ("pick_garbage", 112), ("retrieve_from_fridge", 102)])
+# bin's rim, clean_bed's balls flung over the dustpan's lip as it tipped); each exercises a recovery
+# the experts now have.
+@pytest.mark.parametrize("name,seed", [("wipe_table", 105), ("pick_garbage", 112), ("retrieve_from_fridge", 102),
+                                       ("clean_bed", 105)])
 def test_expert_through_the_latent_controller(name, seed):
     from omega0.sim.collect import load_codec, make_env, run_expert_episode
 

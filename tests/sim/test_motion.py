@@ -181,3 +181,46 @@ def test_move_along_a_fast_base_path_is_slowed_to_walking_limits():
     assert v[:, 0].max() <= cfg.max_speed * 1.05 and -v[:, 0].min() <= 0.6 * cfg.max_speed * 1.05
     assert np.abs(v[:, 1]).max() <= cfg.max_side_speed * 1.05 and np.abs(w).max() <= cfg.max_yaw_rate * 1.05
     np.testing.assert_allclose(planner.pose, path(1.0), atol=1e-6)
+
+
+def test_a_carried_palm_keeps_its_orientation_relative_to_the_body_through_a_turn():
+    """A palm posed by a full orientation (`rots`) and then carried turns with the body, and keeps its
+    world orientation once it gets a world target again."""
+    from omega0.data.rotations import axis_angle_to_matrix
+
+    def _yaw_matrix(yaw):
+        return axis_angle_to_matrix(np.array([0.0, 0.0, yaw]))
+
+    planner = MotionPlanner([0.0, 0.0, 0.0])
+    list(planner.move(palms={"left": np.array([0.30, 0.20, 0.85])}, frames=20))
+    tilted = axis_angle_to_matrix(np.array([np.deg2rad(12.0), 0.0, 0.0])) @ planner.palm_rot_world("left")
+    planner.rots["left"] = tilted
+    list(planner.stand(10))
+    np.testing.assert_allclose(planner.palm_rot_world("left"), tilted, atol=0.02)
+    planner.carry("left")
+    list(planner.walk_to([0.0, 0.0, np.pi / 2]))
+    yaw = planner.corrected_pose()[2]
+    assert abs(yaw - np.pi / 2) < 0.05
+    np.testing.assert_allclose(planner.palm_rot_world("left"), _yaw_matrix(yaw) @ tilted, atol=0.03)
+    here = planner.palm_world("left")
+    list(planner.move(palms={"left": here}, frames=10))
+    np.testing.assert_allclose(planner.palm_rot_world("left"), _yaw_matrix(yaw) @ tilted, atol=0.03)
+
+
+def test_uncarry_puts_a_carried_palm_back_in_the_world_frame_where_it_is():
+    """After `uncarry`, `palms[side]` is the palm's world position (not its heading-frame one), so a world
+    correction can be added to it, and the palm does not move on the next frames."""
+    planner = MotionPlanner([1.0, -0.5, 0.0])
+    list(planner.move(palms={"left": np.array([1.30, -0.30, 0.85])}, frames=20))
+    planner.carry("left")
+    list(planner.walk_to([1.0, -0.5, np.pi / 2]))
+    assert planner.palm_frame["left"] == "body"
+    world = planner.palm_world("left")
+    assert np.linalg.norm(planner.palms["left"] - world) > 0.5  # heading frame: far from the world point
+    planner.uncarry("left")
+    assert planner.palm_frame["left"] == "world"
+    np.testing.assert_allclose(planner.palms["left"], world, atol=1e-9)
+    list(planner.stand(10))
+    np.testing.assert_allclose(planner.palm_world("left"), world, atol=0.01)
+    planner.uncarry("left")  # a world palm is left as it is
+    np.testing.assert_allclose(planner.palms["left"], world, atol=1e-9)

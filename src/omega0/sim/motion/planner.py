@@ -98,9 +98,9 @@ class MotionPlanner:
         self.hand = np.zeros(2)
         self.palms: dict[str, np.ndarray | None] = {"left": None, "right": None}  # world targets
         self.normals: dict[str, np.ndarray | None] = {"left": None, "right": None}  # world palm normals
-        # world palm orientations (3, 3): when set, they replace the normal (the whole hand is posed)
+        # palm orientations (3, 3) in the palm's frame: when set, they replace the normal (the whole hand is posed)
         self.rots: dict[str, np.ndarray | None] = {"left": None, "right": None}
-        self.palm_frame = {"left": "world", "right": "world"}  # "body": palms[side] is in the heading frame
+        self.palm_frame = {"left": "world", "right": "world"}  # "body": palms[side] and rots[side] in the heading frame
         self.torso_pitch = 0.0
         self.drift = np.zeros(3)  # actual ∘ planned^-1 correction (SE2)
         self.foot_z = foot_site_height()
@@ -157,7 +157,8 @@ class MotionPlanner:
         normals = {side: None if n is None or palms[side] is None else
                    np.array([cz * n[0] + sz * n[1], -sz * n[0] + cz * n[1], n[2]]) for side, n in self.normals.items()}
         rz = np.array([[cz, sz, 0.0], [-sz, cz, 0.0], [0.0, 0.0, 1.0]])  # world -> heading
-        rots = {side: None if r is None or palms[side] is None else rz @ r for side, r in self.rots.items()}
+        rots = {side: None if r is None or palms[side] is None else (r if self.palm_frame[side] == "body" else rz @ r)
+                for side, r in self.rots.items()}
         normals = {side: None if rots[side] is not None else n for side, n in normals.items()}
         res = self.ik.solve(IKTargets(self.height, targets["left_foot"], targets["right_foot"],
                                       left_palm=palms["left"], right_palm=palms["right"],
@@ -179,9 +180,25 @@ class MotionPlanner:
         yield from self.stand(frames)
 
     def carry(self, side: str) -> None:
-        """Keep a palm where it is relative to the body (e.g. holding an object while walking)."""
+        """Keep a palm where it is relative to the body (e.g. holding an object while walking), and its
+        orientation, when one is set, too."""
+        if self.rots[side] is not None and self.palm_frame[side] == "world":
+            self.rots[side] = _yaw_matrix(-self.corrected_pose()[2]) @ self.rots[side]
         self.palms[side] = self.ik.forward(self.q, self.height)[f"{side}_palm"]
         self.palm_frame[side] = "body"
+
+    def _world_frame(self, side: str) -> None:
+        """A carried palm's orientation back in the world frame, before it gets a world target."""
+        if self.rots[side] is not None and self.palm_frame[side] == "body":
+            self.rots[side] = _yaw_matrix(self.corrected_pose()[2]) @ self.rots[side]
+        self.palm_frame[side] = "world"
+
+    def uncarry(self, side: str) -> None:
+        """A carried palm's target and orientation back in the world frame, where they are now (after
+        it, ``palms[side]`` is a world point that servo corrections can be added to)."""
+        if self.palm_frame[side] == "body":
+            self.palms[side] = self.palm_world(side)
+            self._world_frame(side)
 
     # -- primitives (generators of frames) ------------------------------------------------
     def walk_to(self, goal, max_frames: int = 900):
@@ -254,7 +271,7 @@ class MotionPlanner:
         for side, n in (normals or {}).items():
             self.normals[side] = None if n is None else np.asarray(n, dtype=np.float64)
         for side, goal in palms.items():
-            self.palm_frame[side] = "world"
+            self._world_frame(side)
             if goal is None:
                 self.palms[side] = None
                 continue
@@ -321,7 +338,7 @@ class MotionPlanner:
             inv = se2_inverse(self.drift)
             b_plan = lambda a: se2_compose(inv, np.asarray(base_path(a), dtype=np.float64))  # noqa: E731
         for side in palm_paths:
-            self.palm_frame[side] = "world"
+            self._world_frame(side)
         for i in range(1, int(frames) + 1):
             a = min_jerk(i / frames)
             for side, fn in palm_paths.items():
@@ -334,6 +351,12 @@ class MotionPlanner:
                 dx, dy = goal[0] - pose[0], goal[1] - pose[1]
                 vel = np.array([np.cos(ym) * dx + np.sin(ym) * dy, -np.sin(ym) * dx + np.cos(ym) * dy]) / DT
             yield self.emit(vel, w, sway=False)
+
+
+def _yaw_matrix(yaw: float) -> np.ndarray:
+    """The (3, 3) rotation by yaw about z."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def _along(points: list[np.ndarray], a: float) -> np.ndarray:
