@@ -236,22 +236,10 @@ class CleanBedExpert(ScriptedExpert):
         centre = np.array([basket[0], basket[1], rim + DUMP_ABOVE])
         pour = centre - POUR_BACK * o
         back_goal = pour - 2 * PAN_HALF[1] * o  # where the back edge must be for the levelled lip to be at pour
-        for _ in range(POUR_SERVOS):
-            off = self.turn_off("left", carried)
-            miss = back_goal - self.back()
-            if np.linalg.norm(miss) < POUR_TOLERANCE and np.linalg.norm(off) < TURN_TOLERANCE:
-                break
-            yield from self.planner.move(palms={"left": self.planner.palms["left"] + miss}, frames=40)
-            yield from self.planner.stand(12)
+        yield from self.servo_dustpan(carried, back_goal, self.back, frames=40)
         yield from self.turn_about(self.back(), k, CARRY_TILT, LEVEL_FRAMES)
         yield from self.planner.stand(12)
-        for _ in range(POUR_SERVOS):
-            off = self.turn_off("left", level)
-            miss = pour - self.pour_point()
-            if np.linalg.norm(miss) < POUR_TOLERANCE and np.linalg.norm(off) < TURN_TOLERANCE:
-                break
-            yield from self.planner.move(palms={"left": self.planner.palms["left"] + miss}, frames=30)
-            yield from self.planner.stand(12)
+        yield from self.servo_dustpan(level, pour, self.pour_point, frames=30)
         done = 0.0
         for phase in range(1, TILT_PHASES + 1):
             to = TILT * phase / TILT_PHASES
@@ -266,6 +254,17 @@ class CleanBedExpert(ScriptedExpert):
                     yield from self.planner.move(palms={"left": self.planner.palms["left"] + miss}, frames=15)
         yield from self.poll(lambda: not any(self.world.body_pos(b)[2] > rim for b in self.balls()), 60, hold=20)
         yield from self.planner.stand(30)
+
+    def servo_dustpan(self, want, goal, point, frames: int):
+        """Up to POUR_SERVOS corrections of the held dustpan's orientation against ``want`` (world,
+        (3, 3)) and of its point ``point()`` against the world point ``goal``."""
+        for _ in range(POUR_SERVOS):
+            off = self.turn_off("left", want)
+            miss = goal - point()
+            if np.linalg.norm(miss) < POUR_TOLERANCE and np.linalg.norm(off) < TURN_TOLERANCE:
+                return
+            yield from self.planner.move(palms={"left": self.planner.palms["left"] + miss}, frames=frames)
+            yield from self.planner.stand(12)
 
     def pour_point(self) -> np.ndarray:
         """The point of the lip the balls will roll over: the lip's midpoint moved along it to the held
