@@ -98,7 +98,7 @@ class MotionPlanner:
         self.hand = np.zeros(2)
         self.palms: dict[str, np.ndarray | None] = {"left": None, "right": None}  # world targets
         self.normals: dict[str, np.ndarray | None] = {"left": None, "right": None}  # world palm normals
-        # palm orientations (3, 3) in the palm's frame: when set, they replace the normal (the whole hand is posed)
+        # palm orientations (3, 3) in the frame palm_frame[side] names: when set, they replace the normal
         self.rots: dict[str, np.ndarray | None] = {"left": None, "right": None}
         self.palm_frame = {"left": "world", "right": "world"}  # "body": palms[side] and rots[side] in the heading frame
         self.torso_pitch = 0.0
