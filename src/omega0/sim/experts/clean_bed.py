@@ -174,11 +174,9 @@ class CleanBedExpert(ScriptedExpert):
         # 3. The brush out of the way (back over the bed, right of the dustpan), then lift the
         #    dustpan with its open side tipped up (the balls roll against its back wall), turn left
         #    and step to the basket with the dustpan over it.
-        _, o = self.pan_frame()
+        o, k, level = self.pan_axes()
         yield from self.planner.move(palms={"right": self.planner.palm_world("right") + 0.25 * o + np.array([0.0, 0.0,
                                                                                                              0.05])})
-        k = np.cross(DOWN, -o)
-        k /= np.linalg.norm(k)
         rot0 = self.planner.palm_rot_world("left")
         for i in range(1, CARRY_TILT_FRAMES + 1):  # tipped up on the mattress, about its back wall's bar
             self.planner.rots["left"] = _rotation(k, -CARRY_TILT * min_jerk(i / CARRY_TILT_FRAMES)) @ rot0
@@ -190,11 +188,7 @@ class CleanBedExpert(ScriptedExpert):
         lift = max(rim + DUMP_ABOVE, surface + CARRY_CLEAR) - self.back()[2]
         up = self.planner.palm_world("left") + np.array([0.0, 0.0, lift])
         yield from self.planner.move(palms={"left": up}, frames=60)
-        level = np.stack([np.cross(-o, [0.0, 0.0, 1.0]), -o, [0.0, 0.0, 1.0]], axis=1)  # the dustpan, level
-        for _ in range(POUR_SERVOS):  # the latent controller turns the lifted dustpan about other axes too
-            yield from self.planner.stand(12)
-            if np.linalg.norm(self.turn_off("left", _rotation(k, -CARRY_TILT) @ level)) < TURN_TOLERANCE:
-                break
+        yield from self.hold_tilt(_rotation(k, -CARRY_TILT) @ level)  # the codec turns it about other axes too
         yaw = float(np.pi / 2)
         pose = self.planner.corrected_pose()
         c, o = self.pan_frame()
@@ -212,14 +206,8 @@ class CleanBedExpert(ScriptedExpert):
         for side in ("left", "right"):
             self.planner.carry(side)
         yield from self.planner.walk_to(np.array([pose[0], pose[1], yaw]), max_frames=TURN_FRAMES)
-        _, o = self.pan_frame()
-        k = np.cross(DOWN, -o)
-        k /= np.linalg.norm(k)
-        level = np.stack([np.cross(-o, [0.0, 0.0, 1.0]), -o, [0.0, 0.0, 1.0]], axis=1)
-        for _ in range(POUR_SERVOS):
-            yield from self.planner.stand(12)
-            if np.linalg.norm(self.turn_off("left", _rotation(k, -CARRY_TILT) @ level)) < TURN_TOLERANCE:
-                break
+        _, k, level = self.pan_axes()
+        yield from self.hold_tilt(_rotation(k, -CARRY_TILT) @ level)
         yield from self.walk_to(stance, carry=("left", "right"))
         # 4. The pour. Levelled first about the dustpan's back edge, where the balls rest (a turn
         #    about the lip would lift them and fling them out), the lip low over the basket and well
@@ -228,10 +216,7 @@ class CleanBedExpert(ScriptedExpert):
         #    turned: its orientation and its edges are measured and servoed out between phases.
         self.planner.uncarry("left")
         yield from self.planner.stand(12)
-        _, o = self.pan_frame()
-        k = np.cross(DOWN, -o)
-        k /= np.linalg.norm(k)
-        level = np.stack([np.cross(-o, [0.0, 0.0, 1.0]), -o, [0.0, 0.0, 1.0]], axis=1)  # the dustpan, level
+        o, k, level = self.pan_axes()
         carried = _rotation(k, -CARRY_TILT) @ level
         centre = np.array([basket[0], basket[1], rim + DUMP_ABOVE])
         pour = centre - POUR_BACK * o
@@ -254,6 +239,23 @@ class CleanBedExpert(ScriptedExpert):
                     yield from self.planner.move(palms={"left": self.planner.palms["left"] + miss}, frames=15)
         yield from self.poll(lambda: not any(self.world.body_pos(b)[2] > rim for b in self.balls()), 60, hold=20)
         yield from self.planner.stand(30)
+
+    def pan_axes(self):
+        """The dustpan's opening direction (unit, horizontal), the axis along its lip that tilts it (a
+        positive turn tips the open side down) and its level orientation (world, (3, 3))."""
+        _, o = self.pan_frame()
+        k = np.cross(DOWN, -o)
+        k /= np.linalg.norm(k)
+        level = np.stack([np.cross(-o, [0.0, 0.0, 1.0]), -o, [0.0, 0.0, 1.0]], axis=1)
+        return o, k, level
+
+    def hold_tilt(self, want):
+        """Up to POUR_SERVOS corrections of the held dustpan's orientation against ``want``, each after a
+        settle, until it is within TURN_TOLERANCE."""
+        for _ in range(POUR_SERVOS):
+            yield from self.planner.stand(12)
+            if np.linalg.norm(self.turn_off("left", want)) < TURN_TOLERANCE:
+                return
 
     def servo_dustpan(self, want, goal, point, frames: int):
         """Up to POUR_SERVOS corrections of the held dustpan's orientation against ``want`` (world,
