@@ -39,7 +39,7 @@ POUR_BACK = 0.09  # m: the lip this far back from the basket's centre (inside it
 TILT = np.deg2rad(60.0)  # final tilt of the dustpan (its open side down)
 TILT_FRAMES = 120
 LEVEL_FRAMES = 45  # the carry tilt taken out, about the back edge
-POUR_SERVOS = 3  # corrections of the lip's measured position over the basket before tilting
+POUR_SERVOS = 3  # at most this many corrections of the held dustpan's measured pose per servo
 POUR_TOLERANCE = 0.015  # m
 TILT_PHASES = 3  # the tilt stops this many times minus one to servo the lip back over the basket
 TILT_SETTLE = 10  # frames held before the lip is measured
@@ -69,15 +69,6 @@ class CleanBedExpert(ScriptedExpert):
     def lip(self) -> np.ndarray:
         """The midpoint of the dustpan's open edge in the world (the point it pours over)."""
         return self.world.body_pos("dustpan") + self.world.body_mat("dustpan") @ np.array([0.0, -PAN_HALF[1], 0.0])
-
-    def downhill(self) -> np.ndarray:
-        """The horizontal direction the tilted dustpan's floor falls toward (unit): where the balls roll
-        off. Through the latent controller the tilt's axis is off, and with it this direction."""
-        d = self.world.body_mat("dustpan")[:, 2].copy()
-        d[2] = 0.0
-        if np.linalg.norm(d) < 0.05:  # nearly level: out of the opening
-            return self.pan_frame()[1]
-        return d / np.linalg.norm(d)
 
     def turn_off(self, side: str, want, body: str = "dustpan") -> np.ndarray:
         """The held body's measured orientation error against ``want`` (world, (3, 3)) as a rotation

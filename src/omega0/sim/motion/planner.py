@@ -117,8 +117,7 @@ class MotionPlanner:
     def palm_rot_world(self, side: str) -> np.ndarray:
         """Current planned palm orientation (3, 3) in the (corrected) world frame."""
         _, rot = self.ik.site_pose(self.q, self.height, f"{side}_palm")
-        c, s = np.cos(self.corrected_pose()[2]), np.sin(self.corrected_pose()[2])
-        return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ rot
+        return _yaw_matrix(self.corrected_pose()[2]) @ rot
 
     def palm_world(self, side: str) -> np.ndarray:
         """Current planned palm position in the (corrected) world frame."""
