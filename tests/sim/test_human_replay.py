@@ -125,3 +125,28 @@ def test_holosoma_slice_retargets_within_centimetres(retargeter):
         out = retargeter.retarget(m)
         assert out.keypoint_error.mean() < 0.06, (raw.name, out.keypoint_error_cm())
         assert out.foot_slip.max() < 0.01
+
+
+def test_fit_controller_takes_human_motion_among_its_motions(tmp_path, retargeter):
+    """--human: the retargeted reference's windows join the training motions, counted in the report."""
+    from omega0.data.human_motion import canonicalize, load_motions
+    from omega0.sim.codec_train import FitControllerConfig, fit_controller, human_samples
+
+    folder = tmp_path / "motions"
+    folder.mkdir()
+    with pytest.raises(FileNotFoundError, match="no .npz files"):
+        load_motions(str(folder))
+    with pytest.raises(FileNotFoundError, match="neither 'holosoma'"):
+        load_motions(str(tmp_path / "missing.npz"))
+    write_wave_npz(folder / "wave.npz", retargeter)
+    ref, pro = human_samples(str(folder), 10, seed=0)
+    want = retargeter.retarget(canonicalize(load_motions(str(folder))[0])).reference()
+    assert ref.shape == (len(want) - 1, 10, 33) and pro.shape == (len(want) - 1, 33)
+    np.testing.assert_allclose(ref[0], want[1:11], atol=1e-6)  # the window after the first frame
+    report = fit_controller(FitControllerConfig(out=str(tmp_path / "codec"), preset="tiny", source="synthetic",
+                                                motions=2, closed_loop_motions=0, steps=5, track_episodes=0,
+                                                human=str(folder), human_repeat=3))
+    assert report["sources"]["human"] == len(ref) and report["sources"]["human_repeat"] == 3
+    assert report["reconstruction_human"]["num_samples"] == len(ref)
+    with pytest.raises(ValueError, match="human_repeat"):
+        FitControllerConfig(human="holosoma", human_repeat=0)

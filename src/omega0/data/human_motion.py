@@ -322,6 +322,22 @@ OMOMO_FPS = 30.0  # the OMOMO sequences (InterMimic's processed layout)
 OMOMO_JOINT_COLUMNS = slice(162, 162 + 52 * 3)  # global joint positions in the (T, 591) rows
 
 
+def load_motions(source: str, wheel: str | os.PathLike | None = None) -> list[RawMotion]:
+    """The RawMotions of a source: 'holosoma' (the demo motions of the holosoma-retargeting wheel), a
+    joint-position .npz file, or a folder of them."""
+    if source == "holosoma":
+        return HolosomaData.open(wheel).motions()
+    path = Path(source)
+    if path.is_dir():
+        files = sorted(path.glob("*.npz"))
+        if not files:
+            raise FileNotFoundError(f"human motion source {path}: no .npz files in this folder")
+        return [load_npz(f) for f in files]
+    if path.is_file():
+        return [load_npz(path)]
+    raise FileNotFoundError(f"human motion source {source!r}: neither 'holosoma' nor an existing .npz file or folder")
+
+
 def find_holosoma_wheel(path: str | os.PathLike | None = None) -> Path | None:
     """The wheel: `path` (if given, only it), else $OMEGA0_HOLOSOMA_WHEEL, else ~/.cache/omega0/<wheel>;
     None if absent."""

@@ -66,6 +66,11 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--decoder-only", action="store_true",
                    help="with --init: train its decoder alone; the encoder and its latents stay as they are, so "
                         "policies trained on them keep working")
+    p.add_argument("--human", default=None, metavar="SOURCE",
+                   help="add human motion retargeted to the G1 to the training motions: 'holosoma' (the demo "
+                        "motions of the holosoma-retargeting wheel) or a joint-position .npz file or folder")
+    p.add_argument("--human-repeat", type=int, default=4, help="each human sample this many times")
+    p.add_argument("--wheel", default=None, help="the holosoma wheel (default: as `omega0 human` finds it)")
     p.add_argument("--json", action="store_true", help="print the report as one JSON line at the end")
     p.set_defaults(func=_fit_controller)
 
@@ -157,7 +162,8 @@ def _fit_controller(args: argparse.Namespace) -> int:
         tasks=tuple(t for t in args.tasks.split(",") if t), track_episodes=args.track_episodes, seed=args.seed,
         joints=args.joints, latent_noise=args.latent_noise, temporal_weight=args.temporal_weight,
         threads=args.threads, workers=args.workers, init=str(args.init) if args.init else None,
-        decoder_only=args.decoder_only, task_episodes=_task_counts(args.task_episodes),
+        decoder_only=args.decoder_only, task_episodes=_task_counts(args.task_episodes), human=args.human,
+        human_repeat=args.human_repeat, wheel=args.wheel,
     )
     report = fit_controller(cfg)
     print(format_report(report))

@@ -449,6 +449,23 @@ def expert_samples(tasks: list[str], episodes: int | dict[str, int], window: int
     return np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out])
 
 
+def human_samples(source: str, window: int, seed: int, wheel: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(reference window, proprio) pairs from human motion retargeted to the G1 (`omega0 human replay`'s
+    --source: 'holosoma' or joint-position .npz files), each motion's whole retargeted reference."""
+    from omega0.data.human_motion import canonicalize, load_motions
+    from omega0.sim.retarget import Retargeter
+
+    rng = np.random.default_rng(seed)
+    retargeter = Retargeter()
+    refs, props = [], []
+    for raw in load_motions(source, wheel):
+        r, p = windows_from_motion(retargeter.retarget(canonicalize(raw)).reference(), window, rng)
+        logger.info("human motion %s: %d samples", raw.name, len(r))
+        refs.append(r)
+        props.append(p)
+    return np.concatenate(refs), np.concatenate(props)
+
+
 SOURCES = ("synthetic", "experts", "mixed")
 
 
@@ -476,6 +493,9 @@ class FitControllerConfig:
     # Fine-tune its decoder only: the encoder is frozen, so the latents it emits do not change and
     # policies trained on them (and their datasets) stay valid; the decoder learns new motions.
     decoder_only: bool = False
+    human: str | None = None  # human motion retargeted to the G1 among the motions: 'holosoma' or .npz file(s)
+    human_repeat: int = 4  # each human sample this many times
+    wheel: str | None = None  # the holosoma wheel (default: found as `omega0 human` finds it)
 
     def __post_init__(self) -> None:
         if self.decoder_only and not self.init:
@@ -484,6 +504,8 @@ class FitControllerConfig:
             raise ValueError(f"source must be one of {SOURCES}, got {self.source!r}")
         if self.joints not in ("absolute", "relative"):
             raise ValueError(f"joints must be 'absolute' or 'relative', got {self.joints!r}")
+        if self.human_repeat < 1:
+            raise ValueError(f"human_repeat must be >= 1, got {self.human_repeat}")
 
 
 def fit_controller(cfg: FitControllerConfig) -> dict:
@@ -526,6 +548,13 @@ def fit_controller(cfg: FitControllerConfig) -> dict:
                 raise ImportError(f"fit-controller: expert motions unavailable ({exc})") from None
             logger.warning("expert motions unavailable (%s); training on synthetic motions only", exc)
             tasks = []
+    human = None
+    if cfg.human:
+        human = human_samples(cfg.human, config.window, fit.seed + 2000, cfg.wheel)
+        parts_r += [human[0]] * cfg.human_repeat
+        parts_p += [human[1]] * cfg.human_repeat
+        sources["human"] = int(len(human[0]))
+        sources["human_repeat"] = cfg.human_repeat
     ref, proprio = np.concatenate(parts_r), np.concatenate(parts_p)
     logger.info("training the motion codec on %d samples (%s)", len(ref), sources)
     codec, report = fit_codec(ref, proprio, config, fit, init=init)
@@ -548,6 +577,9 @@ def fit_controller(cfg: FitControllerConfig) -> dict:
     # Held-out synthetic motions (other seed) as a second reconstruction check.
     r, p = synthetic_samples(20, fit.motion_length, config.window, fit.seed + 7777)
     report["reconstruction_synthetic_heldout"] = reconstruction_error(codec, r, p)
+    if human is not None:  # training motions: how well the codec carries them, not a held-out check
+        report["reconstruction_human"] = reconstruction_error(codec, *human)
+        report["human"] = cfg.human
     if cfg.init:
         report["init"] = str(cfg.init)
         report["decoder_only"] = cfg.decoder_only
@@ -582,6 +614,10 @@ def format_report(report: dict) -> str:
         lines.append("  closed-loop tracking in the World (held-out synthetic motions): joints MAE "
                      f"{tr['joint_mae_rad']:.4f} rad "
                      f"(p99 {tr['joint_p99_rad']:.4f}), base velocity MAE {tr['base_velocity_mae_mps']:.4f} m/s")
+    hr = report.get("reconstruction_human")
+    if hr:
+        lines.append(f"  human motion ({report.get('human')}, training motions): joints MAE "
+                     f"{hr['joint_mae_rad']:.4f} rad (p99 {hr['joint_p99_rad']:.4f})")
     for task, tr in report.get("tracking", {}).items():
         lines.append(f"  tracking {task}: joints MAE {tr['joint_mae_rad']:.4f} rad, base position drift "
                      f"{tr['base_pos_err_m']:.4f} m, expert success {tr['success_rate']:.2f}")

@@ -68,25 +68,18 @@ def _setup_logging() -> None:
 
 def load_sources(args: argparse.Namespace):
     """The RawMotions named by --source (and --wheel, --sequences, --max-seconds)."""
-    from omega0.data.human_motion import HolosomaData, load_npz
+    from omega0.data.human_motion import load_motions
 
     if args.sequences is not None and args.sequences < 1:
         raise UsageError(f"--sequences must be >= 1, got {args.sequences}")
     if args.max_seconds is not None and args.max_seconds <= 0:
         raise UsageError(f"--max-seconds must be > 0, got {args.max_seconds}")
-    if args.source == "holosoma":
-        raws = HolosomaData.open(args.wheel).motions()
-    else:
-        path = Path(args.source)
-        if path.is_dir():
-            files = sorted(path.glob("*.npz"))
-            if not files:
-                raise UsageError(f"--source {path}: no .npz files in this folder")
-        elif path.is_file():
-            files = [path]
-        else:
-            raise UsageError(f"--source {args.source!r}: neither 'holosoma' nor an existing .npz file or folder")
-        raws = [load_npz(f) for f in files]
+    try:
+        raws = load_motions(args.source, args.wheel)
+    except FileNotFoundError as exc:
+        if args.source == "holosoma":
+            raise
+        raise UsageError(f"--source: {exc}") from None
     raws = raws[: args.sequences] if args.sequences else raws
     if args.max_seconds is not None:
         from omega0.data.human_motion import RawMotion
