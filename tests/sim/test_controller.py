@@ -158,6 +158,34 @@ def test_decoder_only_fine_tune_keeps_the_latents(tmp_path):
         FitControllerConfig(decoder_only=True)
 
 
+def test_a_larger_decoder_under_the_frozen_encoder(tmp_path):
+    """--decoder-hidden/--decoder-depth with --init --decoder-only: a fresh decoder of that size, the
+    latents bit for bit; the size is saved with the checkpoint; only the decoder's size may change."""
+    import dataclasses
+
+    from omega0.sim.codec_train import (
+        FitControllerConfig,
+        fit_controller,
+        same_latents,
+        synthetic_samples,
+        with_new_decoder,
+    )
+
+    small = dict(preset="tiny", source="synthetic", motions=4, closed_loop_motions=0, steps=30, track_episodes=0)
+    fit_controller(FitControllerConfig(out=str(tmp_path / "base"), **small))
+    fit_controller(FitControllerConfig(out=str(tmp_path / "big"), init=str(tmp_path / "base"), decoder_only=True,
+                                       decoder_hidden=48, decoder_depth=2, **small))
+    base, big = MotionCodec.load(tmp_path / "base"), MotionCodec.load(tmp_path / "big")
+    assert big.config.decoder_size() == (48, 2) and base.config.decoder_size() == (32, 1)
+    assert big.decoder[0].weight.shape == (48, 64 + 33) and len(big.decoder) == 5
+    ref, pro = synthetic_samples(2, 240, base.config.window, seed=11)
+    assert same_latents(base, big, ref, pro)
+    with pytest.raises(ValueError, match="only the decoder"):
+        with_new_decoder(base, dataclasses.replace(base.config, hidden=64, decoder_hidden=48))
+    with pytest.raises(ValueError, match="positive"):
+        MotionCodecConfig(decoder_hidden=0)
+
+
 def test_proprio_reorder():
     p = torch.arange(33.0)
     f = proprio_to_frame(p)

@@ -66,6 +66,10 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--decoder-only", action="store_true",
                    help="with --init: train its decoder alone; the encoder and its latents stay as they are, so "
                         "policies trained on them keep working")
+    p.add_argument("--decoder-hidden", type=int, default=None,
+                   help="the decoder's width (default: the codec's); with --init, a new size starts the decoder "
+                        "afresh (with --decoder-only, under the frozen encoder)")
+    p.add_argument("--decoder-depth", type=int, default=None, help="the decoder's hidden layers (as --decoder-hidden)")
     p.add_argument("--human", default=None, metavar="SOURCE",
                    help="add human motion retargeted to the G1 to the training motions: 'holosoma' (the demo "
                         "motions of the holosoma-retargeting wheel) or a joint-position .npz file or folder")
@@ -163,7 +167,8 @@ def _fit_controller(args: argparse.Namespace) -> int:
         joints=args.joints, latent_noise=args.latent_noise, temporal_weight=args.temporal_weight,
         threads=args.threads, workers=args.workers, init=str(args.init) if args.init else None,
         decoder_only=args.decoder_only, task_episodes=_task_counts(args.task_episodes), human=args.human,
-        human_repeat=args.human_repeat, wheel=args.wheel,
+        human_repeat=args.human_repeat, wheel=args.wheel, decoder_hidden=args.decoder_hidden,
+        decoder_depth=args.decoder_depth,
     )
     report = fit_controller(cfg)
     print(format_report(report))

@@ -308,6 +308,21 @@ def freeze_latent(codec: MotionCodec) -> MotionCodec:
     return codec
 
 
+def with_new_decoder(codec: MotionCodec, config: MotionCodecConfig) -> MotionCodec:
+    """A copy of ``codec`` (encoder, window head, normalization) with a freshly initialised decoder of
+    ``config``'s size; ``config`` may differ from the codec's in the decoder's size only."""
+    if dataclasses.replace(config, decoder_hidden=codec.config.decoder_hidden,
+                           decoder_depth=codec.config.decoder_depth) != codec.config:
+        raise ValueError(f"with_new_decoder: only the decoder's size may change, got {config} for {codec.config}")
+    new = MotionCodec(config)
+    kept = {k: v for k, v in codec.state_dict().items() if not k.startswith("decoder.")}
+    missing, unexpected = new.load_state_dict(kept, strict=False)
+    if unexpected or any(not k.startswith("decoder.") for k in missing):
+        raise RuntimeError(f"with_new_decoder: state mismatch (missing {missing}, unexpected {unexpected})")
+    new.training_report = dict(codec.training_report)
+    return new
+
+
 def same_latents(a: MotionCodec, b: MotionCodec, ref: np.ndarray, proprio: np.ndarray) -> bool:
     """Whether two codecs encode these samples to the same latents, bit for bit."""
     with torch.no_grad():
@@ -496,6 +511,10 @@ class FitControllerConfig:
     human: str | None = None  # human motion retargeted to the G1 among the motions: 'holosoma' or .npz file(s)
     human_repeat: int = 4  # each human sample this many times
     wheel: str | None = None  # the holosoma wheel (default: found as `omega0 human` finds it)
+    # The decoder's width and depth (default: the preset's, or --init's). With --init and a size other
+    # than its decoder's, the decoder starts afresh at this size (with --decoder-only, under its encoder).
+    decoder_hidden: int | None = None
+    decoder_depth: int | None = None
 
     def __post_init__(self) -> None:
         if self.decoder_only and not self.init:
@@ -514,14 +533,19 @@ def fit_controller(cfg: FitControllerConfig) -> dict:
 
     torch.set_num_threads(max(1, cfg.threads))
     init = None
+    sizes = {k: v for k, v in (("decoder_hidden", cfg.decoder_hidden), ("decoder_depth", cfg.decoder_depth))
+             if v is not None}
     if cfg.init:  # its config (sizes, joints, latent noise) is kept; --preset/--joints/... do not apply
         init = MotionCodec.load(cfg.init)
-        config = init.config
+        config = dataclasses.replace(init.config, **sizes)
+        if config.decoder_size() != init.config.decoder_size():
+            init = with_new_decoder(init, config)
         if cfg.decoder_only:
             freeze_latent(init)
     else:
         config = dataclasses.replace(get_codec_config(cfg.preset), latent_noise=cfg.latent_noise,
-                                     temporal_weight=cfg.temporal_weight, relative_joints=cfg.joints == "relative")
+                                     temporal_weight=cfg.temporal_weight, relative_joints=cfg.joints == "relative",
+                                     **sizes)
     fit = FitConfig(steps=cfg.steps, seed=cfg.seed, num_motions=cfg.motions)
     parts_r, parts_p, sources = [], [], {}
     if cfg.source in ("synthetic", "mixed"):

@@ -85,13 +85,19 @@ class MotionCodecConfig:
     # whose errors integrate when latents are replayed open loop). False: absolute joint
     # targets (each latent says where the joints should be; an error does not carry over).
     relative_joints: bool = True
+    # The decoder's own width and depth (None: hidden, depth). A larger decoder can be trained under a
+    # frozen encoder (`fit-controller --init DIR --decoder-only --decoder-hidden N`): the latents stay.
+    decoder_hidden: int | None = None
+    decoder_depth: int | None = None
 
     def __post_init__(self) -> None:
         if self.tokens * self.token_dim != LATENT_DIM:
             raise ValueError(f"latent must be {LATENT_DIM}-D, got {self.tokens} x {self.token_dim}")
         if self.levels < 2:
             raise ValueError(f"FSQ needs at least 2 levels, got {self.levels}")
-        if self.window < 1 or self.hidden < 1 or self.depth < 1:
+        sizes = (self.window, self.hidden, self.depth, *(n for n in (self.decoder_hidden, self.decoder_depth)
+                                                        if n is not None))
+        if min(sizes) < 1:
             raise ValueError(f"window, hidden and depth must be positive: {self}")
         if self.latent_noise < 0 or self.temporal_weight < 0:
             raise ValueError(f"latent_noise and temporal_weight must be >= 0: {self}")
@@ -101,6 +107,11 @@ class MotionCodecConfig:
     @property
     def latent_dim(self) -> int:
         return self.tokens * self.token_dim
+
+    def decoder_size(self) -> tuple[int, int]:
+        """(width, depth) of the decoder MLP."""
+        return (self.hidden if self.decoder_hidden is None else self.decoder_hidden,
+                self.depth if self.decoder_depth is None else self.decoder_depth)
 
 
 CODEC_PRESETS: dict[str, MotionCodecConfig] = {
@@ -174,7 +185,8 @@ class MotionCodec(nn.Module):
         W, F, P, D = config.window, config.frame_dim, config.proprio_dim, config.latent_dim
         self.encoder = _mlp(W * F + P, config.hidden, D, config.depth)
         self.fsq = FSQ(config.levels)
-        self.decoder = _mlp(D + P, config.hidden, F, config.depth)
+        dec_hidden, dec_depth = config.decoder_size()
+        self.decoder = _mlp(D + P, dec_hidden, F, dec_depth)
         self.window_head = _mlp(D, config.hidden, W * F, 1)  # auxiliary, training only
         # Normalization of the relative reference (per window position) and of proprio.
         self.register_buffer("rel_mean", torch.zeros(W, F))
