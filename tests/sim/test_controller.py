@@ -128,7 +128,19 @@ def test_consecutive_samples_finds_motion_boundaries():
     assert "latent_diff_sq" in report["final_train_metrics"]
 
 
-def test_decoder_only_fine_tune_keeps_the_latents(tmp_path):
+SMALL_FIT = dict(preset="tiny", source="synthetic", motions=4, closed_loop_motions=0, steps=30, track_episodes=0)
+
+
+@pytest.fixture
+def tiny_codec_dir(tmp_path):
+    """A tiny codec fitted on a few synthetic motions, for the fine-tuning tests."""
+    from omega0.sim.codec_train import FitControllerConfig, fit_controller
+
+    fit_controller(FitControllerConfig(out=str(tmp_path / "base"), **SMALL_FIT))
+    return tmp_path / "base"
+
+
+def test_decoder_only_fine_tune_keeps_the_latents(tmp_path, tiny_codec_dir):
     """--init --decoder-only: the decoder learns, the encoder's latents stay bit for bit (a policy
     trained on them keeps working); a fine-tune of the whole codec does change them."""
     import copy
@@ -142,13 +154,11 @@ def test_decoder_only_fine_tune_keeps_the_latents(tmp_path):
         synthetic_samples,
     )
 
-    small = dict(preset="tiny", source="synthetic", motions=4, closed_loop_motions=0, steps=30, track_episodes=0)
-    fit_controller(FitControllerConfig(out=str(tmp_path / "base"), **small))
-    report = fit_controller(FitControllerConfig(out=str(tmp_path / "ft"), init=str(tmp_path / "base"),
-                                                decoder_only=True, seed=3, **small))
-    base, ft = MotionCodec.load(tmp_path / "base"), MotionCodec.load(tmp_path / "ft")
+    report = fit_controller(FitControllerConfig(out=str(tmp_path / "ft"), init=str(tiny_codec_dir),
+                                                decoder_only=True, seed=3, **SMALL_FIT))
+    base, ft = MotionCodec.load(tiny_codec_dir), MotionCodec.load(tmp_path / "ft")
     ref, pro = synthetic_samples(2, 240, base.config.window, seed=11)
-    assert report["latents_unchanged"] and report["init"] == str(tmp_path / "base")
+    assert report["latents_unchanged"] and report["init"] == str(tiny_codec_dir)
     assert same_latents(base, ft, ref, pro)
     assert not torch.equal(base.decoder[0].weight, ft.decoder[0].weight)  # the decoder did train
     whole, _ = fit_codec(ref, pro, fit=FitConfig(steps=30, batch_size=64, seed=3), progress=False,
@@ -158,7 +168,7 @@ def test_decoder_only_fine_tune_keeps_the_latents(tmp_path):
         FitControllerConfig(decoder_only=True)
 
 
-def test_a_larger_decoder_under_the_frozen_encoder(tmp_path):
+def test_a_larger_decoder_under_the_frozen_encoder(tmp_path, tiny_codec_dir):
     """--decoder-hidden/--decoder-depth with --init --decoder-only: a fresh decoder of that size, the
     latents bit for bit; the size is saved with the checkpoint; only the decoder's size may change."""
     import dataclasses
@@ -171,11 +181,9 @@ def test_a_larger_decoder_under_the_frozen_encoder(tmp_path):
         with_new_decoder,
     )
 
-    small = dict(preset="tiny", source="synthetic", motions=4, closed_loop_motions=0, steps=30, track_episodes=0)
-    fit_controller(FitControllerConfig(out=str(tmp_path / "base"), **small))
-    fit_controller(FitControllerConfig(out=str(tmp_path / "big"), init=str(tmp_path / "base"), decoder_only=True,
-                                       decoder_hidden=48, decoder_depth=2, **small))
-    base, big = MotionCodec.load(tmp_path / "base"), MotionCodec.load(tmp_path / "big")
+    fit_controller(FitControllerConfig(out=str(tmp_path / "big"), init=str(tiny_codec_dir), decoder_only=True,
+                                       decoder_hidden=48, decoder_depth=2, **SMALL_FIT))
+    base, big = MotionCodec.load(tiny_codec_dir), MotionCodec.load(tmp_path / "big")
     assert big.config.decoder_size() == (48, 2) and base.config.decoder_size() == (32, 1)
     assert big.decoder[0].weight.shape == (48, 64 + 33) and len(big.decoder) == 5
     ref, pro = synthetic_samples(2, 240, base.config.window, seed=11)
