@@ -139,7 +139,7 @@ def test_fit_controller_takes_human_motion_among_its_motions(tmp_path, retargete
     with pytest.raises(FileNotFoundError, match="neither 'holosoma'"):
         load_motions(str(tmp_path / "missing.npz"))
     write_wave_npz(folder / "wave.npz", retargeter)
-    ref, pro = human_samples(str(folder), 10, seed=0)
+    ref, pro = human_samples(load_motions(str(folder)), 10, seed=0)
     want = retargeter.retarget(canonicalize(load_motions(str(folder))[0])).reference()
     assert ref.shape == (len(want) - 1, 10, 33) and pro.shape == (len(want) - 1, 33)
     np.testing.assert_allclose(ref[0], want[1:11], atol=1e-6)  # the window after the first frame
@@ -148,5 +148,7 @@ def test_fit_controller_takes_human_motion_among_its_motions(tmp_path, retargete
                                                 human=str(folder), human_repeat=3))
     assert report["sources"]["human"] == len(ref) and report["sources"]["human_repeat"] == 3
     assert report["reconstruction_human"]["num_samples"] == len(ref)
+    with pytest.raises(FileNotFoundError, match="missing"):  # before any motion is gathered
+        fit_controller(FitControllerConfig(out=str(tmp_path / "x"), human=str(tmp_path / "missing")))
     with pytest.raises(ValueError, match="human_repeat"):
         FitControllerConfig(human="holosoma", human_repeat=0)

@@ -464,16 +464,16 @@ def expert_samples(tasks: list[str], episodes: int | dict[str, int], window: int
     return np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out])
 
 
-def human_samples(source: str, window: int, seed: int, wheel: str | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(reference window, proprio) pairs from human motion retargeted to the G1 (`omega0 human replay`'s
-    --source: 'holosoma' or joint-position .npz files), each motion's whole retargeted reference."""
-    from omega0.data.human_motion import canonicalize, load_motions
+def human_samples(raws: list, window: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(reference window, proprio) pairs from human motions (RawMotions, e.g. from
+    `omega0.data.human_motion.load_motions`) retargeted to the G1, each motion's whole reference."""
+    from omega0.data.human_motion import canonicalize
     from omega0.sim.retarget import Retargeter
 
     rng = np.random.default_rng(seed)
     retargeter = Retargeter()
     refs, props = [], []
-    for raw in load_motions(source, wheel):
+    for raw in raws:
         r, p = windows_from_motion(retargeter.retarget(canonicalize(raw)).reference(), window, rng)
         logger.info("human motion %s: %d samples", raw.name, len(r))
         refs.append(r)
@@ -532,6 +532,11 @@ def fit_controller(cfg: FitControllerConfig) -> dict:
     from omega0.sim.controller import DEFAULT_DIR, get_codec_config
 
     torch.set_num_threads(max(1, cfg.threads))
+    human_raws = None
+    if cfg.human:  # read first: a bad source fails before minutes of expert episodes
+        from omega0.data.human_motion import load_motions
+
+        human_raws = load_motions(cfg.human, cfg.wheel)
     init = None
     sizes = {k: v for k, v in (("decoder_hidden", cfg.decoder_hidden), ("decoder_depth", cfg.decoder_depth))
              if v is not None}
@@ -573,8 +578,8 @@ def fit_controller(cfg: FitControllerConfig) -> dict:
             logger.warning("expert motions unavailable (%s); training on synthetic motions only", exc)
             tasks = []
     human = None
-    if cfg.human:
-        human = human_samples(cfg.human, config.window, fit.seed + 2000, cfg.wheel)
+    if human_raws is not None:
+        human = human_samples(human_raws, config.window, fit.seed + 2000)
         parts_r += [human[0]] * cfg.human_repeat
         parts_p += [human[1]] * cfg.human_repeat
         sources["human"] = int(len(human[0]))
