@@ -26,12 +26,14 @@ def measure(task: str, body: str, seed: int, codec, raw: bool, carried_stage: in
     env = make_env(task, codec=codec, render=False)
     try:
         ang, lin, height, carried = [], [], [], []
+        ids: dict[str, int] = {}
 
         def after(obs) -> None:  # the World exists once the episode has reset
-            bid = mujoco.mj_name2id(env.world.model, mujoco.mjtObj.mjOBJ_BODY, body)
-            if bid < 0:
-                raise SystemExit(f"held_shake: task {task!r} has no body {body!r}")
-            vel = env.world.data.cvel[bid]  # (angular, linear), world-aligned
+            if not ids:
+                ids[body] = mujoco.mj_name2id(env.world.model, mujoco.mjtObj.mjOBJ_BODY, body)
+                if ids[body] < 0:
+                    raise SystemExit(f"held_shake: task {task!r} has no body {body!r}")
+            vel = env.world.data.cvel[ids[body]]  # (angular, linear), world-aligned
             ang.append(float(np.linalg.norm(vel[:3])))
             lin.append(float(np.linalg.norm(vel[3:])))
             height.append(float(env.world.base_pose()[3]))
