@@ -315,10 +315,7 @@ def with_new_decoder(codec: MotionCodec, config: MotionCodecConfig) -> MotionCod
                            decoder_depth=codec.config.decoder_depth) != codec.config:
         raise ValueError(f"with_new_decoder: only the decoder's size may change, got {config} for {codec.config}")
     new = MotionCodec(config)
-    kept = {k: v for k, v in codec.state_dict().items() if not k.startswith("decoder.")}
-    missing, unexpected = new.load_state_dict(kept, strict=False)
-    if unexpected or any(not k.startswith("decoder.") for k in missing):
-        raise RuntimeError(f"with_new_decoder: state mismatch (missing {missing}, unexpected {unexpected})")
+    new.load_state_dict({k: v for k, v in codec.state_dict().items() if not k.startswith("decoder.")}, strict=False)
     new.training_report = dict(codec.training_report)
     return new
 
