@@ -269,3 +269,50 @@ def test_per_task_expert_episodes_and_their_flag():
         _task_counts("clean_bed16")
     with pytest.raises(ValueError, match="did you mean 'clean_bed'"):
         _task_counts("clean_bd=2")
+
+
+def test_inverting_the_decoder_beats_the_encoders_next_frame():
+    """invert_numpy: a grid latent whose decoded next frame is nearer the reference than the encoder's."""
+    from omega0.sim.codec_train import g1_joint_limits, synthetic_motion, windows_from_motion
+
+    codec = MotionCodec.load_default()
+    rng, limits = np.random.default_rng(424243), g1_joint_limits()  # held out, as above
+    ref, pro = windows_from_motion(synthetic_motion(rng, 120, limits), codec.config.window, rng, far_fraction=0.0)
+    enc_err, inv_err = [], []
+    for r, p in zip(ref[::8], pro[::8], strict=True):
+        z_enc, z_inv = codec.encode_numpy(r, p), codec.invert_numpy(r, p)
+        assert z_inv.shape == (LATENT_DIM,) and z_inv.dtype == np.float32
+        assert np.allclose(z_inv, np.round((z_inv + 1) * 15.5) / 15.5 - 1, atol=1e-6)  # on the FSQ grid
+        assert np.array_equal(z_inv, codec.invert_numpy(r, p))  # deterministic
+        assert np.array_equal(codec.invert_numpy(r, p, iterations=0), z_enc)
+        enc_err.append(np.abs(codec.decode_numpy(z_enc, p) - r[0])[:29].mean())
+        inv_err.append(np.abs(codec.decode_numpy(z_inv, p) - r[0])[:29].mean())
+    # measured on these 15 windows: 0.0091 rad (encoder) against 0.0028 rad (inverted)
+    assert np.mean(inv_err) < 0.6 * np.mean(enc_err)
+    with pytest.raises(ValueError, match="iterations"):
+        codec.invert_numpy(ref[0], pro[0], iterations=-1)
+    with pytest.raises(ValueError, match="reference window"):
+        codec.invert_numpy(ref[0][:5], pro[0])
+
+
+def test_expert_action_takes_the_experts_latent_source():
+    """The recorded latent is the encoder's unless the expert (or the caller) asks for the inversion."""
+    from types import SimpleNamespace
+
+    from omega0.sim.codec_train import g1_joint_limits, synthetic_motion, windows_from_motion
+    from omega0.sim.episode import expert_action
+    from omega0.sim.types import WholeBodyTarget
+
+    codec = MotionCodec.load_default()
+    rng = np.random.default_rng(5)
+    ref, pro = windows_from_motion(synthetic_motion(rng, 60, g1_joint_limits()), codec.config.window, rng,
+                                   far_fraction=0.0)
+    targets = [WholeBodyTarget.from_vector(np.concatenate([f, [0.0, 0.0]]).astype(np.float64)) for f in ref[0]]
+    world = SimpleNamespace(proprio=lambda: pro[0])
+    expert = SimpleNamespace(reference=lambda w: targets)
+    assert np.array_equal(expert_action(expert, world, codec).latent, codec.encode_numpy(ref[0], pro[0]))
+    expert.latent_source = "invert"
+    assert np.array_equal(expert_action(expert, world, codec).latent, codec.invert_numpy(ref[0], pro[0]))
+    assert np.array_equal(expert_action(expert, world, codec, "encode").latent, codec.encode_numpy(ref[0], pro[0]))
+    with pytest.raises(ValueError, match="latent_source"):
+        expert_action(expert, world, codec, "decode")

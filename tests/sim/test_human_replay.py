@@ -76,6 +76,19 @@ def test_filter_keeps_a_feasible_motion_and_discards_impossible_ones(codec, reta
     assert fast[0].states is None  # discarded windows are not recorded
 
 
+def test_replay_with_the_inverted_decoder_tracks_closer(codec, retargeter):
+    """latent_source="invert": each step's latent from MotionCodec.invert_numpy; the wave is tracked closer."""
+    joints, base = arm_wave()
+    rt = as_retargeted(retargeter, joints, base, "wave")
+    enc = replay_retargeted(rt, codec, ReplayConfig(window_s=2.0, image_size=(32, 32)))[0]
+    inv = replay_retargeted(rt, codec, ReplayConfig(window_s=2.0, image_size=(32, 32), latent_source="invert"))[0]
+    assert enc.kept and inv.kept
+    assert inv.joint_rms < enc.joint_rms, (inv.joint_rms, enc.joint_rms)
+    assert not np.array_equal(inv.actions, enc.actions)
+    with pytest.raises(ValueError, match="latent_source"):
+        ReplayConfig(latent_source="decode")
+
+
 def write_wave_npz(path, retargeter) -> None:
     """The arm wave as a human joint-position file (smpl joint names, a 1.32 m subject)."""
     joints, base = arm_wave()

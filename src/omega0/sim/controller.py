@@ -59,6 +59,11 @@ DEFAULT_DIR = Path(__file__).parent / "assets" / "controller"
 WEIGHTS_FILE = "model.safetensors"
 CONFIG_FILE = "config.json"
 FORMAT_VERSION = 1
+# How an expert's (or a replayed motion's) reference window becomes the latent: the encoder's
+# latent, or the decoder inverted from it (MotionCodec.invert_numpy).
+LATENT_SOURCES = ("encode", "invert")
+INVERT_ITERATIONS = 3  # measured: the error stops falling after 2 (the FSQ grid's rounding is the floor)
+INVERT_DAMPING = 1e-3
 
 
 @dataclass(frozen=True)
@@ -302,6 +307,42 @@ class MotionCodec(nn.Module):
             ref, pro = ref[None], pro[None]
         z = self.encode(ref, pro).numpy().astype(np.float32)
         return z[0] if single else z
+
+    @torch.no_grad()
+    def invert_numpy(self, reference: np.ndarray, proprio: np.ndarray, iterations: int = INVERT_ITERATIONS,
+                     damping: float = INVERT_DAMPING) -> np.ndarray:
+        """(W, 33), (33,) -> the latent (64,) on the FSQ grid whose decoded next frame is nearest the window's
+        first frame, searched from the encoder's latent: damped Gauss-Newton steps of least norm on the
+        decoder's normalized next-frame error (33 equations, 64 unknowns), each rounded to the grid; the
+        best of those and the encoder's own latent.
+
+        The encoder's latent is the codec's answer for the whole window; where the encoder fits a
+        motion poorly (a workspace its training motions barely covered) its next frame can miss by
+        several times the inverted one's, which a held object feels as shaking. Deterministic.
+        """
+        if iterations < 0 or damping <= 0:
+            raise ValueError(f"invert_numpy: iterations must be >= 0 and damping > 0, got {iterations}, {damping}")
+        ref = torch.as_tensor(np.asarray(reference, dtype=np.float32))[None]
+        pro = torch.as_tensor(np.asarray(proprio, dtype=np.float32))[None]
+        self._check(ref, pro)
+        target = ((ref[:, 0] - self.anchor(pro) - self.rel_mean[0]) / self.rel_std[0])[0]  # (33,)
+        p = ((pro - self.proprio_mean) / self.proprio_std)[0]
+
+        def next_frame(u: torch.Tensor) -> torch.Tensor:  # normalized, as the decoder is trained
+            return self.decoder(torch.cat([u, p]))
+
+        u = torch.tanh(self.encode_continuous(ref, pro))[0]
+        best = self.fsq.quantize(u)
+        best_err = (next_frame(best) - target).square().mean()
+        eye = damping * torch.eye(len(target))
+        for _ in range(iterations):
+            jac = torch.func.jacrev(next_frame)(u)  # (33, 64)
+            u = (u + jac.T @ torch.linalg.solve(jac @ jac.T + eye, target - next_frame(u))).clamp(-1.0, 1.0)
+            z = self.fsq.quantize(u)
+            err = (next_frame(z) - target).square().mean()
+            if err < best_err:
+                best, best_err = z, err
+        return best.numpy().astype(np.float32)
 
     @torch.no_grad()
     def decode_numpy(self, latent: np.ndarray, proprio: np.ndarray) -> np.ndarray:

@@ -136,11 +136,19 @@ class ExpertAction:
         return WholeBodyTarget.from_vector(np.concatenate([self.window[0], self.hand]))
 
 
-def expert_action(expert, world, codec=None) -> ExpertAction:
-    """The expert's next reference window, encoded to the latent by `codec` with the world's proprio."""
+def expert_action(expert, world, codec=None, latent_source: str | None = None) -> ExpertAction:
+    """The expert's next reference window and its latent by `codec` with the world's proprio: the encoder's
+    (latent_source "encode") or the decoder's inversion ("invert"); None: the expert's own `latent_source`."""
+    from omega0.sim.controller import LATENT_SOURCES
+
+    source = latent_source or getattr(expert, "latent_source", "encode")
+    if source not in LATENT_SOURCES:
+        raise ValueError(f"latent_source must be one of {LATENT_SOURCES}, got {source!r}")
     window, hand = reference_window(expert, world)
     proprio = np.asarray(world.proprio(), dtype=np.float32)
-    latent = None if codec is None else codec.encode_numpy(window, proprio)
+    latent = None
+    if codec is not None:
+        latent = codec.encode_numpy(window, proprio) if source == "encode" else codec.invert_numpy(window, proprio)
     return ExpertAction(window, hand, proprio, latent)
 
 
@@ -153,14 +161,15 @@ class ExpertDriver:
     `action_noise` > 0 the executed latent gets N(0, action_noise²) per dim (seeded by `seed`);
     `decided` keeps the clean ExpertActions. Returns None once `ExpertEnd` says the episode is over.
     `stance_jitter` (m) varies where the expert stands to grasp (ScriptedExpert.jittered).
+    `latent_source` overrides the expert's own (`expert_action`).
     """
 
     def __init__(self, env, seed: int, codec=None, *, raw: bool = False, action_noise: float = 0.0,
-                 stance_jitter: float = 0.0) -> None:
+                 stance_jitter: float = 0.0, latent_source: str | None = None) -> None:
         if codec is None and not raw:
             raise ValueError("ExpertDriver: a codec is needed unless raw=True")
         self.env, self.seed, self.codec, self.raw, self.action_noise = env, seed, codec, raw, action_noise
-        self.stance_jitter = stance_jitter
+        self.stance_jitter, self.latent_source = stance_jitter, latent_source
         self.expert = None
         self.end = ExpertEnd()
         self.decided: list[ExpertAction] = []
@@ -171,7 +180,7 @@ class ExpertDriver:
             self.expert = make_task_expert(self.env, self.seed, self.stance_jitter)
         elif self.end.over(self.expert):
             return None
-        step = expert_action(self.expert, self.env.world, self.codec)
+        step = expert_action(self.expert, self.env.world, self.codec, self.latent_source)
         self.decided.append(step)
         if self.raw:
             return step.target

@@ -43,6 +43,8 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--max-base-drift", type=float, default=0.25, help="m: planar base drift from the reference path")
     p.add_argument("--max-height-error", type=float, default=0.08, help="m: pelvis height error")
     p.add_argument("--controller", type=Path, default=None, help="motion codec checkpoint dir (default: shipped)")
+    p.add_argument("--latent", choices=("encode", "invert"), default="encode",
+                   help="each step's latent: the codec's encoder (SONIC's path) or the decoder inverted from it")
     p.set_defaults(func=_replay)
 
     p = sub.add_parser("retarget", help="retarget human motion to the G1 and report the keypoint error",
@@ -98,7 +100,7 @@ def _replay(args: argparse.Namespace) -> int:
     cfg = ReplayConfig(window_s=args.window_s, min_window_s=min(2.0, args.window_s),
                        max_keypoint_error=args.max_keypoint_error, max_joint_error=args.max_joint_error,
                        max_base_drift=args.max_base_drift, max_height_error=args.max_height_error,
-                       controller_dir=str(args.controller) if args.controller else None)
+                       controller_dir=str(args.controller) if args.controller else None, latent_source=args.latent)
     summary = replay_motions(load_sources(args), args.out, cfg)
     r = summary["discard_reasons"]
     print(f"{summary['sequences']} sequences, {summary['windows']} windows: {summary['kept']} kept "

@@ -56,12 +56,17 @@ class ReplayConfig:
     max_height_error: float = 0.08  # m, largest pelvis height difference
     image_size: tuple[int, int] = (96, 96)
     controller_dir: str | None = None
+    latent_source: str = "encode"  # "encode": the codec's encoder; "invert": the decoder inverted (see below)
     progress: bool = True
 
     def __post_init__(self) -> None:
         if not 0 < self.min_window_s <= self.window_s:
             raise ValueError(f"human replay: need 0 < min_window_s <= window_s, got {self.min_window_s}, "
                              f"{self.window_s}")
+        from omega0.sim.controller import LATENT_SOURCES
+
+        if self.latent_source not in LATENT_SOURCES:
+            raise ValueError(f"human replay: latent_source must be one of {LATENT_SOURCES}, got {self.latent_source!r}")
         for name in ("max_keypoint_error", "max_joint_error", "max_base_drift", "max_height_error"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"human replay: {name} must be > 0, got {getattr(self, name)}")
@@ -133,10 +138,12 @@ def window_frames(reference: np.ndarray, t: int, window: int) -> np.ndarray:
 
 
 def replay_window(reference: np.ndarray, base: np.ndarray, codec, text: str, render: bool,
-                  image_size: tuple[int, int] = (96, 96)) -> dict:
+                  image_size: tuple[int, int] = (96, 96), latent_source: str = "encode") -> dict:
     """Drive the codec through one window of reference frames (T, 33) from frame 0's pose.
 
-    base: (T, 4) the retargeted x, y, yaw, z. Returns the recorded arrays and the errors.
+    base: (T, 4) the retargeted x, y, yaw, z. Each step's latent is the encoder's, or with
+    latent_source="invert" the decoder's inversion from it (MotionCodec.invert_numpy).
+    Returns the recorded arrays and the errors.
     """
     from omega0.sim.env import EnvConfig, HouseholdEnv
     from omega0.sim.world import WorldConfig
@@ -159,7 +166,8 @@ def replay_window(reference: np.ndarray, base: np.ndarray, codec, text: str, ren
             for k in frames:
                 frames[k].append(obs[k])
             win = window_frames(reference, t, W)
-            latent = codec.encode_numpy(win, np.asarray(env.world.proprio(), dtype=np.float32))
+            proprio = np.asarray(env.world.proprio(), dtype=np.float32)
+            latent = codec.invert_numpy(win, proprio) if latent_source == "invert" else codec.encode_numpy(win, proprio)
             action = np.concatenate([latent, hand]).astype(np.float32)
             actions.append(action)
             obs, *_ = env.step(action)
@@ -198,13 +206,14 @@ def replay_retargeted(rt, codec, cfg: ReplayConfig, fps: float = FPS) -> list[Wi
     text = source_instruction(rt.source)
     results = []
     for a, b in split_windows(rt.frames, int(round(cfg.window_s * fps)), int(round(cfg.min_window_s * fps))):
-        r = replay_window(ref[a:b], rt.base[a:b], codec, text, render=False)
+        r = replay_window(ref[a:b], rt.base[a:b], codec, text, render=False, latent_source=cfg.latent_source)
         kp = float(kp_err[a:b].mean())
         failed = _failed(kp, r, cfg)
         res = WindowResult(rt.name, a, b - a - 1, kp, r["joint_rms"], r["base_drift"], r["height_error"],
                            failed[0] if failed else None, failed)
         if res.kept:
-            rec = replay_window(ref[a:b], rt.base[a:b], codec, text, render=True, image_size=cfg.image_size)
+            rec = replay_window(ref[a:b], rt.base[a:b], codec, text, render=True, image_size=cfg.image_size,
+                                latent_source=cfg.latent_source)
             if not np.allclose(rec["states"], r["states"], atol=1e-5):
                 raise RuntimeError(f"{rt.name} window at frame {a}: the rendered replay differs from the filtered one")
             res.states, res.actions, res.images = rec["states"], rec["actions"], rec["images"]
@@ -306,6 +315,7 @@ def _summary(sequences: list[dict], windows: list[WindowResult], kp: np.ndarray,
         "thresholds": {"keypoint_error_m": cfg.max_keypoint_error, "joint_rms_rad": cfg.max_joint_error,
                        "base_drift_m": cfg.max_base_drift, "height_error_m": cfg.max_height_error,
                        "window_s": cfg.window_s},
+        "latent_source": cfg.latent_source,
         "per_sequence": sequences,
         "seconds": round(elapsed, 1),
     }

@@ -37,6 +37,10 @@ class ScriptedExpert:
     """Base class: subclasses implement :meth:`script` with the helpers below."""
 
     task_name = ""
+    # How the reference window becomes the recorded latent through the codec (omega0.sim.episode.expert_action):
+    # "encode" (the codec's encoder, as teleoperation goes through SONIC) or "invert" (the decoder inverted
+    # from the encoder's latent, MotionCodec.invert_numpy) for a task whose motions the encoder fits poorly.
+    latent_source = "encode"
 
     def __init__(self, task, world, layout, rng: np.random.Generator, planner_config: PlannerConfig | None = None,
                  stance_jitter: float = 0.0):

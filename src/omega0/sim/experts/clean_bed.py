@@ -50,6 +50,9 @@ TURN_TOLERANCE = np.deg2rad(4.0)
 
 class CleanBedExpert(ScriptedExpert):
     task_name = "clean_bed"
+    # The shipped codec's encoder fits this low, two-handed workspace poorly: its next frame misses the
+    # reference by ~15x the inverted latent's (normalized MSE), which shakes the held dustpan and spills balls.
+    latent_source = "invert"
 
     def balls(self) -> list[str]:
         return [b["body"] for b in self.layout.records["balls"]]
