@@ -77,11 +77,13 @@ def test_filter_keeps_a_feasible_motion_and_discards_impossible_ones(codec, reta
 
 
 def test_replay_with_the_inverted_decoder_tracks_closer(codec, retargeter):
-    """latent_source="invert": each step's latent from MotionCodec.invert_numpy; the wave is tracked closer."""
+    """latent_source="invert" (the default): each step's latent from MotionCodec.invert_numpy; the wave is
+    tracked closer than through the encoder's latent."""
     joints, base = arm_wave()
     rt = as_retargeted(retargeter, joints, base, "wave")
-    enc = replay_retargeted(rt, codec, ReplayConfig(window_s=2.0, image_size=(32, 32)))[0]
-    inv = replay_retargeted(rt, codec, ReplayConfig(window_s=2.0, image_size=(32, 32), latent_source="invert"))[0]
+    assert ReplayConfig().latent_source == "invert"  # the default: the codec never saw human motion
+    enc = replay_retargeted(rt, codec, ReplayConfig(window_s=2.0, image_size=(32, 32), latent_source="encode"))[0]
+    inv = replay_retargeted(rt, codec, ReplayConfig(window_s=2.0, image_size=(32, 32)))[0]
     assert enc.kept and inv.kept
     assert inv.joint_rms < enc.joint_rms, (inv.joint_rms, enc.joint_rms)
     assert not np.array_equal(inv.actions, enc.actions)

@@ -31,8 +31,9 @@ def register(subparsers, name: str, help_text: str) -> None:
     p = sub.add_parser(
         "replay", help="retarget human motion to the G1, replay it through the latent controller, filter, record",
         description="Canonicalize (z-up, zero-yaw, ground at 0, G1 size, 30 Hz), retarget with mink IK, split into "
-        "windows, replay each window encoder -> latent -> decoder -> World in an empty room, discard windows the "
-        "controller cannot track, and write the kept ones as an ω-HOME dataset (Stage 2's human-replay data).")
+        "windows, replay each window encoder -> latent (by default the decoder inverted from it) -> decoder -> "
+        "World in an empty room, discard windows the controller cannot track, and write the kept ones as an "
+        "ω-HOME dataset (Stage 2's human-replay data).")
     sources(p)
     p.add_argument("--out", type=Path, required=True, help="dataset directory (created; must not exist)")
     p.add_argument("--window-s", type=float, default=4.0, help="window length in seconds")
@@ -43,8 +44,9 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--max-base-drift", type=float, default=0.25, help="m: planar base drift from the reference path")
     p.add_argument("--max-height-error", type=float, default=0.08, help="m: pelvis height error")
     p.add_argument("--controller", type=Path, default=None, help="motion codec checkpoint dir (default: shipped)")
-    p.add_argument("--latent", choices=("encode", "invert"), default="encode",
-                   help="each step's latent: the codec's encoder (SONIC's path) or the decoder inverted from it")
+    p.add_argument("--latent", choices=("invert", "encode"), default="invert",
+                   help="each step's latent: the decoder inverted from the encoder's latent (default; the codec "
+                   "was not trained on human motion) or the encoder's own (SONIC's path)")
     p.set_defaults(func=_replay)
 
     p = sub.add_parser("retarget", help="retarget human motion to the G1 and report the keypoint error",

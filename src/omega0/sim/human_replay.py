@@ -5,6 +5,8 @@ As the paper replays public human motion through SONIC and discards what SONIC c
     raw motions ─► canonicalize (omega0.data.human_motion) ─► retarget to the G1 (omega0.sim.retarget)
       ─► windows of `window_s` ─► each window, in an empty room, from its first retargeted pose:
              reference window (W=10 frames) + proprio ─► codec encoder ─► latent 64
+             ─► (default) the decoder inverted from it: the grid latent whose decoded next
+                frame is nearest the reference (MotionCodec.invert_numpy)
              latent + proprio ─► codec decoder ─► World (the `omega0 sim collect` path)
       ─► tracking error vs the reference: joint RMS (rad), base drift (m), pelvis height (m)
       ─► kept windows recorded as ω-HOME episodes (state 49, action [latent 64, hand 2],
@@ -17,6 +19,11 @@ window's start pose. A window is discarded for the first failed check in this or
 `keypoint_error` (the retargeting itself missed the human by more than `max_keypoint_error`
 on average), `joint_error`, `base_drift`, `height` (e.g. a foot on a box: the World keeps the
 lowest foot on the floor, see omega0.sim.world).
+
+The inversion is the default because the simulator's codec, unlike SONIC, was not trained on human
+motion: its encoder misses human poses (tracking error several times the inverted latent's), so
+the filter would measure the encoder's coverage rather than what the controller can execute.
+`latent_source="encode"` keeps the encoder's latent (SONIC's path).
 
 Each window is replayed first without rendering (the filter), then, if kept, once more with
 rendering to record it; both runs are deterministic and must agree.
@@ -56,7 +63,7 @@ class ReplayConfig:
     max_height_error: float = 0.08  # m, largest pelvis height difference
     image_size: tuple[int, int] = (96, 96)
     controller_dir: str | None = None
-    latent_source: str = "encode"  # "encode": the codec's encoder; "invert": the decoder inverted (see below)
+    latent_source: str = "invert"  # "invert": the decoder inverted from the encoder's latent; "encode": the encoder
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -138,7 +145,7 @@ def window_frames(reference: np.ndarray, t: int, window: int) -> np.ndarray:
 
 
 def replay_window(reference: np.ndarray, base: np.ndarray, codec, text: str, render: bool,
-                  image_size: tuple[int, int] = (96, 96), latent_source: str = "encode") -> dict:
+                  image_size: tuple[int, int] = (96, 96), latent_source: str = "invert") -> dict:
     """Drive the codec through one window of reference frames (T, 33) from frame 0's pose.
 
     base: (T, 4) the retargeted x, y, yaw, z. Each step's latent is the encoder's, or with
