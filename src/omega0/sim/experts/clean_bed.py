@@ -79,7 +79,7 @@ class CleanBedExpert(ScriptedExpert):
         off = matrix_to_axis_angle(self.world.body_mat(body) @ np.asarray(want).T)
         fix = axis_angle_to_matrix(-TURN_GAIN * off)
         if self.planner.palm_frame[side] == "body":  # a carried hand's orientation is in the heading frame
-            rz = _rotation([0.0, 0.0, 1.0], self.planner.corrected_pose()[2])
+            rz = axis_angle_to_matrix(np.array([0.0, 0.0, self.planner.corrected_pose()[2]]))
             fix = rz.T @ fix @ rz
         self.planner.rots[side] = fix @ self.planner.rots[side]
         return off
@@ -100,7 +100,7 @@ class CleanBedExpert(ScriptedExpert):
         if abs(yaw) > YAW_TOLERANCE:
             rot = self.planner.rots["right"]
             rot = self.planner.palm_rot_world("right") if rot is None else rot
-            self.planner.rots["right"] = _rotation([0.0, 0.0, 1.0], -yaw) @ rot
+            self.planner.rots["right"] = axis_angle_to_matrix(np.array([0.0, 0.0, -yaw])) @ rot
         err = self.world.body_pos("brush") - np.asarray(goal, dtype=np.float64)
         if np.linalg.norm(err) > tolerance or abs(yaw) > YAW_TOLERANCE:
             yield from self.planner.move(palms={"right": self.planner.palms["right"] - err}, frames=8)
@@ -173,7 +173,7 @@ class CleanBedExpert(ScriptedExpert):
                                                                                                              0.05])})
         rot0 = self.planner.palm_rot_world("left")
         for i in range(1, CARRY_TILT_FRAMES + 1):  # tipped up on the mattress, about its back wall's bar
-            self.planner.rots["left"] = _rotation(k, -CARRY_TILT * min_jerk(i / CARRY_TILT_FRAMES)) @ rot0
+            self.planner.rots["left"] = axis_angle_to_matrix(-CARRY_TILT * min_jerk(i / CARRY_TILT_FRAMES) * k) @ rot0
             yield self.planner.emit(np.zeros(2), 0.0, sway=False)
         # Lifted to the height the pour begins at (its back edge over the basket's rim; see 4), so that
         # no large move is left to make over the basket.
@@ -182,7 +182,8 @@ class CleanBedExpert(ScriptedExpert):
         lift = max(rim + DUMP_ABOVE, surface + CARRY_CLEAR) - self.back()[2]
         up = self.planner.palm_world("left") + np.array([0.0, 0.0, lift])
         yield from self.planner.move(palms={"left": up}, frames=60)
-        yield from self.hold_tilt(_rotation(k, -CARRY_TILT) @ level)  # the codec turns it about other axes too
+        # held tipped: the codec turns it about other axes too
+        yield from self.hold_tilt(axis_angle_to_matrix(-CARRY_TILT * k) @ level)
         yaw = float(np.pi / 2)
         pose = self.planner.corrected_pose()
         c, o = self.pan_frame()
@@ -201,7 +202,7 @@ class CleanBedExpert(ScriptedExpert):
             self.planner.carry(side)
         yield from self.planner.walk_to(np.array([pose[0], pose[1], yaw]), max_frames=TURN_FRAMES)
         _, k, level = self.pan_axes()
-        yield from self.hold_tilt(_rotation(k, -CARRY_TILT) @ level)
+        yield from self.hold_tilt(axis_angle_to_matrix(-CARRY_TILT * k) @ level)
         yield from self.walk_to(stance, carry=("left", "right"))
         # 4. The pour. Levelled first about the dustpan's back edge, where the balls rest (a turn
         #    about the lip would lift them and fling them out), the lip low over the basket and well
@@ -211,7 +212,7 @@ class CleanBedExpert(ScriptedExpert):
         self.planner.uncarry("left")
         yield from self.planner.stand(12)
         o, k, level = self.pan_axes()
-        carried = _rotation(k, -CARRY_TILT) @ level
+        carried = axis_angle_to_matrix(-CARRY_TILT * k) @ level
         centre = np.array([basket[0], basket[1], rim + DUMP_ABOVE])
         pour = centre - POUR_BACK * o
         back_goal = pour - 2 * PAN_HALF[1] * o  # where the back edge must be for the levelled lip to be at pour
@@ -226,7 +227,7 @@ class CleanBedExpert(ScriptedExpert):
             done = to
             yield from self.planner.stand(TILT_SETTLE)
             if phase < TILT_PHASES:
-                self.turn_off("left", _rotation(k, done) @ level)
+                self.turn_off("left", axis_angle_to_matrix(done * k) @ level)
                 miss = pour - self.pour_point()
                 miss[2] = 0.0
                 if np.linalg.norm(miss) > POUR_TOLERANCE:
@@ -282,15 +283,8 @@ class CleanBedExpert(ScriptedExpert):
         err = self.world.palm_pos("left") - self.planner.palms["left"]
         rot0 = self.planner.rots["left"]
         for i in range(1, frames + 1):
-            rot = _rotation(axis, angle * min_jerk(i / frames))
+            rot = axis_angle_to_matrix(angle * min_jerk(i / frames) * np.asarray(axis, dtype=np.float64))
             # The whole hand turns (not only its normal): a free twist about the normal would swing the body.
             self.planner.rots["left"] = rot @ rot0
             self.planner.palms["left"] = pivot - err - rot @ r0
             yield self.planner.emit(np.zeros(2), 0.0, sway=False)
-
-
-def _rotation(axis, angle: float) -> np.ndarray:
-    """Rodrigues: the (3, 3) rotation by angle about the unit axis."""
-    k = np.asarray(axis, dtype=np.float64)
-    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + np.sin(angle) * kx + (1 - np.cos(angle)) * kx @ kx
