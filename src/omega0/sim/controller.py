@@ -318,7 +318,7 @@ class MotionCodec(nn.Module):
 
         The encoder's latent is the codec's answer for the whole window; where the encoder fits a
         motion poorly (a workspace its training motions barely covered) its next frame can miss by
-        several times the inverted one's, which a held object feels as shaking. Deterministic.
+        many times the inverted one's (clean_bed: 0.05 rad per joint against 0.003). Deterministic.
         """
         if iterations < 0 or damping <= 0:
             raise ValueError(f"invert_numpy: iterations must be >= 0 and damping > 0, got {iterations}, {damping}")

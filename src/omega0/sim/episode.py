@@ -10,7 +10,8 @@
     observe(obs_last)
 
 Drivers: `ExpertDriver` (the task expert, its reference encoded by the motion codec as
-teleoperation goes through SONIC, or tracked raw), `replay` (recorded actions open-loop) and
+teleoperation goes through SONIC, or by the decoder's inversion where the expert says so, or
+tracked raw), `replay` (recorded actions open-loop) and
 any policy (eval.rollout). Recording (sim.collect) and evaluation use the same loop, so an
 expert episode ends the same way everywhere.
 """

@@ -21,8 +21,9 @@ on average), `joint_error`, `base_drift`, `height` (e.g. a foot on a box: the Wo
 lowest foot on the floor, see omega0.sim.world).
 
 The inversion is the default because the simulator's codec, unlike SONIC, was not trained on human
-motion: its encoder misses human poses (tracking error several times the inverted latent's), so
-the filter would measure the encoder's coverage rather than what the controller can execute.
+motion: its encoder misses human poses (an OMOMO window through the encoder's latent misses its
+reference by 0.17 rad RMS, tracked raw by 0.004), so the filter would measure the encoder's
+coverage rather than what the controller can execute.
 `latent_source="encode"` keeps the encoder's latent (SONIC's path).
 
 Each window is replayed first without rendering (the filter), then, if kept, once more with

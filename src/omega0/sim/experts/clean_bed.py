@@ -50,8 +50,9 @@ TURN_TOLERANCE = np.deg2rad(4.0)
 
 class CleanBedExpert(ScriptedExpert):
     task_name = "clean_bed"
-    # The shipped codec's encoder fits this low, two-handed workspace poorly: its next frame misses the
-    # reference by ~15x the inverted latent's (normalized MSE), which shakes the held dustpan and spills balls.
+    # The shipped codec's encoder fits this low, two-handed workspace poorly: through its latent the joints
+    # miss the reference by ~0.05 rad each (scripts/held_shake.py; inverted: 0.003), which puts the brush and
+    # the dustpan off the script's plan and lets balls out (22 of 30 seeds against 30 of 30, README).
     latent_source = "invert"
 
     def balls(self) -> list[str]:
