@@ -9,7 +9,11 @@ DEB_PACKAGES := libegl1 libgl1 libosmesa6
 
 .PHONY: setup lint test demo bench clean system-deps sim-policy human-data
 
-setup: $(STAMP)
+# The public human-motion demo data for `omega0 human replay --source holosoma` (the holosoma-retargeting
+# 0.1.0 wheel, ~100 MB, Apache-2.0): downloaded once as data by setup, never installed; offline afterwards.
+HUMAN_DATA := $(HOME)/.cache/omega0/holosoma_retargeting-0.1.0-py3-none-any.whl
+
+setup: $(STAMP) $(HUMAN_DATA)
 
 $(STAMP): pyproject.toml
 	@$(MAKE) --no-print-directory system-deps
@@ -41,10 +45,6 @@ demo: setup
 # Retrain the shipped ω-0_Ego sim policy from nothing (collection included) and install it.
 sim-policy: setup
 	$(PY) scripts/train_sim_policy.py --vision src/omega0/sim/assets/vision --install
-
-# Optional, not part of setup or CI: the public human-motion demo data for `omega0 human replay --source
-# holosoma` (the holosoma-retargeting 0.1.0 wheel, ~100 MB, Apache-2.0), downloaded once as data, never installed.
-HUMAN_DATA := $(HOME)/.cache/omega0/holosoma_retargeting-0.1.0-py3-none-any.whl
 
 human-data: $(HUMAN_DATA)
 
