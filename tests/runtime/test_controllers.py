@@ -7,7 +7,6 @@ from omega0.data.keys import IMAGE_EGO
 from omega0.data.rotations import quat_to_rot6d
 from omega0.embodiment import get_embodiment
 from omega0.runtime.controllers import (
-    ISAACLAB_TO_MUJOCO,
     MUJOCO_TO_ISAACLAB,
     SONIC_DEFAULT_ANGLES,
     SONIC_OBS_DIM,
@@ -94,7 +93,7 @@ def test_sonic_adapter_feeds_resampled_tokens(tmp_path):
         latent = np.full(64, 0.1 * (n + 1))
         state = ctrl.step(latent, np.array([0.2, 1.5]))
     assert ctrl.ticks == 5 and len(robot.commands) == 5
-    # targets = default + action[mujoco_to_isaaclab] * scale, action = the token of that tick
+    # targets = default + action[isaaclab_to_mujoco] * scale, action = the token of that tick
     tokens = [0.1, 0.1, 0.2, 0.2, 0.3]
     for (targets, hand), tok in zip(robot.commands, tokens, strict=False):
         action = (targets - ctrl._default) / ctrl._scale
@@ -112,9 +111,9 @@ def test_sonic_adapter_joint_history_layout(tmp_path):
     q_before = robot.q.copy()
     ctrl.step(np.zeros(64), np.zeros(2))
     targets, _ = robot.commands[0]
-    action_il = ((targets - ctrl._default) / ctrl._scale)[ISAACLAB_TO_MUJOCO]  # back to IsaacLab order
+    action_il = ((targets - ctrl._default) / ctrl._scale)[MUJOCO_TO_ISAACLAB]  # back to IsaacLab order
     # the decoder saw q - default in IsaacLab order
-    np.testing.assert_allclose(action_il, (q_before - SONIC_DEFAULT_ANGLES)[ISAACLAB_TO_MUJOCO], atol=1e-5)
+    np.testing.assert_allclose(action_il, (q_before - SONIC_DEFAULT_ANGLES)[MUJOCO_TO_ISAACLAB], atol=1e-5)
     assert np.array_equal(np.sort(MUJOCO_TO_ISAACLAB), np.arange(29))
 
 
@@ -125,7 +124,7 @@ def test_sonic_adapter_gravity_and_last_actions(tmp_path):
     ctrl.reset()
     ctrl.step(np.zeros(64), np.zeros(2))
     targets, _ = robot.commands[0]
-    action_il = ((targets - ctrl._default) / ctrl._scale)[ISAACLAB_TO_MUJOCO]
+    action_il = ((targets - ctrl._default) / ctrl._scale)[MUJOCO_TO_ISAACLAB]
     # oldest gravity frame (filled at reset from the IMU): roll 0.2 rad -> g_body = (0, -sin, -cos)
     np.testing.assert_allclose(action_il[26:29], [0.0, -np.sin(0.2), -np.cos(0.2)], atol=1e-5)
     np.testing.assert_allclose(action_il[:26], 0.0, atol=1e-6)  # last actions were zero at reset

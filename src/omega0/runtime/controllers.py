@@ -73,10 +73,14 @@ SONIC_OBS_LAYOUT: tuple[tuple[str, int], ...] = (
     ("his_gravity_dir_10frame_step1", SONIC_HISTORY * 3),
 )
 SONIC_OBS_DIM = sum(n for _, n in SONIC_OBS_LAYOUT)  # 994
+# SONIC's names (policy_parameters.hpp): MUJOCO_TO_ISAACLAB[i] is the MuJoCo index of IsaacLab joint i
+# ("isaaclab order in mujoco index"), ISAACLAB_TO_MUJOCO[j] the IsaacLab index of MuJoCo joint j. So a
+# MuJoCo-order vector v reads in IsaacLab order as v[MUJOCO_TO_ISAACLAB], and an IsaacLab-order vector a
+# in MuJoCo order as a[ISAACLAB_TO_MUJOCO] (g1_deploy_onnx_ref.cpp: body_q and q_target).
 MUJOCO_TO_ISAACLAB = np.array(
     [0, 6, 12, 1, 7, 13, 2, 8, 14, 3, 9, 15, 22, 4, 10, 16, 23, 5, 11, 17, 24, 18, 25, 19, 26, 20, 27, 21, 28]
 )
-ISAACLAB_TO_MUJOCO = np.argsort(MUJOCO_TO_ISAACLAB)
+ISAACLAB_TO_MUJOCO = np.argsort(MUJOCO_TO_ISAACLAB)  # the inverse permutation
 SONIC_DEFAULT_ANGLES = np.array(
     [-0.312, 0.0, 0.0, 0.669, -0.363, 0.0] * 2 + [0.0, 0.0, 0.0]
     + [0.2, 0.2, 0.0, 0.6, 0.0, 0.0, 0.0] + [0.2, -0.2, 0.0, 0.6, 0.0, 0.0, 0.0],
@@ -277,7 +281,7 @@ class SonicOnnxController:
     # ------------------------------------------------------------------ internals
     def joint_targets(self, action_isaaclab: np.ndarray) -> np.ndarray:
         """Raw decoder output (IsaacLab order) -> joint position targets (MuJoCo order)."""
-        return self._default + action_isaaclab[MUJOCO_TO_ISAACLAB] * self._scale
+        return self._default + action_isaaclab[ISAACLAB_TO_MUJOCO] * self._scale
 
     def _frame(self, p: SonicProprio) -> dict[str, np.ndarray]:
         q = np.asarray(p.joint_pos, dtype=np.float64)
@@ -287,8 +291,8 @@ class SonicOnnxController:
                              f"{dq.shape}")
         return {
             "ang_vel": np.asarray(p.base_ang_vel, dtype=np.float64).reshape(3),
-            "joint_pos": (q - self._default)[ISAACLAB_TO_MUJOCO],  # IsaacLab order
-            "joint_vel": dq[ISAACLAB_TO_MUJOCO],
+            "joint_pos": (q - self._default)[MUJOCO_TO_ISAACLAB],  # IsaacLab order
+            "joint_vel": dq[MUJOCO_TO_ISAACLAB],
             "gravity": quat_rotate_inverse(p.base_quat, np.array([0.0, 0.0, -1.0])),
         }
 
