@@ -1,3 +1,4 @@
+import os
 import threading
 import urllib.request
 
@@ -311,7 +312,7 @@ def test_oversize_task_strings_are_refused(server, client):
 
 @pytest.mark.parametrize("steps", [10**9, -5, 0])
 def test_reset_bounds_executor_steps_as_infer_does(client, steps):
-    with pytest.raises(RemoteError, match=r"'executor.steps' must be an integer in \[1, 1000\]"):
+    with pytest.raises(RemoteError, match=r"'executor.steps' must be an integer in \[1, 100\]"):
         client.request({"type": "reset", "task": "t", "executor": {"steps": steps}})
     client.request({"type": "reset", "task": "t", "executor": {"steps": 4}})
     assert client.act(observation(0)).shape == (66,)
@@ -344,3 +345,113 @@ def test_serving_beyond_loopback_without_a_key_warns(real_norm_stats, caplog):
         with PolicyServer(policy, ServerConfig(host="0.0.0.0", port=0)):
             pass
     assert [r for r in caplog.records if r.levelname == "WARNING" and "NO API key" in r.getMessage()]
+
+
+def _element_bomb(n: int) -> bytes:
+    """An "infer" message whose field "x" is a list of n one-byte integers (n bytes of payload)."""
+    head = b"\x83" + msgpack.packb("type") + msgpack.packb("infer") + msgpack.packb("id") + msgpack.packb(7)
+    return head + msgpack.packb("x") + b"\xdd" + n.to_bytes(4, "big") + b"\x01" * n
+
+
+def test_an_element_bomb_is_refused_while_health_checks_and_other_clients_are_served(real_norm_stats):
+    """Issue 31 #1: 15 MB of 15 million one-byte elements (under the 16 MiB limit) used to be decoded
+    on the event loop (23 s stall, +2.1 GB). It is refused by the header walk, off the loop, while
+    /healthz, new handshakes and other clients are served."""
+    import time
+
+    def rss_mb() -> float:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+    policy = ScriptedPolicy(norm_stats=real_norm_stats)
+    bomb = _element_bomb(15_000_000)
+    assert len(bomb) < 16 * 2**20
+    rss = [rss_mb()]
+    with PolicyServer(policy, ServerConfig(port=0)) as srv, PolicyClient(srv.url) as honest:
+        hostile = raw_connect(srv)
+        replies: list = []
+        sender = threading.Thread(target=lambda: (hostile.send(bomb), replies.append(unpack(hostile.recv(60)))))
+        sender.start()
+        health_ms = []
+        while sender.is_alive() or not health_ms:
+            t0 = time.perf_counter()
+            with urllib.request.urlopen(f"http://127.0.0.1:{srv.port}/healthz", timeout=30) as r:
+                assert r.read() == b"ok\n"
+            health_ms.append(1e3 * (time.perf_counter() - t0))
+            rss.append(rss_mb())
+            assert honest.ping() >= 0
+        sender.join(60)
+        with PolicyClient(srv.url) as fresh:  # handshakes work after it
+            assert fresh.infer(observation(0)).shape == (1, 25, 66)
+        hostile.close()
+    grown_mb = max(rss) - rss[0]
+    print(f"element bomb: /healthz max {max(health_ms):.1f} ms over {len(health_ms)} checks; "
+          f"peak RSS +{grown_mb:.0f} MB")
+    assert replies and replies[0]["type"] == "error" and "exceeds the limit of 10000 msgpack objects" in \
+        replies[0]["error"] and replies[0]["id"] is None
+    assert grown_mb < 200  # the 15 MB frame itself is held a few times, never 15 million objects
+
+
+def test_one_request_cannot_hold_the_worker_beyond_the_step_caps(real_norm_stats):
+    """Issue 31 #2: steps x batch is capped per request (steps=1000 at batch 8 held the worker 14.5 s),
+    the default step cap is 100 and the caps are command-line flags of `omega0 serve policy`."""
+    policy = ScriptedPolicy(norm_stats=real_norm_stats)
+    batch8 = {STATE: np.zeros((8, STATE_DIM), np.float32), IMAGE_EGO: np.zeros((8, 8, 8, 3), np.uint8),
+              "task": "t"}
+    with PolicyServer(policy, ServerConfig(port=0)) as srv, PolicyClient(srv.url) as c:
+        assert c.metadata["max_steps"] == 100 and c.metadata["max_request_steps"] == 256
+        with pytest.raises(RemoteError, match=r"'steps' must be an integer in \[1, 100\].*--max-steps"):
+            c.infer(observation(0), steps=1000)
+        with pytest.raises(RemoteError, match=r"'steps' 100 x batch 8 = 800 exceeds .* 256 .*--max-request-steps"):
+            c.infer(batch8, steps=100)
+        assert c.infer(batch8, steps=32).shape == (8, 25, 66)
+        assert c.infer(observation(0), steps=100).shape == (1, 25, 66)
+    assert [e["steps"] for e in policy.log] == [32, 100]  # the refused ones never reached the policy
+    with PolicyServer(policy, ServerConfig(port=0, max_steps=5, max_request_steps=5)) as srv:
+        with PolicyClient(srv.url) as c, pytest.raises(RemoteError, match=r"\[1, 5\]"):
+            c.infer(observation(0), steps=6)
+    with pytest.raises(ValueError, match="max_request_steps must be an integer >= 1"):
+        ServerConfig(max_request_steps=0)
+
+
+def test_requests_of_two_clients_alternate_on_the_worker(real_norm_stats):
+    """Fair scheduling: a client sending back-to-back requests gets one in the worker's queue at a
+    time, so another client's request runs after at most one of them."""
+    policy = ScriptedPolicy(norm_stats=real_norm_stats, delays={i: 0.05 for i in range(40)})
+    stop = threading.Event()
+    with PolicyServer(policy, ServerConfig(port=0)) as srv:
+        def flood():
+            with PolicyClient(srv.url) as c:
+                while not stop.is_set():
+                    c.infer(observation(1000))
+        th = threading.Thread(target=flood)
+        th.start()
+        try:
+            with PolicyClient(srv.url) as honest:
+                while not any(e["t0"] == 1000 for e in policy.log):
+                    honest.ping()
+                for t in range(3):
+                    before = len(policy.log)
+                    honest.infer(observation(t))
+                    mine = next(i for i, e in enumerate(policy.log) if e["t0"] == t)
+                    assert mine - before <= 1, [e["t0"] for e in policy.log]
+        finally:
+            stop.set()
+            th.join(30)
+
+
+def test_duplicate_key_headers_and_a_client_of_another_protocol_are_refused(real_norm_stats):
+    """Issue 31 #7: two X-API-Key headers were an HTTP 500; the client's `protocol` field was ignored."""
+    from omega0.runtime.protocol import PROTOCOL_VERSION
+
+    policy = ScriptedPolicy(norm_stats=real_norm_stats)
+    with PolicyServer(policy, ServerConfig(port=0, api_key="k")) as srv:
+        for headers in ([("X-API-Key", "k"), ("X-API-Key", "k")],
+                        [("Authorization", "Bearer k"), ("Authorization", "Bearer x")]):
+            with pytest.raises(InvalidStatus) as err:
+                connect(srv.url, additional_headers=headers, proxy=None, open_timeout=10)
+            assert err.value.response.status_code == 400
+        with PolicyClient(srv.url, api_key="k") as c:
+            with pytest.raises(RemoteError, match=f"client speaks protocol 1, this server {PROTOCOL_VERSION}"):
+                c.request({"type": "ping", "protocol": 1})
+            assert c.ping() >= 0

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import argparse
 import logging
+import math
 import os
 import sys
 from pathlib import Path
@@ -15,6 +17,22 @@ logger = logging.getLogger(__name__)
 KEY_ENV = "OMEGA0_API_KEY"
 
 
+def bounded(kind, lo=None, hi=None):
+    """An argparse type: `kind` (int or float) within [lo, hi], finite; otherwise a one-line error."""
+
+    def parse(text: str):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {'an integer' if kind is int else 'a number'}") from None
+        if (kind is float and not math.isfinite(v)) or (lo is not None and v < lo) or (hi is not None and v > hi):
+            span = f"[{lo if lo is not None else '-inf'}, {hi if hi is not None else 'inf'}]"
+            raise argparse.ArgumentTypeError(f"{text} is not a finite value in {span}")
+        return v
+
+    return parse
+
+
 def register(subparsers, name: str, help_text: str) -> None:
     _, sub = add_group(subparsers, name, help_text)
     p = sub.add_parser(
@@ -25,7 +43,8 @@ def register(subparsers, name: str, help_text: str) -> None:
     )
     p.add_argument("--checkpoint", required=True, metavar="DIR", help="checkpoint directory")
     p.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1; 0.0.0.0 exposes it)")
-    p.add_argument("--port", type=int, default=8765, help="TCP port (default 8765; 0 picks a free one)")
+    p.add_argument("--port", type=bounded(int, 0, 65535), default=8765,
+                   help="TCP port (default 8765; 0 picks a free one)")
     key = p.add_mutually_exclusive_group()
     key.add_argument("--api-key-file", metavar="FILE",
                      help="require 'Authorization: Bearer KEY' with KEY the first line of FILE (keep it 0600)")
@@ -34,10 +53,18 @@ def register(subparsers, name: str, help_text: str) -> None:
                      f"default ${KEY_ENV}, else none")
     p.add_argument("--insecure", action="store_true",
                    help="allow serving beyond loopback (e.g. --host 0.0.0.0) without an API key")
-    p.add_argument("--idle-timeout", type=float, default=300.0, metavar="S",
+    p.add_argument("--idle-timeout", type=bounded(float, 0), default=300.0, metavar="S",
                    help="close a connection silent this many seconds (default 300; 0: never)")
-    p.add_argument("--max-message-mb", type=float, default=16.0, help="largest accepted message (MiB)")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads for inference")
+    p.add_argument("--max-message-mb", type=bounded(float, 0.001, 1024), default=16.0,
+                   help="largest accepted message (MiB)")
+    p.add_argument("--max-steps", type=bounded(int, 1, 10_000), default=100, metavar="N",
+                   help="largest denoising `steps` one request may ask for (default 100)")
+    p.add_argument("--max-batch", type=bounded(int, 1, 1024), default=8, metavar="N",
+                   help="largest batch of observations in one 'infer' (default 8)")
+    p.add_argument("--max-request-steps", type=bounded(int, 1, 10**7), default=256, metavar="N",
+                   help="largest steps x batch of one 'infer' request: bounds how long one client holds the "
+                   "single inference worker while others wait (default 256)")
+    p.add_argument("--threads", type=bounded(int, 1, 1024), default=None, help="torch CPU threads for inference")
     p.set_defaults(func=_serve)
 
 
@@ -100,12 +127,17 @@ def _serve(args) -> int:
 
         torch.set_num_threads(args.threads)
     try:
+        config = ServerConfig(host=args.host, port=args.port, api_key=key,
+                              max_message_bytes=int(args.max_message_mb * 2**20), max_steps=args.max_steps,
+                              max_batch=args.max_batch, max_request_steps=args.max_request_steps,
+                              idle_timeout_s=args.idle_timeout if args.idle_timeout > 0 else None)
+    except ValueError as exc:  # the server's settings, before the checkpoint is blamed for anything
+        print(f"omega0 serve policy: {exc}", file=sys.stderr)
+        return 2
+    try:
         policy = Omega0Policy.from_pretrained(args.checkpoint)
         if hasattr(policy, "eval"):
             policy.eval()
-        config = ServerConfig(host=args.host, port=args.port, api_key=key,
-                              max_message_bytes=int(args.max_message_mb * 2**20),
-                              idle_timeout_s=args.idle_timeout if args.idle_timeout > 0 else None)
     except (CheckpointError, FileNotFoundError, ValueError, KeyError) as exc:
         print(f"omega0 serve policy: cannot load {args.checkpoint}: {exc}", file=sys.stderr)
         return 2

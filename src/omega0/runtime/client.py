@@ -24,6 +24,9 @@ from omega0.runtime.protocol import PROTOCOL_VERSION, pack, unpack
 logger = logging.getLogger(__name__)
 
 
+REPLY_MAX_ELEMENTS = 1_000_000  # msgpack objects in one reply (the metadata's norm stats are lists)
+
+
 class RemoteError(RuntimeError):
     """The server answered a request with an error reply."""
 
@@ -45,7 +48,8 @@ class PolicyClient:
         self.url, self.timeout = url, timeout
         self._ws = connect(url, additional_headers=headers, compression=None, proxy=None,
                            open_timeout=timeout, max_size=max_message_bytes, legacy=True)
-        self.metadata: dict[str, Any] = unpack(self._ws.recv(timeout=timeout))
+        self._max_bytes = max_message_bytes
+        self.metadata: dict[str, Any] = self._unpack(self._ws.recv(timeout=timeout))
         if self.metadata.get("type") != "metadata":
             raise RemoteError(f"{url}: expected a metadata message on connect, got {self.metadata.get('type')!r}")
         if self.metadata.get("protocol") != PROTOCOL_VERSION:
@@ -58,8 +62,8 @@ class PolicyClient:
     def request(self, message: dict[str, Any]) -> dict[str, Any]:
         msg_id = next(self._ids)
         sent = time.perf_counter()
-        self._ws.send(pack({**message, "id": msg_id}))
-        reply = unpack(self._ws.recv(timeout=self.timeout))
+        self._ws.send(pack({"protocol": PROTOCOL_VERSION, **message, "id": msg_id}))
+        reply = self._unpack(self._ws.recv(timeout=self.timeout))
         if reply.get("type") == "error":
             raise RemoteError(f"{self.url}: {reply.get('error')}")
         if reply.get("id") != msg_id:
@@ -68,6 +72,10 @@ class PolicyClient:
         timing["roundtrip_ms"] = 1e3 * (time.perf_counter() - sent)
         self.last_timing = timing
         return reply
+
+    def _unpack(self, data) -> dict[str, Any]:
+        """A server's reply (metadata carries the norm stats: more objects than a request may hold)."""
+        return unpack(data, max_elements=REPLY_MAX_ELEMENTS, max_str_bytes=self._max_bytes)
 
     def infer(self, observation: dict[str, Any], prefix=None, noise=None, steps: int | None = None) -> np.ndarray:
         """(B, H, 66) normalized actions for an observation with the NORMALIZED state (the policy's

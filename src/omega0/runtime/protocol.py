@@ -6,6 +6,13 @@ list of plain numeric types (object, void, string and structured dtypes are refu
 byte count must match the shape exactly, and the bytes are read with ``np.frombuffer``.
 Every decoding problem raises `ProtocolError` with a message naming the field at fault;
 the server turns it into an error reply.
+
+Before msgpack builds a single object, `check_structure` walks the frame's headers and refuses
+it when it holds more than `max_elements` objects, nests deeper than `MAX_NESTING` or carries
+a string longer than `max_str_bytes`: a 15 MB frame of 15 million one-byte integers is within
+the byte limit but would cost seconds and gigabytes to build; it is refused after reading
+`max_elements` headers instead. Arrays travel as one binary blob each, so honest messages hold
+a few dozen objects.
 """
 
 from __future__ import annotations
@@ -27,6 +34,8 @@ ALLOWED_DTYPES: frozenset[str] = frozenset(
 )
 MAX_ARRAY_DIMS = 8
 MAX_NESTING = 16
+MAX_ELEMENTS = 10_000  # msgpack objects per message (an "infer" message holds ~30)
+MAX_STR_BYTES = 64 * 1024  # longest string (a task instruction is at most a few KiB)
 
 
 class ProtocolError(ValueError):
@@ -91,17 +100,95 @@ def _decode_tree(obj: Any, path: str, depth: int) -> Any:
     return obj
 
 
+# The msgpack type byte of a scalar -> payload bytes after it.
+_FIXED = {0xC0: 0, 0xC2: 0, 0xC3: 0, 0xCA: 4, 0xCB: 8, 0xCC: 1, 0xCD: 2, 0xCE: 4, 0xCF: 8,
+          0xD0: 1, 0xD1: 2, 0xD2: 4, 0xD3: 8}
+# Type byte of a str/bin -> (width of its length field, what it is).
+_SIZED = {0xC4: (1, "binary"), 0xC5: (2, "binary"), 0xC6: (4, "binary"),
+          0xD9: (1, "string"), 0xDA: (2, "string"), 0xDB: (4, "string")}
+# Type byte of an array/map -> (width of its count field, objects per entry).
+_CONTAINERS = {0xDC: (2, 1), 0xDD: (4, 1), 0xDE: (2, 2), 0xDF: (4, 2)}
+
+
+def check_structure(data: bytes | bytearray | memoryview, max_elements: int = MAX_ELEMENTS,
+                    max_depth: int = MAX_NESTING, max_str_bytes: int = MAX_STR_BYTES) -> int:
+    """Walk the msgpack headers of one frame without building any object; returns the number of
+    objects. Raises `ProtocolError` as soon as a limit is passed (so the work is bounded by the
+    limits, not by the frame), or when the frame is truncated, has trailing bytes or extension types."""
+    view = memoryview(data)
+    n = len(view)
+    pos = elements = 0
+    pending = [1]  # objects still to read at each open level; the root level holds one
+    while pending:
+        if pending[-1] == 0:
+            pending.pop()
+            continue
+        pending[-1] -= 1
+        if pos >= n:
+            raise ProtocolError(f"not a valid msgpack message: truncated at byte {pos}")
+        b = view[pos]
+        pos += 1
+        elements += 1
+        if elements > max_elements:
+            raise ProtocolError(f"message holds more than {max_elements} msgpack objects (send arrays as "
+                                "raw-byte arrays, see omega0.runtime.protocol); refused before decoding")
+        count = 0
+        if b <= 0x7F or b >= 0xE0:  # fixint
+            continue
+        if b <= 0x8F:  # fixmap
+            count = 2 * (b & 0x0F)
+        elif b <= 0x9F:  # fixarray
+            count = b & 0x0F
+        elif b <= 0xBF:  # fixstr
+            pos += b & 0x1F
+            continue
+        elif b in _FIXED:
+            pos += _FIXED[b]
+            continue
+        elif b in _SIZED or b in _CONTAINERS:
+            width, per = _SIZED.get(b) or _CONTAINERS[b]
+            if pos + width > n:
+                raise ProtocolError(f"not a valid msgpack message: truncated at byte {pos}")
+            size = int.from_bytes(view[pos:pos + width], "big")
+            pos += width
+            if b in _SIZED:
+                if per == "string" and size > max_str_bytes:
+                    raise ProtocolError(f"a string of {size} bytes at byte {pos} exceeds the limit of "
+                                        f"{max_str_bytes} bytes")
+                pos += size
+                continue
+            count = size * per
+        else:
+            raise ProtocolError(f"not a valid msgpack message: type byte 0x{b:02x} at byte {pos - 1} "
+                                "(extension types are not accepted)")
+        if count:
+            if count > max_elements:  # cannot fit; refuse before walking it
+                raise ProtocolError(f"a container of {count} objects exceeds the limit of {max_elements} "
+                                    "msgpack objects per message")
+            if len(pending) > max_depth:
+                raise ProtocolError(f"message nested deeper than {max_depth} levels")
+            pending.append(count)
+    if pos > n:
+        raise ProtocolError(f"not a valid msgpack message: truncated ({n} bytes, {pos} declared)")
+    if pos < n:
+        raise ProtocolError(f"not a valid msgpack message: {n - pos} bytes after the end of the message")
+    return elements
+
+
 def pack(message: dict[str, Any]) -> bytes:
     """Encode a message (a map; numpy arrays and torch tensors become raw-byte arrays)."""
     return msgpack.packb(message, default=_encode_default, use_bin_type=True)
 
 
-def unpack(data: bytes, max_bytes: int | None = None) -> dict[str, Any]:
-    """Decode one message; raises `ProtocolError` naming the problem."""
+def unpack(data: bytes, max_bytes: int | None = None, max_elements: int = MAX_ELEMENTS,
+           max_str_bytes: int = MAX_STR_BYTES) -> dict[str, Any]:
+    """Decode one message; raises `ProtocolError` naming the problem. The structure is checked
+    against the limits (`check_structure`) before anything is built."""
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise ProtocolError(f"expected a binary msgpack frame, got {type(data).__name__}")
     if max_bytes is not None and len(data) > max_bytes:
         raise ProtocolError(f"message of {len(data)} bytes exceeds the limit of {max_bytes} bytes")
+    check_structure(data, max_elements=max_elements, max_str_bytes=max_str_bytes)
     limit = len(data)
     try:
         # Lengths are bounded by the message size, so a forged length cannot allocate more.
@@ -110,10 +197,10 @@ def unpack(data: bytes, max_bytes: int | None = None) -> dict[str, Any]:
             raw=False,
             strict_map_key=True,
             use_list=True,
-            max_str_len=limit,
+            max_str_len=min(limit, max_str_bytes),
             max_bin_len=limit,
-            max_array_len=limit,
-            max_map_len=limit,
+            max_array_len=min(limit, max_elements),
+            max_map_len=min(limit, max_elements),
             max_ext_len=0,
         )
     except Exception as exc:  # msgpack raises several types (ExtraData, FormatError, ValueError, ...)

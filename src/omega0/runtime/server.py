@@ -26,7 +26,15 @@ this is the deployment path). "reset"/"act" give each connection its own server-
 executor instead, for clients that cannot run one. Either way clients never share state.
 
 Inference runs on one worker thread (the policy is not assumed thread-safe); the event
-loop keeps serving other clients, health checks and error replies meanwhile. `timing` in
+loop keeps serving other clients, health checks and error replies meanwhile. Messages are
+decoded off the event loop too, after a header walk that refuses a frame of more than
+`max_elements` msgpack objects, deeper than 16 levels or with a string over `max_str_bytes`
+(`omega0.runtime.protocol.check_structure`): a frame of millions of tiny elements is refused
+in milliseconds instead of being built. Scheduling: a connection has at most one request in
+the worker's FIFO queue (its next message is read once it is answered), so requests of
+different connections alternate; and the cost of one request is capped (`max_steps`
+denoising steps, `max_batch` observations, `max_request_steps` steps x batch), so another
+client waits at most about one capped request. The caps are `omega0 serve policy` flags. `timing` in
 every reply: decode_ms (parse + validate), queue_ms (waiting for the worker), infer_ms,
 server_ms (receipt to reply). GET /healthz answers "ok". With an API key, connections must
 send `Authorization: Bearer <key>` (or `X-API-Key: <key>`); /healthz stays open.
@@ -56,7 +64,7 @@ import numpy as np
 from omega0.data.keys import DEPTH_EXO, FPS, IMAGE_EGO, STATE, TASK, VIEW_KEYS
 from omega0.embodiment import ACTION_DIM, get_embodiment
 from omega0.runtime.executor import ExecutorConfig, RecedingHorizonExecutor
-from omega0.runtime.protocol import PROTOCOL_VERSION, ProtocolError, pack, unpack
+from omega0.runtime.protocol import MAX_ELEMENTS, MAX_STR_BYTES, PROTOCOL_VERSION, ProtocolError, pack, unpack
 
 logger = logging.getLogger(__name__)
 
@@ -69,7 +77,9 @@ class ServerConfig:
     max_message_bytes: int = 16 * 2**20
     max_batch: int = 8
     max_clients: int = 64
-    max_steps: int = 1000  # largest denoising `steps` a client may ask for
+    max_steps: int = 100  # largest denoising `steps` a client may ask for (the presets sample 10)
+    max_request_steps: int = 256  # largest steps x batch of one "infer" (bounds how long it holds the worker)
+    max_elements: int = MAX_ELEMENTS  # msgpack objects per message (refused before decoding)
     max_task_chars: int = 4096  # longest task instruction (the text encoder's cache keys on it)
     idle_timeout_s: float | None = 300.0  # close a connection silent this long (None: never)
     executor: ExecutorConfig = dataclasses.field(default_factory=ExecutorConfig)  # for "act" sessions
@@ -79,8 +89,10 @@ class ServerConfig:
             raise ValueError(f"ServerConfig.port must be in [0, 65535], got {self.port}")
         if self.max_message_bytes < 1024:
             raise ValueError(f"ServerConfig.max_message_bytes must be >= 1024, got {self.max_message_bytes}")
-        if self.max_batch < 1 or self.max_clients < 1 or self.max_task_chars < 1:
-            raise ValueError("ServerConfig.max_batch, max_clients and max_task_chars must be >= 1")
+        for name in ("max_batch", "max_clients", "max_task_chars", "max_steps", "max_request_steps", "max_elements"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"ServerConfig.{name} must be an integer >= 1, got {v!r}")
         if self.idle_timeout_s is not None and not self.idle_timeout_s > 0:
             raise ValueError(f"ServerConfig.idle_timeout_s must be positive or None, got {self.idle_timeout_s}")
         if self.api_key is not None and not self.api_key:
@@ -151,9 +163,13 @@ class PolicyServer:
         self.policy = policy
         self.config = config or ServerConfig()
         self.metadata = dict(metadata) if metadata is not None else policy_metadata(policy)
-        self.metadata.update(max_message_bytes=self.config.max_message_bytes, max_batch=self.config.max_batch)
+        self.metadata.update(max_message_bytes=self.config.max_message_bytes, max_batch=self.config.max_batch,
+                             max_steps=self.config.max_steps, max_request_steps=self.config.max_request_steps)
         self._metadata_bytes = pack(self.metadata)
         self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="omega0-policy")
+        # Decoding (bounded by the structure limits) runs here, never on the event loop.
+        self._decode_pool = concurrent.futures.ThreadPoolExecutor(max_workers=2, thread_name_prefix="omega0-decode")
+        self._max_str_bytes = max(MAX_STR_BYTES, 4 * self.config.max_task_chars)  # UTF-8: <= 4 bytes a char
         self._ids = itertools.count(1)
         self.clients = 0
         self.errors = 0
@@ -194,6 +210,7 @@ class PolicyServer:
             self._thread.join(timeout=10)
             self._thread = None
         self._pool.shutdown(wait=True, cancel_futures=True)
+        self._decode_pool.shutdown(wait=True, cancel_futures=True)
 
     def serve_forever(self) -> None:
         """Serve in this thread until interrupted (Ctrl-C)."""
@@ -203,6 +220,7 @@ class PolicyServer:
             logger.info("policy server interrupted")
         finally:
             self._pool.shutdown(wait=False, cancel_futures=True)
+            self._decode_pool.shutdown(wait=False, cancel_futures=True)
 
     def __enter__(self) -> PolicyServer:
         return self.start() if self._thread is None else self
@@ -241,8 +259,13 @@ class PolicyServer:
             return connection.respond(http.HTTPStatus.OK, "ok\n")
         key = self.config.api_key
         if key is not None:
-            auth = request.headers.get("Authorization", "")
-            given = auth[7:] if auth.startswith("Bearer ") else request.headers.get("X-API-Key", "")
+            auths = request.headers.get_all("Authorization")
+            keys = request.headers.get_all("X-API-Key")
+            if len(auths) > 1 or len(keys) > 1:  # ambiguous: which one counts? (also: no HTTP 500)
+                return connection.respond(http.HTTPStatus.BAD_REQUEST,
+                                          "send one Authorization or one X-API-Key header, not several\n")
+            auth = auths[0] if auths else ""
+            given = auth[7:] if auth.startswith("Bearer ") else (keys[0] if keys else "")
             if not hmac.compare_digest(given.encode(), key.encode()):
                 return connection.respond(http.HTTPStatus.UNAUTHORIZED, "missing or wrong API key\n")
         if self.clients >= self.config.max_clients:
@@ -282,11 +305,16 @@ class PolicyServer:
         session.requests += 1
         msg_id = None
         try:
-            msg = unpack(raw, self.config.max_message_bytes)
+            msg = await asyncio.get_running_loop().run_in_executor(
+                self._decode_pool, self._decode, raw)
             msg_id = msg.get("id")
             if msg_id is not None and (not isinstance(msg_id, int) or isinstance(msg_id, bool)):
                 msg_id = None
                 raise ProtocolError("'id' must be an integer")
+            protocol = msg.get("protocol", PROTOCOL_VERSION)
+            if protocol != PROTOCOL_VERSION or isinstance(protocol, bool):
+                raise ProtocolError(f"the client speaks protocol {protocol!r}, this server {PROTOCOL_VERSION}; run "
+                                    "the same omega0 version on both sides (the units of 'infer' differ)")
             kind = msg.get("type")
             handler = {"infer": self._infer, "reset": self._reset, "act": self._act, "ping": self._ping,
                        "metadata": self._meta}.get(kind) if isinstance(kind, str) else None
@@ -303,6 +331,10 @@ class PolicyServer:
         reply["id"] = msg_id
         reply.setdefault("timing", {})["server_ms"] = 1e3 * (time.perf_counter() - received)
         return reply
+
+    def _decode(self, raw) -> dict[str, Any]:
+        return unpack(raw, self.config.max_message_bytes, max_elements=self.config.max_elements,
+                      max_str_bytes=self._max_str_bytes)
 
     async def _run(self, fn, *args) -> tuple[Any, float, float]:
         """Run fn on the policy worker; returns (result, queue_ms, run_ms)."""
@@ -329,7 +361,12 @@ class PolicyServer:
         steps = msg.get("steps")
         if steps is not None and (not isinstance(steps, int) or isinstance(steps, bool)
                                   or not 1 <= steps <= self.config.max_steps):
-            raise ProtocolError(f"'steps' must be an integer in [1, {self.config.max_steps}] or absent, got {steps!r}")
+            raise ProtocolError(f"'steps' must be an integer in [1, {self.config.max_steps}] or absent, got {steps!r} "
+                                "(the server's --max-steps)")
+        if steps is not None and steps * batch > self.config.max_request_steps:
+            raise ProtocolError(f"'steps' {steps} x batch {batch} = {steps * batch} exceeds the server's limit of "
+                                f"{self.config.max_request_steps} per request (--max-request-steps); send fewer "
+                                "steps or a smaller batch")
         decode_ms = 1e3 * (time.perf_counter() - received)
         actions, queue_ms, infer_ms = await self._run(self._sample, obs, prefix, noise, steps, batch)
         return {"type": "actions", "actions": actions,
