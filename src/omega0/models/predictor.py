@@ -72,6 +72,10 @@ class PredictorShapes:
 
 
 class JointPredictor(nn.Module):
+    # Run the input-independent query self-attention once per batch (see forward); a plain
+    # attribute, not config: it changes no weight and no result beyond float rounding.
+    shared_queries: bool = True
+
     def __init__(self, config: PredictorConfig, shapes: PredictorShapes) -> None:
         super().__init__()
         W, c = config.width, config
@@ -158,17 +162,24 @@ class JointPredictor(nn.Module):
             p = blk(p, p_pos, p_mask)
         p = self.prefix_norm(p)
         B = p.shape[0]
-        qm = self.motion_queries.unsqueeze(0).expand(B, -1, -1)  # (B, H, W)
+        # The query stacks' self-attention sees only the learned queries, never the input: with
+        # shared_queries it runs once (batch 1) and its output is broadcast to the batch (the
+        # same values; the gradient sums over the batch either way). Off: the reference path,
+        # every example computes it.
+        nq = 1 if self.shared_queries else B
+        qm = self.motion_queries.unsqueeze(0).expand(nq, -1, -1)  # (1|B, H, W)
         for blk in self.motion_self:
             qm = blk(qm, m_pos)
+        qm = qm.expand(B, -1, -1)  # (B, H, W)
         for blk in self.motion_cross:
             qm = blk(qm, p, m_pos, p_pos, p_mask)
         if not self.use_video:
             return self.motion_norm(qm), None
-        qv = self.video_queries.unsqueeze(0).expand(B, -1, -1)  # (B, Nv, W)
+        qv = self.video_queries.unsqueeze(0).expand(nq, -1, -1)  # (1|B, Nv, W)
         v_pos = self.rope.angles(self.video_pos)
         for blk in self.video_self:
             qv = blk(qv, v_pos)
+        qv = qv.expand(B, -1, -1)  # (B, Nv, W)
         for blk in self.video_cross:
             qv = blk(qv, p, v_pos, p_pos, p_mask)
         for blk in self.motion_video:

@@ -122,6 +122,10 @@ class TrainConfig:
     save_every: int = 0  # 0: save only at the end
     keep_last: int = 3
     deterministic: bool = False  # torch.use_deterministic_algorithms (CPU exact-resume tests)
+    # The fast training step (same losses to float tolerance, tests/training/test_fast_step.py):
+    # fused AdamW, foreach EMA, the predictor's input-independent query stacks run once per
+    # batch. false: the first-written reference step (benchmarks/training.py times both).
+    fast_step: bool = True
     tensorboard: bool = True
     model_overrides: tuple[str, ...] = ()  # "key=value" for the model's config (from model.key=value)
 

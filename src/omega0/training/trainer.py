@@ -39,7 +39,7 @@ from torch.utils.data import DataLoader, Dataset
 from omega0.training import checkpoint as ckpt_io
 from omega0.training.config import TrainConfig
 from omega0.training.distributed import DistEnv, all_mean, any_rank, unwrap, wrap
-from omega0.training.optim import EMA, build_optimizer, build_scheduler, relay_schedule
+from omega0.training.optim import EMA, build_optimizer, build_scheduler, optimizer_kernel, relay_schedule
 from omega0.training.sampler import MixtureSampler
 
 log = logging.getLogger(__name__)
@@ -103,6 +103,14 @@ def freeze(model: nn.Module, frozen: tuple[str, ...]) -> list[str]:
     if not names:
         raise ValueError(f"nothing to train: every parameter is frozen (frozen prefixes {frozen})")
     return names
+
+
+def set_fast_step(model: nn.Module, on: bool) -> None:
+    """Switch the model's fast-step paths (TrainConfig.fast_step): every submodule with a
+    `shared_queries` switch (the predictor's query stacks run once per batch)."""
+    for m in model.modules():
+        if hasattr(type(m), "shared_queries"):
+            m.shared_queries = bool(on)
 
 
 def _to_device(batch, device: torch.device):
@@ -196,6 +204,7 @@ class Trainer:
         if resume is not None and set(self.trained_names) != set(raw):
             raise ckpt_io.CheckpointError(f"{resume}: the trained parameter set differs from the checkpoint's")
         model.to(env.device)
+        set_fast_step(model, cfg.fast_step)
         self.strategy = recipe.strategy if env.distributed else "none"
         self.wrapped = wrap(model, self.strategy, env)
         self.model = unwrap(self.wrapped)
@@ -242,6 +251,9 @@ class Trainer:
                                      options=StateDictOptions(full_state_dict=True))
         else:
             self.optimizer.load_state_dict(opt)
+        kernel = optimizer_kernel(self.trained, self.cfg)  # this run's, not the saved run's fast_step
+        for group in self.optimizer.param_groups:
+            group.update({"fused": None, "foreach": None, **kernel})
         self.scheduler.load_state_dict(state["scheduler"])
         before = self.scheduler.get_last_lr()[0]
         changes = relay_schedule(self.scheduler, self.cfg)
