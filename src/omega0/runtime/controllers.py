@@ -23,6 +23,17 @@ behind a hold; ticks after that hold it) or holds the new latent for the step ("
 SONIC's own tokens are FSQ-quantized; interpolated values lie between levels, which the
 decoder accepts as floats.
 
+Two ways to run the decoder:
+
+- inline (`SonicConfig.decoder_thread=False`, the default; simulation and tests): `step()` runs
+  the step's 50 Hz ticks itself and commands `robot.command(q_target, hand)`;
+- on its own 50 Hz thread (`decoder_thread=True`, a robot): `step()` only hands the latent to a
+  `TokenFeed`, and `SonicDecoderLoop` (omega0.runtime.sonic_safety) ramps to the default pose
+  over 3 s, decodes the latest token every tick, sends SONIC's kp/kd with each target
+  (`robot.write(MotorCommand)`), holds the last token and warns after 200 ms without a new
+  one, and falls back to a damping-only command after `token_timeout_s`, on `close()`, or on
+  any exception in a tick. A latent with |z| > 1.25 (SONIC's bound) is refused either way.
+
 To run on a robot, download the release (huggingface `nvidia/GEAR-SONIC`, or
 `download_from_hf.py` in GR00T-WholeBodyControl) and pass
 `SonicOnnxController(".../gear_sonic_deploy/policy/release/model_decoder.onnx", robot=...)`
@@ -34,6 +45,7 @@ and hand commands). No weights are shipped with omega0.
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,6 +55,17 @@ import numpy as np
 
 from omega0.data.rotations import quat_to_matrix, quat_to_rot6d
 from omega0.embodiment import HAND_COMMAND_DIM, LATENT_DIM, get_embodiment
+from omega0.runtime.safety import SafetyStop
+from omega0.runtime.sonic_safety import (
+    SONIC_KD,
+    SONIC_KP,
+    SONIC_RAMP_S,
+    SONIC_TOKEN_BOUND,
+    FeedConfig,
+    MotorCommand,
+    SonicDecoderLoop,
+    TokenFeed,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -114,6 +137,13 @@ class SonicConfig:
     providers: tuple[str, ...] = ("CPUExecutionProvider",)
     default_angles: tuple[float, ...] = tuple(SONIC_DEFAULT_ANGLES.tolist())
     action_scale: tuple[float, ...] = tuple(SONIC_ACTION_SCALE.tolist())
+    # the robot path: the decoder on its own thread (see the module docstring)
+    decoder_thread: bool = False
+    token_timeout_s: float = 1.0  # no new token this long: damping-only
+    ramp_s: float = SONIC_RAMP_S  # ramp to the default pose before the decoder takes over
+    token_bound: float = SONIC_TOKEN_BOUND
+    kp: tuple[float, ...] = tuple(SONIC_KP.tolist())  # SONIC's gains (policy_parameters.hpp)
+    kd: tuple[float, ...] = tuple(SONIC_KD.tolist())
 
     def __post_init__(self) -> None:
         if self.resample not in ("linear", "hold"):
@@ -124,6 +154,17 @@ class SonicConfig:
             )
         if len(self.default_angles) != SONIC_NUM_JOINTS or len(self.action_scale) != SONIC_NUM_JOINTS:
             raise ValueError(f"SonicConfig.default_angles and action_scale need {SONIC_NUM_JOINTS} values")
+        if len(self.kp) != SONIC_NUM_JOINTS or len(self.kd) != SONIC_NUM_JOINTS:
+            raise ValueError(f"SonicConfig.kp and kd need {SONIC_NUM_JOINTS} values")
+        if not self.token_timeout_s > 0.2:
+            raise ValueError(f"SonicConfig.token_timeout_s must exceed SONIC's 0.2 s warning, got "
+                             f"{self.token_timeout_s}")
+        if self.ramp_s < 0:
+            raise ValueError(f"SonicConfig.ramp_s must be >= 0, got {self.ramp_s}")
+
+    def feed_config(self) -> FeedConfig:
+        return FeedConfig(policy_fps=self.policy_fps, decoder_fps=self.decoder_fps, resample=self.resample,
+                          token_bound=self.token_bound, timeout_s=self.token_timeout_s)
 
 
 class LatentResampler:
@@ -178,6 +219,15 @@ class SonicRobotIO(Protocol):
     def command(self, joint_targets: np.ndarray, hand: np.ndarray) -> None: ...
 
 
+@runtime_checkable
+class SonicMotorIO(Protocol):
+    """The robot side of the threaded path: position targets with their own gains (damping too)."""
+
+    def read(self) -> SonicProprio: ...
+
+    def write(self, command: MotorCommand) -> None: ...
+
+
 def quat_rotate_inverse(q_wxyz: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Express world vector v in the body frame of rotation q (w, x, y, z)."""
     return np.asarray(quat_to_matrix(np.asarray(q_wxyz, dtype=np.float64))).T @ v
@@ -191,10 +241,14 @@ def _torso_rot6d(q_wxyz: np.ndarray) -> np.ndarray:
 class SonicOnnxController:
     """Controller contract over SONIC's ONNX decoder and a robot (`SonicRobotIO`)."""
 
-    def __init__(self, decoder_path: str | Path, robot: SonicRobotIO, config: SonicConfig | None = None) -> None:
+    def __init__(self, decoder_path: str | Path, robot: SonicRobotIO, config: SonicConfig | None = None,
+                 clock=time.monotonic) -> None:
         import onnxruntime as ort
 
         self.config = config or SonicConfig()
+        if self.config.decoder_thread and not callable(getattr(robot, "write", None)):
+            raise ValueError("SonicConfig.decoder_thread needs a robot with write(MotorCommand) (SonicMotorIO): "
+                             "SONIC's kp/kd and the damping-only fallback cannot be sent through command()")
         path = Path(decoder_path)
         if not path.is_file():
             raise FileNotFoundError(
@@ -212,6 +266,11 @@ class SonicOnnxController:
         self.resampler = LatentResampler(self.config.policy_fps, self.config.decoder_fps, self.config.resample)
         self.ticks = 0
         self._hist: dict[str, np.ndarray] = {}
+        self.clock = clock
+        self.feed: TokenFeed | None = None
+        self.loop: SonicDecoderLoop | None = None
+        self._last_latent: np.ndarray | None = None
+        self._lock = threading.Lock()  # the histories: the decoder thread vs reset()
 
     @classmethod
     def from_release(cls, release_dir: str | Path, robot: SonicRobotIO,
@@ -247,6 +306,7 @@ class SonicOnnxController:
         """Fill the histories with the robot's actual current state (never zeros)."""
         if initial_state is not None:
             logger.info("SonicOnnxController.reset: a real robot starts where it is; initial_state ignored")
+        self.close()
         p = self.robot.read()
         frame = self._frame(p)
         self._hist = {k: np.tile(v, (SONIC_HISTORY, 1)) for k, v in frame.items()}  # (10, n) oldest first
@@ -254,7 +314,21 @@ class SonicOnnxController:
         self.resampler.reset()
         self.ticks = 0
         self._next_tick_time = time.perf_counter()
+        self._last_latent = None
+        if self.config.decoder_thread:
+            cfg = self.config
+            self.feed = TokenFeed(cfg.feed_config(), clock=self.clock)
+            self.loop = SonicDecoderLoop(self.feed, self.decode_tick, lambda: self.robot.read().joint_pos,
+                                         self.robot.write, self._default, kp=np.asarray(cfg.kp),
+                                         kd=np.asarray(cfg.kd), ramp_s=cfg.ramp_s, fps=cfg.decoder_fps)
+            if cfg.realtime:  # otherwise the caller drives `loop.tick()` (tests, a fake clock)
+                self.loop.start()
         return self._state(p)
+
+    def close(self, reason: str = "controller closed") -> None:
+        """Threaded path: damping-only and the thread stopped (idempotent)."""
+        if self.loop is not None:
+            self.loop.stop(reason)
 
     def step(self, latent: np.ndarray, hand: np.ndarray) -> np.ndarray:
         if not self._hist:
@@ -266,17 +340,36 @@ class SonicOnnxController:
                              f"got {latent.shape} and {hand.shape}")
         if not np.all(np.isfinite(latent)):
             raise ValueError("SonicOnnxController.step: latent is not finite (the executor must never send this)")
+        if self.loop is not None:
+            if self.loop.phase == "damp":
+                raise SafetyStop(f"SONIC decoder loop is damping: {self.loop.reason}")
+            self.feed.push(latent, hand)
+            return self._state(self.robot.read())
+        peak = float(np.max(np.abs(latent)))
+        if peak > self.config.token_bound:
+            logger.warning("SONIC token refused (|token| max %.3f > %.2f); holding the last one", peak,
+                           self.config.token_bound)
+            if self._last_latent is None:
+                return self._state(self.robot.read())
+            latent = self._last_latent
+        self._last_latent = latent
         for token in self.resampler.push(latent):
             self._pace()
+            self.robot.command(self.decode_tick(token, hand), hand)
+        return self._state(self.robot.read())  # the state after this step's commands
+
+    def decode_tick(self, token: np.ndarray, hand: np.ndarray | None = None) -> np.ndarray:
+        """One 50 Hz decoder tick: read the robot, update the histories, run the decoder on
+        `token`; returns the joint targets (MuJoCo order). `hand` is not the decoder's concern."""
+        with self._lock:
             p = self.robot.read()
             self._push_history(self._frame(p))
-            obs = self._observation(token)
+            obs = self._observation(np.asarray(token, dtype=np.float64))
             raw = self.session.run([self.config.output_name], {self.config.input_name: obs})[0]
             action = np.asarray(raw, dtype=np.float64).reshape(SONIC_NUM_JOINTS)  # IsaacLab order
             self._hist["last_action"] = np.concatenate([self._hist["last_action"][1:], action[None]])
-            self.robot.command(self.joint_targets(action), hand)
             self.ticks += 1
-        return self._state(self.robot.read())  # the state after this step's commands
+            return self.joint_targets(action)
 
     # ------------------------------------------------------------------ internals
     def joint_targets(self, action_isaaclab: np.ndarray) -> np.ndarray:
