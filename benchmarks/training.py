@@ -10,7 +10,18 @@ RSS (resource.getrusage) after each phase; it only grows, so the online figure i
 cached phase. Ratios are measured in this one run; on 2 shared cores absolute numbers move
 with the machine's load.
 
+Fast step against the reference: the trainer's own step (`Trainer._train_step`: forward,
+backward, grad clip, AdamW, lr schedule, EMA) on cached features, timed with fast_step=true
+(the default) and fast_step=false (the first-written step) in this one run, interleaved in
+rounds so that the machine's load hits both alike: `steps_per_s`, `steps_per_s_reference`.
+The FLOPs of one step (torch.utils.flop_counter: matmuls and attention, forward + backward)
+over its time give the achieved GFLOP/s, against this machine's matmul rate measured here
+(a 1024^3 float32 matmul at the same thread count). --profile adds where a step's time goes:
+data loading, predictor, condition fusion, DiT, the losses (video loss, noising) and the
+rest of the forward, backward, optimizer (clip + AdamW + schedule + EMA); and by op class.
+
     python benchmarks/training.py [--json] [--batch 32] [--steps 3] [--episodes 3] [--frames 40]
+                                  [--fast-steps 10] [--profile] [--no-online]
 """
 
 from __future__ import annotations
@@ -68,6 +79,137 @@ def measure(cfg, steps: int) -> tuple[float, float]:
     return steps * cfg.batch_size / dt, dt / steps
 
 
+def matmul_gflops(threads: int, n: int = 1024, reps: int = 20) -> float:
+    """This machine's float32 matmul rate now (best of `reps`), GFLOP/s."""
+    torch.set_num_threads(threads)
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    for _ in range(3):
+        a @ b
+    best = float("inf")
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        a @ b
+        best = min(best, time.perf_counter() - t0)
+    return 2 * n**3 / best / 1e9
+
+
+def make_trainer(cfg, out: Path):
+    from omega0.training.recipes import make_recipe
+    from omega0.training.trainer import Trainer
+
+    trainer = Trainer(cfg, make_recipe(cfg), out)
+    trainer._setup(None)
+    return trainer, iter(trainer.loader)
+
+
+def step_flops(trainer, it) -> float:
+    """FLOPs (matmuls + attention, forward + backward) of one trainer step."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as fc:
+        trainer._train_step(next(it))
+    return float(fc.get_total_flops())
+
+
+def fast_vs_reference(fast_cfg, ref_cfg, steps: int, rounds: int, out: Path) -> dict:
+    """steps/s of the trainer's step, fast and reference, timed in alternating rounds (best round)."""
+    runs = {"fast": make_trainer(fast_cfg, out / "fast"), "reference": make_trainer(ref_cfg, out / "ref")}
+    flops = {}
+    for name, (tr, it) in runs.items():
+        for _ in range(2):  # warm-up
+            tr._train_step(next(it))
+        flops[name] = step_flops(tr, it)
+    best = {name: float("inf") for name in runs}
+    for _ in range(rounds):
+        for name, (tr, it) in runs.items():
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                tr._train_step(next(it))
+            best[name] = min(best[name], (time.perf_counter() - t0) / steps)
+    for tr, _ in runs.values():
+        tr.close()
+    return {"s_per_step": best, "flops": flops}
+
+
+def profile_step(cfg, steps: int, out: Path) -> tuple[dict, dict]:
+    """Mean ms per step by phase (forward split by module hooks) and by op class (torch.profiler)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    trainer, it = make_trainer(cfg, out)
+    model = trainer.model
+    acc: dict[str, float] = {}
+    starts: dict[str, float] = {}
+
+    def hook(name):
+        def pre(mod, args):
+            starts[name] = time.perf_counter()
+
+        def post(mod, args, res):
+            acc[name] = acc.get(name, 0.0) + time.perf_counter() - starts[name]
+        return pre, post
+
+    handles = []
+    for name, mod in (("predictor", model.predictor), ("fusion", model.fusion), ("dit", model.dit),
+                      ("fusion", model.state_encoder)):
+        if mod is None:
+            continue
+        pre, post = hook(name)
+        handles += [mod.register_forward_pre_hook(pre), mod.register_forward_hook(post)]
+
+    def timed_step():
+        from omega0.training.trainer import _to_device
+
+        t0 = time.perf_counter()
+        batch = _to_device(next(it), trainer.env.device)
+        t1 = time.perf_counter()
+        loss, _ = trainer.wrapped(batch)
+        t2 = time.perf_counter()
+        loss.backward()
+        t3 = time.perf_counter()
+        params = [p for _, p in trainer.trained]
+        torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+        trainer.optimizer.step()
+        trainer.scheduler.step()
+        trainer.optimizer.zero_grad(set_to_none=True)
+        trainer.ema.update(trainer.trained)
+        t4 = time.perf_counter()
+        return {"data": t1 - t0, "forward": t2 - t1, "backward": t3 - t2, "optimizer": t4 - t3}
+
+    for _ in range(2):
+        timed_step()
+    acc.clear()
+    phases: dict[str, float] = {}
+    for _ in range(steps):
+        for k, v in timed_step().items():
+            phases[k] = phases.get(k, 0.0) + v
+    fwd = phases.pop("forward")
+    mods = {k: acc.get(k, 0.0) for k in ("predictor", "fusion", "dit")}
+    table = {"data loading": phases["data"], "predictor (fwd)": mods["predictor"],
+             "fusion + state (fwd)": mods["fusion"], "DiT (fwd)": mods["dit"],
+             "losses, noise, video loss (fwd)": fwd - sum(mods.values()), "backward": phases["backward"],
+             "optimizer (clip, AdamW, lr, EMA)": phases["optimizer"]}
+    table = {k: 1e3 * v / steps for k, v in table.items()}
+    for h in handles:
+        h.remove()
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(steps):
+            timed_step()
+    classes = {"matmul (mm/addmm/bmm)": 0.0, "attention (sdpa fwd+bwd)": 0.0, "elementwise, norms, copies": 0.0}
+    for ev in prof.key_averages():
+        if not ev.key.startswith("aten::"):
+            continue
+        us = ev.self_cpu_time_total
+        if ev.key in ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm"):
+            classes["matmul (mm/addmm/bmm)"] += us
+        elif "scaled_dot_product" in ev.key:
+            classes["attention (sdpa fwd+bwd)"] += us
+        else:
+            classes["elementwise, norms, copies"] += us
+    classes = {k: v / 1e3 / steps for k, v in classes.items()}
+    trainer.close()
+    return table, classes
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object as the last line")
@@ -77,6 +219,10 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--size", type=int, default=96)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--fast-steps", type=int, default=8, help="timed trainer steps per round, fast vs reference")
+    ap.add_argument("--rounds", type=int, default=3, help="alternating rounds (the best round counts)")
+    ap.add_argument("--profile", action="store_true", help="print where a step's time goes")
+    ap.add_argument("--no-online", action="store_true", help="skip the encoders-online setting")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     torch.set_num_threads(args.threads)
@@ -105,11 +251,45 @@ def main() -> int:
 
         frames = DatasetMeta.load(root).num_frames
         del policy
+        import dataclasses
+
+        gflops_peak = matmul_gflops(args.threads)
+        torch.set_num_threads(args.threads)
+        fast_cfg = dataclasses.replace(cached_cfg, fast_step=True, ema=True)
+        ref_cfg = dataclasses.replace(cached_cfg, fast_step=False, ema=True)
+        fr = fast_vs_reference(fast_cfg, ref_cfg, args.fast_steps, args.rounds, Path(tmp) / "runs")
+        breakdown = classes = None
+        if args.profile:
+            breakdown, classes = profile_step(fast_cfg, args.fast_steps, Path(tmp) / "prof")
+            ref_breakdown, ref_classes = profile_step(ref_cfg, args.fast_steps, Path(tmp) / "prof_ref")
         cached_sps, cached_step = measure(cached_cfg, args.steps)
         cached_rss = peak_rss_mb()
-        online_sps, online_step = measure(online_cfg, args.steps)
-        online_rss = peak_rss_mb()
+        if args.no_online:
+            online_sps, online_step, online_rss = float("nan"), float("nan"), float("nan")
+        else:
+            online_sps, online_step = measure(online_cfg, args.steps)
+            online_rss = peak_rss_mb()
 
+    sps = 1.0 / fr["s_per_step"]["fast"]
+    sps_ref = 1.0 / fr["s_per_step"]["reference"]
+    gf = fr["flops"]["fast"] * sps / 1e9
+    gf_ref = fr["flops"]["reference"] * sps_ref / 1e9
+    print(f"Trainer step (cached features, batch {args.batch}, {args.threads} threads; best of {args.rounds} "
+          f"alternating rounds of {args.fast_steps} steps)")
+    print(f"{'step':<28}{'steps/s':>10}{'s/step':>10}{'GFLOP/step':>12}{'GFLOP/s':>10}{'of matmul':>11}")
+    for name, s_, f_, g_ in (("fast (fast_step=true)", sps, fr["flops"]["fast"], gf),
+                             ("reference (fast_step=false)", sps_ref, fr["flops"]["reference"], gf_ref)):
+        print(f"{name:<28}{s_:>10.2f}{1 / s_:>10.3f}{f_ / 1e9:>12.2f}{g_:>10.1f}{g_ / gflops_peak:>10.0%}")
+    print(f"fast / reference: {sps / sps_ref:.2f}x (goal >= 2x); matmul rate here {gflops_peak:.1f} GFLOP/s")
+    if breakdown is not None:
+        print("where a step's time goes (ms/step; forward split by module hooks):")
+        print(f"{'phase':<36}{'fast':>10}{'reference':>11}")
+        for k in breakdown:
+            print(f"{k:<36}{breakdown[k]:>10.1f}{ref_breakdown[k]:>11.1f}")
+        print(f"{'total':<36}{sum(breakdown.values()):>10.1f}{sum(ref_breakdown.values()):>11.1f}")
+        print("by op class (torch.profiler self CPU time, ms/step):")
+        for k in classes:
+            print(f"{k:<36}{classes[k]:>10.1f}{ref_classes[k]:>11.1f}")
     ratio = cached_sps / online_sps
     print(f"Stage-3 training, `sim` config, batch {args.batch}, {args.threads} threads, "
           f"{args.size}x{args.size} ego frames ({frames} frames, caches built in {build_s:.1f} s = "
@@ -125,6 +305,15 @@ def main() -> int:
             "online_s_per_step": round(online_step, 4), "cache_build_s": round(build_s, 2),
             "cache_build_frames": frames, "peak_rss_mb_cached": round(cached_rss, 1),
             "peak_rss_mb_online": round(online_rss, 1), "batch": args.batch, "threads": args.threads,
+            "steps_per_s": round(sps, 3), "steps_per_s_reference": round(sps_ref, 3),
+            "fast_speedup": round(sps / sps_ref, 3), "gflop_per_step": round(fr["flops"]["fast"] / 1e9, 3),
+            "gflop_per_step_reference": round(fr["flops"]["reference"] / 1e9, 3),
+            "achieved_gflops": round(gf, 2), "achieved_gflops_reference": round(gf_ref, 2),
+            "matmul_gflops": round(gflops_peak, 2), "fraction_of_matmul": round(gf / gflops_peak, 3),
+            **({"breakdown_ms": {k: round(v, 2) for k, v in breakdown.items()},
+                "breakdown_ms_reference": {k: round(v, 2) for k, v in ref_breakdown.items()},
+                "op_class_ms": {k: round(v, 2) for k, v in classes.items()},
+                "op_class_ms_reference": {k: round(v, 2) for k, v in ref_classes.items()}} if breakdown else {}),
         }))
     return 0
 
