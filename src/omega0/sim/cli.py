@@ -6,6 +6,7 @@ import argparse
 import json
 import logging
 import os
+import sys
 from pathlib import Path
 
 from omega0.cli_support import UsageError, add_group
@@ -27,6 +28,22 @@ def register(subparsers, name: str, help_text: str) -> None:
     )
     p.add_argument("--json", action="store_true", help="print the list as one JSON array")
     p.set_defaults(func=_tasks)
+
+    p = sub.add_parser(
+        "object-labels",
+        help="record camera frames labelled with the task objects' positions (privileged, for vision training)",
+        description="Run the task's expert (DART noise, jittered grasp stance) on seeds SEED.. and keep every "
+        "n-th frame: ego and exo images with each task object's position in the robot's heading frame. "
+        "The .npz feeds `omega0 train vision --labels` and benchmarks/vision_probe.py.",
+    )
+    p.add_argument("--task", required=True)
+    p.add_argument("--episodes", type=int, required=True)
+    p.add_argument("--seed", type=int, required=True, help="episode i uses seed SEED+i")
+    p.add_argument("--every", type=int, default=6, help="keep every n-th control step (default 6)")
+    p.add_argument("--action-noise", type=float, default=0.08)
+    p.add_argument("--stance-jitter", type=float, default=0.12, help="pick_and_place only")
+    p.add_argument("--out", type=Path, required=True, help="the .npz to write (replaced atomically)")
+    p.set_defaults(func=_object_labels)
 
     p = sub.add_parser(
         "fit-controller",
@@ -232,4 +249,23 @@ def _task_images(args: argparse.Namespace) -> int:
         path = atomic_write(args.out / f"{task}.png", lambda tmp, im=image: im.save(tmp, format="PNG", optimize=True))
         print(f"wrote {path} ({path.stat().st_size // 1024} KB; rows ego/exo/exo depth at steps {picks}; "
               f"stages {stages})")
+    return 0
+
+
+def _object_labels(args) -> int:
+    from omega0.sim.object_labels import labelled_frames, save_labels
+    from omega0.sim.tasks import make_task
+
+    try:
+        make_task(args.task)
+        if args.episodes < 1:
+            raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+        frames = labelled_frames(args.task, list(range(args.seed, args.seed + args.episodes)), every=args.every,
+                                 action_noise=args.action_noise, stance_jitter=args.stance_jitter)
+        save_labels(frames, args.out)
+    except (ValueError, KeyError) as exc:
+        print(f"omega0 sim object-labels: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps({"task": frames.task, "bodies": frames.bodies, "frames": int(len(frames.positions)),
+                      "out": str(args.out)}))
     return 0

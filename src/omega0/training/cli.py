@@ -49,7 +49,11 @@ def register(subparsers, name: str, help_text: str) -> None:
                        description="Self-supervised pretraining (masked-patch pixel prediction) of the sim "
                        "preset's random-init V-JEPA 2 encoder on a dataset's own images; use the result with "
                        "vision_init=DIR in `omega0 train stage2/stage3` and `omega0 cache build`.")
-    v.add_argument("--dataset", action="append", required=True, metavar="DIR", help="an ω-HOME dataset (repeatable)")
+    v.add_argument("--dataset", action="append", default=[], metavar="DIR", help="an ω-HOME dataset (repeatable)")
+    v.add_argument("--labels", action="append", default=[], metavar="NPZ",
+                   help="frames labelled with object positions (`omega0 sim object-labels`, repeatable): adds the "
+                        "localization loss")
+    v.add_argument("--label-weight", type=float, default=1.0, help="weight of the localization loss")
     v.add_argument("--out", required=True, help="output directory (a VJEPA2Model save_pretrained dir); replaced")
     v.add_argument("--model", default="sim", help="model preset whose encoder is pretrained (default sim)")
     v.add_argument("--views", default=None, help="comma-separated view keys (default: the ego camera)")
@@ -68,8 +72,8 @@ def _vision(args) -> int:
     kw = {"views": tuple(v for v in args.views.split(",") if v)} if args.views else {}
     try:
         cfg = VisionSSLConfig(model=args.model, steps=args.steps, batch_size=args.batch_size, lr=args.lr,
-                              frame_stride=args.frame_stride, seed=args.seed, **kw)
-        out = pretrain_vision(args.dataset, args.out, cfg)
+                              frame_stride=args.frame_stride, seed=args.seed, label_weight=args.label_weight, **kw)
+        out = pretrain_vision(args.dataset, args.out, cfg, labels=args.labels)
     except (ValueError, OSError, KeyError) as exc:
         print(f"omega0 train vision: {error_line(exc)}", file=sys.stderr)
         return 2

@@ -15,7 +15,16 @@ targets here are pixels. The encoder is the same `VJEPA2Model` class the `full` 
 loads; the result is written with `save_pretrained` and applied with `vision_init=DIR`
 (training and `omega0 cache build`), so the policy checkpoint carries the weights.
 
-    omega0 train vision --dataset DATA [--dataset ...] --out DIR [--steps 3000]
+Localization (with `--labels`, frames from `omega0 sim object-labels`): the simulator knows where
+every task object is, so beside the masked-patch loss a linear head per (task, view) reads each
+object's position in the robot's heading frame from the encoder's flattened tokens of the
+*unmasked* frame (targets standardized per task and view; `label_weight` weighs the term). A
+linear read-out of the flattened tokens is what `benchmarks/vision_probe.py` measures, and the
+policy's predictor attends to those same tokens. SIMPLIFICATION: this privileged supervision
+stands in for what V-JEPA 2's pretraining at scale gives a real encoder; the labels are never a
+policy input. The held-out seeds' R² of each head is written to vision_ssl.json.
+
+    omega0 train vision --dataset DATA [--dataset ...] [--labels FRAMES.npz ...] --out DIR [--steps 3000]
 """
 
 from __future__ import annotations
@@ -51,12 +60,16 @@ class VisionSSLConfig:
     weight_decay: float = 0.05
     mask_ratio: float = 0.5
     seed: int = 0
+    label_weight: float = 1.0  # weight of the object-position loss when labelled frames are given
+    label_val_share: float = 0.15  # the last share of each labels file's seeds is held out for R²
 
     def __post_init__(self) -> None:
         if self.steps < 1 or self.batch_size < 1 or self.frame_stride < 1:
             raise ValueError("steps, batch_size and frame_stride must be >= 1")
         if not 0 < self.mask_ratio < 1:
             raise ValueError(f"mask_ratio must be in (0, 1), got {self.mask_ratio}")
+        if self.label_weight < 0 or not 0 <= self.label_val_share < 1:
+            raise ValueError("label_weight must be >= 0 and label_val_share in [0, 1)")
 
 
 def load_images(roots: list[str], views: tuple[str, ...], stride: int) -> np.ndarray:
@@ -99,10 +112,51 @@ def masked_pixel_loss(encoder, head: nn.Module, images: torch.Tensor, mask_ratio
     return (err * masked).sum() / masked.sum().clamp(min=1)
 
 
-def pretrain_vision(roots: list[str], out: str | Path, cfg: VisionSSLConfig, progress: bool = True) -> Path:
-    """Train the preset's V-JEPA encoder on the datasets' images; write it to `out` atomically."""
+class LocalizationTask:
+    """One (labels file, view): its frames split by seed, standardized targets and a linear head."""
+
+    def __init__(self, path: str, view: str, frames, val_share: float, num_tokens: int, dim: int) -> None:
+        self.name = f"{frames.task}/{view.rsplit('.', 1)[-1]}"
+        self.path, self.bodies = path, frames.bodies
+        seeds = np.unique(frames.seeds)
+        n_val = int(round(val_share * len(seeds)))
+        val_seeds = seeds[len(seeds) - n_val:] if n_val else seeds[:0]
+        is_val = np.isin(frames.seeds, val_seeds)
+        y = frames.positions.reshape(len(frames.positions), -1)  # (N, 3 * objects)
+        self.images, self.targets = frames.images[view][~is_val], y[~is_val]
+        self.val_images, self.val_targets = frames.images[view][is_val], y[is_val]
+        if len(self.images) == 0:
+            raise ValueError(f"{path}: no training frames left for view {view} after holding out {n_val} seeds")
+        self.mean, self.std = self.targets.mean(0), self.targets.std(0) + 1e-3
+        self.head = nn.Sequential(nn.Flatten(), nn.Linear(num_tokens * dim, y.shape[1]))
+
+    def loss(self, encoder, idx: np.ndarray) -> torch.Tensor:
+        tokens = encoder.backbone(pixel_values_videos=encoder.pixels(torch.from_numpy(self.images[idx])))
+        pred = self.head(tokens.last_hidden_state)
+        target = torch.from_numpy((self.targets[idx] - self.mean) / self.std).float()
+        return ((pred - target) ** 2).mean()
+
+    @torch.no_grad()
+    def held_out_r2(self, encoder) -> float | None:
+        """Mean R² over the held-out seeds' targets (None without held-out frames)."""
+        if len(self.val_images) < 2:
+            return None
+        preds = []
+        for i in range(0, len(self.val_images), 128):
+            tok = encoder.backbone(pixel_values_videos=encoder.pixels(torch.from_numpy(self.val_images[i:i + 128])))
+            preds.append(self.head(tok.last_hidden_state).numpy() * self.std + self.mean)
+        pred, y = np.concatenate(preds), self.val_targets
+        var = ((y - y.mean(0)) ** 2).sum(0)
+        keep = var > 1e-8  # a target that never moves on these seeds has no R²
+        return float(np.mean(1.0 - ((pred - y) ** 2).sum(0)[keep] / var[keep]))
+
+
+def pretrain_vision(roots: list[str], out: str | Path, cfg: VisionSSLConfig, progress: bool = True,
+                    labels: list[str] = ()) -> Path:
+    """Train the preset's V-JEPA encoder on the datasets' images (and labelled frames); write it atomically."""
     from tqdm import tqdm
 
+    from omega0.data.object_labels import load_labels
     from omega0.models import get_config
     from omega0.models.image_encoders import VJEPAImageEncoder
 
@@ -112,17 +166,31 @@ def pretrain_vision(roots: list[str], out: str | Path, cfg: VisionSSLConfig, pro
     if enc_cfg.path is not None:
         raise ValueError(f"model preset {cfg.model!r} loads a pretrained V-JEPA from {enc_cfg.path}; nothing to "
                          "pretrain")
-    images = load_images(roots, cfg.views, cfg.frame_stride)
+    if not roots and not labels:
+        raise ValueError("train vision: give --dataset or --labels")
     encoder = VJEPAImageEncoder.build(enc_cfg)
+    num_tokens = encoder.grid[0] * encoder.grid[1]
+    tasks: list[LocalizationTask] = []
+    for path in labels:
+        frames = load_labels(path)
+        missing = [v for v in cfg.views if v not in frames.images]
+        if missing:
+            raise ValueError(f"{path}: holds no frames of view(s) {missing}")
+        tasks += [LocalizationTask(str(path), v, frames, cfg.label_val_share, num_tokens, encoder.dim)
+                  for v in cfg.views]
+    pools = ([load_images(roots, cfg.views, cfg.frame_stride)] if roots else []) + [t.images for t in tasks]
+    images = np.concatenate(pools)  # every image also feeds the masked-patch loss
     for prm in encoder.backbone.parameters():
         prm.requires_grad_(True)
     encoder.backbone.train()
     head = nn.Linear(encoder.dim, 3 * encoder.patch**2)
     params = list(encoder.backbone.parameters()) + list(head.parameters())
+    params += [p for t in tasks for p in t.head.parameters()]
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, WarmupCosine(max(1, cfg.steps // 20), cfg.steps, 0.05))
     gen = torch.Generator().manual_seed(cfg.seed)
     losses: list[float] = []
+    loc_losses: dict[str, list[float]] = {}
     t0 = time.perf_counter()
     bar = tqdm(range(cfg.steps), desc="vision ssl", disable=not progress)
     for _ in bar:
@@ -131,6 +199,12 @@ def pretrain_vision(roots: list[str], out: str | Path, cfg: VisionSSLConfig, pro
         flip = torch.rand(cfg.batch_size, generator=gen) < 0.5  # mirrored layouts exist (either hand)
         batch = torch.where(flip[:, None, None, None], batch.flip(2), batch)
         loss = masked_pixel_loss(encoder, head, batch, cfg.mask_ratio, gen)
+        if tasks and cfg.label_weight > 0:  # one (task, view) per step, in turn
+            t = tasks[len(losses) % len(tasks)]
+            idx = torch.randint(0, len(t.images), (cfg.batch_size,), generator=gen).numpy()
+            loc = t.loss(encoder, idx)
+            loc_losses.setdefault(t.name, []).append(float(loc.detach()))
+            loss = loss + cfg.label_weight * loc
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)
@@ -140,13 +214,17 @@ def pretrain_vision(roots: list[str], out: str | Path, cfg: VisionSSLConfig, pro
         if len(losses) % 50 == 0:
             bar.set_postfix(loss=f"{np.mean(losses[-50:]):.4f}")
     encoder.backbone.eval()
+    localization = {t.name: {"labels": t.path, "bodies": t.bodies, "frames": int(len(t.images)),
+                             "held_out_frames": int(len(t.val_images)),
+                             "loss_last_100": float(np.mean(loc_losses.get(t.name, [np.nan])[-100:])),
+                             "held_out_r2": t.held_out_r2(encoder)} for t in tasks}
     model = encoder.backbone_model
     tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"
     tmp.mkdir(parents=True, exist_ok=True)
     model.save_pretrained(str(tmp), safe_serialization=True)
     record = {"config": asdict(cfg), "datasets": [str(r) for r in roots], "images": int(len(images)),
               "loss_first_100": float(np.mean(losses[:100])), "loss_last_100": float(np.mean(losses[-100:])),
-              "seconds": round(time.perf_counter() - t0, 1)}
+              "seconds": round(time.perf_counter() - t0, 1), "localization": localization}
     (tmp / RECORD).write_text(json.dumps(record, indent=2))
     old = out.parent / f".{out.name}.old-{os.getpid()}"
     if out.exists():  # swap, so that a complete encoder is in place at every moment but the rename
