@@ -2,12 +2,30 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import logging
+import math
 import sys
 from pathlib import Path
 
 from omega0.cli_support import add_group, error_line
+
+
+def bounded(kind, lo=None, hi=None):
+    """An argparse type: `kind` (int or float) within [lo, hi] and finite, else a one-line error."""
+
+    def parse(text: str):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {'an integer' if kind is int else 'a number'}") from None
+        if (kind is float and not math.isfinite(v)) or (lo is not None and v < lo) or (hi is not None and v > hi):
+            span = f"[{lo if lo is not None else '-inf'}, {hi if hi is not None else 'inf'}]"
+            raise argparse.ArgumentTypeError(f"{text} is not a finite value in {span}")
+        return v
+
+    return parse
 
 
 def register(subparsers, name: str, help_text: str) -> None:
@@ -15,12 +33,13 @@ def register(subparsers, name: str, help_text: str) -> None:
 
     p = sub.add_parser("synth", help="write a synthetic dataset with every modality", description=_synth.__doc__)
     p.add_argument("--out", required=True, help="directory to create (must not hold a dataset)")
-    p.add_argument("--episodes", type=int, required=True, help="number of episodes")
-    p.add_argument("--frames", type=int, default=60, help="mean frames per episode (default 60; lengths vary +-25%%)")
+    p.add_argument("--episodes", type=bounded(int, 1, 10**6), required=True, help="number of episodes")
+    p.add_argument("--frames", type=bounded(int, 1, 10**6), default=60,
+                   help="mean frames per episode (default 60; lengths vary +-25%%)")
     p.add_argument("--fixed-length", action="store_true", help="every episode has exactly --frames frames")
     p.add_argument("--embodiment", default="g1_dex3", help="embodiment name (default g1_dex3)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--image-size", type=int, nargs=2, default=(96, 96), metavar=("H", "W"),
+    p.add_argument("--image-size", type=bounded(int, 8, 4096), nargs=2, default=(96, 96), metavar=("H", "W"),
                    help="image size (default 96 96)")
     p.add_argument("--views", default="ego,exo,exo_depth",
                    help="comma-separated views among ego, exo, exo_depth (default all)")
@@ -34,7 +53,7 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--no-videos", action="store_true", help="skip the video frame checks")
     p.add_argument("--decode", action="store_true",
                    help="decode every video frame (slower; by default a sample of keyframe groups per file is decoded)")
-    p.add_argument("--sample-groups", type=int, default=8, metavar="N",
+    p.add_argument("--sample-groups", type=bounded(int, 0, 10**6), default=8, metavar="N",
                    help="keyframe groups decoded per video file without --decode (default 8; 0: read only the packet "
                         "index)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")

@@ -231,10 +231,7 @@ class DatasetMeta:
         info_path = root / INFO_PATH
         if not info_path.exists():
             raise FileNotFoundError(f"{info_path}: not a LeRobot v3.0 dataset (no meta/info.json)")
-        try:
-            info = json.loads(info_path.read_text())
-        except json.JSONDecodeError as exc:
-            raise DatasetError(f"{info_path}: invalid JSON ({exc})") from exc
+        info = read_json(info_path)
         problems = info_problems(info)
         if problems:
             raise DatasetError(f"{info_path}: {problems[0]}" + (f" (and {len(problems) - 1} more problems; "
@@ -260,9 +257,9 @@ class DatasetMeta:
                     meta.tasks = tasks[: int(info["total_tasks"])]  # a task added by the unfinished episode
         if (root / STATS_PATH).exists():
             try:
-                meta.stats = json.loads((root / STATS_PATH).read_text())
-            except json.JSONDecodeError as exc:
-                meta.warnings.append(f"{root / STATS_PATH}: invalid JSON ({exc}); stats ignored")
+                meta.stats = read_json(root / STATS_PATH)
+            except DatasetError as exc:
+                meta.warnings.append(f"{exc}; stats ignored")
         return meta
 
     # --- summary properties (the contract)
@@ -315,11 +312,13 @@ class DatasetMeta:
         return bool(ft.get("info", {}).get("video.is_depth_map", False)) or key == DEPTH_EXO
 
     def data_file(self, chunk_index: int, file_index: int) -> Path:
-        return self.root / self.info["data_path"].format(chunk_index=chunk_index, file_index=file_index)
+        rel = self.info["data_path"].format(chunk_index=chunk_index, file_index=file_index)
+        return self.root / _inside(rel, f"{self.root / INFO_PATH}: field 'data_path'")
 
     def video_file(self, key: str, chunk_index: int, file_index: int) -> Path:
         template = self.info.get("video_path") or VIDEO_PATH
-        return self.root / template.format(video_key=key, chunk_index=chunk_index, file_index=file_index)
+        rel = template.format(video_key=key, chunk_index=chunk_index, file_index=file_index)
+        return self.root / _inside(rel, f"{self.root / INFO_PATH}: field 'video_path' (video key {key!r})")
 
     def episode_video(self, episode_index: int, key: str) -> tuple[Path, float]:
         """(file, from_timestamp) of an episode's frames of video `key`."""
@@ -354,11 +353,58 @@ class DatasetMeta:
         lines.append(f"smpl         {'yes' if self.has_smpl else 'no'}")
         lines.append(f"stats        {'meta/stats.json' if self.stats else 'none (run `omega0 data stats`)'}")
         for t in self.tasks[:10]:
-            lines.append(f"  task: {t}")
+            lines.append(f"  task: {printable(t)}")
         if len(self.tasks) > 10:
             lines.append(f"  ... and {len(self.tasks) - 10} more tasks")
         lines.extend(f"warning      {w}" for w in self.warnings)
         return "\n".join(lines)
+
+
+def printable(text: Any) -> str:
+    """`text` safe to print on a terminal: control and format characters (ESC sequences, NUL,
+    U+202E right-to-left override, ...) are shown as escapes; everything else is kept."""
+    import unicodedata
+
+    text = str(text)
+    if all(unicodedata.category(c)[0] != "C" for c in text):
+        return text
+    return "".join(c if unicodedata.category(c)[0] != "C" else c.encode("unicode_escape").decode("ascii")
+                   for c in text)
+
+
+def read_json(path: Path) -> Any:
+    """A metadata JSON file, or a `DatasetError` naming it (invalid, not UTF-8, or nested too deeply
+    to parse: a 100k-deep info.json was a RecursionError)."""
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise DatasetError(f"{path}: invalid JSON ({exc})") from None
+    except UnicodeDecodeError as exc:
+        raise DatasetError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    except RecursionError:
+        raise DatasetError(f"{path}: JSON nested too deeply to parse") from None
+
+
+def path_escape(rel: str) -> str | None:
+    """Why the relative path `rel` (from a metadata template) would leave the dataset root, or None.
+    The check is lexical: absolute paths, drive letters and '..' parts are refused (a symlink inside
+    the dataset is the dataset owner's choice and is followed)."""
+    if not rel:
+        return "is empty"
+    if "\0" in rel:
+        return "contains a NUL character"
+    if rel.startswith(("/", "\\")) or (len(rel) > 1 and rel[1] == ":"):
+        return f"{rel!r} is an absolute path"
+    if ".." in rel.replace("\\", "/").split("/"):
+        return f"{rel!r} leads outside the dataset root ('..')"
+    return None
+
+
+def _inside(rel: str, where: str) -> str:
+    why = path_escape(rel)
+    if why is not None:
+        raise DatasetError(f"{where}: {why}; every path in the metadata must stay inside the dataset")
+    return rel
 
 
 def info_problems(info: Any) -> list[str]:
@@ -380,6 +426,7 @@ def info_problems(info: Any) -> list[str]:
         v = info.get(key, 0)
         if isinstance(v, bool) or not isinstance(v, int) or v < 0:
             problems.append(f"field {key!r}: must be a non-negative integer, got {v!r}")
+    feats = info.get("features", {})
     for key, fields in (("data_path", {"chunk_index": 0, "file_index": 0}),
                         ("video_path", {"video_key": "k", "chunk_index": 0, "file_index": 0})):
         template = info.get(key)
@@ -393,6 +440,16 @@ def info_problems(info: Any) -> list[str]:
             detail = f"unknown placeholder {exc}" if isinstance(exc, (KeyError, IndexError)) else str(exc)
             problems.append(f"field {key!r}: {template!r} is not a path template with {sorted(fields)} "
                             f"placeholders ({detail})")
+            continue
+        keys = [k for k, ft in feats.items() if isinstance(ft, dict) and ft.get("dtype") == "video"] \
+            if key == "video_path" and isinstance(feats, dict) else ["k"]
+        for vkey in keys or ["k"]:
+            why = path_escape(template.format(**{**fields, "video_key": vkey}) if key == "video_path"
+                              else template.format(**fields))
+            if why is not None:
+                problems.append(f"field {key!r}: {why}; every path in the metadata must stay inside the dataset"
+                                + (f" (video key {vkey!r})" if key == "video_path" and vkey != "k" else ""))
+                break
     feats = info.get("features", {})
     if not isinstance(feats, dict):
         problems.append(f"field 'features': must be an object of features, got {type(feats).__name__}")
@@ -447,7 +504,10 @@ def read_episode_stats(root: str | Path, keys) -> list[dict[str, dict]]:
     """Per episode (in order), the episode table's stored statistics of `keys`: {key: {stat: value}}
     (the `stats/<key>/<stat>` columns, as the writer computed them)."""
     root = Path(root)
-    info = json.loads((root / INFO_PATH).read_text())
+    info = read_json(root / INFO_PATH)
+    problems = info_problems(info)
+    if problems:
+        raise DatasetError(f"{root / INFO_PATH}: {problems[0]}")
     rows = _read_episodes(root, info, stats=True)
     return [{k: {c.split("/", 2)[2]: v for c, v in r.items() if c.startswith(f"stats/{k}/")} for k in keys}
             for r in rows]

@@ -189,6 +189,7 @@ def compute_stats(root: str | Path, reservoir: int = 100_000, image_frames_per_e
         more = f" (and {len(short) - 1} more episodes)" if len(short) > 1 else ""
         raise DatasetError(f"{meta.root}: episode {e}: the data files hold {n} of its {length} frames{more}; "
                            "statistics over part of the data are refused (`omega0 data validate` lists the problems)")
+    _refuse_invalid(meta, embodiment)
     out: dict[str, dict] = {}
     for key, r in run.items():
         out[key] = {"min": r.min.tolist(), "max": r.max.tolist(), "mean": r.mean.tolist(), "std": r.std.tolist(),
@@ -197,6 +198,22 @@ def compute_stats(root: str | Path, reservoir: int = 100_000, image_frames_per_e
     if image_frames_per_episode > 0 and meta.views:
         out.update(_view_stats(meta, image_frames_per_episode))
     return out
+
+
+def _refuse_invalid(meta, embodiment) -> None:
+    """Statistics are computed only over what `validate_dataset` accepts (declared dtypes, value
+    bounds, timestamps, video sizes and depth formats): what validate refuses, stats refuses.
+    meta/stats.json itself is not checked: it is what is about to be replaced."""
+    from omega0.data.format import STATS_PATH
+    from omega0.data.validate import validate_dataset
+
+    rep = validate_dataset(meta.root, embodiment=embodiment)
+    errors = [p for p in rep.errors if p.file != STATS_PATH]
+    if errors:
+        first = str(errors[0]).removeprefix("ERROR: ")
+        more = f" (and {len(errors) - 1} more problems)" if len(errors) > 1 else ""
+        raise DatasetError(f"{meta.root}: {first}{more}; statistics refused (`omega0 data validate` lists "
+                           "every problem)")
 
 
 def _refuse_non_finite(path: Path, key: str, arr: np.ndarray, episode: np.ndarray, frame: np.ndarray) -> None:

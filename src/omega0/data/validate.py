@@ -5,6 +5,11 @@ action dimensions, the episode and task tables, every data file (readable, colum
 vector dimensions per row, NaN/inf per field, hand commands in [0, 1], frame_index/index/
 episode_index consistent, timestamps monotonic at the declared fps), and every view's frames
 per episode (file present, one frame at each expected timestamp, frame size and pixel format).
+Also: each stored column's type is the dtype info.json declares (a float16 or int64 column declared
+float32 is an error, not a silent cast); every value is finite and within +-`MAX_ABS_VALUE` (a latent
+of 1e38 is corruption: its square overflows the statistics); timestamps are finite; and
+meta/stats.json, when present, is an object whose statistics are finite lists of the features' sizes.
+Paths built from info.json's `data_path`/`video_path` must stay inside the dataset root.
 Videos are decoded in part by default: `SAMPLED_GROUPS` evenly spaced keyframe groups per file
 (a corrupt packet outside them is missed; `decode=True`, `--decode`, decodes every frame).
 Each problem names the file, episode, frame(s) and field; nothing stops at the first one.
@@ -12,7 +17,6 @@ Each problem names the file, episode, frame(s) and field; nothing stops at the f
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -31,6 +35,7 @@ from omega0.data.format import (
     _read_episodes,
     _resolve_embodiment,
     info_problems,
+    read_json,
     read_parquet,
     read_tasks,
 )
@@ -39,6 +44,7 @@ from omega0.embodiment import HAND_COMMAND_DIM, LATENT_DIM, Embodiment
 
 TIMESTAMP_TOLERANCE_S = 1e-4  # as LeRobot's default tolerance_s
 SAMPLED_GROUPS = 8  # keyframe groups (keyframe up to the next one) decoded per video file by default
+MAX_ABS_VALUE = 1e6  # |state|, |action|, |smpl| beyond this is corruption (radians, metres, latents are O(1..100))
 
 
 @dataclass
@@ -172,9 +178,9 @@ def validate_dataset(
         rep.error("missing (not a LeRobot v3.0 dataset)", file=INFO_PATH)
         return rep
     try:
-        info = json.loads(info_path.read_text())
-    except json.JSONDecodeError as exc:
-        rep.error(f"invalid JSON: {exc}", file=INFO_PATH)
+        info = read_json(info_path)
+    except DatasetError as exc:
+        rep.error(str(exc).removeprefix(f"{info_path}: "), file=INFO_PATH)
         return rep
     # ---- schema
     for problem in info_problems(info):
@@ -228,6 +234,8 @@ def validate_dataset(
     if expect_from != int(info["total_frames"]):
         rep.error(f"total_frames is {info['total_frames']} but the episodes hold {expect_from}", file=INFO_PATH)
     meta = DatasetMeta(root=root, info=info, episodes=episodes, tasks=tasks, embodiment=emb)
+    if (root / STATS_PATH).exists():
+        _check_stats_json(meta, rep)
     _check_frames(meta, rep)
     if check_videos:
         _check_videos(meta, rep, decode=decode, sample_groups=sample_groups)
@@ -275,6 +283,12 @@ def _check_frames(meta: DatasetMeta, rep: ValidationReport) -> None:
         if (~committed).any():
             rep.warn(f"{int((~committed).sum())} rows of uncommitted episodes "
                      f"{sorted(set(ep_of_row[~committed].tolist()))} (ignored)", file=rel)
+        for key in [*dims, "timestamp", "frame_index", "episode_index", "index", "task_index"]:
+            _check_column_type(table, key, feats.get(key), rep, rel)
+        bad_ts = ~np.isfinite(ts) & committed
+        for e in np.unique(ep_of_row[bad_ts]):
+            sel = bad_ts & (ep_of_row == e)
+            rep.error("NaN/inf timestamp", file=rel, episode=int(e), frames=_ranges(fr_of_row[sel]), field="timestamp")
         for key, d in dims.items():
             res = _vector_column(table, key, d, rep, rel, ep_of_row, fr_of_row)
             if res is None:
@@ -289,6 +303,15 @@ def _check_frames(meta: DatasetMeta, rep: ValidationReport) -> None:
                              else "inf" if np.isinf(vals[sel, dim]).all() else "NaN/inf")
                     rep.error(f"{kinds} value", file=rel, episode=int(e), frames=_ranges(fr_of_row[sel]),
                               field=f"{key}[{dim}]")
+            with np.errstate(invalid="ignore"):
+                huge = (np.abs(vals) > MAX_ABS_VALUE) & np.isfinite(vals) & committed[:, None]
+            for dim in np.unique(np.nonzero(huge)[1]):
+                for e in np.unique(ep_of_row[huge[:, dim]]):
+                    sel = huge[:, dim] & (ep_of_row == e)
+                    v = vals[sel, dim]
+                    rep.error(f"value {v[np.argmax(np.abs(v))]:g} beyond +-{MAX_ABS_VALUE:g} (validate.MAX_ABS_VALUE): "
+                              "corrupt data; statistics over it would be meaningless", file=rel, episode=int(e),
+                              frames=_ranges(fr_of_row[sel]), field=f"{key}[{dim}]")
             if key == ACTION:
                 hand = vals[:, LATENT_DIM : LATENT_DIM + HAND_COMMAND_DIM]
                 out = ((hand < 0) | (hand > 1)) & committed[:, None]
@@ -335,6 +358,62 @@ def _check_frames(meta: DatasetMeta, rep: ValidationReport) -> None:
             if meta.tasks and bad_task.any():
                 rep.error(f"task_index outside 0..{len(meta.tasks) - 1}", file=rel, episode=e,
                           frames=_ranges(fr[bad_task]), field="task_index")
+
+
+def _check_column_type(table: pa.Table, key: str, ft: dict | None, rep: ValidationReport, rel: str) -> None:
+    """The stored value type of column `key` is the dtype info.json declares for it."""
+    if ft is None or key not in table.column_names or ft.get("dtype") in ("video", "image", "string"):
+        return
+    try:
+        want = pa.from_numpy_dtype(np.dtype(ft["dtype"]))
+    except TypeError:
+        rep.error(f"info.json declares dtype {ft['dtype']!r}, not a numeric dtype", file=INFO_PATH, field=key)
+        return
+    typ = table.schema.field(key).type
+    while pa.types.is_list(typ) or pa.types.is_large_list(typ) or pa.types.is_fixed_size_list(typ):
+        typ = typ.value_type
+    if typ != want:
+        rep.error(f"stored as {typ}, but info.json declares {ft['dtype']} (readers would cast it silently)",
+                  file=rel, field=key)
+
+
+def _check_stats_json(meta: DatasetMeta, rep: ValidationReport) -> None:
+    """meta/stats.json: an object {feature: {stat: list}} with finite values of the feature's size."""
+    path = meta.root / STATS_PATH
+    try:
+        stats = read_json(path)
+    except DatasetError as exc:
+        rep.error(str(exc).removeprefix(f"{path}: "), file=STATS_PATH)
+        return
+    if not isinstance(stats, dict):
+        rep.error(f"must be a JSON object of features, got a JSON {type(stats).__name__}", file=STATS_PATH)
+        return
+    for key, st in stats.items():
+        ft = meta.features.get(key)
+        if ft is None:
+            rep.warn("statistics of a feature info.json does not declare", file=STATS_PATH, field=key)
+            continue
+        if not isinstance(st, dict):
+            rep.error(f"must be an object of statistics, got {type(st).__name__}", file=STATS_PATH, field=key)
+            continue
+        media = ft.get("dtype") in ("video", "image")
+        size = None if media else int(np.prod(ft["shape"]))
+        for name in ("mean", "std", "min", "max"):
+            if name not in st:
+                rep.error(f"statistic {name!r} missing", file=STATS_PATH, field=key)
+                continue
+            try:
+                v = np.asarray(st[name], dtype=np.float64)
+            except (TypeError, ValueError):
+                rep.error(f"statistic {name!r} is not a list of numbers", file=STATS_PATH, field=key)
+                continue
+            if v.dtype == object or not np.all(np.isfinite(v)):
+                rep.error(f"statistic {name!r} holds NaN/inf or non-numbers", file=STATS_PATH, field=key)
+            elif size is not None and v.size != size:
+                rep.error(f"statistic {name!r} has {v.size} values, the feature has {size}", file=STATS_PATH,
+                          field=key)
+            elif name == "std" and (v < 0).any():
+                rep.error("negative std", file=STATS_PATH, field=key)
 
 
 def _decoded_timestamps(path: Path) -> np.ndarray:
