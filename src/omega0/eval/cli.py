@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from omega0.cli_support import UsageError, add_group, error_line
+from omega0.data.cli import bounded
 
 
 def register(subparsers, name: str, help_text: str) -> None:
@@ -48,20 +49,26 @@ def add_rollout_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", default=None,
                    help="policy checkpoint directory (for --policy checkpoint; default: the shipped one)")
     p.add_argument("--tasks", required=True, help="comma-separated task names, or 'all'")
-    p.add_argument("--trials", type=int, default=10, help="trials per task (trial i uses seed SEED+i)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--max-steps", type=int, default=None,
+    p.add_argument("--trials", type=bounded(int, 1, rollout.MAX_TRIALS), default=10,
+                   help="trials per task (trial i uses seed SEED+i)")
+    p.add_argument("--seed", type=bounded(int, 0, 2**31 - 1), default=0)
+    p.add_argument("--max-steps", type=bounded(int, 1, 10**7), default=None,
                    help="cap on control steps per trial (default: the task's time limit)")
     p.add_argument("--controller", default=None, help="motion codec checkpoint dir (default: shipped)")
-    p.add_argument("--execute", type=int, default=None, help="executor: actions executed per plan (K)")
-    p.add_argument("--delay", type=int, default=0,
+    p.add_argument("--execute", type=bounded(int, 1, 10_000), default=None,
+                   help="executor: actions executed per plan (K)")
+    p.add_argument("--delay", type=bounded(int, 0, rollout.MAX_DELAY), default=0,
                    help="executor: simulated inference latency in control steps (sets the RTC prefix; "
                         "no wall-clock time enters a rollout)")
-    p.add_argument("--noise-scale", type=float, default=None,
+    p.add_argument("--noise-scale", type=bounded(float, 0.0, 1.0), default=None,
                    help="executor: sampling temperature, the DDIM start noise's std in [0, 1] (default: the "
                         "checkpoint's diffusion.sample_noise_scale)")
     p.add_argument("--no-video", action="store_true", help="do not write the MP4s")
-    p.add_argument("--workers", type=int, default=1, help="parallel processes (trials are split among them)")
+    p.add_argument("--workers", type=bounded(int, 1, 256), default=1,
+                   help="parallel processes (trials are split among them)")
+    p.add_argument("--allow-stops", action="store_true",
+                   help="exit 0 even when the safety guard stopped trials or trials crashed (they are still "
+                   "listed in trial_status.csv and the report)")
     p.add_argument("--out", default=None, help="write the CSV, report, plots and videos here")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object (last line)")
     p.set_defaults(func=run_rollout)
@@ -88,7 +95,12 @@ def _score(args) -> int:
 
         for path in write_report(report, args.plot):
             print(f"wrote {path}", file=sys.stderr)
-    print(json.dumps(report) if args.json else format_table(report))
+    if args.json:  # json.dumps escapes control characters itself
+        print(json.dumps(report))
+    else:  # task names are user text: never raw escape sequences on the terminal
+        from omega0.data.format import printable
+
+        print(format_table({**report, "tasks": {printable(k): v for k, v in report["tasks"].items()}}))
     return 0
 
 
@@ -96,7 +108,14 @@ def run_rollout(args: argparse.Namespace) -> int:
     """`omega0 eval rollout`; returns the exit code."""
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     from omega0.eval.metrics import format_table
-    from omega0.eval.rollout import RolloutConfig, evaluate, parse_tasks, replay_table, shipped_checkpoint
+    from omega0.eval.rollout import (
+        RolloutConfig,
+        evaluate,
+        parse_tasks,
+        replay_table,
+        shipped_checkpoint,
+        stop_summary,
+    )
 
     try:
         checkpoint = args.checkpoint
@@ -107,7 +126,7 @@ def run_rollout(args: argparse.Namespace) -> int:
             checkpoint=checkpoint, out=args.out, max_steps=args.max_steps,
             controller_dir=args.controller, video=not args.no_video, execute=args.execute,
             delay=getattr(args, "delay", 0), noise_scale=getattr(args, "noise_scale", None),
-            workers=max(1, getattr(args, "workers", 1)),
+            workers=getattr(args, "workers", 1),
         )
     except (ValueError, KeyError, FileNotFoundError) as exc:
         print(f"omega0 eval rollout: {exc}", file=sys.stderr)
@@ -121,4 +140,10 @@ def run_rollout(args: argparse.Namespace) -> int:
         print(replay_table(report))
     if args.json:
         print(json.dumps(report))
+    stopped = stop_summary(report)
+    if stopped is not None:
+        allowed = getattr(args, "allow_stops", False)
+        print(f"omega0 eval rollout: {'warning: ' if allowed else ''}{stopped}"
+              + ("" if allowed else "; exit 1 (--allow-stops: exit 0)"), file=sys.stderr)
+        return 0 if allowed else 1
     return 0

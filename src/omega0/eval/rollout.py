@@ -16,6 +16,12 @@ Trial i of every task uses seed S+i, so every policy sees the same layouts. Resu
 scored by omega0.eval.metrics (the code `omega0 eval score` uses); with --out the per-trial
 CSV (task,trial,stage,completed), report.json, the bar charts and markdown table, and an MP4
 of trial 0 of each task (ego | exo | exo depth) are written.
+
+A trial that did not measure the policy's skill (the runtime's safety guard stopped it, e.g. on
+non-finite actions from a checkpoint with NaN weights, or the trial crashed) is never reported as
+an ordinary failure: it is listed per trial in `trial_status.csv` (task,trial,status,reason; the
+scoring CSV keeps its contract), in report.json (`stopped_trials`, and `stopped` per task) and in
+report.md, and `omega0 eval rollout` exits 1 unless `--allow-stops` is given.
 """
 
 from __future__ import annotations
@@ -33,6 +39,8 @@ logger = logging.getLogger(__name__)
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 POLICIES = ("expert", "replay", "checkpoint")
+MAX_TRIALS = 100_000  # per task (each is a simulated episode: more is a typo, never a plan)
+MAX_DELAY = 1000  # simulated inference latency, control steps
 
 
 @dataclass(frozen=True)
@@ -60,16 +68,21 @@ class RolloutConfig:
             raise ValueError("rollout: --policy checkpoint needs --checkpoint DIR")
         if not self.tasks:
             raise ValueError("rollout: no tasks given")
-        if self.trials < 1:
-            raise ValueError(f"rollout: --trials must be >= 1, got {self.trials}")
+        if len(set(self.tasks)) != len(self.tasks):
+            dup = sorted({t for t in self.tasks if self.tasks.count(t) > 1})
+            raise ValueError(f"rollout: tasks {dup} given more than once (each would run its trials again)")
+        if not 1 <= self.trials <= MAX_TRIALS:
+            raise ValueError(f"rollout: --trials must be in [1, {MAX_TRIALS}], got {self.trials}")
         if self.max_steps is not None and self.max_steps < 1:
             raise ValueError(f"rollout: --max-steps must be >= 1, got {self.max_steps}")
-        if self.delay < 0:
-            raise ValueError(f"rollout: --delay must be >= 0 control steps, got {self.delay}")
+        if not 0 <= self.delay <= MAX_DELAY:
+            raise ValueError(f"rollout: --delay must be in [0, {MAX_DELAY}] control steps, got {self.delay}")
         if self.noise_scale is not None and not 0.0 <= self.noise_scale <= 1.0:
             raise ValueError(f"rollout: --noise-scale must be in [0, 1], got {self.noise_scale}")
-        if self.workers < 1:
-            raise ValueError(f"rollout: --workers must be >= 1, got {self.workers}")
+        if not 1 <= self.workers <= 256:
+            raise ValueError(f"rollout: --workers must be in [1, 256], got {self.workers}")
+        if self.execute is not None and self.execute < 1:
+            raise ValueError(f"rollout: --execute must be >= 1, got {self.execute}")
 
 
 def parse_tasks(spec: str) -> tuple[str, ...]:
@@ -77,6 +90,9 @@ def parse_tasks(spec: str) -> tuple[str, ...]:
     from omega0.sim.tasks import TASKS
 
     names = sorted(TASKS) if spec.strip() == "all" else [t.strip() for t in spec.split(",") if t.strip()]
+    dup = sorted({t for t in names if names.count(t) > 1})
+    if dup:
+        raise ValueError(f"tasks {dup} given more than once in --tasks (each would run its trials again)")
     for t in names:
         if t not in TASKS:
             import difflib
@@ -125,14 +141,15 @@ def load_checkpoint_policy(directory: str):
 
 
 def checkpoint_driver(policy, seed: int, execute: int | None = None, delay: int | None = 0,
-                      noise_scale: float | None = None):
+                      noise_scale: float | None = None, stops: list | None = None):
     """The policy as an `act(obs)` for `run_episode`, through the runtime's receding-horizon
     executor (never a second executor here); returns (act, close).
 
     `delay` is the simulated inference latency in control steps (ExecutorConfig.simulated_delay);
     None measures wall-clock latency as on the robot, which makes the rollout depend on load.
     `noise_scale` is the sampling temperature (ExecutorConfig.noise_scale). The executor is reset
-    with the task on the first observation; a `SafetyStop` ends the trial where it is (None).
+    with the task on the first observation; a `SafetyStop` ends the trial where it is (None),
+    its reason appended to `stops`.
     """
     from omega0.runtime.executor import ExecutorConfig, RecedingHorizonExecutor
     from omega0.runtime.safety import SafetyStop
@@ -150,17 +167,20 @@ def checkpoint_driver(policy, seed: int, execute: int | None = None, delay: int 
             return executor.act(obs)
         except SafetyStop as exc:  # the runtime refused to go on: the trial ends where it is
             logger.warning("trial seed %d stopped by the runtime's safety guard: %s", seed, exc)
+            if stops is not None:
+                stops.append(f"safety stop: {exc}")
             return None
 
     return act, executor.close
 
 
 def run_checkpoint(env, seed: int, policy, limit: int, frames: list | None, execute: int | None,
-                   delay: int | None = 0, noise_scale: float | None = None):
-    """One trial of the policy (see `checkpoint_driver`); (stages, steps)."""
+                   delay: int | None = 0, noise_scale: float | None = None, stops: list | None = None):
+    """One trial of the policy (see `checkpoint_driver`); (stages, steps). A safety stop's reason
+    is appended to `stops`."""
     from omega0.sim.episode import run_episode
 
-    act, close = checkpoint_driver(policy, seed, execute, delay, noise_scale)
+    act, close = checkpoint_driver(policy, seed, execute, delay, noise_scale, stops)
     try:
         run = run_episode(env, seed, act, limit, observe=_frame_recorder(frames))
     finally:
@@ -177,6 +197,9 @@ def _codec_and_policy(cfg: RolloutConfig):
 
     key = (cfg.controller_dir, cfg.checkpoint if cfg.policy == "checkpoint" else None)
     if key not in _LOADED:
+        if cfg.policy == "checkpoint":  # its latents must be this codec's (a SONIC checkpoint is refused)
+            from omega0.training.checkpoint import check_sim_latent_space
+            check_sim_latent_space(cfg.checkpoint, cfg.controller_dir, "eval rollout")
         _LOADED.clear()
         _LOADED[key] = (load_codec(cfg.controller_dir),
                         load_checkpoint_policy(cfg.checkpoint) if cfg.policy == "checkpoint" else None)
@@ -194,6 +217,7 @@ def _run_job(job: tuple[RolloutConfig, str, list[int]]) -> list[dict]:
     import torch
 
     from omega0.sim.collect import make_env
+    from omega0.sim.tasks import make_task
 
     torch.set_num_threads(1)
     codec, policy = _codec_and_policy(cfg)
@@ -211,16 +235,23 @@ def _run_job(job: tuple[RolloutConfig, str, list[int]]) -> list[dict]:
             env = video_env if frames is not None else fast_env
             limit = env.max_steps
             t0 = time.time()
-            rec = {"task": task, "trial": i, "expert_stages": None, "video": None}
+            rec = {"task": task, "trial": i, "expert_stages": None, "video": None, "stopped": None}
+            stops: list[str] = []
             if cfg.policy == "expert":
                 stages, steps, _ = run_expert(env, seed, codec, limit, frames)
             elif cfg.policy == "replay":
                 rec["expert_stages"], _, actions = run_expert(env, seed, codec, limit, None)
                 stages, steps = run_replay(env, seed, actions, limit, frames)
             else:
-                stages, steps = run_checkpoint(env, seed, policy, limit, frames, cfg.execute, cfg.delay,
-                                              cfg.noise_scale)
-            rec.update(stages=stages, steps=steps, seconds=round(time.time() - t0, 2))
+                try:
+                    stages, steps = run_checkpoint(env, seed, policy, limit, frames, cfg.execute, cfg.delay,
+                                                  cfg.noise_scale, stops)
+                except (RuntimeError, ValueError, FloatingPointError) as exc:  # a crashed trial is no failure
+                    logger.exception("task %s trial %d crashed", task, i)
+                    stops.append(f"crashed: {type(exc).__name__}: {exc}")
+                    stages, steps = [0] * len(make_task(task).stages), 0
+            rec.update(stages=stages, steps=steps, seconds=round(time.time() - t0, 2),
+                       stopped=stops[0] if stops else None)
             if frames:
                 from omega0.sim.env import render_video
 
@@ -270,6 +301,7 @@ def run_trials(cfg: RolloutConfig, progress: bool = True, workers: int | None = 
     for task in cfg.tasks:
         recs = [r for r in records if r["task"] == task]
         ex = {"steps": [r["steps"] for r in recs], "seconds": [r["seconds"] for r in recs],
+              "stopped": [(r["trial"], r["stopped"]) for r in recs if r.get("stopped")],
               "expert_stages": [r["expert_stages"] for r in recs if r["expert_stages"] is not None]}
         videos = [r["video"] for r in recs if r["video"]]
         if videos:
@@ -294,6 +326,9 @@ def evaluate(cfg: RolloutConfig, progress: bool = True) -> dict:
         report["tasks"][task]["seconds_per_trial"] = float(np.mean(ex["seconds"]))
         if "expert_success_rate" in ex:
             report["tasks"][task]["expert_success_rate"] = 100.0 * ex["expert_success_rate"]
+        report["tasks"][task]["stopped"] = len(ex["stopped"])
+    report["stopped_trials"] = [{"task": task, "trial": trial, "reason": reason}
+                                for task, ex in extras.items() for trial, reason in ex["stopped"]]
     if cfg.out:
         out = Path(cfg.out)
         out.mkdir(parents=True, exist_ok=True)
@@ -305,7 +340,44 @@ def evaluate(cfg: RolloutConfig, progress: bool = True) -> dict:
         from omega0.eval.report import write_report
 
         write_report(report, out)  # report.json, report.md and the charts
+        _write_trial_status(out, results, report["stopped_trials"])
     return report
+
+
+def stop_summary(report: dict) -> str | None:
+    """One line saying how many trials did not measure the policy (None when every trial did)."""
+    stopped = report.get("stopped_trials") or []
+    if not stopped:
+        return None
+    total = sum(t["trials"] for t in report["tasks"].values())
+    first = stopped[0]
+    return (f"{len(stopped)} of {total} trials were stopped, not failed (first: {first['task']} trial "
+            f"{first['trial']}: {first['reason']}); these results do not measure the policy's skill "
+            "(a broken checkpoint, e.g. NaN weights?); see trial_status.csv and report.json 'stopped_trials'")
+
+
+def _write_trial_status(out: Path, results, stopped: list[dict]) -> None:
+    """trial_status.csv (task,trial,status,reason: ok | stopped) and a section in report.md."""
+    import csv
+    import io
+
+    from omega0.fileio import atomic_write_text
+
+    why = {(s["task"], s["trial"]): s["reason"] for s in stopped}
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(("task", "trial", "status", "reason"))
+    for r in results:
+        reason = why.get((r.task, r.trial))
+        w.writerow((r.task, r.trial, "ok" if reason is None else "stopped", reason or ""))
+    atomic_write_text(out / "trial_status.csv", buf.getvalue())
+    if stopped:
+        md = out / "report.md"
+        lines = ["", "## Trials stopped, not failed", "",
+                 "These trials ended on the runtime's safety guard or crashed: they are not a measurement of the "
+                 "policy's skill, and the rates above count them as failures only for lack of anything better.", ""]
+        lines += [f"- {s['task']} trial {s['trial']}: {s['reason']}" for s in stopped]
+        atomic_write_text(md, md.read_text() + "\n".join(lines) + "\n")
 
 
 def shipped_checkpoint() -> Path:
