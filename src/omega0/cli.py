@@ -34,6 +34,7 @@ COMMAND_GROUPS: list[tuple[str, str, str]] = [
     ("cache", "omega0.training.cache_cli", "precompute frozen-encoder feature caches"),
     ("train", "omega0.training.cli", "train Stage 1, 2 or 3"),
     ("serve", "omega0.runtime.cli", "serve a policy over WebSocket"),
+    ("deploy", "omega0.runtime.deploy_cli", "deploy on a real G1: stream latents to SONIC over ZMQ"),
     ("sim", "omega0.sim.cli", "the embedded MuJoCo household benchmark"),
     ("eval", "omega0.eval.cli", "score annotations and run closed-loop rollouts"),
     ("human", "omega0.sim.human_cli", "human motion for Stage 2: retarget to the G1, replay, filter, record"),

@@ -201,7 +201,7 @@ def parse_endpoint(spec: str, default_port: int) -> tuple[str, int]:
         p = int(port)
     except ValueError:
         raise ValueError(f"endpoint {spec!r}: port {port!r} is not a number") from None
-    if not 0 < p < 65536:
+    if not 0 <= p < 65536:  # 0: any free port (where we bind)
         raise ValueError(f"endpoint {spec!r}: port {p} out of range")
     return host, p
 

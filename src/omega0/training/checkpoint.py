@@ -219,11 +219,14 @@ def save_checkpoint(
     trainer_state: dict,
     keep_last: int,
     rank_rng: dict[str, torch.Tensor] | None = None,
+    latent_space: dict | None = None,
 ) -> Path:
     """Write RUN/step-XXXXXXXX atomically and prune to the newest `keep_last` checkpoints.
 
     `save_model(dir)` writes the policy files (model.safetensors, config.json, norm_stats.json).
     `rank_rng`: every rank's torch generator state ("torch.rank{r}"), gathered by the trainer.
+    `latent_space`: the controller whose latent the policy predicts (`latent_space(kind, fp)`); else
+    trainer_state["latent_space"], else $OMEGA0_LATENT_SPACE; written as latent_space.json.
     """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -234,6 +237,7 @@ def save_checkpoint(
     tmp = run_dir / f".tmp-{final.name}-{os.getpid()}"
     tmp.mkdir()
     save_model(tmp)
+    _save_latent_space(tmp, latent_space, trainer_state)
     save_tensors(tmp / "train_model.safetensors", trained)
     if ema is not None:
         save_tensors(tmp / "ema.safetensors", ema)
@@ -293,3 +297,145 @@ def restore_rng(ckpt: Path, state: dict, rank: int = 0, world_size: int = 1) -> 
             torch.cuda.set_rng_state(tensors[f"cuda.rank{rank}"])
         return True
     return False
+
+
+# --------------------------------------------------------------------------- latent-space identity
+# A policy predicts latents of one controller: the simulator's motion codec, or one SONIC
+# release's decoder. Each has its own latent space, so a checkpoint records which one in
+# `latent_space.json` beside its config:
+#     {"kind": "sim-codec", "fingerprint": "<16 hex>"}   the codec's encoder + FSQ grid
+#     {"kind": "sonic", "fingerprint": "<16 hex>"}       sha256 of SONIC's model_decoder.onnx
+# A checkpoint saved without the file (the ones shipped before it existed) reads as the
+# simulator codec's space when its config is the `sim` preset, else as unknown.
+LATENT_SPACE_FILE = "latent_space.json"
+LATENT_SPACE_ENV = "OMEGA0_LATENT_SPACE"  # "sim" or "sonic:<sha256 of model_decoder.onnx>", read at save time
+SIM_CODEC, SONIC, UNKNOWN = "sim-codec", "sonic", "unknown"
+_SIM_CODEC_DIR = Path(__file__).resolve().parents[1] / "sim" / "assets" / "controller"
+# the codec's parts that define its latent: the encoder and its input normalization (not the decoder,
+# which can be refitted under a frozen encoder without moving a latent)
+_SIM_LATENT_PARTS = ("encoder.", "proprio_mean", "proprio_std", "rel_mean", "rel_std")
+_SIM_LATENT_CONFIG = ("window", "frame_dim", "proprio_dim", "tokens", "token_dim", "levels", "relative_joints")
+
+
+def sim_codec_fingerprint(controller_dir: str | Path | None = None) -> str:
+    """16 hex digits identifying a simulator codec's latent space (default: the shipped codec)."""
+    import hashlib
+
+    from safetensors.numpy import load_file as load_np
+
+    d = Path(controller_dir) if controller_dir else _SIM_CODEC_DIR
+    try:
+        cfg = json.loads((d / "config.json").read_text())["config"]
+        tensors = load_np(str(d / "model.safetensors"))
+    except (OSError, KeyError, json.JSONDecodeError) as exc:
+        raise CheckpointError(f"cannot read the simulator codec in {d}: {exc}") from exc
+    h = hashlib.sha256(json.dumps({k: cfg.get(k) for k in _SIM_LATENT_CONFIG}, sort_keys=True).encode())
+    for name in sorted(tensors):
+        if name.startswith(_SIM_LATENT_PARTS):
+            arr = np.ascontiguousarray(tensors[name])
+            h.update(f"{name}:{arr.dtype.str}:{arr.shape}".encode())
+            h.update(arr.tobytes())
+    return h.hexdigest()[:16]
+
+
+def sonic_decoder_fingerprint(decoder: str | Path) -> str:
+    """16 hex digits of the sha256 of a SONIC model_decoder.onnx (the file's bytes)."""
+    import hashlib
+
+    path = Path(decoder)
+    if not path.is_file():
+        raise CheckpointError(f"SONIC decoder {path} not found (gear_sonic_deploy/policy/release/model_decoder.onnx)")
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()[:16]
+
+
+def latent_space(kind: str, fingerprint: str) -> dict:
+    if kind not in (SIM_CODEC, SONIC):
+        raise ValueError(f"latent space kind must be {SIM_CODEC!r} or {SONIC!r}, got {kind!r}")
+    fp = str(fingerprint).strip().lower()
+    if len(fp) < 16 or any(c not in "0123456789abcdef" for c in fp):
+        raise ValueError(f"latent space fingerprint must be >= 16 hex digits, got {fingerprint!r}")
+    return {"kind": kind, "fingerprint": fp[:16]}
+
+
+def describe_latent_space(space: dict) -> str:
+    if space.get("kind") == UNKNOWN:
+        return "an unrecorded latent space"
+    name = "the simulator codec" if space["kind"] == SIM_CODEC else "the SONIC decoder"
+    return f"{name}'s latent space ({space['kind']}:{space['fingerprint']})"
+
+
+def latent_space_from_spec(spec: str) -> dict:
+    """'sim' | 'sim-codec:<hex>' | 'sonic:<hex>' | 'sonic:<path to model_decoder.onnx>'."""
+    spec = spec.strip()
+    if spec in ("sim", SIM_CODEC):
+        return latent_space(SIM_CODEC, sim_codec_fingerprint())
+    kind, sep, rest = spec.partition(":")
+    if not sep:
+        raise ValueError(f"{LATENT_SPACE_ENV}={spec!r}: give 'sim', 'sim-codec:HEX' or 'sonic:HEX|DECODER.onnx'")
+    if kind == SONIC and rest.endswith(".onnx"):
+        return latent_space(SONIC, sonic_decoder_fingerprint(rest))
+    return latent_space(kind, rest)
+
+
+def write_latent_space(ckpt_dir: str | Path, space: dict) -> Path:
+    path = Path(ckpt_dir) / LATENT_SPACE_FILE
+    write_json(path, latent_space(space["kind"], space["fingerprint"]))
+    return path
+
+
+def read_latent_space(ckpt_dir: str | Path) -> dict:
+    """The checkpoint's latent space; for a file-less `sim` checkpoint the shipped codec's."""
+    d = Path(ckpt_dir)
+    path = d / LATENT_SPACE_FILE
+    if path.is_file():
+        try:
+            rec = json.loads(path.read_text())
+            return latent_space(rec["kind"], rec["fingerprint"])
+        except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+            raise CheckpointError(f"{path} is malformed: {exc}") from exc
+    try:
+        preset = json.loads((d / "config.json").read_text()).get("config", {}).get("name")
+    except (OSError, json.JSONDecodeError, AttributeError):
+        preset = None
+    if preset == "sim":
+        return {**latent_space(SIM_CODEC, sim_codec_fingerprint()), "inferred": True}
+    return {"kind": UNKNOWN, "fingerprint": None}
+
+
+def check_latent_space(ckpt_dir: str | Path, expected: dict, user: str, allow_unknown: bool = False) -> dict:
+    """Raise CheckpointError naming both latent spaces unless the checkpoint speaks `expected`."""
+    have = read_latent_space(ckpt_dir)
+    if have["kind"] == UNKNOWN:
+        if allow_unknown:
+            log.warning("%s: %s does not record its latent space; assuming %s", user, ckpt_dir,
+                        describe_latent_space(expected))
+            return have
+        raise CheckpointError(
+            f"{user}: {ckpt_dir} does not record which latent space it predicts, and this controller speaks "
+            f"{describe_latent_space(expected)}; record it with `omega0 deploy stamp --checkpoint {ckpt_dir} "
+            f"--sonic-decoder model_decoder.onnx` (or --sim) if you know it")
+    if have["kind"] != expected["kind"] or have["fingerprint"] != expected["fingerprint"]:
+        raise CheckpointError(
+            f"{user}: {ckpt_dir} predicts {describe_latent_space(have)}, but this controller speaks "
+            f"{describe_latent_space(expected)}; its latents would be meaningless here")
+    return have
+
+
+def _save_latent_space(tmp: Path, latent: dict | None, trainer_state: dict) -> None:
+    """At save time: the explicit record, else trainer_state['latent_space'], else $OMEGA0_LATENT_SPACE."""
+    if latent is None and isinstance(trainer_state.get("latent_space"), dict):
+        latent = trainer_state["latent_space"]
+    if latent is None and os.environ.get(LATENT_SPACE_ENV, "").strip():
+        latent = latent_space_from_spec(os.environ[LATENT_SPACE_ENV])
+    if latent is not None:
+        write_latent_space(tmp, latent)
+
+
+def check_sim_latent_space(checkpoint: str | Path, controller_dir: str | Path | None, user: str) -> dict:
+    """A policy checkpoint (or run) driven through the simulator codec in `controller_dir`."""
+    expected = latent_space(SIM_CODEC, sim_codec_fingerprint(controller_dir))
+    return check_latent_space(resolve_checkpoint(checkpoint), expected, user, allow_unknown=True)
