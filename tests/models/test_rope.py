@@ -53,3 +53,22 @@ def test_position_helpers_use_the_right_axes():
     assert torch.equal(g[:3, 2], torch.tensor([0.0, 1.0, 2.0]))
     img = grid_positions(1, 2, 2)
     assert not img[:, 0].any()  # 2-D: t axis unused
+
+
+def test_fused_rotation_equals_the_first_written_one():
+    """The fused rotation (the default) gives the same values as the stack form, and gradients to
+    float tolerance, on a transposed (B, h, N, hd) input as attention passes it."""
+    torch.manual_seed(0)
+    rope = AxialRoPE(32)  # 3 chunks of 10 channels and 2 left unrotated
+    ang = rope.angles(grid_positions(2, 3, 4, cell=1.5))
+    x0 = torch.randn(2, 24, 4, 32).transpose(1, 2)
+    g = torch.randn(2, 4, 24, 32)
+    out = {}
+    for fused in (True, False):
+        rope.fused_rotation = fused
+        x = x0.clone().requires_grad_(True)
+        y = rope(x, ang)
+        y.backward(g)
+        out[fused] = (y.detach(), x.grad)
+    assert torch.equal(out[True][0], out[False][0])
+    torch.testing.assert_close(out[True][1], out[False][1])

@@ -65,5 +65,6 @@ def test_fast_step_switches_the_paths(sim_cached, tmp_path):
         trainer = Trainer(cfg, make_recipe(cfg), tmp_path / str(fast))
         trainer._setup(None)
         assert trainer.model.predictor.shared_queries is fast
+        assert trainer.model.predictor.rope.fused_rotation is fast and trainer.model.fusion.rope.fused_rotation is fast
         assert all(bool(g["fused"]) is fast for g in trainer.optimizer.param_groups)
         trainer.close()

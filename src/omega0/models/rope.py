@@ -18,11 +18,24 @@ rotation the identity.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 from torch import nn
 
 AXIS_T, AXIS_ROW, AXIS_COL = 0, 1, 2
 NUM_AXES = 3
+
+
+class RoPEAngles(NamedTuple):
+    """``AxialRoPE.angles``: (cos, sin), each (B|1, 1, N, axes, half), and the same as the
+    factors of one fused rotation, each (B|1, 1, N, axes, 2, half): ``cc`` = [cos, cos] and
+    ``ss`` = [-sin, sin] (x * cc + swap(x) * ss rotates every axis chunk at once)."""
+
+    cos: torch.Tensor
+    sin: torch.Tensor
+    cc: torch.Tensor
+    ss: torch.Tensor
 
 
 class AxialRoPE(nn.Module):
@@ -43,29 +56,42 @@ class AxialRoPE(nn.Module):
         freqs = 1.0 / (theta ** (torch.arange(half, dtype=torch.float32) / half))
         self.register_buffer("freqs", freqs, persistent=False)
 
-    def angles(self, pos: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Precompute (cos, sin), each (B|1, 1, N, axes, half), for positions (N, axes) or (B, N, axes).
+    # The fused rotation x * cc + swap(x) * ss (the same products and sums, so the same values):
+    # fewer ops and no select/stack copies forward or backward. False: the first-written form.
+    fused_rotation: bool = True
 
-        Compute once per forward and pass the pair instead of positions to every layer.
+    def angles(self, pos: torch.Tensor) -> RoPEAngles:
+        """Precompute (cos, sin), each (B|1, 1, N, axes, half), for positions (N, axes) or (B, N, axes)
+        (and their fused-rotation factors, see RoPEAngles).
+
+        Compute once per forward and pass them instead of positions to every layer.
         """
         if pos.shape[-1] != self.num_axes:
             raise ValueError(f"RoPE positions have {pos.shape[-1]} axes, expected {self.num_axes}")
         if pos.dim() == 2:
             pos = pos.unsqueeze(0)  # (1, N, axes)
         ang = pos.to(torch.float32)[..., None] * self.freqs.to(pos.device)  # (B, N, axes, half)
-        return ang.cos().unsqueeze(1), ang.sin().unsqueeze(1)  # (B, 1, N, axes, half)
+        cos, sin = ang.cos().unsqueeze(1), ang.sin().unsqueeze(1)  # (B, 1, N, axes, half)
+        return RoPEAngles(cos, sin, torch.stack([cos, cos], dim=-2), torch.stack([-sin, sin], dim=-2))
 
     def forward(self, x: torch.Tensor, pos) -> torch.Tensor:
-        """Rotate ``x`` (B, heads, N, head_dim) by positions (N, axes) / (B, N, axes) or by a
-        precomputed ``angles(pos)`` pair. ``pos`` None returns ``x`` unchanged."""
+        """Rotate ``x`` (B, heads, N, head_dim) by positions (N, axes) / (B, N, axes) or by
+        precomputed ``angles(pos)``. ``pos`` None returns ``x`` unchanged."""
         if pos is None:
             return x
-        cos, sin = pos if isinstance(pos, tuple) else self.angles(pos)
+        a = pos if isinstance(pos, tuple) else self.angles(pos)
+        cos, sin = a[0], a[1]
         B, h, N, _ = x.shape
         A, half = self.num_axes, self.chunk // 2
-        xr = x[..., : A * self.chunk].float().reshape(B, h, N, A, 2, half)  # (B, h, N, axes, 2, half)
-        x1, x2 = xr[..., 0, :], xr[..., 1, :]
-        rot = torch.stack([x1 * cos - x2 * sin, x1 * sin + x2 * cos], dim=-2).reshape(B, h, N, A * self.chunk)
+        if self.fused_rotation and len(a) == 4:
+            # unflatten keeps x's layout (no copy of a transposed q); out[..., 0, :] = x1 cos + x2 (-sin),
+            # out[..., 1, :] = x2 cos + x1 sin: the reference's products and sums.
+            xr = x[..., : A * self.chunk].float().unflatten(-1, (A, 2, half))  # (B, h, N, axes, 2, half)
+            rot = (xr * a[2] + xr.flip(-2) * a[3]).flatten(-3)
+        else:
+            xr = x[..., : A * self.chunk].float().reshape(B, h, N, A, 2, half)  # (B, h, N, axes, 2, half)
+            x1, x2 = xr[..., 0, :], xr[..., 1, :]
+            rot = torch.stack([x1 * cos - x2 * sin, x1 * sin + x2 * cos], dim=-2).reshape(B, h, N, A * self.chunk)
         if A * self.chunk == self.head_dim:
             return rot.to(x.dtype)
         return torch.cat([rot.to(x.dtype), x[..., A * self.chunk :]], dim=-1)

@@ -123,8 +123,9 @@ class TrainConfig:
     keep_last: int = 3
     deterministic: bool = False  # torch.use_deterministic_algorithms (CPU exact-resume tests)
     # The fast training step (same losses to float tolerance, tests/training/test_fast_step.py):
-    # fused AdamW, foreach EMA, the predictor's input-independent query stacks run once per
-    # batch. false: the first-written reference step (benchmarks/training.py times both).
+    # fused AdamW, foreach EMA, RoPE as one fused rotation, the predictor's input-independent
+    # query stacks run once per batch. false: the first-written reference step
+    # (benchmarks/training.py times both).
     fast_step: bool = True
     tensorboard: bool = True
     model_overrides: tuple[str, ...] = ()  # "key=value" for the model's config (from model.key=value)

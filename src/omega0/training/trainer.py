@@ -105,12 +105,18 @@ def freeze(model: nn.Module, frozen: tuple[str, ...]) -> list[str]:
     return names
 
 
+# The model's fast-step switches (class attributes, True by default): the predictor's query
+# stacks once per batch (JointPredictor.shared_queries), RoPE's fused rotation
+# (AxialRoPE.fused_rotation). Off, the model computes as first written.
+FAST_SWITCHES = ("shared_queries", "fused_rotation")
+
+
 def set_fast_step(model: nn.Module, on: bool) -> None:
-    """Switch the model's fast-step paths (TrainConfig.fast_step): every submodule with a
-    `shared_queries` switch (the predictor's query stacks run once per batch)."""
+    """Switch the model's fast-step paths (TrainConfig.fast_step) on every submodule that has one."""
     for m in model.modules():
-        if hasattr(type(m), "shared_queries"):
-            m.shared_queries = bool(on)
+        for name in FAST_SWITCHES:
+            if hasattr(type(m), name):
+                setattr(m, name, bool(on))
 
 
 def _to_device(batch, device: torch.device):
