@@ -415,12 +415,12 @@ def check_latent_space(ckpt_dir: str | Path, expected: dict, user: str, allow_un
                         describe_latent_space(expected))
             return have
         raise CheckpointError(
-            f"{user}: {ckpt_dir} does not record which latent space it predicts, and this controller speaks "
+            f"{ckpt_dir} does not record which latent space it predicts, and this controller speaks "
             f"{describe_latent_space(expected)}; record it with `omega0 deploy stamp --checkpoint {ckpt_dir} "
             f"--sonic-decoder model_decoder.onnx` (or --sim) if you know it")
     if have["kind"] != expected["kind"] or have["fingerprint"] != expected["fingerprint"]:
         raise CheckpointError(
-            f"{user}: {ckpt_dir} predicts {describe_latent_space(have)}, but this controller speaks "
+            f"{ckpt_dir} predicts {describe_latent_space(have)}, but this controller speaks "
             f"{describe_latent_space(expected)}; its latents would be meaningless here")
     return have
 
