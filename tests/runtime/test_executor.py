@@ -215,3 +215,32 @@ def test_only_the_views_the_policy_reads_are_passed_to_it(norm_stats):
         ex.act(o)
         assert policy.seen == [want] and sorted(k for k in o.read if k in VIEWS) == want
         assert asked == (["wipe the table"] if image_keys else [])
+
+
+def test_a_hanging_policy_holds_then_stops_without_a_deadline(norm_stats):
+    """Issue 31 #6: without `deadline_s` a 3 s hang blocked the synchronous act() with no hold and no
+    stop. With the default `hang_timeout_s` act() returns: the chunk continues, then holds, then stops."""
+    import threading
+
+    from omega0.runtime.safety import SafetyConfig, SafetyStop
+
+    policy = ScriptedPolicy(norm_stats=norm_stats)
+    release = threading.Event()
+    policy.gates[1] = release  # the second inference hangs until released
+    cfg = ExecutorConfig(execute=8, prefix=0, overlap=0, hang_timeout_s=0.2, safety=SafetyConfig(max_hold_steps=3))
+    assert ExecutorConfig().hang_timeout_s == 5.0 and ExecutorConfig().deadline_s is None
+    ex = RecedingHorizonExecutor(policy, cfg, seed=0)
+    ex.reset("t")
+    try:
+        for t in range(25):  # step 8 launches the hung call; the first chunk covers steps 0..24
+            assert np.all(np.isfinite(ex.act(observation(t))))
+        for t in range(25, 28):  # nothing covers these: the last command is held
+            ex.act(observation(t))
+        assert ex.guard.held_in_a_row == 3
+        with pytest.raises(SafetyStop, match="held 4 steps in a row.*inference has been running"):
+            ex.act(observation(28))
+    finally:
+        release.set()
+        ex.close()
+    with pytest.raises(ValueError, match="hang_timeout_s"):
+        ExecutorConfig(hang_timeout_s=float("nan"))

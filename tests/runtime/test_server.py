@@ -455,3 +455,21 @@ def test_duplicate_key_headers_and_a_client_of_another_protocol_are_refused(real
             with pytest.raises(RemoteError, match=f"client speaks protocol 1, this server {PROTOCOL_VERSION}"):
                 c.request({"type": "ping", "protocol": 1})
             assert c.ping() >= 0
+
+
+def test_a_safety_stop_in_an_act_session_is_a_clear_reply_and_reset_recovers(real_norm_stats):
+    """Issue 31 #7: an 'act' whose state overflows the policy (3e38) answered "internal error:
+    SafetyStop" and the session stayed stuck; now the reply says what happened and what to do."""
+    policy = ScriptedPolicy(ramp=1e10, norm_stats=real_norm_stats)  # overflows float32 on a large state
+    with PolicyServer(policy, ServerConfig(port=0)) as srv, PolicyClient(srv.url) as c:
+        c.reset("t")
+        with pytest.raises(RemoteError) as err:
+            for _ in range(40):
+                c.act({**observation(0), STATE: np.full(STATE_DIM, 3e38, np.float32)})
+        assert "internal error" not in str(err.value)
+        assert "safety stop" in str(err.value) and "send 'reset'" in str(err.value)
+        with pytest.raises(RemoteError, match="ended by the safety guard.*send 'reset'"):
+            c.act(observation(0))
+        c.reset("t")
+        policy.ramp = 0.01
+        assert np.all(np.isfinite(c.act(observation(0))))

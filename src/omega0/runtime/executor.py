@@ -36,6 +36,12 @@ and the settings, never on the machine's load:
     async arrival     chunk observed at s is taken up at exactly s + d (inference inline)
     deadline_s        dropped iff d / fps > deadline_s, while a chunk runs (no timeout)
 
+A hang. On the robot path (no `simulated_delay`) inference runs on a worker thread and a
+synchronous `act()` waits for it at most `hang_timeout_s` (default 5 s) even with no
+`deadline_s`: past it, `act()` returns at once, the current chunk continues while it covers
+the step and a held command otherwise (counted towards `SafetyConfig.max_hold_steps`), so a
+policy that hangs ends in `SafetyStop`, never in an `act()` that does not return.
+
 Everything is done in NORMALIZED space, with `policy.norm_stats`: each observation's state is
 normalized exactly once, in `_policy_observation`, before the policy sees it, and each command
 (the policy's output is normalized) is denormalized exactly once, in `CommandGuard.filter`. The noise of
@@ -74,6 +80,8 @@ class ExecutorConfig:
     expected_delay: int | None = None  # d in steps before any measurement (async validation uses it)
     delay_window: int = 10  # the delay estimate is the max over this many recent updates
     deadline_s: float | None = None  # an inference slower than this is dropped; the chunk continues
+    # The longest one act() blocks on inference (robot path); then it holds. None: wait forever.
+    hang_timeout_s: float | None = 5.0
     # d in control steps, fixed (simulation); None = measured wall-clock latency (the real robot)
     simulated_delay: int | None = None
     steps: int | None = None  # denoising steps passed to sample_actions (None: the policy's default)
@@ -105,6 +113,9 @@ class ExecutorConfig:
             raise ValueError(f"ExecutorConfig.delay_window must be >= 1, got {self.delay_window}")
         if self.deadline_s is not None and not self.deadline_s > 0:
             raise ValueError(f"ExecutorConfig.deadline_s must be positive or None, got {self.deadline_s}")
+        if self.hang_timeout_s is not None and not 0 < self.hang_timeout_s < float("inf"):
+            raise ValueError(f"ExecutorConfig.hang_timeout_s must be positive and finite or None, got "
+                             f"{self.hang_timeout_s}")
         if self.noise_scale is not None and not 0.0 <= self.noise_scale <= 1.0:
             raise ValueError(f"ExecutorConfig.noise_scale must be in [0, 1], got {self.noise_scale}")
         if self.simulated_delay is not None and self.simulated_delay < 0:
@@ -269,7 +280,7 @@ class RecedingHorizonExecutor:
     def _needs_worker(self) -> bool:
         if self.simulated:  # inline: the result is taken up at a step fixed by simulated_delay
             return False
-        return self.asynchronous or self.config.deadline_s is not None
+        return self.asynchronous or self.config.deadline_s is not None or self.config.hang_timeout_s is not None
 
     def _latency_for_decisions(self, measured_s: float) -> float:
         """Seconds an inference counts as having taken (simulated, or the measured wall clock)."""
@@ -310,8 +321,11 @@ class RecedingHorizonExecutor:
         if self.asynchronous and covered:
             return  # the current chunk keeps running; the result is picked up when ready
         timeout = None
+        elapsed = time.perf_counter() - p.launched
         if covered and self.config.deadline_s is not None:
-            timeout = max(0.0, self.config.deadline_s - (time.perf_counter() - p.launched))
+            timeout = max(0.0, self.config.deadline_s - elapsed)
+        if self.config.hang_timeout_s is not None:
+            timeout = max(0.0, min(self.config.hang_timeout_s - elapsed, float("inf") if timeout is None else timeout))
         concurrent.futures.wait([p.future], timeout=timeout)
         self._poll(t)
 
@@ -378,7 +392,13 @@ class RecedingHorizonExecutor:
 
     def _emit(self, t: int) -> np.ndarray:
         if self._plan is None or not 0 <= t - self._plan_start < self.config.horizon:
-            return self.guard.hold(t, "no chunk covers this step (inference late)", invalid=False)
+            p = self._pending
+            reason = "no chunk covers this step (inference late)"
+            if p is not None and p.future is not None and not p.future.done():
+                running = time.perf_counter() - p.launched
+                reason = (f"no chunk covers this step: inference has been running {running:.1f} s "
+                          f"(hang_timeout_s={self.config.hang_timeout_s})")
+            return self.guard.hold(t, reason, invalid=False)
         return self.guard.filter(self._plan[t - self._plan_start], t)
 
     def _infer(self, obs: dict[str, Any], prefix: np.ndarray | None, noise: np.ndarray) -> tuple[np.ndarray, float]:
@@ -428,7 +448,12 @@ class RecedingHorizonExecutor:
     def _drain(self) -> None:
         p, self._pending = getattr(self, "_pending", None), None
         if p is not None and p.future is not None:
-            concurrent.futures.wait([p.future])
+            done = concurrent.futures.wait([p.future], timeout=self.config.hang_timeout_s).done
+            if not done:  # a hung inference: abandon its thread rather than hang reset()/close() too
+                logger.warning("an inference still running after %s s is abandoned", self.config.hang_timeout_s)
+                if self._pool is not None:
+                    self._pool.shutdown(wait=False)
+                    self._pool = None
 
 
 class AsyncExecutor(RecedingHorizonExecutor):

@@ -65,6 +65,7 @@ from omega0.data.keys import DEPTH_EXO, FPS, IMAGE_EGO, STATE, TASK, VIEW_KEYS
 from omega0.embodiment import ACTION_DIM, get_embodiment
 from omega0.runtime.executor import ExecutorConfig, RecedingHorizonExecutor
 from omega0.runtime.protocol import MAX_ELEMENTS, MAX_STR_BYTES, PROTOCOL_VERSION, ProtocolError, pack, unpack
+from omega0.runtime.safety import SafetyStop
 
 logger = logging.getLogger(__name__)
 
@@ -154,6 +155,7 @@ class _Session:
     id: int
     executor: RecedingHorizonExecutor | None = None
     requests: int = 0
+    stopped: str | None = None  # why the safety guard ended this connection's episode
 
 
 class PolicyServer:
@@ -395,22 +397,34 @@ class PolicyServer:
             raise ProtocolError(f"'executor.steps' must be an integer in [1, {self.config.max_steps}] or null, "
                                 f"got {steps!r}")
         try:
-            config = dataclasses.replace(self.config.executor, horizon=self.metadata["horizon"], **overrides)
+            # hang_timeout_s=None: the session's executor runs on the server's single worker and must
+            # never call the (not thread-safe) policy from a thread of its own
+            config = dataclasses.replace(self.config.executor, horizon=self.metadata["horizon"], hang_timeout_s=None,
+                                         **overrides)
         except (TypeError, ValueError) as exc:
             raise ProtocolError(f"'executor': {exc}") from None
         if session.executor is not None:
             session.executor.close()
         session.executor = RecedingHorizonExecutor(_SessionPolicy(self.policy), config, seed=seed)
+        session.stopped = None
         _, queue_ms, run_ms = await self._run(session.executor.reset, task)
         return {"type": "reset", "timing": {"queue_ms": queue_ms, "infer_ms": run_ms}}
 
     async def _act(self, msg, session, received):
+        if session.executor is None and session.stopped is not None:
+            raise ProtocolError(f"the episode was ended by the safety guard ({session.stopped}); send 'reset' to "
+                                "start a new one")
         if session.executor is None:
             raise ProtocolError("'act' before 'reset': send {'type': 'reset', 'task': ...} first")
         obs, _ = self._observation(msg.get("observation"), batched=False)
         decode_ms = 1e3 * (time.perf_counter() - received)
         step = session.executor.step
-        action, queue_ms, infer_ms = await self._run(session.executor.act, obs)
+        try:
+            action, queue_ms, infer_ms = await self._run(session.executor.act, obs)
+        except SafetyStop as exc:  # the episode is over: say so, and how to go on
+            session.executor.close()
+            session.executor, session.stopped = None, str(exc)
+            raise ProtocolError(f"safety stop: {exc}; the episode is over: send 'reset' to start a new one") from None
         action = np.asarray(action, dtype=np.float32)
         if not np.all(np.isfinite(action)):
             raise ProtocolError(f"step {step}: the executor produced a non-finite action; not sent")
