@@ -135,6 +135,11 @@ def build_cache(
 
     if spec.encoder not in ENCODERS:
         raise ValueError(f"unknown encoder {spec.encoder!r}; known: {ENCODERS}")
+    for name, v in (("batch_size", batch_size), ("shard_rows", shard_rows), ("horizon", horizon)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:  # -1 built an empty cache that later runs reused
+            raise ValueError(f"build_cache: {name} must be an integer >= 1, got {v!r}")
+    if isinstance(num_workers, bool) or not isinstance(num_workers, int) or num_workers < 0:
+        raise ValueError(f"build_cache: num_workers must be an integer >= 0, got {num_workers!r}")
     root = Path(dataset_root)
     meta = DatasetMeta.load(root)
     key = cache_key(spec.encoder, spec.fingerprint, spec.future_frames, spec.wan_mode)

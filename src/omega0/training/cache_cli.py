@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from omega0.cli_support import UsageError, add_group, error_line
+from omega0.data.cli import bounded
 
 
 def register(subparsers, name: str, help_text: str) -> None:
@@ -22,7 +23,7 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--config", default="tiny", help="training preset whose policy's encoders to use (default tiny)")
     p.add_argument("--checkpoint", metavar="DIR", help="take the encoders from this policy checkpoint instead")
     p.add_argument("--views", help="comma-separated view keys (default: every view of the dataset)")
-    p.add_argument("--batch-size", type=int, default=16)
+    p.add_argument("--batch-size", type=bounded(int, 1, 65536), default=16, help="frames encoded at once (default 16)")
     p.add_argument("--wan-mode", choices=("stream", "reference"), default="stream",
                    help="wan only. stream (default, what training reads): encode each episode once and take "
                    "every row's targets from that pass; reference: encode each row's own window (~7x slower)")
