@@ -1,18 +1,22 @@
-"""Does the `sim` preset's image encoder see the task objects? A linear probe on held-out layouts.
+"""Does the `sim` image encoder see where the task objects are? Linear and MLP probes on held-out layouts.
 
-    .venv/bin/python benchmarks/vision_probe.py [--task pick_and_place] [--layouts 200]
-        [--vision-init DIR] [--json]
+    .venv/bin/python benchmarks/vision_probe.py --labels FRAMES.npz [--labels ...] [--vision-init DIR]
+        [--val-share 0.15] [--json]
 
-For N layouts of a task (seeds S .. S+N-1) it renders the ego image at reset and reads the
-task objects' positions (x, y in the robot's heading frame, from the simulator's state).
-Ridge regression (regularization chosen by 5-fold cross-validation on the fitting split)
-maps image features to those positions; R² is measured on the last 25 % of the layouts,
-which the probe never saw. Features: the encoder's image tokens flattened (position kept
-by token index) and, as a control, mean-pooled. Encoders: the preset's random init, and
-with --vision-init a self-supervised one (`omega0 train vision`).
+FRAMES are `omega0 sim object-labels` files: frames from expert episodes (the robot walking,
+reaching, carrying) with each task object's position in the robot's heading frame. Each file's
+seeds are split as `omega0 train vision --labels` splits them (the last `--val-share` of the seeds,
+default: the share recorded in DIR/vision_ssl.json, are held out), so an encoder trained on the
+same files never saw the probe's test layouts. On the frozen encoder's image tokens, flattened:
 
-JSON keys: r2_random_tokens, r2_random_pooled, r2_pretrained_tokens, r2_pretrained_pooled
-(mean R² over the targets), per_target (each target's R²), layouts, task.
+- linear probe: ridge regression (its regularization by 5-fold CV on the fitting frames);
+- MLP probe: one hidden layer of 256, Adam, trained on the fitting frames only.
+
+R² is per object coordinate on the held-out frames; an object's R² is the mean of its x, y, z.
+Encoders: the `sim` preset's random init, and with --vision-init an `omega0 train vision` output.
+
+JSON keys: results[encoder][task/view] = {linear_r2, mlp_r2, per_object: {body: {linear, mlp}}},
+min_object_r2[encoder] (the worst object over every task and view, linear and MLP), frames.
 """
 
 from __future__ import annotations
@@ -21,112 +25,138 @@ import argparse
 import json
 import os
 import sys
+from pathlib import Path
 
 import numpy as np
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-# The objects whose positions each task's policy must find (simulator body names).
-TARGETS = {
-    "pick_and_place": ("apple", "basket"),
-    "wipe_table": ("table",),
-    "put_apple_and_close_drawer": ("apple",),
-    "put_clothes_into_bucket": ("bucket",),
-}
-
-
-def collect_layouts(task: str, n: int, seed: int):
-    """(ego images (N, H, W, 3) uint8, targets (N, 2 * objects) in the heading frame, target names)."""
-    from tqdm import tqdm
-
-    from omega0.sim.collect import make_env
-
-    env = make_env(task, render=True)
-    images, targets = [], []
-    try:
-        for i in tqdm(range(n), desc=f"layouts {task}"):
-            obs = env.reset(seed=seed + i)
-            x, y, yaw, _ = env.world.base_pose()
-            c, s = np.cos(yaw), np.sin(yaw)
-            row = []
-            for name in TARGETS[task]:
-                dx, dy = env.world.body_pos(name)[:2] - np.array([x, y])
-                row += [c * dx + s * dy, -s * dx + c * dy]  # world -> heading frame
-            images.append(obs["observation.images.ego"])
-            targets.append(row)
-    finally:
-        env.close()
-    names = [f"{o}.{a}" for o in TARGETS[task] for a in ("x", "y")]
-    return np.stack(images), np.asarray(targets, np.float64), names
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def image_features(images: np.ndarray, vision_init: str | None) -> np.ndarray:
-    """(N, tokens, dim) from the sim preset's image encoder (random init, or SSL weights)."""
+    """(N, tokens * dim) flattened tokens of the sim preset's image encoder."""
     import torch
 
     from omega0.models import get_config
     from omega0.models.encoders import FrozenEncoders
 
     torch.manual_seed(0)
-    cfg = get_config("sim")
-    enc = FrozenEncoders(cfg.encoders, image_encoder="vjepa", use_vlm_prefix=False, use_video_queries=False)
+    enc = FrozenEncoders(get_config("sim").encoders, image_encoder="vjepa", use_vlm_prefix=False,
+                         use_video_queries=False)
     if vision_init:
         from omega0.training.vision import load_vision_init
 
         load_vision_init(enc.vjepa, vision_init)
-    out = [enc.image(torch.as_tensor(images[i:i + 64])).numpy() for i in range(0, len(images), 64)]
-    return np.concatenate(out).astype(np.float64)
+    with torch.no_grad():
+        out = [enc.image(torch.as_tensor(images[i:i + 128])).numpy() for i in range(0, len(images), 128)]
+    F = np.concatenate(out).astype(np.float64)
+    return F.reshape(len(F), -1)
 
 
-def ridge_r2(X: np.ndarray, Y: np.ndarray, n_fit: int, alphas=(1e-2, 1e-1, 1, 10, 1e2, 1e3, 1e4)) -> np.ndarray:
-    """Per-target R² on rows [n_fit:] of a ridge fitted on rows [:n_fit] (alpha by 5-fold CV)."""
+def r2(pred: np.ndarray, y: np.ndarray) -> np.ndarray:
+    var = ((y - y.mean(0)) ** 2).sum(0)
+    return np.where(var > 1e-8, 1.0 - ((pred - y) ** 2).sum(0) / np.maximum(var, 1e-12), np.nan)
 
-    def fit_predict(Xa, Ya, Xb, alpha):
-        mu, sd = Xa.mean(0), Xa.std(0) + 1e-8
-        A, B = (Xa - mu) / sd, (Xb - mu) / sd
-        ym = Ya.mean(0)
-        K = A @ A.T  # dual form: features may outnumber layouts
-        w = A.T @ np.linalg.solve(K + alpha * np.eye(len(A)), Ya - ym)
-        return B @ w + ym
 
-    Xf, Yf = X[:n_fit], Y[:n_fit]
-    folds = np.array_split(np.arange(n_fit), 5)
+def ridge_predict(Xf, Yf, Xt, alphas=(1e-1, 1, 10, 1e2, 1e3, 1e4)) -> np.ndarray:
+    """Ridge in the dual (features outnumber frames), alpha by 5-fold CV on the fitting frames."""
+    mu, sd = Xf.mean(0), Xf.std(0) + 1e-8
+    A, B = (Xf - mu) / sd, (Xt - mu) / sd
+    ym = Yf.mean(0)
+
+    def fit(idx_fit, alpha):
+        K = A[idx_fit] @ A[idx_fit].T
+        return A[idx_fit].T @ np.linalg.solve(K + alpha * np.eye(len(idx_fit)), Yf[idx_fit] - ym)
+
+    n = len(A)
+    folds = np.array_split(np.random.default_rng(0).permutation(n), 5)
     best, best_err = alphas[0], np.inf
     for a in alphas:
-        err = 0.0
-        for f in folds:
-            keep = np.setdiff1d(np.arange(n_fit), f)
-            err += float(((fit_predict(Xf[keep], Yf[keep], Xf[f], a) - Yf[f]) ** 2).sum())
+        err = sum(float(((A[f] @ fit(np.setdiff1d(np.arange(n), f), a) + ym - Yf[f]) ** 2).sum()) for f in folds)
         if err < best_err:
             best, best_err = a, err
-    pred = fit_predict(Xf, Yf, X[n_fit:], best)
-    Yt = Y[n_fit:]
-    return 1.0 - ((pred - Yt) ** 2).sum(0) / ((Yt - Yt.mean(0)) ** 2).sum(0)
+    return B @ fit(np.arange(n), best) + ym
+
+
+def mlp_predict(Xf, Yf, Xt, hidden: int = 256, steps: int = 1500, seed: int = 0) -> np.ndarray:
+    import torch
+
+    torch.manual_seed(seed)
+    mu, sd = Xf.mean(0), Xf.std(0) + 1e-8
+    ym, ys = Yf.mean(0), Yf.std(0) + 1e-8
+    A = torch.tensor((Xf - mu) / sd, dtype=torch.float32)
+    Y = torch.tensor((Yf - ym) / ys, dtype=torch.float32)
+    net = torch.nn.Sequential(torch.nn.Dropout(0.2), torch.nn.Linear(A.shape[1], hidden), torch.nn.GELU(),
+                              torch.nn.Linear(hidden, Y.shape[1]))
+    opt = torch.optim.AdamW(net.parameters(), lr=1e-3, weight_decay=1e-2)
+    g = torch.Generator().manual_seed(seed)
+    for _ in range(steps):
+        idx = torch.randint(0, len(A), (min(256, len(A)),), generator=g)
+        loss = ((net(A[idx]) - Y[idx]) ** 2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    net.eval()
+    with torch.no_grad():
+        return net(torch.tensor((Xt - mu) / sd, dtype=torch.float32)).numpy() * ys + ym
+
+
+def split(seeds: np.ndarray, val_share: float) -> np.ndarray:
+    """True for frames of the held-out seeds: the last `val_share` of the sorted unique seeds."""
+    uniq = np.unique(seeds)
+    n_val = max(1, int(round(val_share * len(uniq))))
+    return np.isin(seeds, uniq[len(uniq) - n_val:])
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--task", default="pick_and_place", choices=sorted(TARGETS))
-    ap.add_argument("--layouts", type=int, default=200)
-    ap.add_argument("--seed", type=int, default=50_000, help="layout i uses seed SEED+i (unused by training data)")
+    ap.add_argument("--labels", action="append", required=True, help="an `omega0 sim object-labels` file")
     ap.add_argument("--vision-init", default=None, help="an `omega0 train vision` output dir to compare")
+    ap.add_argument("--val-share", type=float, default=None)
+    ap.add_argument("--no-mlp", action="store_true")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     import torch
 
-    torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
-    images, Y, names = collect_layouts(args.task, args.layouts, args.seed)
-    n_fit = int(0.75 * len(Y))
-    report: dict = {"task": args.task, "layouts": len(Y), "held_out": len(Y) - n_fit, "per_target": {}}
-    variants = [("random", None)] + ([("pretrained", args.vision_init)] if args.vision_init else [])
-    print(f"{'encoder':<11} {'features':<8} " + " ".join(f"{n:>10}" for n in names) + f" {'mean R²':>8}")
-    for label, init in variants:
-        F = image_features(images, init)
-        for kind, X in (("tokens", F.reshape(len(F), -1)), ("pooled", F.mean(1))):
-            r2 = ridge_r2(X, Y, n_fit)
-            report[f"r2_{label}_{kind}"] = float(r2.mean())
-            report["per_target"][f"{label}_{kind}"] = dict(zip(names, map(float, r2), strict=True))
-            print(f"{label:<11} {kind:<8} " + " ".join(f"{v:>10.3f}" for v in r2) + f" {r2.mean():>8.3f}")
+    from omega0.data.keys import IMAGE_EGO, IMAGE_EXO
+    from omega0.data.object_labels import load_labels
+
+    torch.set_num_threads(max(1, int(os.environ.get("OMP_NUM_THREADS", "1"))))
+    val_share = args.val_share
+    if val_share is None and args.vision_init:
+        rec = Path(args.vision_init) / "vision_ssl.json"
+        val_share = json.loads(rec.read_text())["config"].get("label_val_share") if rec.exists() else None
+    val_share = 0.15 if val_share is None else val_share
+    encoders = [("random", None)] + ([("trained", args.vision_init)] if args.vision_init else [])
+    report: dict = {"val_share": val_share, "results": {e: {} for e, _ in encoders}, "frames": {}}
+    for path in args.labels:
+        frames = load_labels(path)
+        held = split(frames.seeds, val_share)
+        Y = frames.positions.reshape(len(frames.positions), -1).astype(np.float64)
+        for view in (v for v in (IMAGE_EGO, IMAGE_EXO) if v in frames.images):
+            key = f"{frames.task}/{view.rsplit('.', 1)[-1]}"
+            report["frames"][key] = {"fit": int((~held).sum()), "held_out": int(held.sum())}
+            for name, init in encoders:
+                X = image_features(frames.images[view], init)
+                preds = {"linear": ridge_predict(X[~held], Y[~held], X[held])}
+                if not args.no_mlp:
+                    preds["mlp"] = mlp_predict(X[~held], Y[~held], X[held])
+                per_obj: dict = {}
+                for kind, p in preds.items():
+                    scores = r2(p, Y[held]).reshape(len(frames.bodies), 3)
+                    for b, s in zip(frames.bodies, scores, strict=True):
+                        per_obj.setdefault(b, {})[kind] = float(np.nanmean(s)) if np.any(np.isfinite(s)) else None
+                row = {f"{k}_r2": float(np.nanmean([v[k] for v in per_obj.values() if v[k] is not None]))
+                       for k in preds}
+                row["per_object"] = per_obj
+                report["results"][name][key] = row
+                objs = " ".join(f"{b}={v['linear']:.2f}/{v.get('mlp', float('nan')):.2f}" for b, v in per_obj.items()
+                                if v["linear"] is not None)
+                print(f"{name:<8} {key:<36} linear {row['linear_r2']:.3f}  mlp {row.get('mlp_r2', float('nan')):.3f}"
+                      f"   {objs}", flush=True)
+    report["min_object_r2"] = {
+        name: {kind: min((v[kind] for row in res.values() for v in row["per_object"].values()
+                          if v.get(kind) is not None), default=None) for kind in ("linear", "mlp")}
+        for name, res in report["results"].items()}
     if args.json:
         print(json.dumps(report))
     return 0
