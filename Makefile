@@ -1,4 +1,4 @@
-# omega0: `make demo` runs the embedded benchmark end to end; `make test` runs the suite.
+# omega0: `make demo` runs the embedded benchmark end to end; `make test` runs the suite; `make docs` builds the site.
 PYTHON ?= python3.11
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 # Debian packages for offscreen MuJoCo rendering (EGL through Mesa's llvmpipe; OSMesa as fallback).
 DEB_PACKAGES := libegl1 libgl1 libosmesa6
 
-.PHONY: setup lint test demo bench clean system-deps sim-policy human-data
+.PHONY: setup lint test demo bench clean system-deps sim-policy human-data docs docs-serve docs-check
 
 # The public human-motion demo data for `omega0 human replay --source holosoma` (the holosoma-retargeting
 # 0.1.0 wheel, ~100 MB, Apache-2.0): downloaded once as data by setup, never installed; offline afterwards.
@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml
 	@$(MAKE) --no-print-directory system-deps
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
 	$(PIP) install -q --upgrade pip
-	$(PIP) install -q -e ".[all,test]"
+	$(PIP) install -q -e ".[all,test,docs]"
 	@touch $(STAMP)
 
 system-deps:
@@ -35,9 +35,23 @@ system-deps:
 lint: setup
 	$(VENV)/bin/ruff check src tests benchmarks scripts
 
-# The linter runs first: `make test` (and so .ci/run) fails on a lint error.
-test: lint
+# The linter and the strict docs build run first: `make test` (and so .ci/run) fails on a lint error,
+# a broken link or a missing page.
+test: lint docs-check
 	$(PY) -m pytest
+
+# The documentation site (MkDocs + mkdocs-material, mkdocs.yml): `make docs` builds it into site/ (ignored by
+# git), `make docs-serve` previews it; docs-check is the same strict build into a temporary directory.
+MKDOCS := NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs
+
+docs: setup
+	$(MKDOCS) build --strict --site-dir site
+
+docs-serve: setup
+	$(MKDOCS) serve
+
+docs-check: setup
+	@d=$$(mktemp -d) && $(MKDOCS) build --strict --site-dir $$d; rc=$$?; rm -rf $$d; exit $$rc
 
 demo: setup
 	$(PY) -m omega0.demo
@@ -55,4 +69,4 @@ bench: setup
 	@for b in benchmarks/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 
 clean:
-	rm -rf $(VENV) outputs .pytest_cache
+	rm -rf $(VENV) outputs .pytest_cache site
