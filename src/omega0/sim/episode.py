@@ -84,12 +84,13 @@ def replay(env, seed: int, actions: Iterable, limit: int | None = None, *,
 
 
 # --------------------------------------------------------------------------- the expert
-def make_task_expert(env, seed: int, stance_jitter: float = 0.0):
+def make_task_expert(env, seed: int, stance_jitter: float = 0.0, takeover: bool = False):
+    """The task's expert on the env's world; `takeover`: built mid-episode, it re-plans from the world's state."""
     from omega0.sim.experts import make_expert
 
     # seed + 1: the same expert randomness as omega0.sim.experts.validate (raw tracking).
     return make_expert(env.task.name, env.world, env.layout, np.random.default_rng(seed + 1),
-                       stance_jitter=stance_jitter)
+                       stance_jitter=stance_jitter, takeover=takeover)
 
 
 class ExpertEnd:
@@ -163,14 +164,16 @@ class ExpertDriver:
     `decided` keeps the clean ExpertActions. Returns None once `ExpertEnd` says the episode is over.
     `stance_jitter` (m) varies where the expert stands to grasp (ScriptedExpert.jittered).
     `latent_source` overrides the expert's own (`expert_action`).
+    `takeover`: the driver's first call is mid-episode (another driver ran the env until now): the
+    expert is built from that state and re-plans from it (DAgger, omega0.eval.dagger).
     """
 
     def __init__(self, env, seed: int, codec=None, *, raw: bool = False, action_noise: float = 0.0,
-                 stance_jitter: float = 0.0, latent_source: str | None = None) -> None:
+                 stance_jitter: float = 0.0, latent_source: str | None = None, takeover: bool = False) -> None:
         if codec is None and not raw:
             raise ValueError("ExpertDriver: a codec is needed unless raw=True")
         self.env, self.seed, self.codec, self.raw, self.action_noise = env, seed, codec, raw, action_noise
-        self.stance_jitter, self.latent_source = stance_jitter, latent_source
+        self.stance_jitter, self.latent_source, self.takeover = stance_jitter, latent_source, takeover
         self.expert = None
         self.end = ExpertEnd()
         self.decided: list[ExpertAction] = []
@@ -178,7 +181,7 @@ class ExpertDriver:
 
     def __call__(self, obs) -> np.ndarray | WholeBodyTarget | None:
         if self.expert is None:
-            self.expert = make_task_expert(self.env, self.seed, self.stance_jitter)
+            self.expert = make_task_expert(self.env, self.seed, self.stance_jitter, self.takeover)
         elif self.end.over(self.expert):
             return None
         step = expert_action(self.expert, self.env.world, self.codec, self.latent_source)

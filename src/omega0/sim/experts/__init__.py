@@ -27,15 +27,26 @@ EXPERTS: dict[str, type[ScriptedExpert]] = {
 
 
 def make_expert(task_name: str, world, layout, rng: np.random.Generator | None = None,
-                stance_jitter: float = 0.0) -> ScriptedExpert:
+                stance_jitter: float = 0.0, takeover: bool = False) -> ScriptedExpert:
     """The scripted expert of a task, bound to a freshly reset world and its layout.
 
-    ``stance_jitter`` (m): see :meth:`ScriptedExpert.jittered` (pick_and_place's grasp stance)."""
+    ``stance_jitter`` (m): see :meth:`ScriptedExpert.jittered` (pick_and_place's grasp stance).
+    ``takeover``: the world is mid-episode (another driver ran it); the expert re-plans from its state
+    (ScriptedExpert, "Taking over"); a task whose expert cannot (``supports_takeover`` false) is refused."""
     from omega0.sim.tasks import make_task
 
     cls = lookup(EXPERTS, task_name, "expert task")
+    if takeover and not cls.supports_takeover:
+        raise ValueError(f"the {task_name!r} expert cannot take over mid-episode yet (experts that can: "
+                         f"{sorted(t for t, c in EXPERTS.items() if c.supports_takeover)})")
+    kw = {"takeover": True} if takeover else {}
     return cls(make_task(task_name), world, layout, rng if rng is not None else np.random.default_rng(0),
-               stance_jitter=stance_jitter)
+               stance_jitter=stance_jitter, **kw)
 
 
-__all__ = ["EXPERTS", "ExpertFailure", "ScriptedExpert", "WINDOW", "make_expert"]
+def takeover_tasks() -> list[str]:
+    """The tasks whose expert can take over mid-episode (DAgger, omega0.eval.dagger)."""
+    return sorted(t for t, c in EXPERTS.items() if c.supports_takeover)
+
+
+__all__ = ["EXPERTS", "takeover_tasks", "ExpertFailure", "ScriptedExpert", "WINDOW", "make_expert"]

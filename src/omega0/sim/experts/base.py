@@ -10,15 +10,26 @@ planner's IK and gait. Every control step it hands out the next W=10 reference f
 
 A script is a generator of frames; helpers here are generators too (``yield from``). World
 state is read lazily, when a helper starts, i.e. about W frames before its frames execute.
+
+Taking over (``takeover=True``, DAgger: omega0.eval.dagger): an expert built mid-episode, from a
+state some other driver (a policy) left the robot in. Its planner then starts from the robot as it
+is (joints, pelvis height, torso pitch, where the feet stand, the base velocity, both palms held
+where they are relative to the body), and the script begins with :meth:`take_over` (stop smoothly,
+square the feet, stand up straight, bring the free arms down) instead of :meth:`stand_up`, then
+re-plans from the world state: a script that supports it (``supports_takeover``) skips what is
+already done. Without ``takeover`` nothing of this runs: a normal episode is unchanged.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections.abc import Iterator
 
 import numpy as np
 
+from omega0.sim.motion.gait import DT
+from omega0.sim.motion.ik import NOMINAL_POSTURE
 from omega0.sim.motion.planner import Frame, MotionPlanner, PlannerConfig, ReferenceStream, se2_compose
 from omega0.sim.types import WholeBodyTarget
 
@@ -27,6 +38,7 @@ log = logging.getLogger(__name__)
 WINDOW = 10  # reference frames handed out per step (the motion codec's window)
 DOWN = np.array([0.0, 0.0, -1.0])  # palm facing down: top grasps
 REACH_Z = 1.13  # m: highest palm height the standing G1 reaches comfortably in front of it
+TAKEOVER_BLEND = 15  # frames over which a taking-over expert's joint targets blend in from the robot's joints
 
 
 class ExpertFailure(RuntimeError):
@@ -41,9 +53,12 @@ class ScriptedExpert:
     # "encode" (the codec's encoder, as teleoperation goes through SONIC) or "invert" (the decoder inverted
     # from the encoder's latent, MotionCodec.invert_numpy) for a task whose motions the encoder fits poorly.
     latent_source = "encode"
+    # Whether script() re-plans from any world state (built with takeover=True mid-episode, it skips what is
+    # already done); omega0.eval.dagger refuses a task whose expert does not.
+    supports_takeover = False
 
     def __init__(self, task, world, layout, rng: np.random.Generator, planner_config: PlannerConfig | None = None,
-                 stance_jitter: float = 0.0):
+                 stance_jitter: float = 0.0, takeover: bool = False):
         if stance_jitter < 0:
             raise ValueError(f"ScriptedExpert: stance_jitter must be >= 0 (m), got {stance_jitter}")
         self.task = task
@@ -51,10 +66,15 @@ class ScriptedExpert:
         self.layout = layout
         self.rng = rng
         self.stance_jitter = float(stance_jitter)
+        self.takeover = bool(takeover)
         x, y, yaw, z = world.base_pose()
         self.planner = MotionPlanner((x, y, yaw), joints=world.joint_positions(), height=z, config=planner_config)
         self.planner.hand = np.asarray(world.hand_command(), dtype=np.float64).copy()
-        self.stream = ReferenceStream(self.planner, self._guarded())
+        script = self._guarded()
+        if self.takeover:
+            self._plan_from_robot(world)
+            script = self._blended(script, np.asarray(world.joint_positions(), dtype=np.float64).copy())
+        self.stream = ReferenceStream(self.planner, script)
         self.failure: str | None = None
 
     # -- the contract ------------------------------------------------------------------
@@ -76,6 +96,42 @@ class ScriptedExpert:
             self.failure = str(err)
             log.info("expert %s gave up: %s", self.task_name, err)
             yield from self.planner.move(palms={"left": None, "right": None}, hand={"left": 0.0, "right": 0.0})
+
+    @staticmethod
+    def _blended(frames: Iterator[Frame], q0: np.ndarray, n: int = TAKEOVER_BLEND) -> Iterator[Frame]:
+        """The first ``n`` frames' joint targets blended (min-jerk) from the robot's joints ``q0`` to the
+        IK's: the IK fills the arms' redundancy (elbow swivel, wrist) from its nominal posture in one
+        frame, which from a posture a policy left would be a jump."""
+        from omega0.sim.motion.gait import min_jerk
+
+        for i, frame in enumerate(frames, 1):
+            if i <= n:
+                a = min_jerk(i / (n + 1))
+                joints = q0 + a * (np.asarray(frame.target.joints, dtype=np.float64) - q0)
+                frame = dataclasses.replace(frame, target=dataclasses.replace(frame.target, joints=joints))
+            yield frame
+
+    def _plan_from_robot(self, world) -> None:
+        """Start the planner from the robot as it is mid-episode (see the module docstring): the
+        torso pitch and the feet as the joints put them, the base velocity of the last step, and
+        both palms held where they are in the body frame (the first frames then reproduce the
+        current posture instead of jumping to the stand pose)."""
+        p = self.planner
+        ik = p.ik
+        sites = ik.forward(p.q, p.height)  # also poses the IK model at the current joints
+        r = ik.data.xmat[ik.torso_body].reshape(3, 3)
+        p.torso_pitch = float(np.arctan2(-r[2, 0], r[2, 2]))
+        c, s = np.cos(p.pose[2]), np.sin(p.pose[2])
+        for side in ("left", "right"):
+            f = sites[f"{side}_foot"]
+            _, rot = ik.site_pose(p.q, p.height, f"{side}_foot")
+            m = rot @ ik.foot_rot0[side].T
+            yaw = p.pose[2] + float(np.arctan2(m[1, 0], m[0, 0]))
+            p.gait.feet[side] = np.array([p.pose[0] + c * f[0] - s * f[1], p.pose[1] + s * f[0] + c * f[1], yaw])
+            p.palms[side] = sites[f"{side}_palm"].copy()
+            p.palm_frame[side] = "body"
+        vel = np.asarray(world.base_velocity(), dtype=np.float64)
+        p.vel, p.yaw_rate = vel[:2].copy(), float(vel[2])
 
     # -- geometry helpers ------------------------------------------------------------------
     @property
@@ -116,6 +172,36 @@ class ScriptedExpert:
     def stand_up(self):
         """From the World's straight-legged stand pose to the planner's stance."""
         yield from self.planner.move(height=self.stand_height, torso_pitch=0.0, palms={"left": None, "right": None})
+
+    def take_over(self, keep: tuple[str, ...] = ()):
+        """The first frames of an expert taking over mid-episode (``takeover=True``), instead of
+        :meth:`stand_up`: decelerate within the planner's limits, finish the step and square the
+        feet, then in one smooth move stand up straight (stand height, no torso pitch) and bring
+        the palms not in ``keep`` (e.g. the hand holding an object stays as it is, carried) to
+        where the relaxed arm holds them, and free them."""
+        p, cfg = self.planner, self.planner.config
+        while np.hypot(*p.vel) > 1e-3 or abs(p.yaw_rate) > 1e-3:
+            vel = p.vel - np.clip(p.vel, -cfg.accel * DT, cfg.accel * DT)
+            w = p.yaw_rate - float(np.clip(p.yaw_rate, -cfg.yaw_accel * DT, cfg.yaw_accel * DT))
+            yield p.emit(vel, w)
+        yield from p.stand(0, settle=True)
+        free = [s for s in ("left", "right") if s not in keep]
+        rest = p.ik.forward(NOMINAL_POSTURE, self.stand_height)
+        pose = p.corrected_pose()
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        palms, up, via = {}, {}, {}
+        for side in free:
+            r = rest[f"{side}_palm"]
+            palms[side] = np.array([pose[0] + c * r[0] - s * r[1], pose[1] + s * r[0] + c * r[1], r[2]])
+            now = p.palm_world(side)
+            if np.linalg.norm(now - palms[side]) > 0.05:  # away from rest: straight up first, clear of what is
+                up[side] = now + np.array([0.0, 0.0, 0.08])  # under the hand, then back and down
+                via[side] = np.array([*palms[side][:2], up[side][2]])
+        if up:
+            yield from p.move(palms=up, hand={side: 0.0 for side in free})
+        yield from p.move(palms=palms, via=via, height=self.stand_height, torso_pitch=0.0,
+                          hand={side: 0.0 for side in free})
+        yield from p.move(palms={side: None for side in free}, frames=4)
 
     def walk_to(self, pose, carry: tuple[str, ...] = (), back: float = 0.0):
         """Walk to a base pose; ``back`` first steps that far straight back (clear of furniture)."""
