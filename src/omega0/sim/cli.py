@@ -118,6 +118,19 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--stance-jitter", type=float, default=0.0, metavar="M",
                    help="vary where the expert stands to grasp by U(-M, M) m forward and sideways "
                         "(pick_and_place), so the arm's reach varies")
+    p.add_argument("--dagger", type=Path, default=None, metavar="CHECKPOINT",
+                   help="a DAgger round (takeover variant, omega0.eval.dagger): this policy checkpoint drives from the "
+                        "reset (as `eval rollout --policy checkpoint`), the expert takes over at a step drawn per "
+                        "episode and finishes it; the frames from the takeover on are recorded with the expert's "
+                        "labels (pick_and_place)")
+    p.add_argument("--beta", type=float, default=0.0, metavar="B",
+                   help="with --dagger: each episode is a plain expert episode with probability B (default 0)")
+    p.add_argument("--takeover-range", default=None, metavar="LO,HI",
+                   help="with --dagger: the takeover step is drawn uniformly from LO..HI control steps "
+                        "(default 60,240: where the shipped policy stalls before the grasp)")
+    p.add_argument("--policy-alone", action="store_true",
+                   help="with --dagger: also run each seed's policy for the whole episode and report whether it "
+                        "solves the task alone")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON line at the end")
     p.set_defaults(func=_collect)
 
@@ -210,6 +223,10 @@ def _collect(args: argparse.Namespace) -> int:
         replay_check=not args.no_replay_check and not args.action_noise, action_noise=args.action_noise,
         stance_jitter=args.stance_jitter,
     )
+    if args.dagger is not None:
+        return _collect_dagger(args, cfg)
+    if args.beta or args.takeover_range or args.policy_alone:
+        raise UsageError("--beta, --takeover-range and --policy-alone need --dagger CHECKPOINT")
     summary = collect(args.out, cfg)
     print(
         f"{summary['task']}: {summary['kept']} episodes kept of {summary['attempted']} "
@@ -221,6 +238,42 @@ def _collect(args: argparse.Namespace) -> int:
         print(f"  expert success through the latent controller {100 * summary['success_rate']:.0f}%; "
               f"open-loop replay of the recorded latents {100 * summary['replay_success_rate']:.0f}% "
               f"({summary['replay_matches_expert']}/{summary['attempted']} replays latch the same stages)")
+    if args.json:
+        print(json.dumps(summary))
+    return 0 if summary["kept"] > 0 else 1
+
+
+def _collect_dagger(args: argparse.Namespace, cfg) -> int:
+    """`sim collect --dagger`: one DAgger round (omega0.eval.dagger; imported here: eval drives the policy)."""
+    import dataclasses
+
+    from omega0.eval.dagger import TAKEOVER_RANGE, DaggerConfig, collect_dagger
+
+    rng = TAKEOVER_RANGE
+    if args.takeover_range:
+        try:
+            lo, hi = (int(v) for v in args.takeover_range.split(","))
+        except ValueError:
+            raise UsageError(f"--takeover-range: {args.takeover_range!r} is not LO,HI (control steps)") from None
+        rng = (lo, hi)
+    if not args.dagger.exists():
+        raise UsageError(f"--dagger: no checkpoint at {args.dagger}")
+    try:
+        dcfg = DaggerConfig(collect=dataclasses.replace(cfg, replay_check=False), checkpoint=str(args.dagger),
+                            beta=args.beta, takeover_range=rng, policy_alone=args.policy_alone)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    summary = collect_dagger(args.out, dcfg)
+    alone = (f"; alone, for the whole episode, it solved {summary['policy_alone_succeeded']}"
+             if "policy_alone_succeeded" in summary else "")
+    print(
+        f"{summary['task']} DAgger round: {summary['kept']} episodes kept of {summary['attempted']} -> {args.out}\n"
+        f"  policy solved {summary['policy_solved_before_takeover']} of {summary['policy_episodes']} before the "
+        f"takeover{alone}; the expert took over {summary['takeovers']} times (steps {rng[0]}..{rng[1]}) and "
+        f"succeeded {summary['expert_succeeded_after_takeover']}; plain expert episodes (--beta) "
+        f"{summary['expert_episodes_succeeded']}/{summary['expert_episodes']}  "
+        f"[{summary['seconds_per_episode']:.2f} s/episode]"
+    )
     if args.json:
         print(json.dumps(summary))
     return 0 if summary["kept"] > 0 else 1
