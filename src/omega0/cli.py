@@ -34,6 +34,7 @@ COMMAND_GROUPS: list[tuple[str, str, str]] = [
     ("cache", "omega0.training.cache_cli", "precompute frozen-encoder feature caches"),
     ("train", "omega0.training.cli", "train Stage 1, 2 or 3"),
     ("serve", "omega0.runtime.cli", "serve a policy over WebSocket"),
+    ("export", "omega0.export.cli", "export a policy's update as an ONNX graph"),
     ("deploy", "omega0.runtime.deploy_cli", "deploy on a real G1: stream latents to SONIC over ZMQ"),
     ("sim", "omega0.sim.cli", "the embedded MuJoCo household benchmark"),
     ("eval", "omega0.eval.cli", "score annotations and run closed-loop rollouts"),

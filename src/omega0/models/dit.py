@@ -201,9 +201,15 @@ class ActionDiT(nn.Module):
                         "frame": self._frame(cond), "kv": [None] * len(self.blocks)}
         if H != self.horizon:
             raise ValueError(f"the DiT was built for horizon {self.horizon}, got a chunk of {H}")
+        mod = prepared.get("mod", {}).get(int(t[0])) if prepared.get("mod") and bool((t == t[0]).all()) else None
+        return self.denoise(z, t, clean, prepared, mod)
+
+    def denoise(self, z: torch.Tensor, t: torch.Tensor | None, clean: torch.Tensor, prepared: dict,
+                mod: tuple | None = None) -> torch.Tensor:
+        """The network itself: x0_hat (B, H, A) with ``prepared`` as ``forward`` builds it and, where
+        given, ``mod`` = ``prepared["mod"][t]`` (then ``t`` is not read; the exported graph's path)."""
         x = self.inp(z) + self.clean_emb(clean.long()) + self.pos_emb + prepared["frame"]  # (B, H, W)
         cond, cond_mask = prepared["cond"], prepared["cond_mask"]
-        mod = prepared.get("mod", {}).get(int(t[0])) if prepared.get("mod") and bool((t == t[0]).all()) else None
         if mod is None:
             c = self._time(t) + prepared["pool"]  # (B, W)
             block_mods, (shift, scale) = [None] * len(self.blocks), self.final_ada(c).chunk(2, dim=-1)

@@ -65,6 +65,8 @@ def register(subparsers, name: str, help_text: str) -> None:
                    help="largest steps x batch of one 'infer' request: bounds how long one client holds the "
                    "single inference worker while others wait (default 256)")
     p.add_argument("--threads", type=bounded(int, 1, 1024), default=None, help="torch CPU threads for inference")
+    p.add_argument("--backend", choices=("torch", "onnx"), default="torch",
+                   help="run the update in PyTorch, or the ONNX graph `omega0 export onnx` wrote into the checkpoint")
     p.set_defaults(func=_serve)
 
 
@@ -135,7 +137,12 @@ def _serve(args) -> int:
         print(f"omega0 serve policy: {exc}", file=sys.stderr)
         return 2
     try:
-        policy = Omega0Policy.from_pretrained(args.checkpoint)
+        if getattr(args, "backend", "torch") == "onnx":
+            from omega0.export.onnx import OnnxPolicy
+
+            policy = OnnxPolicy(args.checkpoint, threads=args.threads)
+        else:
+            policy = Omega0Policy.from_pretrained(args.checkpoint)
         if hasattr(policy, "eval"):
             policy.eval()
     except (CheckpointError, FileNotFoundError, ValueError, KeyError) as exc:
