@@ -130,11 +130,11 @@ class LocalizationTask:
         self.mean, self.std = self.targets.mean(0), self.targets.std(0) + 1e-3
         self.head = nn.Sequential(nn.Flatten(), nn.Linear(num_tokens * dim, y.shape[1]))
 
-    def loss(self, encoder, idx: np.ndarray) -> torch.Tensor:
-        tokens = encoder.backbone(pixel_values_videos=encoder.pixels(torch.from_numpy(self.images[idx])))
-        pred = self.head(tokens.last_hidden_state)
+    def loss(self, tokens: torch.Tensor, idx: np.ndarray) -> torch.Tensor:
+        """MSE of the head on `tokens` (B, N, D) of frames `idx`, in standardized target units."""
         target = torch.from_numpy((self.targets[idx] - self.mean) / self.std).float()
-        return ((pred - target) ** 2).mean()
+        return ((self.head(tokens) - target) ** 2).mean()
+
 
     @torch.no_grad()
     def held_out_r2(self, encoder) -> float | None:
@@ -149,6 +149,19 @@ class LocalizationTask:
         var = ((y - y.mean(0)) ** 2).sum(0)
         keep = var > 1e-8  # a target that never moves on these seeds has no R²
         return float(np.mean(1.0 - ((pred - y) ** 2).sum(0)[keep] / var[keep]))
+
+
+def localization_loss(encoder, tasks: list[LocalizationTask], step: int, batch_size: int,
+                      generator: torch.Generator, per_step: int = 4) -> tuple[torch.Tensor, dict[str, float]]:
+    """`per_step` (task, view) heads in turn, batch_size // per_step frames each, one encoder pass."""
+    k = min(per_step, len(tasks))
+    chosen = [tasks[(step * k + i) % len(tasks)] for i in range(k)]
+    n = max(1, batch_size // k)
+    idx = [torch.randint(0, len(t.images), (n,), generator=generator).numpy() for t in chosen]
+    images = torch.from_numpy(np.concatenate([t.images[i] for t, i in zip(chosen, idx, strict=True)]))
+    tokens = encoder.backbone(pixel_values_videos=encoder.pixels(images)).last_hidden_state  # (k*n, N, D)
+    losses = [t.loss(tokens[j * n:(j + 1) * n], i) for j, (t, i) in enumerate(zip(chosen, idx, strict=True))]
+    return torch.stack(losses).mean(), {t.name: float(v.detach()) for t, v in zip(chosen, losses, strict=True)}
 
 
 def pretrain_vision(roots: list[str], out: str | Path, cfg: VisionSSLConfig, progress: bool = True,
@@ -199,11 +212,10 @@ def pretrain_vision(roots: list[str], out: str | Path, cfg: VisionSSLConfig, pro
         flip = torch.rand(cfg.batch_size, generator=gen) < 0.5  # mirrored layouts exist (either hand)
         batch = torch.where(flip[:, None, None, None], batch.flip(2), batch)
         loss = masked_pixel_loss(encoder, head, batch, cfg.mask_ratio, gen)
-        if tasks and cfg.label_weight > 0:  # one (task, view) per step, in turn
-            t = tasks[len(losses) % len(tasks)]
-            idx = torch.randint(0, len(t.images), (cfg.batch_size,), generator=gen).numpy()
-            loc = t.loss(encoder, idx)
-            loc_losses.setdefault(t.name, []).append(float(loc.detach()))
+        if tasks and cfg.label_weight > 0:
+            loc, parts = localization_loss(encoder, tasks, len(losses), cfg.batch_size, gen)
+            for name, v in parts.items():
+                loc_losses.setdefault(name, []).append(v)
             loss = loss + cfg.label_weight * loc
         opt.zero_grad(set_to_none=True)
         loss.backward()
