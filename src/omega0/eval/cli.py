@@ -42,12 +42,15 @@ def add_rollout_parser(subparsers) -> argparse.ArgumentParser:
 
     p = subparsers.add_parser(
         "rollout",
-        help="closed-loop rollouts of expert, replay or a checkpoint in the simulator",
+        help="closed-loop rollouts of expert, replay, a checkpoint or a remote policy server in the simulator",
         description=rollout.__doc__.split("\n\n")[0],
     )
     p.add_argument("--policy", choices=rollout.POLICIES, required=True)
     p.add_argument("--checkpoint", default=None,
                    help="policy checkpoint directory (for --policy checkpoint; default: the shipped one)")
+    p.add_argument("--url", default=None, metavar="ws://HOST:PORT",
+                   help="policy server speaking omega0's policy protocol (for --policy remote; docs/protocol.md); "
+                   f"an API key comes from ${rollout.API_KEY_ENV}")
     p.add_argument("--tasks", required=True, help="comma-separated task names, or 'all'")
     p.add_argument("--trials", type=bounded(int, 1, rollout.MAX_TRIALS), default=10,
                    help="trials per task (trial i uses seed SEED+i)")
@@ -126,14 +129,27 @@ def run_rollout(args: argparse.Namespace) -> int:
             checkpoint=checkpoint, out=args.out, max_steps=args.max_steps,
             controller_dir=args.controller, video=not args.no_video, execute=args.execute,
             delay=getattr(args, "delay", 0), noise_scale=getattr(args, "noise_scale", None),
-            workers=getattr(args, "workers", 1),
+            workers=getattr(args, "workers", 1), url=getattr(args, "url", None),
         )
     except (ValueError, KeyError, FileNotFoundError) as exc:
         print(f"omega0 eval rollout: {exc}", file=sys.stderr)
         return 2
+    if cfg.policy == "remote" and cfg.checkpoint:
+        print("omega0 eval rollout: --checkpoint is for --policy checkpoint; a remote policy is its server's "
+              "(--url)", file=sys.stderr)
+        return 2
     if cfg.checkpoint and not Path(cfg.checkpoint).is_dir():
         print(f"omega0 eval rollout: checkpoint {cfg.checkpoint} is not a directory", file=sys.stderr)
         return 2
+    if cfg.policy == "remote":  # connect once before any trial: a wrong URL, key or server is one clear line
+        from omega0.eval.rollout import connect_remote
+
+        try:
+            connect_remote(cfg.url, cfg.noise_scale).client.close()
+        except Exception as exc:  # refused, handshake (401), protocol version, metadata, timeout
+            print(f"omega0 eval rollout: cannot use the policy server {cfg.url}: {type(exc).__name__}: "
+                  f"{error_line(exc)}", file=sys.stderr)
+            return 2
     report = evaluate(cfg)
     print(format_table(report))
     if cfg.policy == "replay":

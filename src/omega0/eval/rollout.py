@@ -10,7 +10,15 @@ Policies:
   omega0/sim/assets/policy) driven by the runtime's RecedingHorizonExecutor
   (omega0.runtime.executor), which returns unnormalized actions. Its latency is simulated:
   ``--delay N`` control steps (default 0), whatever inference really takes, so a rollout
-  depends only on the checkpoint, the seed and the settings, not on the machine's load.
+  depends only on the checkpoint, the seed and the settings, not on the machine's load;
+- ``remote``: a policy served by any process speaking omega0's policy protocol (``--url
+  ws://HOST:PORT``; docs/protocol.md), e.g. `omega0 serve policy` or scripts/example_policy_server.py,
+  under the same executor, here: the executor normalizes each state and denormalizes each
+  command with the server's advertised norm stats, the server only samples chunks ("infer"), and
+  the latency is simulated as for a checkpoint, so the network's speed never enters a rollout.
+  A served omega0 checkpoint gives the same trials as ``--policy checkpoint`` of it. The start
+  noise is the executor's (seeded) when ``--noise-scale`` is given or the server advertises a
+  "sample_noise_scale"; otherwise the server samples its own. An API key comes from $OMEGA0_API_KEY.
 
 Trial i of every task uses seed S+i, so every policy sees the same layouts. Results are
 scored by omega0.eval.metrics (the code `omega0 eval score` uses); with --out the per-trial
@@ -38,7 +46,8 @@ logger = logging.getLogger(__name__)
 # Headless rendering (software EGL) unless the user chose a backend; must precede `import mujoco`.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-POLICIES = ("expert", "replay", "checkpoint")
+POLICIES = ("expert", "replay", "checkpoint", "remote")
+API_KEY_ENV = "OMEGA0_API_KEY"  # the key a remote policy server asks for (as `omega0 serve policy`)
 MAX_TRIALS = 100_000  # per task (each is a simulated episode: more is a typo, never a plan)
 MAX_DELAY = 1000  # simulated inference latency, control steps
 
@@ -60,12 +69,17 @@ class RolloutConfig:
     delay: int = 0  # simulated inference latency in control steps (ExecutorConfig.simulated_delay)
     noise_scale: float | None = None  # sampling temperature (ExecutorConfig.noise_scale; None: the policy's)
     workers: int = 1  # parallel processes (trials are split among them)
+    url: str | None = None  # the policy server of --policy remote (ws:// or wss://)
 
     def __post_init__(self) -> None:
         if self.policy not in POLICIES:
             raise ValueError(f"rollout: --policy must be one of {POLICIES}, got {self.policy!r}")
         if self.policy == "checkpoint" and not self.checkpoint:
             raise ValueError("rollout: --policy checkpoint needs --checkpoint DIR")
+        if self.policy == "remote" and not (isinstance(self.url, str) and self.url.startswith(("ws://", "wss://"))):
+            raise ValueError(f"rollout: --policy remote needs --url ws://HOST:PORT (or wss://), got {self.url!r}")
+        if self.policy != "remote" and self.url is not None:
+            raise ValueError("rollout: --url is for --policy remote")
         if not self.tasks:
             raise ValueError("rollout: no tasks given")
         if len(set(self.tasks)) != len(self.tasks):
@@ -141,7 +155,7 @@ def load_checkpoint_policy(directory: str):
 
 
 def checkpoint_driver(policy, seed: int, execute: int | None = None, delay: int | None = 0,
-                      noise_scale: float | None = None, stops: list | None = None):
+                      noise_scale: float | None = None, stops: list | None = None, horizon: int | None = None):
     """The policy as an `act(obs)` for `run_episode`, through the runtime's receding-horizon
     executor (never a second executor here); returns (act, close).
 
@@ -149,13 +163,19 @@ def checkpoint_driver(policy, seed: int, execute: int | None = None, delay: int 
     None measures wall-clock latency as on the robot, which makes the rollout depend on load.
     `noise_scale` is the sampling temperature (ExecutorConfig.noise_scale). The executor is reset
     with the task on the first observation; a `SafetyStop` ends the trial where it is (None),
-    its reason appended to `stops`.
+    its reason appended to `stops`. `horizon`: the policy's chunk length when it is not the
+    executor's default 25 (a remote policy's advertised "horizon"); K, the prefix and the overlap
+    are then capped to fit it.
     """
     from omega0.runtime.executor import ExecutorConfig, RecedingHorizonExecutor
     from omega0.runtime.safety import SafetyStop
 
-    cfg = ExecutorConfig(simulated_delay=delay, noise_scale=noise_scale,
-                         **({} if execute is None else {"execute": execute}))
+    shape: dict = {} if execute is None else {"execute": execute}
+    if horizon is not None and horizon != ExecutorConfig.horizon:
+        k = min(execute if execute is not None else ExecutorConfig.execute, horizon)
+        shape = {"horizon": horizon, "execute": k, "max_prefix": min(ExecutorConfig.max_prefix, horizon - k),
+                 "overlap": min(ExecutorConfig.overlap, horizon - k)}
+    cfg = ExecutorConfig(simulated_delay=delay, noise_scale=noise_scale, **shape)
     executor = RecedingHorizonExecutor(policy, config=cfg, seed=seed)
     state = {"reset": False}
 
@@ -175,12 +195,13 @@ def checkpoint_driver(policy, seed: int, execute: int | None = None, delay: int 
 
 
 def run_checkpoint(env, seed: int, policy, limit: int, frames: list | None, execute: int | None,
-                   delay: int | None = 0, noise_scale: float | None = None, stops: list | None = None):
+                   delay: int | None = 0, noise_scale: float | None = None, stops: list | None = None,
+                   horizon: int | None = None):
     """One trial of the policy (see `checkpoint_driver`); (stages, steps). A safety stop's reason
     is appended to `stops`."""
     from omega0.sim.episode import run_episode
 
-    act, close = checkpoint_driver(policy, seed, execute, delay, noise_scale, stops)
+    act, close = checkpoint_driver(policy, seed, execute, delay, noise_scale, stops, horizon)
     try:
         run = run_episode(env, seed, act, limit, observe=_frame_recorder(frames))
     finally:
@@ -192,18 +213,88 @@ def run_checkpoint(env, seed: int, policy, limit: int, frames: list | None, exec
 _LOADED: dict = {}  # this process's (codec, policy) of the last job, reused by the next one with the same config
 
 
+def connect_remote(url: str, noise_scale: float | None = None):
+    """A `RemotePolicy` over a connection to the policy server at `url`, its metadata checked
+    against the simulator (see `check_remote_metadata`). The executor's seeded noise is sent
+    when `noise_scale` is given or the server advertises "sample_noise_scale"; else the server
+    samples its own start noise."""
+    from omega0.runtime.client import PolicyClient, RemotePolicy
+
+    client = PolicyClient(url, api_key=os.environ.get(API_KEY_ENV, "").strip() or None)
+    try:
+        check_remote_metadata(client.metadata, url)
+        send_noise = noise_scale is not None or "sample_noise_scale" in client.metadata
+        return RemotePolicy(client, send_noise=send_noise)
+    except BaseException:
+        client.close()
+        raise
+
+
+def check_remote_metadata(meta: dict, url: str) -> None:
+    """Refuse a server whose policy cannot drive the simulated G1 (ValueError naming the field)."""
+    from omega0.data.keys import VIEW_KEYS
+    from omega0.embodiment import ACTION_DIM
+    from omega0.sim.env import EnvConfig
+
+    env = EnvConfig()
+    want = {"embodiment": "g1_dex3", "action_dim": ACTION_DIM, "state_dim": 49}
+    for field_name, value in want.items():
+        if meta.get(field_name) != value:
+            raise ValueError(f"policy server {url}: metadata {field_name!r} is {meta.get(field_name)!r}; the "
+                             f"simulator needs {value!r}")
+    fps = meta.get("fps")
+    if not isinstance(fps, (int, float)) or abs(float(fps) - env.fps) > 1e-6:
+        raise ValueError(f"policy server {url}: metadata 'fps' is {fps!r}; the simulator runs at {env.fps} Hz")
+    horizon = meta.get("horizon")
+    if isinstance(horizon, bool) or not isinstance(horizon, int) or not 1 <= horizon <= 10_000:
+        raise ValueError(f"policy server {url}: metadata 'horizon' must be an integer in [1, 10000], got {horizon!r}")
+    views = meta.get("views")
+    if not isinstance(views, list) or not set(views) <= set(VIEW_KEYS):
+        raise ValueError(f"policy server {url}: metadata 'views' must be a list of {list(VIEW_KEYS)}, got {views!r}")
+    size = meta.get("image_size")
+    if size is not None and list(size) != list(env.world.render_size):
+        raise ValueError(f"policy server {url}: metadata 'image_size' is {size!r}; the simulator renders "
+                         f"{list(env.world.render_size)}")
+
+
+def _release(loaded: dict) -> None:
+    """Forget the loaded (codec, policy) pairs, closing a remote policy's connection."""
+    for _, policy in loaded.values():
+        client = getattr(policy, "client", None)
+        if client is not None:
+            try:
+                client.close()
+            except Exception:  # a connection already gone
+                logger.debug("closing the policy server connection failed", exc_info=True)
+    loaded.clear()
+
+
 def _codec_and_policy(cfg: RolloutConfig):
     from omega0.sim.collect import load_codec
 
-    key = (cfg.controller_dir, cfg.checkpoint if cfg.policy == "checkpoint" else None)
+    source = {"checkpoint": cfg.checkpoint, "remote": cfg.url}.get(cfg.policy)
+    key = (cfg.controller_dir, cfg.policy, source, cfg.noise_scale if cfg.policy == "remote" else None)
     if key not in _LOADED:
         if cfg.policy == "checkpoint":  # its latents must be this codec's (a SONIC checkpoint is refused)
             from omega0.training.checkpoint import check_sim_latent_space
             check_sim_latent_space(cfg.checkpoint, cfg.controller_dir, "eval rollout")
-        _LOADED.clear()
-        _LOADED[key] = (load_codec(cfg.controller_dir),
-                        load_checkpoint_policy(cfg.checkpoint) if cfg.policy == "checkpoint" else None)
+        _release(_LOADED)
+        policy = None
+        if cfg.policy == "checkpoint":
+            policy = load_checkpoint_policy(cfg.checkpoint)
+        elif cfg.policy == "remote":
+            policy = connect_remote(cfg.url, cfg.noise_scale)
+        _LOADED[key] = (load_codec(cfg.controller_dir), policy)
     return _LOADED[key]
+
+
+def _transport_errors(cfg: RolloutConfig) -> tuple[type[BaseException], ...]:
+    """What a lost or silent policy server raises (a remote policy's trial then crashed)."""
+    if cfg.policy != "remote":
+        return ()
+    from websockets.exceptions import WebSocketException
+
+    return (OSError, WebSocketException)
 
 
 def _filmed(cfg: RolloutConfig, trial: int) -> bool:
@@ -223,7 +314,7 @@ def _run_job(job: tuple[RolloutConfig, str, list[int]]) -> list[dict]:
     codec, policy = _codec_and_policy(cfg)
     # Images are rendered only where a policy or a video needs them (a second env for the video trial);
     # for a policy, only the views it reads at the steps it reads them (lazy images, the same pixels).
-    fast_env = make_env(task, codec=codec, max_steps=cfg.max_steps, render=cfg.policy == "checkpoint",
+    fast_env = make_env(task, codec=codec, max_steps=cfg.max_steps, render=cfg.policy in ("checkpoint", "remote"),
                         lazy_images=True)
     want_video = any(_filmed(cfg, i) for i in trials)
     video_env = make_env(task, codec=codec, max_steps=cfg.max_steps, render=True) if want_video else None
@@ -243,10 +334,12 @@ def _run_job(job: tuple[RolloutConfig, str, list[int]]) -> list[dict]:
                 rec["expert_stages"], _, actions = run_expert(env, seed, codec, limit, None)
                 stages, steps = run_replay(env, seed, actions, limit, frames)
             else:
+                horizon = policy.metadata["horizon"] if cfg.policy == "remote" else None
                 try:
                     stages, steps = run_checkpoint(env, seed, policy, limit, frames, cfg.execute, cfg.delay,
-                                                  cfg.noise_scale, stops)
-                except (RuntimeError, ValueError, FloatingPointError) as exc:  # a crashed trial is no failure
+                                                  cfg.noise_scale, stops, horizon)
+                except (RuntimeError, ValueError, FloatingPointError, *_transport_errors(cfg)) as exc:
+                    # a crashed trial is no failure (a remote policy: an error reply, a lost connection)
                     logger.exception("task %s trial %d crashed", task, i)
                     stops.append(f"crashed: {type(exc).__name__}: {exc}")
                     stages, steps = [0] * len(make_task(task).stages), 0
@@ -293,7 +386,7 @@ def run_trials(cfg: RolloutConfig, progress: bool = True, workers: int | None = 
                 records.extend(job_records)
                 bar.update(len(job_records))
     bar.close()
-    _LOADED.clear()
+    _release(_LOADED)
     order = {t: k for k, t in enumerate(cfg.tasks)}
     records.sort(key=lambda r: (order[r["task"]], r["trial"]))
     results = [TrialResult(r["task"], r["trial"], tuple(r["stages"])) for r in records]

@@ -131,15 +131,30 @@ class PolicyClient:
 
 class RemotePolicy:
     """`sample_actions` + `norm_stats` over a `PolicyClient`, for `RecedingHorizonExecutor` (which
-    normalizes the state with these norm stats, the server's, before calling it)."""
+    normalizes the state with these norm stats, the server's, before calling it).
 
-    def __init__(self, client: PolicyClient, norm_stats_type=None) -> None:
+    The executor reads only the views the server advertises (`image_keys`), so a lazy simulator
+    renders only those. The sampling temperature is the server's optional metadata field
+    "sample_noise_scale" when it advertises one (the executor's default, as a local checkpoint's).
+    `send_noise=False` leaves the start noise to the server ("infer" without "noise"): the
+    executor's own noise is then not sent, and the policy samples with its own temperature.
+    """
+
+    def __init__(self, client: PolicyClient, norm_stats_type=None, send_noise: bool = True) -> None:
         self.client = client
         self.norm_stats = client.norm_stats(norm_stats_type)
         self.metadata = client.metadata
+        self.send_noise = bool(send_noise)
+        scale = self.metadata.get("sample_noise_scale")
+        if isinstance(scale, (int, float)) and not isinstance(scale, bool) and 0.0 <= scale <= 1.0:
+            self.sample_noise_scale = float(scale)
+
+    def image_keys(self, task: str) -> tuple[str, ...]:
+        """The views the served policy may read (the metadata's "views"; only these travel)."""
+        return tuple(self.metadata.get("views") or ())
 
     def sample_actions(self, observation, prefix=None, noise=None, steps=None) -> np.ndarray:
-        return self.client.infer(observation, prefix=prefix, noise=noise, steps=steps)
+        return self.client.infer(observation, prefix=prefix, noise=noise if self.send_noise else None, steps=steps)
 
     def reset(self) -> None:
         """Episode state lives in the robot-side executor; the server holds none for 'infer'."""
