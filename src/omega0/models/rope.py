@@ -102,7 +102,7 @@ class AxialRoPE(nn.Module):
         B, h, N, _ = x.shape
         A, half = self.num_axes, self.chunk // 2
         # (not under autocast: a bf16 x @ swap would round x)
-        if self.fused_rotation and len(a) == 4 and not torch.is_autocast_enabled(x.device.type):
+        if self.fused_rotation and len(a) == 4 and not _autocast_on(x.device.type):
             # Per axis chunk, first half x1 cos + x2 (-sin), second half x2 cos + x1 sin: the
             # reference's products and sums; unrotated channels x * 1 + 0. No slice, stack or cat.
             xf = x.float()
@@ -113,6 +113,13 @@ class AxialRoPE(nn.Module):
         if A * self.chunk == self.head_dim:
             return rot.to(x.dtype)
         return torch.cat([rot.to(x.dtype), x[..., A * self.chunk :]], dim=-1)
+
+
+def _autocast_on(device_type: str) -> bool:
+    try:
+        return torch.is_autocast_enabled(device_type)
+    except RuntimeError:  # a device type autocast does not know (meta): never on
+        return False
 
 
 def grid_positions(
