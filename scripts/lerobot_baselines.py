@@ -24,6 +24,8 @@ chosen here, and why:
   outputs/lerobot_baselines/datasets/NAME: its meta/ a copy with info.json listing only those
   features (plus the action), data/ and videos/ symlinks to the dataset (never modified);
 - ACT: chunk_size 25, n_action_steps 25 (omega0's horizon H; the executor runs K = 8 of each chunk);
+  its ResNet-18 backbone from scratch unless --imagenet (LeRobot's default ImageNet weights are a
+  download from outside the package registries, which this workplace cannot reach);
 - Diffusion Policy: n_obs_steps 1 (the protocol's "infer" is stateless and the executor asks every
   K = 8 steps, so a 2-frame history 1 step apart cannot be formed), horizon 16, n_action_steps 16;
 - the same executor, seeds, step budget and scoring as omega0's rows (`omega0 eval rollout`,
@@ -48,11 +50,15 @@ ROOT = Path(__file__).resolve().parents[1]
 WORK = ROOT / "outputs" / "lerobot_baselines"
 VENV = WORK / "venv"
 LEROBOT = "lerobot==0.4.4"
+ADAPTER_DEPS = ("msgpack==1.2.4", "websockets==17.4")  # the adapter's wire format (as omega0 pins them)
 DATA = ROOT / "outputs" / "simpol" / "data"
 KEEP_FEATURES = ("observation.images.ego", "observation.state", "action", "timestamp", "frame_index",
                  "episode_index", "index", "task_index")
 POLICY_ARGS = {
-    "act": ["--policy.type=act", "--policy.chunk_size=25", "--policy.n_action_steps=25"],
+    # ACT's default ImageNet ResNet-18 weights come from download.pytorch.org at construction; this
+    # machine reaches PyPI only, so the backbone trains from scratch (--imagenet restores the default)
+    "act": ["--policy.type=act", "--policy.chunk_size=25", "--policy.n_action_steps=25",
+            "--policy.pretrained_backbone_weights=null"],
     "diffusion": ["--policy.type=diffusion", "--policy.n_obs_steps=1", "--policy.horizon=16",
                   "--policy.n_action_steps=16"],
 }
@@ -83,7 +89,7 @@ def setup(args) -> None:
     if not venv_python().exists():
         run([sys.executable if sys.version_info[:2] == (3, 11) else "python3.11", "-m", "venv", VENV])
         run([venv_python(), "-m", "pip", "install", "-q", "--upgrade", "pip"])
-    run([venv_python(), "-m", "pip", "install", "-q", LEROBOT])
+    run([venv_python(), "-m", "pip", "install", "-q", LEROBOT, *ADAPTER_DEPS])
     run([venv_python(), "-c", "import lerobot, torch; print('lerobot', lerobot.__version__, 'torch', "
          "torch.__version__)"])
 
@@ -123,8 +129,11 @@ def train(args) -> Path:
     out = run_dir(args.policy, args.tag)
     if out.exists():
         shutil.rmtree(out)  # lerobot-train refuses an existing output dir unless resuming
+    policy_args = POLICY_ARGS[args.policy]
+    if args.imagenet:
+        policy_args = [a for a in policy_args if not a.startswith("--policy.pretrained_backbone_weights")]
     cmd = [VENV / "bin" / "lerobot-train", f"--dataset.repo_id=omega0/{view.name}", f"--dataset.root={view}",
-           "--dataset.video_backend=pyav", *POLICY_ARGS[args.policy], "--policy.device=cpu",
+           "--dataset.video_backend=pyav", *policy_args, "--policy.device=cpu",
            "--policy.push_to_hub=false", f"--output_dir={out}", f"--job_name={args.policy}_{args.tag}",
            f"--steps={args.steps}", f"--batch_size={args.batch_size}", f"--num_workers={args.num_workers}",
            f"--save_freq={args.steps}", f"--log_freq={max(1, min(200, args.steps))}", "--eval_freq=0",
@@ -302,6 +311,8 @@ def main() -> None:
         p.add_argument("--tag", default="main", help="run name suffix")
         p.add_argument("--steps", type=int, default=8000)
         p.add_argument("--batch-size", type=int, default=8)
+        p.add_argument("--imagenet", action="store_true",
+                       help="ACT: LeRobot's default ImageNet backbone weights (downloaded by torchvision)")
         p.add_argument("--num-workers", type=int, default=0)
         p.add_argument("--seed", type=int, default=1000, help="training seed")
         p.add_argument("--trials", type=int, default=20)
