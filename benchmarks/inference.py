@@ -12,6 +12,10 @@ CPU's measured matmul rate on the DiT's shapes (the floor of the update); the si
 they imply on an H100 at 40% of its 989 TFLOPS dense bf16 peak, beside the paper's 0.14 s.
 The sim encoders are random-init small configs (no pretrained weights here): their timing
 is that of the architecture, not of the pretrained checkpoints.
+
+Backends: the same update exported (omega0 export onnx, 10 DDIM steps) and run by ONNX Runtime
+against PyTorch, timed alternately in this run: `update_ms_onnx`, `update_ms_torch`, each
+against the FLOP floor (`update_ms_flop_bound`, the lower of two measurements of the rate).
 """
 
 from __future__ import annotations
@@ -145,6 +149,52 @@ def bench_sim(iters: int, train_iters: int) -> dict:
     return out
 
 
+def bench_onnx(iters: int, threads: int) -> dict:
+    """The same `sim` update (random weights, as bench_sim builds them) through the exported ONNX
+    graph (omega0 export onnx, ONNX Runtime, `threads` intra-op threads) and through PyTorch,
+    timed alternately in this one run at the export's 10 DDIM steps."""
+    import tempfile
+    from pathlib import Path
+
+    from omega0.data.keys import IMAGE_EGO, STATE, TASK
+    from omega0.embodiment import get_embodiment
+    from omega0.export.onnx import OnnxPolicy, export_onnx
+    from omega0.models import Omega0Policy, get_config
+
+    cfg = get_config("sim")
+    emb = get_embodiment(cfg.embodiment)
+    torch.manual_seed(0)
+    policy = Omega0Policy(cfg, _norm_stats(emb)).eval()
+    _trained_like(policy)
+    size = cfg.encoders.vjepa.crop_size
+    g = torch.Generator().manual_seed(0)
+    obs = {IMAGE_EGO: torch.randint(0, 256, (1, size, size, 3), dtype=torch.uint8, generator=g),
+           STATE: torch.randn(1, emb.state_dim, generator=g), TASK: ["pick up the apple and place it into the basket"]}
+    obs[STATE] = torch.as_tensor(policy.norm_stats.normalize_state(obs[STATE])).float()
+    noise = torch.randn(1, cfg.horizon, emb.action_dim, generator=g)
+    with tempfile.TemporaryDirectory() as tmp:
+        ckpt = policy.save_pretrained(Path(tmp) / "ckpt")
+        t0 = time.perf_counter()
+        export_onnx(ckpt, Path(tmp) / "onnx", steps=10)
+        export_s = time.perf_counter() - t0
+        onnx_policy = OnnxPolicy(Path(tmp) / "onnx", threads=threads)
+        torch.set_num_threads(threads)
+        with torch.inference_mode():
+            diff = float((onnx_policy.sample_actions(obs, noise=noise)
+                          - policy.sample_actions(obs, noise=noise, steps=10)).abs().max())
+            med = {"torch": [], "onnx": []}
+            best = {"torch": [], "onnx": []}
+            for _ in range(3):  # alternating rounds: the machine's load hits both alike
+                for name, fn in (("torch", lambda: policy.sample_actions(obs, noise=noise, steps=10)),
+                                 ("onnx", lambda: onnx_policy.sample_actions(obs, noise=noise))):
+                    mins: list = []
+                    med[name].append(_median_ms(fn, max(iters // 3, 5), best=mins))
+                    best[name].append(mins[0])
+    return {"update_ms_torch": min(med["torch"]), "update_ms_onnx": min(med["onnx"]),
+            "update_min_ms_torch": min(best["torch"]), "update_min_ms_onnx": min(best["onnx"]),
+            "onnx_max_abs_diff": diff, "export_s": export_s}
+
+
 def bench_full_flops() -> dict:
     from omega0.models.summary import PAPER_FORWARD_S, implied_h100_seconds, summarize
 
@@ -206,6 +256,8 @@ def main(argv=None) -> int:
     sim = bench_sim(args.iters, args.train_iters)
     full = bench_full_flops()
     bound = bench_sim_flop_bound()
+    onnx = bench_onnx(args.iters, args.threads)
+    bound_again = bench_sim_flop_bound()  # the floor measured again after the ONNX timings (load moves)
     load1 = os.getloadavg()[0]
     print(f"sim preset, one policy update, {args.threads} CPU threads, median of {args.iters} (ms); no GPU used")
     print(f"machine load average {load0:.1f} -> {load1:.1f} on {os.cpu_count()} cores "
@@ -226,6 +278,13 @@ def main(argv=None) -> int:
           + ", ".join(f"{k} {v * 1e3:.0f}" for k, v in bound["gflops"].items())
           + f"); this CPU's matmul rate on the DiT's MLP shapes: {bound['matmul_gflops_per_s']:.1f} GFLOP/s -> "
           f"{bound['update_ms_flop_bound']:.1f} ms for the FLOPs alone (the update's floor at this rate)")
+    floor = min(bound["update_ms_flop_bound"], bound_again["update_ms_flop_bound"])
+    print(f"backends at 10 DDIM steps, timed alternately (best of 3 rounds' medians): PyTorch "
+          f"{onnx['update_ms_torch']:.2f} ms, ONNX Runtime {onnx['update_ms_onnx']:.2f} ms "
+          f"(fastest calls {onnx['update_min_ms_torch']:.2f} / {onnx['update_min_ms_onnx']:.2f} ms); FLOP floor "
+          f"{floor:.2f} ms -> ONNX at {onnx['update_ms_onnx'] / floor:.2f}x the floor (goal <= 1.3x), "
+          f"PyTorch at {onnx['update_ms_torch'] / floor:.2f}x; max|ONNX - PyTorch| = {onnx['onnx_max_abs_diff']:.1e} "
+          f"(export {onnx['export_s']:.1f} s)")
     print(f"sim training step, batch 32, cached features (fwd+bwd+AdamW): {sim['train_step_ms']:.0f} ms "
           f"(cpu {sim['train_step_cpu_ms']:.0f} ms; goal <= 500 ms); {sim['trainable_params']:,} trainable parameters")
     print(f"full preset: {full['total_gflops']:.0f} GFLOP per update -> {full['implied_h100_ms']:.2f} ms on an H100 "
@@ -242,7 +301,12 @@ def main(argv=None) -> int:
               "load_average": [load0, load1], "full_implied_h100_ms": full["implied_h100_ms"],
               "paper_forward_ms": full["paper_ms"], "threads": args.threads,
               "sim_gflops_per_update": bound["total_gflops"], "matmul_gflops_per_s": bound["matmul_gflops_per_s"],
-              "update_ms_flop_bound": bound["update_ms_flop_bound"]}
+              "update_ms_flop_bound": floor, "update_ms_flop_bound_runs": [bound["update_ms_flop_bound"],
+                                                                            bound_again["update_ms_flop_bound"]],
+              "update_ms_torch": onnx["update_ms_torch"], "update_ms_onnx": onnx["update_ms_onnx"],
+              "update_min_ms_torch": onnx["update_min_ms_torch"], "update_min_ms_onnx": onnx["update_min_ms_onnx"],
+              "onnx_over_floor": onnx["update_ms_onnx"] / floor, "torch_over_floor": onnx["update_ms_torch"] / floor,
+              "onnx_max_abs_diff": onnx["onnx_max_abs_diff"], "onnx_export_s": onnx["export_s"]}
     if args.full_device:
         dev = bench_full_device(args.full_device, args.iters)
         print(f"full preset on {dev['device']}: {dev['update_ms']:.1f} ms per update (bf16; {dev['note']})")
