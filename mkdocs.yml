@@ -23,6 +23,7 @@ nav:
   - Deployment:
       - SONIC on a real G1: deployment.md
       - Runtime and policy server: runtime.md
+      - Policy protocol: protocol.md
   - Data format: data-format.md
   - Errors and failure behaviour: errors.md
   - Performance: performance.md
