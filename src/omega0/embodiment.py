@@ -67,6 +67,9 @@ class Embodiment:
     body_joints: tuple[str, ...]
     hand_joints: tuple[str, ...]
     description: str = ""
+    # Privileged simulator state appended to the state (a diagnostic oracle, never a deployable policy):
+    # this many task objects' (x, y, z) in the robot's heading frame, zero-padded.
+    privileged_objects: int = 0
 
     def __post_init__(self) -> None:
         if len(set(self.body_joints + self.hand_joints)) != len(self.body_joints) + len(self.hand_joints):
@@ -81,8 +84,12 @@ class Embodiment:
         return len(self.hand_joints)
 
     @property
+    def privileged_dim(self) -> int:
+        return 3 * self.privileged_objects
+
+    @property
     def state_dim(self) -> int:
-        return self.num_body_joints + self.num_hand_joints + TORSO_ROT_DIM
+        return self.num_body_joints + self.num_hand_joints + TORSO_ROT_DIM + self.privileged_dim
 
     @property
     def action_dim(self) -> int:
@@ -94,10 +101,14 @@ class Embodiment:
 
     def state_slices(self) -> dict[str, slice]:
         b, h = self.num_body_joints, self.num_hand_joints
-        return {"body": slice(0, b), "hand": slice(b, b + h), "torso_rot6d": slice(b + h, b + h + TORSO_ROT_DIM)}
+        out = {"body": slice(0, b), "hand": slice(b, b + h), "torso_rot6d": slice(b + h, b + h + TORSO_ROT_DIM)}
+        if self.privileged_dim:
+            out["privileged_objects"] = slice(b + h + TORSO_ROT_DIM, self.state_dim)
+        return out
 
     def state_names(self) -> list[str]:
-        return list(self.body_joints) + list(self.hand_joints) + [f"torso_rot6d_{i}" for i in range(TORSO_ROT_DIM)]
+        return (list(self.body_joints) + list(self.hand_joints) + [f"torso_rot6d_{i}" for i in range(TORSO_ROT_DIM)]
+                + [f"object{k}_{a}" for k in range(self.privileged_objects) for a in "xyz"])
 
     def action_names(self) -> list[str]:
         return [f"latent_{i}" for i in range(LATENT_DIM)] + ["hand_left", "hand_right"]
@@ -110,6 +121,14 @@ EMBODIMENTS: dict[str, Embodiment] = {
     "g1_dex3": Embodiment(
         "g1_dex3", G1_BODY_JOINTS, DEX3_HAND_JOINTS,
         "Unitree G1 (29 DoF) with Dex3 hands: the embedded simulator's robot"
+    ),
+    # The perception oracle (diagnostic only): the simulator's robot whose state also carries where the
+    # task objects are (`omega0 sim collect --oracle`); a policy trained on it says how much of the gap
+    # to the expert is perception. It cannot be deployed: no real robot reports these numbers.
+    "g1_dex3_oracle": Embodiment(
+        "g1_dex3_oracle", G1_BODY_JOINTS, DEX3_HAND_JOINTS,
+        "g1_dex3 + 6 task objects' positions in the heading frame (privileged; a diagnostic oracle)",
+        privileged_objects=6,
     ),
 }
 

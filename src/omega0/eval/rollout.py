@@ -314,10 +314,13 @@ def _run_job(job: tuple[RolloutConfig, str, list[int]]) -> list[dict]:
     codec, policy = _codec_and_policy(cfg)
     # Images are rendered only where a policy or a video needs them (a second env for the video trial);
     # for a policy, only the views it reads at the steps it reads them (lazy images, the same pixels).
+    # the state the policy reads: g1_dex3's, or the perception oracle's (g1_dex3_oracle: object positions too)
+    emb = getattr(getattr(policy, "embodiment", None), "name", None) or "g1_dex3"
     fast_env = make_env(task, codec=codec, max_steps=cfg.max_steps, render=cfg.policy in ("checkpoint", "remote"),
-                        lazy_images=True)
+                        lazy_images=True, embodiment=emb)
     want_video = any(_filmed(cfg, i) for i in trials)
-    video_env = make_env(task, codec=codec, max_steps=cfg.max_steps, render=True) if want_video else None
+    video_env = (make_env(task, codec=codec, max_steps=cfg.max_steps, render=True, embodiment=emb)
+                 if want_video else None)
     records = []
     try:
         for i in trials:

@@ -118,6 +118,9 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--stance-jitter", type=float, default=0.0, metavar="M",
                    help="vary where the expert stands to grasp by U(-M, M) m forward and sideways "
                         "(pick_and_place), so the arm's reach varies")
+    p.add_argument("--oracle", action="store_true",
+                   help="record the perception oracle's state (embodiment g1_dex3_oracle: the robot's state followed "
+                        "by the task objects' positions in its heading frame; a diagnostic, never deployable)")
     p.add_argument("--dagger", type=Path, default=None, metavar="CHECKPOINT",
                    help="a DAgger round (takeover variant, omega0.eval.dagger): this policy checkpoint drives from the "
                         "reset (as `eval rollout --policy checkpoint`), the expert takes over at a step drawn per "
@@ -221,8 +224,10 @@ def _collect(args: argparse.Namespace) -> int:
         keep_failed=args.keep_failed, max_steps=args.max_steps,
         controller_dir=str(args.controller) if args.controller else None,
         replay_check=not args.no_replay_check and not args.action_noise, action_noise=args.action_noise,
-        stance_jitter=args.stance_jitter,
+        stance_jitter=args.stance_jitter, embodiment="g1_dex3_oracle" if args.oracle else "g1_dex3",
     )
+    if args.oracle and args.dagger is not None:
+        raise UsageError("--oracle and --dagger cannot be combined yet")
     if args.dagger is not None:
         return _collect_dagger(args, cfg)
     if args.beta or args.takeover_range or args.policy_alone:

@@ -56,6 +56,8 @@ class CollectConfig:
     # Where the expert stands to grasp varies by U(-j, j) m forward and sideways (ScriptedExpert.jittered;
     # pick_and_place), so the demonstrations show the arm reaching from varied stances.
     stance_jitter: float = 0.0
+    # "g1_dex3_oracle": the state also carries the task objects' positions (a perception oracle, diagnostic)
+    embodiment: str = EMBODIMENT
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -77,11 +79,19 @@ def load_codec(controller_dir: str | None = None):
     return MotionCodec.load(controller_dir) if controller_dir else MotionCodec.load_default()
 
 
-def make_env(task: str, codec=None, max_steps: int | None = None, render: bool = True, lazy_images: bool = False):
-    """The HouseholdEnv for `task`, decoding latents with `codec` (default: the shipped one)."""
+def make_env(task: str, codec=None, max_steps: int | None = None, render: bool = True, lazy_images: bool = False,
+             embodiment: str = EMBODIMENT):
+    """The HouseholdEnv for `task`, decoding latents with `codec` (default: the shipped one); its state is
+    `embodiment`'s (`g1_dex3`, or the diagnostic `g1_dex3_oracle` whose state carries object positions)."""
+    from omega0.embodiment import get_embodiment
     from omega0.sim.env import HouseholdEnv
 
-    return HouseholdEnv(task, codec=codec, max_steps=max_steps, render=render, lazy_images=lazy_images)
+    emb = get_embodiment(embodiment)
+    if emb.body_joints != get_embodiment(EMBODIMENT).body_joints or emb.hand_joints != get_embodiment(
+            EMBODIMENT).hand_joints:
+        raise ValueError(f"the simulator's robot is {EMBODIMENT!r}; embodiment {embodiment!r} has other joints")
+    return HouseholdEnv(task, codec=codec, max_steps=max_steps, render=render, lazy_images=lazy_images,
+                        privileged_objects=emb.privileged_objects)
 
 
 @dataclass
@@ -243,13 +253,13 @@ def _close(env) -> None:
 
 
 # ------------------------------------------------------------------------------- writing
-def _writer_create(root: Path, image_size: tuple[int, int]):
+def _writer_create(root: Path, image_size: tuple[int, int], embodiment: str = EMBODIMENT):
     """RGB is recorded losslessly (FFV1): a policy trains on exactly the frames it is shown live."""
     from omega0.data import DatasetWriter
     from omega0.data.video import VIDEO_PRESETS
 
     return DatasetWriter.create(
-        root, embodiment=EMBODIMENT, fps=30, views=VIEW_KEYS, image_size=image_size, has_smpl=False,
+        root, embodiment=embodiment, fps=30, views=VIEW_KEYS, image_size=image_size, has_smpl=False,
         robot_type="unitree_g1_dex3_sim", video_config=VIDEO_PRESETS["lossless"],
     )
 
@@ -283,7 +293,7 @@ def _worker(cfg: CollectConfig, seeds: list[int], shard: str, queue) -> None:
 
         torch.set_num_threads(1)
         codec = load_codec(cfg.controller_dir)
-        env = make_env(cfg.task, codec=codec, max_steps=cfg.max_steps, render=True)
+        env = make_env(cfg.task, codec=codec, max_steps=cfg.max_steps, render=True, embodiment=cfg.embodiment)
         replay_env = (make_env(cfg.task, codec=codec, max_steps=cfg.max_steps, render=False)
                       if cfg.replay_check else None)
         writer = None
@@ -295,7 +305,7 @@ def _worker(cfg: CollectConfig, seeds: list[int], shard: str, queue) -> None:
                 kept = ep.success or cfg.keep_failed
                 if kept:
                     if writer is None:
-                        writer = _writer_create(Path(shard), cfg.image_size)
+                        writer = _writer_create(Path(shard), cfg.image_size, cfg.embodiment)
                     writer.add_episode(episode_to_record(ep))
                 elapsed = time.time() - t0
                 replay = replay_actions(replay_env, seed, ep.actions) if replay_env is not None else None

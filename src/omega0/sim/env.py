@@ -86,7 +86,7 @@ class HouseholdEnv:
 
     def __init__(self, task_name: str | None = None, seed: int | None = None, controller=None, views=VIEW_KEYS,
                  config: EnvConfig | None = None, task=None, codec=None, max_steps: int | None = None,
-                 render: bool = True, lazy_images: bool = False):
+                 render: bool = True, lazy_images: bool = False, privileged_objects: int = 0):
         if task is None:
             if task_name is None:
                 raise ValueError("HouseholdEnv needs a task_name or a task object")
@@ -103,6 +103,9 @@ class HouseholdEnv:
             raise KeyError(f"HouseholdEnv: unknown view(s) {unknown}; known: {list(VIEW_KEYS)}")
         self.views = tuple(views) if render else ()
         self.lazy_images = bool(lazy_images)
+        if privileged_objects < 0:
+            raise ValueError(f"HouseholdEnv: privileged_objects must be >= 0, got {privileged_objects}")
+        self.privileged_objects = int(privileged_objects)  # > 0: the perception oracle's state (see _state)
         self._moment = 0  # counts resets and steps: which moment a LazyObservation shows
         self._controller = controller
         self._codec = codec
@@ -253,11 +256,24 @@ class HouseholdEnv:
             "time_s": self.steps / self.fps,
         }
 
+    def _state(self) -> np.ndarray:
+        """The robot's state; with `privileged_objects` > 0 (the `g1_dex3_oracle` embodiment, a diagnostic)
+        followed by that many task objects' positions in the heading frame, zero-padded."""
+        state = self.world.robot_state()
+        if not self.privileged_objects:
+            return state
+        from omega0.sim.object_labels import heading_frame_positions, object_bodies
+
+        bodies = object_bodies(self.layout)[: self.privileged_objects]
+        extra = np.zeros((self.privileged_objects, 3), np.float32)
+        extra[: len(bodies)] = heading_frame_positions(self.world, bodies)
+        return np.concatenate([state, extra.ravel()]).astype(np.float32)
+
     def _observation(self) -> dict | LazyObservation:
         if self.lazy_images and self.views:
-            return LazyObservation(self, {STATE: self.world.robot_state(), TASK: self.instruction})
+            return LazyObservation(self, {STATE: self._state(), TASK: self.instruction})
         obs = self.world.render(self.views) if self.views else {}
-        obs[STATE] = self.world.robot_state()
+        obs[STATE] = self._state()
         obs[TASK] = self.instruction
         return obs
 
