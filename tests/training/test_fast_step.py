@@ -66,5 +66,7 @@ def test_fast_step_switches_the_paths(sim_cached, tmp_path):
         trainer._setup(None)
         assert trainer.model.predictor.shared_queries is fast
         assert trainer.model.predictor.rope.fused_rotation is fast and trainer.model.fusion.rope.fused_rotation is fast
+        assert all(blk.attn.math_attention is fast and blk.cross.math_attention is fast
+                   for blk in trainer.model.dit.blocks)
         assert all(bool(g["fused"]) is fast for g in trainer.optimizer.param_groups)
         trainer.close()

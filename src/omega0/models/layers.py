@@ -16,6 +16,11 @@ class Attention(nn.Module):
     (B, Nk) bool marks valid keys (True = attend).
     """
 
+    # On CPU, attention as two matmuls and a softmax: at this model's short sequences (25-72
+    # tokens, head width 32) faster forward + backward than the fused SDPA kernel, the same
+    # function to float rounding. False (or off CPU): F.scaled_dot_product_attention.
+    math_attention: bool = True
+
     def __init__(self, dim: int, heads: int, rope: AxialRoPE | None = None, ctx_dim: int | None = None) -> None:
         super().__init__()
         if dim % heads:
@@ -51,8 +56,23 @@ class Attention(nn.Module):
         if self.rope is not None:
             q = self.rope(q, x_pos)
         mask = None if ctx_mask is None else ctx_mask[:, None, None, :]  # (B, 1, 1, M)
-        y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)  # (B, h, N, hd)
+        if self.math_attention and q.device.type == "cpu" and q.shape[-2] * k.shape[-2] <= MATH_ATTENTION_MAX:
+            y = math_attention(q, k, v, mask)
+        else:
+            y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)  # (B, h, N, hd)
         return self.out(y.transpose(1, 2).reshape(B, N, D))
+
+
+MATH_ATTENTION_MAX = 256 * 256  # query x key tokens up to which the CPU takes the matmul form
+
+
+def math_attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    """softmax(q k^T / sqrt(hd) + mask) v, (B, h, N, hd); ``mask`` bool, True = attend (every
+    query row keeps at least one key here: the prefix's view and image tokens, the motion tokens)."""
+    s = torch.matmul(q * q.shape[-1] ** -0.5, k.transpose(-1, -2))  # (B, h, N, M)
+    if mask is not None:
+        s = s.masked_fill(~mask, float("-inf"))
+    return torch.matmul(s.softmax(dim=-1), v)
 
 
 def mlp(dim: int, ratio: float = 4.0) -> nn.Sequential:

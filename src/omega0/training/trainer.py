@@ -107,8 +107,9 @@ def freeze(model: nn.Module, frozen: tuple[str, ...]) -> list[str]:
 
 # The model's fast-step switches (class attributes, True by default): the predictor's query
 # stacks once per batch (JointPredictor.shared_queries), RoPE's fused rotation
-# (AxialRoPE.fused_rotation). Off, the model computes as first written.
-FAST_SWITCHES = ("shared_queries", "fused_rotation")
+# (AxialRoPE.fused_rotation), attention as matmuls on CPU (Attention.math_attention). Off, the
+# model computes as first written.
+FAST_SWITCHES = ("shared_queries", "fused_rotation", "math_attention")
 
 
 def set_fast_step(model: nn.Module, on: bool) -> None:
