@@ -104,3 +104,20 @@ def test_serve_parser_takes_the_backend(exported):
     args = build_parser().parse_args(["serve", "policy", "--checkpoint", str(exported), "--backend", "onnx"])
     assert args.backend == "onnx"
     assert build_parser().parse_args(["serve", "policy", "--checkpoint", str(exported)]).backend == "torch"
+
+
+def test_policy_server_serves_the_onnx_policy(backends):
+    """PolicyServer over the ONNX backend (what `omega0 serve policy --backend onnx` starts)."""
+    from omega0.runtime.client import PolicyClient
+    from omega0.runtime.server import PolicyServer, ServerConfig
+
+    onnx_policy, torch_policy = backends
+    task = TASKS[0]
+    obs = _obs(onnx_policy, task, seed=7)
+    noise = np.random.default_rng(0).standard_normal((1, 25, 66)).astype(np.float32)
+    with PolicyServer(onnx_policy, ServerConfig(port=0)) as srv, PolicyClient(srv.url) as client:
+        remote = client.infer({k: (v[0].numpy() if torch.is_tensor(v) else v[0]) for k, v in obs.items()},
+                              noise=noise)
+    with torch.no_grad():
+        local = torch_policy.sample_actions(obs, noise=torch.from_numpy(noise))
+    assert float(np.abs(remote - local.numpy()).max()) <= 1e-4
