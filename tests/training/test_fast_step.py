@@ -70,3 +70,13 @@ def test_fast_step_switches_the_paths(sim_cached, tmp_path):
                    for blk in trainer.model.dit.blocks)
         assert all(bool(g["fused"]) is fast for g in trainer.optimizer.param_groups)
         trainer.close()
+
+
+@pytest.mark.slow
+def test_compiled_step_losses_equal_the_reference(sim_cached, tmp_path):
+    """compile=true (torch.compile of the predictor, fusion and DiT for the step; ~1 min here)."""
+    ref_losses, ref_w = _run(sim_cached, tmp_path / "ref", fast=False)
+    comp_losses, comp_w = _run(sim_cached, tmp_path / "compiled", fast=True, extra=("compile=true",))
+    torch.testing.assert_close(torch.tensor(comp_losses), torch.tensor(ref_losses), rtol=1e-4, atol=1e-5)
+    for n in ref_w:
+        torch.testing.assert_close(comp_w[n], ref_w[n], rtol=1e-3, atol=1e-5, msg=n)

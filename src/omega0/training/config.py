@@ -127,6 +127,10 @@ class TrainConfig:
     # query stacks run once per batch. false: the first-written reference step
     # (benchmarks/training.py times both).
     fast_step: bool = True
+    # torch.compile the predictor, fusion and DiT for the training step (fast_step, one process;
+    # validation and sampling stay eager). On this 2-core CPU a ~45 s compile, then ~17 % faster
+    # at batch 32: pays from a few hundred steps. Off by default (benchmarks/training.py --compile).
+    compile: bool = False
     tensorboard: bool = True
     model_overrides: tuple[str, ...] = ()  # "key=value" for the model's config (from model.key=value)
 

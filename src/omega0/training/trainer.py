@@ -27,7 +27,7 @@ import random
 import signal
 import time
 from collections.abc import Callable
-from contextlib import nullcontext
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -118,6 +118,30 @@ def set_fast_step(model: nn.Module, on: bool) -> None:
         for name in FAST_SWITCHES:
             if hasattr(type(m), name):
                 setattr(m, name, bool(on))
+
+
+COMPILED = ("predictor", "fusion", "dit")  # the submodules TrainConfig.compile compiles
+
+
+def compile_for_training(model: nn.Module) -> dict[str, nn.Module]:
+    """torch.compile'd twins of the model's COMPILED submodules (the same parameters), swapped in
+    for the training step only (`swapped_in`): validation, sampling and saving see the eager modules."""
+    return {n: torch.compile(getattr(model, n), dynamic=False) for n in COMPILED
+            if isinstance(getattr(model, n, None), nn.Module)}
+
+
+@contextmanager
+def swapped_in(model: nn.Module, modules: dict[str, nn.Module]):
+    """`model`'s submodules replaced by `modules` (by name) inside the block."""
+    if not modules:
+        yield
+        return
+    orig = {n: model._modules[n] for n in modules}
+    model._modules.update(modules)
+    try:
+        yield
+    finally:
+        model._modules.update(orig)
 
 
 def _to_device(batch, device: torch.device):
@@ -218,6 +242,8 @@ class Trainer:
         self._cpu_copy = None
         if self.strategy == "fsdp" and env.is_main:  # full weights are gathered into this copy to save
             self._cpu_copy = recipe.load_model(resume) if resume is not None else recipe.build_model()
+        self._compiled = compile_for_training(self.model) if cfg.compile and cfg.fast_step and \
+            self.strategy == "none" else {}
         named = dict(self.model.named_parameters())
         self.trained = [(n, named[n]) for n in self.trained_names]
         self.optimizer = build_optimizer(self.trained, cfg)
@@ -419,7 +445,7 @@ class Trainer:
         """One optimizer step on `batch`; -> (loss, metrics, grad norm), loss and metrics averaged over ranks."""
         cfg, env = self.cfg, self.env
         batch = _to_device(batch, env.device)
-        with torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.use_amp):
+        with torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.use_amp), swapped_in(self.model, self._compiled):
             loss, metrics = self.wrapped(batch)
         if not torch.isfinite(loss):
             raise FloatingPointError(f"non-finite loss {float(loss)} at step {self.step}")
@@ -472,7 +498,8 @@ class Trainer:
         if getattr(self, "writer", None) is not None:
             self.writer.close()
             self.writer = None
-        for name in ("loader", "optimizer", "scheduler", "ema", "wrapped", "model", "trained", "_cpu_copy"):
+        for name in ("loader", "optimizer", "scheduler", "ema", "wrapped", "model", "trained", "_cpu_copy",
+                     "_compiled"):
             if hasattr(self, name):
                 setattr(self, name, None)
 
