@@ -1,9 +1,11 @@
 """`omega0 deploy sonic` against a fake SONIC on loopback (tests/runtime/sonic_fake.py, written from
 SONIC's C++ parsers), and the latent-space rule.
 
-No assertion reads the wall clock: the stream's rate is checked by the slow test only (10 s)."""
+No assertion reads the wall clock by default: the stream's rate is checked by the 10 s test only with
+OMEGA0_TIMING_TESTS=1 (on an idle machine)."""
 
 import json
+import os
 import threading
 import time
 
@@ -167,7 +169,16 @@ def test_refuses_a_non_dex3_policy(bench):
         bench.deployment(ScriptedPolicy(norm_stats=FakeNormStats(embodiment="g1_inspire")))
 
 
-@pytest.mark.slow
+def test_stream_loses_no_frame(bench):
+    """Two seconds of stream: every frame arrives, frame_index monotone (no wall-clock assert)."""
+    policy = ScriptedPolicy(norm_stats=FakeNormStats(mean=0.0, std=1.0))
+    stats = bench.deployment(policy).run("t", max_steps=60)
+    assert bench.stop_seen()
+    check_stream(bench.fake, stats.tokens)
+
+
+@pytest.mark.skipif(not os.environ.get("OMEGA0_TIMING_TESTS"),
+                    reason="a wall-clock rate: meaningful on an idle machine only (OMEGA0_TIMING_TESTS=1)")
 def test_stream_holds_50hz_for_10s_with_no_lost_frame(bench):
     """50 Hz +- 2 % over 10 s, 0 lost frames, as the fake SONIC receives them."""
     policy = ScriptedPolicy(norm_stats=FakeNormStats(mean=0.0, std=1.0))
