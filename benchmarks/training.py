@@ -21,7 +21,10 @@ data loading, predictor, condition fusion, DiT, the losses (video loss, noising)
 rest of the forward, backward, optimizer (clip + AdamW + schedule + EMA); and by op class.
 
     python benchmarks/training.py [--json] [--batch 32] [--steps 3] [--episodes 3] [--frames 40]
-                                  [--fast-steps 10] [--profile] [--no-online]
+                                  [--fast-steps 8] [--rounds 3] [--profile] [--no-online] [--compile]
+
+--compile adds compile=true (torch.compile of the predictor, fusion and DiT for the step) to the
+alternating rounds, `steps_per_s_compiled`, with its compile + warm-up time `compile_s`.
 """
 
 from __future__ import annotations
@@ -111,13 +114,21 @@ def step_flops(trainer, it) -> float:
     return float(fc.get_total_flops())
 
 
-def fast_vs_reference(fast_cfg, ref_cfg, steps: int, rounds: int, out: Path) -> dict:
-    """steps/s of the trainer's step, fast and reference, timed in alternating rounds (best round)."""
+def fast_vs_reference(fast_cfg, ref_cfg, steps: int, rounds: int, out: Path, compiled_cfg=None) -> dict:
+    """steps/s of the trainer's step, fast and reference (and compiled), timed in alternating
+    rounds (best round); the compiled trainer's first two steps (the compile) are timed apart."""
     runs = {"fast": make_trainer(fast_cfg, out / "fast"), "reference": make_trainer(ref_cfg, out / "ref")}
-    flops = {}
+    if compiled_cfg is not None:
+        runs["compiled"] = make_trainer(compiled_cfg, out / "compiled")
+    flops, compile_s = {}, None
     for name, (tr, it) in runs.items():
+        t0 = time.perf_counter()
         for _ in range(2):  # warm-up
             tr._train_step(next(it))
+        if name == "compiled":
+            compile_s = time.perf_counter() - t0
+            flops[name] = float("nan")
+            continue
         flops[name] = step_flops(tr, it)
     best = {name: float("inf") for name in runs}
     for _ in range(rounds):
@@ -128,7 +139,7 @@ def fast_vs_reference(fast_cfg, ref_cfg, steps: int, rounds: int, out: Path) -> 
             best[name] = min(best[name], (time.perf_counter() - t0) / steps)
     for tr, _ in runs.values():
         tr.close()
-    return {"s_per_step": best, "flops": flops}
+    return {"s_per_step": best, "flops": flops, "compile_s": compile_s}
 
 
 def profile_step(cfg, steps: int, out: Path) -> tuple[dict, dict]:
@@ -194,6 +205,7 @@ def profile_step(cfg, steps: int, out: Path) -> tuple[dict, dict]:
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         for _ in range(steps):
             timed_step()
+    # (the fast step's attention runs as matmuls + softmax on CPU: its bmm count as matmul here)
     classes = {"matmul (mm/addmm/bmm)": 0.0, "attention (sdpa fwd+bwd)": 0.0, "elementwise, norms, copies": 0.0}
     for ev in prof.key_averages():
         if not ev.key.startswith("aten::"):
@@ -223,6 +235,7 @@ def main() -> int:
     ap.add_argument("--rounds", type=int, default=3, help="alternating rounds (the best round counts)")
     ap.add_argument("--profile", action="store_true", help="print where a step's time goes")
     ap.add_argument("--no-online", action="store_true", help="skip the encoders-online setting")
+    ap.add_argument("--compile", action="store_true", help="also time compile=true (torch.compile; ~45 s cold)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     torch.set_num_threads(args.threads)
@@ -257,7 +270,8 @@ def main() -> int:
         torch.set_num_threads(args.threads)
         fast_cfg = dataclasses.replace(cached_cfg, fast_step=True, ema=True)
         ref_cfg = dataclasses.replace(cached_cfg, fast_step=False, ema=True)
-        fr = fast_vs_reference(fast_cfg, ref_cfg, args.fast_steps, args.rounds, Path(tmp) / "runs")
+        comp_cfg = dataclasses.replace(fast_cfg, compile=True) if args.compile else None
+        fr = fast_vs_reference(fast_cfg, ref_cfg, args.fast_steps, args.rounds, Path(tmp) / "runs", comp_cfg)
         breakdown = classes = None
         if args.profile:
             breakdown, classes = profile_step(fast_cfg, args.fast_steps, Path(tmp) / "prof")
@@ -281,13 +295,19 @@ def main() -> int:
                              ("reference (fast_step=false)", sps_ref, fr["flops"]["reference"], gf_ref)):
         print(f"{name:<28}{s_:>10.2f}{1 / s_:>10.3f}{f_ / 1e9:>12.2f}{g_:>10.1f}{g_ / gflops_peak:>10.0%}")
     print(f"fast / reference: {sps / sps_ref:.2f}x (goal >= 2x); matmul rate here {gflops_peak:.1f} GFLOP/s")
+    sps_comp = None
+    if args.compile:
+        sps_comp = 1.0 / fr["s_per_step"]["compiled"]
+        print(f"compiled (compile=true)       {sps_comp:>8.2f}{1 / sps_comp:>10.3f}   -> {sps_comp / sps_ref:.2f}x the "
+              f"reference, {sps_comp / sps:.2f}x the fast step, after {fr['compile_s']:.0f} s of compile + warm-up")
     if breakdown is not None:
         print("where a step's time goes (ms/step; forward split by module hooks):")
         print(f"{'phase':<36}{'fast':>10}{'reference':>11}")
         for k in breakdown:
             print(f"{k:<36}{breakdown[k]:>10.1f}{ref_breakdown[k]:>11.1f}")
         print(f"{'total':<36}{sum(breakdown.values()):>10.1f}{sum(ref_breakdown.values()):>11.1f}")
-        print("by op class (torch.profiler self CPU time, ms/step):")
+        print("by op class (torch.profiler self CPU time, ms/step; the fast step's attention is bmm + softmax, "
+              "counted as matmul and elementwise):")
         for k in classes:
             print(f"{k:<36}{classes[k]:>10.1f}{ref_classes[k]:>11.1f}")
     ratio = cached_sps / online_sps
@@ -310,6 +330,8 @@ def main() -> int:
             "gflop_per_step_reference": round(fr["flops"]["reference"] / 1e9, 3),
             "achieved_gflops": round(gf, 2), "achieved_gflops_reference": round(gf_ref, 2),
             "matmul_gflops": round(gflops_peak, 2), "fraction_of_matmul": round(gf / gflops_peak, 3),
+            **({"steps_per_s_compiled": round(sps_comp, 3), "compile_s": round(fr["compile_s"], 1)}
+               if sps_comp else {}),
             **({"breakdown_ms": {k: round(v, 2) for k, v in breakdown.items()},
                 "breakdown_ms_reference": {k: round(v, 2) for k, v in ref_breakdown.items()},
                 "op_class_ms": {k: round(v, 2) for k, v in classes.items()},
