@@ -113,6 +113,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--vision-init", default=None, help="an `omega0 train vision` output dir to compare")
     ap.add_argument("--val-share", type=float, default=None)
     ap.add_argument("--no-mlp", action="store_true")
+    ap.add_argument("--mlp-steps", type=int, default=1500)
+    ap.add_argument("--random-linear-only", action="store_true", help="the random-init control without the MLP probe")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     import torch
@@ -138,8 +140,8 @@ def main(argv: list[str] | None = None) -> int:
             for name, init in encoders:
                 X = image_features(frames.images[view], init)
                 preds = {"linear": ridge_predict(X[~held], Y[~held], X[held])}
-                if not args.no_mlp:
-                    preds["mlp"] = mlp_predict(X[~held], Y[~held], X[held])
+                if not args.no_mlp and not (name == "random" and args.random_linear_only):
+                    preds["mlp"] = mlp_predict(X[~held], Y[~held], X[held], steps=args.mlp_steps)
                 per_obj: dict = {}
                 for kind, p in preds.items():
                     scores = r2(p, Y[held]).reshape(len(frames.bodies), 3)
