@@ -59,6 +59,7 @@ BAD_INVOCATIONS = {
     ("train", "vision"): [["--dataset", X, "--out", "{tmp}/v"]],
     ("serve", "policy"): [["--checkpoint", X], ["--checkpoint", "{tmp}"],
                           ["--checkpoint", "{tmp}", "--host", "0.0.0.0"]],
+    ("export", "onnx"): [["--checkpoint", X, "--out", "{tmp}/o"], ["--checkpoint", "{tmp}", "--out", "{tmp}"]],
     ("sim", "tasks"): [],
     ("sim", "fit-controller"): [["--preset", "bogus", "--steps", "1"]],
     ("sim", "collect"): [["--task", "bogus", "--episodes", "1", "--out", "{tmp}/c"]],
