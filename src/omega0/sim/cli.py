@@ -42,6 +42,7 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--every", type=int, default=6, help="keep every n-th control step (default 6)")
     p.add_argument("--action-noise", type=float, default=0.08)
     p.add_argument("--stance-jitter", type=float, default=0.12, help="pick_and_place only")
+    p.add_argument("--keep-failed", action="store_true", help="also keep episodes the expert failed")
     p.add_argument("--out", type=Path, required=True, help="the .npz to write (replaced atomically)")
     p.set_defaults(func=_object_labels)
 
@@ -319,7 +320,8 @@ def _object_labels(args) -> int:
         if args.episodes < 1:
             raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
         frames = labelled_frames(args.task, list(range(args.seed, args.seed + args.episodes)), every=args.every,
-                                 action_noise=args.action_noise, stance_jitter=args.stance_jitter)
+                                 action_noise=args.action_noise, stance_jitter=args.stance_jitter,
+                                 keep_failed=args.keep_failed)
         save_labels(frames, args.out)
     except (ValueError, KeyError) as exc:
         print(f"omega0 sim object-labels: {exc}", file=sys.stderr)

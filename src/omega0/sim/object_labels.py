@@ -50,8 +50,13 @@ def heading_frame_positions(world, bodies: list[str]) -> np.ndarray:
 
 
 def labelled_frames(task: str, seeds: list[int], every: int = 6, action_noise: float = 0.08,
-                    stance_jitter: float = 0.12, progress: bool = True, max_steps: int | None = None) -> LabelledFrames:
-    """Run the expert on each seed and keep every `every`-th frame with its object positions."""
+                    stance_jitter: float = 0.12, progress: bool = True, max_steps: int | None = None,
+                    keep_failed: bool = False) -> LabelledFrames:
+    """Run the expert on each seed and keep every `every`-th frame with its object positions.
+
+    Episodes the expert fails are dropped unless `keep_failed`: in them an object may have fallen and
+    rolled metres away (the apple off the table), targets that would dominate a regression's error. A run
+    capped by `max_steps` cannot finish and is kept."""
     from tqdm import tqdm
 
     from omega0.sim.collect import load_codec, make_env
@@ -70,19 +75,26 @@ def labelled_frames(task: str, seeds: list[int], every: int = 6, action_noise: f
             driver = ExpertDriver(env, seed, codec, action_noise=action_noise,
                                   stance_jitter=stance_jitter if task == "pick_and_place" else 0.0)
             count = [0]
+            kept: dict[str, list] = {"images": [], "positions": []}
 
-            def observe(obs, seed=seed, count=count):
+            def observe(obs, count=count, kept=kept):
                 nonlocal bodies
                 if bodies is None:
                     bodies = object_bodies(env.layout)
                 if count[0] % every == 0:
-                    for v in VIEWS:
-                        images[v].append(np.asarray(obs[v]))
-                    positions.append(heading_frame_positions(env.world, bodies))
-                    frame_seeds.append(seed)
+                    kept["images"].append({v: np.asarray(obs[v]) for v in VIEWS})
+                    kept["positions"].append(heading_frame_positions(env.world, bodies))
                 count[0] += 1
 
-            run_episode(env, seed, driver, max_steps, observe=observe)
+            run = run_episode(env, seed, driver, max_steps, observe=observe)
+            if not (keep_failed or max_steps is not None or (run.stages and all(run.stages))):
+                log.info("labelled_frames: %s seed %d: the expert failed; its frames are dropped", task, seed)
+                continue
+            for frame, pos in zip(kept["images"], kept["positions"], strict=True):
+                for v in VIEWS:
+                    images[v].append(frame[v])
+                positions.append(pos)
+                frame_seeds.append(seed)
     finally:
         env.close()
     if not positions:
