@@ -15,6 +15,7 @@ theme:
 nav:
   - Home: index.md
   - Getting started: getting-started.md
+  - Command-line reference: cli.md
   - The benchmark: benchmark.md
   - Training: training.md
   - The paper's tables: paper-tables.md
