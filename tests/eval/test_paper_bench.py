@@ -213,3 +213,76 @@ def test_data_table_pretrains_then_fine_tunes_and_refuses_leakage(tmp_path):
                         pretrain={"human": (str(human),), "robot": (str(data),)}))
     with pytest.raises(ValueError, match="--pretrain-robot"):
         Bench("data", ("pick_and_place",), tmp_path / "b3", TOY, pretrain={"human": (str(human),)})
+
+
+def _stopping_evaluate(stop_calls=(0,)):
+    """A toy evaluation whose n-th call (in `stop_calls`) has trial 0 stopped by the safety guard."""
+    from omega0.eval.metrics import TrialResult
+
+    calls = []
+
+    def evaluate(ckpt, tasks, trials, seed, d, scale, video, workers):
+        n = len(calls)
+        calls.append(ckpt)
+        res = [TrialResult(t, i, (1, 0, 0)) for t in tasks for i in range(trials)]
+        stops = [{"task": tasks[0], "trial": 0, "reason": "SafetyStop: 10 invalid chunks in a row (non-finite)"}]
+        return res, (stops if n in stop_calls else [])
+
+    return evaluate, calls
+
+
+def test_stopped_trials_are_carried_into_the_table_and_survive_a_resume(tmp_path):
+    """Issue 31: a row whose trials were stopped (safety guard, crash) says so in its table: a
+    "stopped" column, a marked label, the trials listed under the table and in the JSON; the seed's
+    trial_status.csv keeps them, so a resumed call shows the same."""
+    data, out = _synthetic(tmp_path / "ds"), tmp_path / "bench"
+    evaluate, calls = _stopping_evaluate()
+    bench = Bench("main", ("pick_and_place",), out, TOY, datasets=(str(data),), rows=("act", "dp"), evaluate=evaluate,
+                  seeds=(0, 3))
+    table = run_bench(bench)
+    act, dp = table["rows"]
+    assert act["stopped"] == 1 and dp["stopped"] == 0 and dp["stopped_trials"] == []
+    assert act["stopped_trials"] == [{"task": "pick_and_place", "trial": 0, "seed": 0,
+                                      "reason": "SafetyStop: 10 invalid chunks in a row (non-finite)"}]
+    md = markdown(table)
+    assert "| stopped |" in md and "ACT ⚠ stopped trials" in md and "**1 of 2**" in md
+    assert "- ACT: pick_and_place trial 0 (seed 0): SafetyStop" in md and "DP ⚠" not in md
+    with open(out / "rows" / "act" / "seed-0" / "trial_status.csv") as f:
+        assert [r["status"] for r in csv.DictReader(f)] == ["stopped"]
+    with open(out / "rows" / "dp" / "seed-3" / "trial_status.csv") as f:
+        assert [r["status"] for r in csv.DictReader(f)] == ["ok"]
+    assert json.loads((out / "main.json").read_text())["rows"][0]["stopped"] == 1
+    again = Bench("main", ("pick_and_place",), out, TOY, datasets=(str(data),), rows=("act", "dp"), seeds=(0, 3),
+                  evaluate=evaluate)
+    assert run_bench(again) == table and again.done == [] and len(calls) == 4
+    # a table without stops has no such column
+    clean = {**table, "rows": [dp]}
+    assert "stopped" not in markdown(clean) and "⚠" not in markdown(clean)
+
+
+def test_bench_paper_exits_1_on_stopped_trials_unless_allowed(tmp_path, monkeypatch, capsys):
+    from omega0.cli import main
+    from omega0.eval import paper
+
+    def train(cfg, run_dir):
+        ckpt = run_dir / f"step-{cfg.steps:08d}"
+        ckpt.mkdir(parents=True, exist_ok=True)
+        return ckpt
+
+    evaluate, calls = _stopping_evaluate()
+    monkeypatch.setattr(paper, "_train", train)
+    monkeypatch.setattr(paper, "_evaluate", evaluate)
+    monkeypatch.setattr(paper, "ensure_caches", lambda configs, roots: None)
+    data, out = _synthetic(tmp_path / "ds"), tmp_path / "bench"
+    argv = ["bench", "paper", "--table", "main", "--rows", "act,dp", "--tasks", "pick_and_place", "--dataset",
+            str(data), "--trials", "1", "--steps", "2", "--no-video", "--out", str(out)]
+    assert main(argv) == 1
+    text = capsys.readouterr()
+    assert "ACT ⚠ stopped trials" in text.out
+    assert "trials stopped, not failed, in 1 row(s): ACT: 1 of 1" in text.err and "--allow-stops" in text.err
+    assert main([*argv, "--allow-stops"]) == 0  # resumed: the stops are read back from trial_status.csv
+    assert "ACT: 1 of 1" in capsys.readouterr().err and len(calls) == 2
+    clean = tmp_path / "clean"
+    evaluate2, _ = _stopping_evaluate(stop_calls=())
+    monkeypatch.setattr(paper, "_evaluate", evaluate2)
+    assert main([*argv[:-1], str(clean)]) == 0 and "stopped" not in capsys.readouterr().err

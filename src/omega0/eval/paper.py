@@ -13,13 +13,20 @@ rollouts are deterministic), and the table says so.
 
     DIR/data/<task>/                  demonstrations (`omega0 sim collect`), unless --dataset
     DIR/runs/<hash>/                  one training run per distinct configuration
-    DIR/rows/<row>/seed-<s>/          trials.csv, report.json, videos/<task>.mp4 (first seed)
+    DIR/rows/<row>/seed-<s>/          trials.csv, trial_status.csv, report.json, videos/<task>.mp4
+                                      (first seed)
     DIR/rows/<row>/trials.csv         every trial of the row (trial = seed index x trials + i)
     DIR/<table>.md, <table>.json      the table: rows x (SR [95 % CI], score, progress, the held-out
                                       validation of the row's checkpoint), best in bold, the
                                       paper's numbers beside them
     DIR/<table>_trials.csv            row,task,trial,stage,completed
     DIR/plots/<table>_<metric>.png    per-task bars, one per row
+
+Stopped trials: a trial the runtime's safety guard stopped or that crashed (see `omega0 eval
+rollout`) is recorded in the seed's trial_status.csv and carried into the table: the row's
+"stopped" column counts them, <table>.json lists them per row (`stopped_trials`), a note under the
+table names them, and the command exits 1 unless `--allow-stops` is given (the table is still
+written and printed).
 
 Resumable: data, finished training runs and finished evaluations are reused; a training run
 that was stopped resumes from its newest checkpoint. Nothing is deleted. `--rows act,dp` runs
@@ -51,6 +58,7 @@ import io
 import json
 import logging
 import math
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from functools import partial
@@ -224,13 +232,42 @@ def _train(cfg, run_dir: Path) -> Path:
 
 
 def _evaluate(checkpoint: Path, tasks: tuple[str, ...], trials: int, seed: int, out: Path, scale: Scale,
-              video: bool, workers: int) -> list:
+              video: bool, workers: int) -> tuple[list, list[dict]]:
+    """The trials, and those the safety guard stopped or that crashed ({"task", "trial", "reason"})."""
     from omega0.eval.rollout import RolloutConfig, run_trials
 
     cfg = RolloutConfig(policy="checkpoint", tasks=tasks, trials=trials, seed=seed, checkpoint=str(checkpoint),
                         out=str(out), max_steps=scale.max_steps, video=video)
-    results, _ = run_trials(cfg, progress=False, workers=workers)
-    return results
+    results, extras = run_trials(cfg, progress=False, workers=workers)
+    stopped = [{"task": task, "trial": trial, "reason": reason}
+               for task, ex in extras.items() for trial, reason in ex["stopped"]]
+    return results, stopped
+
+
+STATUS_FILE = "trial_status.csv"
+
+
+def write_trial_status(path: Path, results, stopped: list[dict]) -> None:
+    """task,trial,status,reason (ok | stopped), as `omega0 eval rollout` writes it."""
+    from omega0.fileio import atomic_write_text
+
+    why = {(s["task"], int(s["trial"])): s["reason"] for s in stopped}
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(("task", "trial", "status", "reason"))
+    for r in results:
+        reason = why.get((r.task, r.trial))
+        w.writerow((r.task, r.trial, "ok" if reason is None else "stopped", reason or ""))
+    atomic_write_text(path, buf.getvalue())
+
+
+def read_stopped(path: Path) -> list[dict]:
+    """The stopped trials of a trial_status.csv ([] when there is none: an evaluation that predates it)."""
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        return [{"task": r["task"], "trial": int(r["trial"]), "reason": r["reason"]}
+                for r in csv.DictReader(f) if r.get("status") != "ok"]
 
 
 # ------------------------------------------------------------------------------ the run
@@ -342,12 +379,13 @@ def run_bench(bench: Bench) -> dict:
     if bench.train is None and any(_latest(out / "runs" / h)[1] < cfg.steps for _, cfg, h, _ in rows):
         ensure_caches([cfg for row, cfg, h, first in rows if row.policy == "omega0" and first == row.key], roots)
     checkpoints: dict[str, Path] = {}
-    evaluated: dict[str, list] = {}  # a checkpoint's trials on a seed, for rows that share the model
+    evaluated: dict[str, tuple[list, list]] = {}  # a checkpoint's (trials, stops) on a seed, for rows sharing it
     for label, ckpt in bench.given:  # evaluated by the same protocol, never trained here
         key = "given_" + "".join(c if c.isascii() and c.isalnum() else "_" for c in label.lower())
         rows.append((Row(key, f"{label} (given checkpoint)", checkpoint=ckpt), None, f"given:{ckpt}", key))
         checkpoints[f"given:{ckpt}"] = Path(ckpt)
     results_by_row: dict[str, list] = {}
+    stops_by_row: dict[str, list[dict]] = {}
     validation: dict[str, dict | None] = {}
     for row, cfg, h, _first in rows:
         if h not in checkpoints:
@@ -364,7 +402,7 @@ def run_bench(bench: Bench) -> dict:
             checkpoints[h] = ckpt
         ckpt = checkpoints[h]
         validation[row.key] = held_out_validation(ckpt)
-        trials = []
+        trials, stops = [], []
         for k, seed in enumerate(bench.seeds):
             d = out / "rows" / row.key / f"seed-{seed}"
             marker = d / "done.json"
@@ -373,21 +411,26 @@ def run_bench(bench: Bench) -> dict:
             if marker.is_file() and json.loads(marker.read_text()) == want:
                 from omega0.eval.metrics import read_trials_csv
 
-                res = read_trials_csv(d / "trials.csv")
+                res, stopped = read_trials_csv(d / "trials.csv"), read_stopped(d / STATUS_FILE)
             elif same in evaluated:  # the same checkpoint, tasks and seed: a deterministic rollout's same trials
-                res = evaluated[same]
+                res, stopped = evaluated[same]
             else:
                 d.mkdir(parents=True, exist_ok=True)
                 res = evaluate(ckpt, bench.tasks, s.trials, seed, d, s, bench.video and k == 0, bench.workers)
+                res, stopped = res if isinstance(res, tuple) else (res, [])  # (trials, stops) or the trials
                 write_trials_csv(d / "trials.csv", res)
+                write_trial_status(d / STATUS_FILE, res, stopped)
                 atomic_write_json(d / "report.json", score_trials(res), indent=2)
                 atomic_write_json(marker, want, indent=2)
                 bench.done.append(("evaluate", row.key, seed))
-            evaluated[same] = res
+            evaluated[same] = (res, stopped)
             trials += [TrialResult(r.task, k * s.trials + r.trial, tuple(r.completed)) for r in res]
+            stops += [{"task": x["task"], "trial": k * s.trials + int(x["trial"]), "seed": seed,
+                       "reason": x["reason"]} for x in stopped]
         write_trials_csv(out / "rows" / row.key / "trials.csv", trials)
         results_by_row[row.key] = trials
-    table = build_table(bench, rows, results_by_row, validation)
+        stops_by_row[row.key] = stops
+    table = build_table(bench, rows, results_by_row, validation, stops_by_row)
     write_outputs(bench, table, results_by_row)
     return table
 
@@ -451,8 +494,9 @@ def held_out_validation(checkpoint: Path) -> dict | None:
     return {k: float(v) for k, v in val.items()} if val else None
 
 
-def build_table(bench: Bench, rows, results_by_row, validation=None) -> dict:
-    """validation: row key -> its checkpoint's held-out metrics (held_out_validation), or None."""
+def build_table(bench: Bench, rows, results_by_row, validation=None, stops_by_row=None) -> dict:
+    """validation: row key -> its checkpoint's held-out metrics (held_out_validation), or None;
+    stops_by_row: row key -> its stopped trials ({"task", "trial", "seed", "reason"})."""
     from omega0.eval.metrics import score_trials
 
     out_rows = []
@@ -467,6 +511,8 @@ def build_table(bench: Bench, rows, results_by_row, validation=None) -> dict:
             "score": rep["overall"]["score"], "score_max": rep["overall"]["score_max"],
             "progress": rep["overall"]["progress"], "tasks": rep["tasks"], "paper": row.paper,
             "val": (validation or {}).get(row.key),
+            "stopped": len((stops_by_row or {}).get(row.key, [])),
+            "stopped_trials": list((stops_by_row or {}).get(row.key, [])),
         })
     return {"table": bench.table, "tasks": list(bench.tasks), "seeds": list(bench.seeds),
             "scale": dataclasses.asdict(bench.scale), "rows": out_rows}
@@ -490,16 +536,22 @@ def markdown(table: dict) -> str:
             return "–"
         return f"**{v:.3f}**" if v == best_val[k] else f"{v:.3f}"
 
+    any_stops = any(r.get("stopped") for r in rows)
     lines = [f"| variant | SR (%) [95 % CI] | score (of {rows[0]['score_max']}) | progress (%) "
-             + "".join(f"| {name} " for _, name, _ in val_cols) + "| paper: SR / score (of 41) / progress |",
-             "|---|---:|---:|---:|" + "---:|" * len(val_cols) + "---:|"]
+             + "".join(f"| {name} " for _, name, _ in val_cols) + ("| stopped " if any_stops else "")
+             + "| paper: SR / score (of 41) / progress |",
+             "|---|---:|---:|---:|" + "---:|" * len(val_cols) + ("---:|" if any_stops else "") + "---:|"]
     for r in rows:
         lo, hi = r["sr_ci95"]
         label = r["label"] + (f" (same model as {r['same_model_as']})" if r["same_model_as"] else "")
+        stop_cell = ""
+        if any_stops:
+            label += " ⚠ stopped trials" if r.get("stopped") else ""
+            stop_cell = f"| **{r['stopped']} of {r['trials']}** " if r.get("stopped") else "| 0 "
         paper = " / ".join(f"{v:g}" for v in r["paper"]) if r["paper"] else "–"
         lines.append(f"| {label} | {cell(r, 'success_rate', '.1f')} [{lo:.0f}–{hi:.0f}] | {cell(r, 'score', '.2f')} "
                      f"| {cell(r, 'progress', '.1f')} " + "".join(f"| {val_cell(r, k)} " for k, _, _ in val_cols)
-                     + f"| {paper} |")
+                     + stop_cell + f"| {paper} |")
     s = table["scale"]
     lines += ["", f"Tasks: {', '.join(table['tasks'])}; {s['trials']} trials per task and seed, seeds "
                   f"{', '.join(map(str, table['seeds']))}; preset {s['preset']}, {s['steps']} training steps at "
@@ -511,6 +563,13 @@ def markdown(table: dict) -> str:
         lines += ["", "Held-out columns: the trainer's last validation of the row's checkpoint on the datasets' "
                       "held-out episodes (normalized action units, lower is better): "
                   + "; ".join(what for _, _, what in val_cols) + "."]
+    if any_stops:
+        lines += ["", "⚠ Rows marked \"stopped trials\" had trials that the runtime's safety guard stopped or that "
+                      "crashed (e.g. non-finite actions from a checkpoint with NaN weights): those trials count as "
+                      "failures above but do not measure the policy's skill; see each seed's trial_status.csv."]
+        for r in rows:
+            for x in r.get("stopped_trials") or []:
+                lines.append(f"- {r['label']}: {x['task']} trial {x['trial']} (seed {x['seed']}): {x['reason']}")
     given = [r for r in rows if r.get("checkpoint")]
     if given:
         lines += ["", "Rows marked (given checkpoint) were evaluated as they are: trained elsewhere, by another recipe "
@@ -586,6 +645,8 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--max-steps", type=int, default=None, help="cap on control steps per trial")
     p.add_argument("--no-video", action="store_true")
     p.add_argument("--workers", type=int, default=1, help="processes for collection and rollouts")
+    p.add_argument("--allow-stops", action="store_true",
+                   help="exit 0 even when trials were stopped by the safety guard or crashed (default: exit 1)")
     p.add_argument("--out", required=True, help="output directory (reused: a second run continues the first)")
     p.set_defaults(func=_main)
 
@@ -630,4 +691,13 @@ def _main(args) -> int:
                             if v})
     table = run_bench(bench)
     print(markdown(table))
+    stopped = [(r["label"], r["stopped"], r["trials"]) for r in table["rows"] if r.get("stopped")]
+    if stopped:
+        print(f"omega0 bench paper: trials stopped, not failed, in {len(stopped)} row(s): "
+              + "; ".join(f"{label}: {n} of {total}" for label, n, total in stopped)
+              + f"; these do not measure the policy's skill (see {bench.out}/{bench.table}.md and the rows' "
+              "trial_status.csv)" + ("" if args.allow_stops else "; exiting 1 (--allow-stops to accept)"),
+              file=sys.stderr)
+        if not args.allow_stops:
+            return 1
     return 0
