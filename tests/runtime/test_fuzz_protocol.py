@@ -166,7 +166,7 @@ def test_msgpack_structures_without_array_markers_round_trip(tree):
     except ProtocolError:
         return
     if ARRAY_MARKER not in repr(tree):
-        assert out == msgpack.unpackb(data, raw=False)
+        assert repr(out) == repr(msgpack.unpackb(data, raw=False))  # repr: NaN == NaN
 
 
 @pytest.fixture(scope="module")
