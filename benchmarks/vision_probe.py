@@ -9,10 +9,10 @@ seeds are split as `omega0 train vision --labels` splits them (the last `--val-s
 default: the share recorded in DIR/vision_ssl.json, are held out), so an encoder trained on the
 same files never saw the probe's test layouts. On the frozen encoder's image tokens, flattened:
 
-- linear probe: ridge regression (its regularization by 5-fold CV on the fitting frames);
+- linear probe: ridge regression (its regularization by 5-fold CV on the fitting frames, folds by layout);
 - MLP probe: one hidden layer of 256, Adam, trained on the fitting frames only.
 
-R² is per object coordinate on the held-out frames; an object's R² is the mean of its x, y, z.
+R² is per object on the held-out frames, its x, y and z pooled (1 - SSE / SST summed over the three).
 Encoders: the `sim` preset's random init, and with --vision-init an `omega0 train vision` output.
 
 JSON keys: results[encoder][task/view] = {linear_r2, mlp_r2, per_object: {body: {linear, mlp}}},
@@ -52,13 +52,17 @@ def image_features(images: np.ndarray, vision_init: str | None) -> np.ndarray:
     return F.reshape(len(F), -1)
 
 
-def r2(pred: np.ndarray, y: np.ndarray) -> np.ndarray:
-    var = ((y - y.mean(0)) ** 2).sum(0)
-    return np.where(var > 1e-8, 1.0 - ((pred - y) ** 2).sum(0) / np.maximum(var, 1e-12), np.nan)
+def object_r2(pred: np.ndarray, y: np.ndarray, objects: int) -> np.ndarray:
+    """(objects,) R² of each object's position, its x, y, z pooled (1 - SSE / SST over the three): a
+    coordinate that barely moves (a table's height below the pelvis) neither dominates nor vanishes."""
+    sse = ((pred - y) ** 2).sum(0).reshape(objects, 3).sum(1)
+    sst = ((y - y.mean(0)) ** 2).sum(0).reshape(objects, 3).sum(1)
+    return np.where(sst > 1e-8, 1.0 - sse / np.maximum(sst, 1e-12), np.nan)
 
 
-def ridge_predict(Xf, Yf, Xt, alphas=(1e-1, 1, 10, 1e2, 1e3, 1e4)) -> np.ndarray:
-    """Ridge in the dual (features outnumber frames), alpha by 5-fold CV on the fitting frames."""
+def ridge_predict(Xf, Yf, Xt, groups, alphas=(1, 10, 1e2, 1e3, 1e4, 1e5)) -> np.ndarray:
+    """Ridge in the dual (features outnumber frames), alpha by 5-fold CV on the fitting frames, the folds
+    split by layout (`groups`: the seeds), so that no fold scores frames of a layout it was fitted on."""
     mu, sd = Xf.mean(0), Xf.std(0) + 1e-8
     A, B = (Xf - mu) / sd, (Xt - mu) / sd
     ym = Yf.mean(0)
@@ -68,7 +72,8 @@ def ridge_predict(Xf, Yf, Xt, alphas=(1e-1, 1, 10, 1e2, 1e3, 1e4)) -> np.ndarray
         return A[idx_fit].T @ np.linalg.solve(K + alpha * np.eye(len(idx_fit)), Yf[idx_fit] - ym)
 
     n = len(A)
-    folds = np.array_split(np.random.default_rng(0).permutation(n), 5)
+    uniq = np.random.default_rng(0).permutation(np.unique(groups))
+    folds = [np.flatnonzero(np.isin(groups, g)) for g in np.array_split(uniq, 5)]
     best, best_err = alphas[0], np.inf
     for a in alphas:
         err = sum(float(((A[f] @ fit(np.setdiff1d(np.arange(n), f), a) + ym - Yf[f]) ** 2).sum()) for f in folds)
@@ -114,6 +119,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--val-share", type=float, default=None)
     ap.add_argument("--no-mlp", action="store_true")
     ap.add_argument("--mlp-steps", type=int, default=1500)
+    ap.add_argument("--max-fit", type=int, default=2000,
+                    help="fit each probe on at most this many of the fitting frames (evenly spaced; the dual ridge "
+                         "solves an n x n system per fold and alpha)")
     ap.add_argument("--random-linear-only", action="store_true", help="the random-init control without the MLP probe")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
@@ -136,17 +144,19 @@ def main(argv: list[str] | None = None) -> int:
         Y = frames.positions.reshape(len(frames.positions), -1).astype(np.float64)
         for view in (v for v in (IMAGE_EGO, IMAGE_EXO) if v in frames.images):
             key = f"{frames.task}/{view.rsplit('.', 1)[-1]}"
-            report["frames"][key] = {"fit": int((~held).sum()), "held_out": int(held.sum())}
+            report["frames"][key] = {"fit": int(min(args.max_fit, (~held).sum())), "held_out": int(held.sum())}
             for name, init in encoders:
                 X = image_features(frames.images[view], init)
-                preds = {"linear": ridge_predict(X[~held], Y[~held], X[held])}
+                fit = np.flatnonzero(~held)
+                fit = fit[np.linspace(0, len(fit) - 1, min(args.max_fit, len(fit))).astype(int)]
+                preds = {"linear": ridge_predict(X[fit], Y[fit], X[held], frames.seeds[fit])}
                 if not args.no_mlp and not (name == "random" and args.random_linear_only):
-                    preds["mlp"] = mlp_predict(X[~held], Y[~held], X[held], steps=args.mlp_steps)
+                    preds["mlp"] = mlp_predict(X[fit], Y[fit], X[held], steps=args.mlp_steps)
                 per_obj: dict = {}
                 for kind, p in preds.items():
-                    scores = r2(p, Y[held]).reshape(len(frames.bodies), 3)
-                    for b, s in zip(frames.bodies, scores, strict=True):
-                        per_obj.setdefault(b, {})[kind] = float(np.nanmean(s)) if np.any(np.isfinite(s)) else None
+                    scores = object_r2(p, Y[held], len(frames.bodies))
+                    for b, v in zip(frames.bodies, scores, strict=True):
+                        per_obj.setdefault(b, {})[kind] = float(v) if np.isfinite(v) else None
                 row = {f"{k}_r2": float(np.nanmean([v[k] for v in per_obj.values() if v[k] is not None]))
                        for k in preds}
                 row["per_object"] = per_obj

@@ -22,7 +22,7 @@ object's position in the robot's heading frame from the encoder's flattened toke
 linear read-out of the flattened tokens is what `benchmarks/vision_probe.py` measures, and the
 policy's predictor attends to those same tokens. SIMPLIFICATION: this privileged supervision
 stands in for what V-JEPA 2's pretraining at scale gives a real encoder; the labels are never a
-policy input. The held-out seeds' R² of each head is written to vision_ssl.json.
+policy input. The held-out seeds' R² of each head (per object, x, y, z pooled; averaged) is written to vision_ssl.json.
 
     omega0 train vision --dataset DATA [--dataset ...] [--labels FRAMES.npz ...] --out DIR [--steps 3000]
 """
@@ -146,9 +146,11 @@ class LocalizationTask:
             tok = encoder.backbone(pixel_values_videos=encoder.pixels(torch.from_numpy(self.val_images[i:i + 128])))
             preds.append(self.head(tok.last_hidden_state).numpy() * self.std + self.mean)
         pred, y = np.concatenate(preds), self.val_targets
-        var = ((y - y.mean(0)) ** 2).sum(0)
-        keep = var > 1e-8  # a target that never moves on these seeds has no R²
-        return float(np.mean(1.0 - ((pred - y) ** 2).sum(0)[keep] / var[keep]))
+        # per object, x, y, z pooled (a coordinate that barely moves neither dominates nor vanishes)
+        sse = ((pred - y) ** 2).sum(0).reshape(-1, 3).sum(1)
+        sst = ((y - y.mean(0)) ** 2).sum(0).reshape(-1, 3).sum(1)
+        keep = sst > 1e-8  # an object that never moves on these seeds has no R²
+        return float(np.mean(1.0 - sse[keep] / sst[keep]))
 
 
 def localization_loss(encoder, tasks: list[LocalizationTask], step: int, batch_size: int,
