@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 
 # Exceptions that mean the user's input is wrong (matched by class name anywhere in the MRO, so
 # that no heavy module is imported to name them): bad values and names, files that are missing,
@@ -39,3 +40,19 @@ def add_group(subparsers, name: str, help_text: str) -> tuple[argparse.ArgumentP
     parser = subparsers.add_parser(name, help=help_text, description=help_text)
     parser.set_defaults(_parser=parser, func=None)
     return parser, parser.add_subparsers(dest=f"{name}_command", metavar="SUBCOMMAND")
+
+
+def bounded(kind, lo=None, hi=None):
+    """An argparse type: `kind` (int or float) within [lo, hi] and finite, else a one-line error."""
+
+    def parse(text: str):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {'an integer' if kind is int else 'a number'}") from None
+        if (kind is float and not math.isfinite(v)) or (lo is not None and v < lo) or (hi is not None and v > hi):
+            span = f"[{lo if lo is not None else '-inf'}, {hi if hi is not None else 'inf'}]"
+            raise argparse.ArgumentTypeError(f"{text} is not a finite value in {span}")
+        return v
+
+    return parse

@@ -247,20 +247,6 @@ def _evaluate(checkpoint: Path, tasks: tuple[str, ...], trials: int, seed: int, 
 STATUS_FILE = "trial_status.csv"
 
 
-def write_trial_status(path: Path, results, stopped: list[dict]) -> None:
-    """task,trial,status,reason (ok | stopped), as `omega0 eval rollout` writes it."""
-    from omega0.fileio import atomic_write_text
-
-    why = {(s["task"], int(s["trial"])): s["reason"] for s in stopped}
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(("task", "trial", "status", "reason"))
-    for r in results:
-        reason = why.get((r.task, r.trial))
-        w.writerow((r.task, r.trial, "ok" if reason is None else "stopped", reason or ""))
-    atomic_write_text(path, buf.getvalue())
-
-
 def read_stopped(path: Path) -> list[dict]:
     """The stopped trials of a trial_status.csv ([] when there is none: an evaluation that predates it)."""
     if not path.is_file():
@@ -419,6 +405,8 @@ def run_bench(bench: Bench) -> dict:
                 res = evaluate(ckpt, bench.tasks, s.trials, seed, d, s, bench.video and k == 0, bench.workers)
                 res, stopped = res if isinstance(res, tuple) else (res, [])  # (trials, stops) or the trials
                 write_trials_csv(d / "trials.csv", res)
+                from omega0.eval.rollout import write_trial_status
+
                 write_trial_status(d / STATUS_FILE, res, stopped)
                 atomic_write_json(d / "report.json", score_trials(res), indent=2)
                 atomic_write_json(marker, want, indent=2)

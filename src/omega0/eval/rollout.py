@@ -454,19 +454,9 @@ def stop_summary(report: dict) -> str | None:
 
 def _write_trial_status(out: Path, results, stopped: list[dict]) -> None:
     """trial_status.csv (task,trial,status,reason: ok | stopped) and a section in report.md."""
-    import csv
-    import io
-
     from omega0.fileio import atomic_write_text
 
-    why = {(s["task"], s["trial"]): s["reason"] for s in stopped}
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(("task", "trial", "status", "reason"))
-    for r in results:
-        reason = why.get((r.task, r.trial))
-        w.writerow((r.task, r.trial, "ok" if reason is None else "stopped", reason or ""))
-    atomic_write_text(out / "trial_status.csv", buf.getvalue())
+    write_trial_status(out / "trial_status.csv", results, stopped)
     if stopped:
         md = out / "report.md"
         lines = ["", "## Trials stopped, not failed", "",
@@ -474,6 +464,23 @@ def _write_trial_status(out: Path, results, stopped: list[dict]) -> None:
                  "policy's skill, and the rates above count them as failures only for lack of anything better.", ""]
         lines += [f"- {s['task']} trial {s['trial']}: {s['reason']}" for s in stopped]
         atomic_write_text(md, md.read_text() + "\n".join(lines) + "\n")
+
+
+def write_trial_status(path: Path, results, stopped: list[dict]) -> None:
+    """task,trial,status,reason (ok | stopped) for each trial, written atomically."""
+    import csv
+    import io
+
+    from omega0.fileio import atomic_write_text
+
+    why = {(s["task"], int(s["trial"])): s["reason"] for s in stopped}
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(("task", "trial", "status", "reason"))
+    for r in results:
+        reason = why.get((r.task, r.trial))
+        w.writerow((r.task, r.trial, "ok" if reason is None else "stopped", reason or ""))
+    atomic_write_text(path, buf.getvalue())
 
 
 def shipped_checkpoint() -> Path:

@@ -2,35 +2,17 @@
 
 from __future__ import annotations
 
-import argparse
 import logging
-import math
 import os
 import sys
 from pathlib import Path
 
-from omega0.cli_support import UsageError, add_group
+from omega0.cli_support import UsageError, add_group, bounded
 
 logger = logging.getLogger(__name__)
 
 
 KEY_ENV = "OMEGA0_API_KEY"
-
-
-def bounded(kind, lo=None, hi=None):
-    """An argparse type: `kind` (int or float) within [lo, hi], finite; otherwise a one-line error."""
-
-    def parse(text: str):
-        try:
-            v = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not {'an integer' if kind is int else 'a number'}") from None
-        if (kind is float and not math.isfinite(v)) or (lo is not None and v < lo) or (hi is not None and v > hi):
-            span = f"[{lo if lo is not None else '-inf'}, {hi if hi is not None else 'inf'}]"
-            raise argparse.ArgumentTypeError(f"{text} is not a finite value in {span}")
-        return v
-
-    return parse
 
 
 def register(subparsers, name: str, help_text: str) -> None:

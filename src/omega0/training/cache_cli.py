@@ -7,8 +7,7 @@ import logging
 import sys
 from pathlib import Path
 
-from omega0.cli_support import UsageError, add_group, error_line
-from omega0.data.cli import bounded
+from omega0.cli_support import UsageError, add_group, bounded, error_line
 
 
 def register(subparsers, name: str, help_text: str) -> None:
