@@ -287,3 +287,17 @@ def evaluate(policy, batches: Iterable[Mapping], *, seed: int = 0, timesteps: Se
     finally:
         policy.train(was_training)
     return aggregate(res)
+
+
+def sampled_action_mse(policy, batch) -> float:
+    """MSE (normalized units, valid frames) of DDIM-sampled chunks against the data's chunks.
+
+    sample_actions takes the batch as it is (normalized state, cached features or raw views), as
+    compute_loss does.
+    """
+    pred = policy.sample_actions(batch)  # (B, H, 66) normalized
+    target = batch[ACTION].to(pred.device).float()
+    valid = ~batch["action_is_pad"].to(pred.device).bool() if "action_is_pad" in batch else torch.ones(
+        target.shape[:2], dtype=torch.bool, device=pred.device)
+    err = ((pred - target) ** 2).mean(-1)  # (B, H)
+    return float((err * valid).sum() / valid.sum().clamp(min=1))

@@ -28,7 +28,6 @@ choice for its task. Any other form is a ValueError.
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 from collections.abc import Mapping
@@ -43,6 +42,8 @@ from omega0.data.keys import ACTION, STATE, TASK, VIEW_KEYS, VIEW_NAMES
 from omega0.embodiment import check_norm_stats, get_embodiment
 from omega0.errors import CheckpointError
 from omega0.fileio import atomic_write, atomic_write_json
+from omega0.models.baselines import load_baseline
+from omega0.models.checkpoint_dir import CONFIG, NORM_STATS, WEIGHTS, read_checkpoint_config
 from omega0.models.config import Omega0Config
 from omega0.models.diffusion import NoiseSchedule, prefix_mask, sample_rtc_prefix, x0_loss
 from omega0.models.dit import ActionDiT, ConditionFusion, StateEncoder
@@ -51,7 +52,6 @@ from omega0.models.predictor import VIEW_INDEX, JointPredictor, PredictorShapes
 
 log = logging.getLogger(__name__)
 
-WEIGHTS, CONFIG, NORM_STATS = "model.safetensors", "config.json", "norm_stats.json"
 FORMAT = "omega0-policy"
 FORMAT_VERSION = 1
 FEATURE_KEYS = ("features.image", "features.text", "features.text_mask", "features.vlm")
@@ -62,17 +62,6 @@ def _norm_stats_class():
     from omega0.data.normalize import NormStats  # imported when a checkpoint's norm stats are read
 
     return NormStats
-
-
-def read_checkpoint_config(directory: Path, kind: str) -> dict:
-    """The parsed config.json of a checkpoint directory that must hold config, weights and norm stats."""
-    for name in (CONFIG, WEIGHTS, NORM_STATS):
-        if not (directory / name).is_file():
-            raise CheckpointError(f"{directory}: {kind} checkpoint is missing {name!r}")
-    try:
-        return json.loads((directory / CONFIG).read_text())
-    except json.JSONDecodeError as exc:
-        raise CheckpointError(f"{directory / CONFIG}: not valid JSON: {exc}") from exc
 
 
 class Omega0Policy(nn.Module):
@@ -344,9 +333,7 @@ class Omega0Policy(nn.Module):
         d = Path(directory)
         meta = read_checkpoint_config(d, "policy")
         if cls is Omega0Policy and isinstance(meta, dict) and meta.get("format") == "omega0-baseline":
-            from omega0.models.baselines import load_baseline  # ACT / Diffusion Policy, same directory layout
-
-            return load_baseline(d, map_location=map_location)
+            return load_baseline(d, map_location=map_location)  # ACT / Diffusion Policy, same directory layout
         if meta.get("format") != FORMAT or meta.get("version") != FORMAT_VERSION:
             raise CheckpointError(f"{d / CONFIG}: not an {FORMAT} v{FORMAT_VERSION} config "
                                   f"(format={meta.get('format')!r}, version={meta.get('version')!r})")

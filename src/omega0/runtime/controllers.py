@@ -56,12 +56,13 @@ import numpy as np
 from omega0.data.rotations import quat_to_matrix, quat_to_rot6d
 from omega0.embodiment import HAND_COMMAND_DIM, LATENT_DIM, get_embodiment
 from omega0.runtime.safety import SafetyStop
-from omega0.runtime.sonic_safety import (
+from omega0.runtime.sonic_safety import (  # noqa: F401 (LatentResampler re-exported)
     SONIC_KD,
     SONIC_KP,
     SONIC_RAMP_S,
     SONIC_TOKEN_BOUND,
     FeedConfig,
+    LatentResampler,
     MotorCommand,
     SonicDecoderLoop,
     TokenFeed,
@@ -165,38 +166,6 @@ class SonicConfig:
     def feed_config(self) -> FeedConfig:
         return FeedConfig(policy_fps=self.policy_fps, decoder_fps=self.decoder_fps, resample=self.resample,
                           token_bound=self.token_bound, timeout_s=self.token_timeout_s)
-
-
-class LatentResampler:
-    """Streams 30 Hz latents out as 50 Hz decoder ticks (causal)."""
-
-    def __init__(self, src_fps: float, dst_fps: float, mode: str = "linear") -> None:
-        self.src_fps, self.dst_fps, self.mode = float(src_fps), float(dst_fps), mode
-        self.reset()
-
-    def reset(self) -> None:
-        self._step = 0  # policy steps consumed
-        self._tick = 0  # decoder ticks emitted
-        self._prev: np.ndarray | None = None
-
-    def push(self, latent: np.ndarray) -> list[np.ndarray]:
-        """The decoder ticks that fall in this policy step, with their latents."""
-        latent = np.asarray(latent, dtype=np.float64)
-        prev = latent if self._prev is None else self._prev
-        n = self._step
-        out = []
-        # tick k lives at k/dst; this step covers [n/src, (n+1)/src); exact integer comparison
-        while self._tick * self.src_fps < (n + 1) * self.dst_fps - 1e-9:
-            if self.mode == "hold":
-                out.append(latent.copy())
-            else:
-                frac = (self._tick / self.dst_fps) * self.src_fps - n + 1.0 / (self.dst_fps / self.src_fps)
-                frac = min(max(frac, 0.0), 1.0)  # reaches the new latent at the step's last tick
-                out.append(prev + frac * (latent - prev))
-            self._tick += 1
-        self._step += 1
-        self._prev = latent
-        return out
 
 
 @dataclass

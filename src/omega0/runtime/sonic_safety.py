@@ -82,12 +82,42 @@ class FeedConfig:
 NEW, HOLD, STALE, TIMEOUT, EMPTY = "new", "hold", "stale", "timeout", "empty"
 
 
+class LatentResampler:
+    """Streams 30 Hz latents out as 50 Hz decoder ticks (causal)."""
+
+    def __init__(self, src_fps: float, dst_fps: float, mode: str = "linear") -> None:
+        self.src_fps, self.dst_fps, self.mode = float(src_fps), float(dst_fps), mode
+        self.reset()
+
+    def reset(self) -> None:
+        self._step = 0  # policy steps consumed
+        self._tick = 0  # decoder ticks emitted
+        self._prev: np.ndarray | None = None
+
+    def push(self, latent: np.ndarray) -> list[np.ndarray]:
+        """The decoder ticks that fall in this policy step, with their latents."""
+        latent = np.asarray(latent, dtype=np.float64)
+        prev = latent if self._prev is None else self._prev
+        n = self._step
+        out = []
+        # tick k lives at k/dst; this step covers [n/src, (n+1)/src); exact integer comparison
+        while self._tick * self.src_fps < (n + 1) * self.dst_fps - 1e-9:
+            if self.mode == "hold":
+                out.append(latent.copy())
+            else:
+                frac = (self._tick / self.dst_fps) * self.src_fps - n + 1.0 / (self.dst_fps / self.src_fps)
+                frac = min(max(frac, 0.0), 1.0)  # reaches the new latent at the step's last tick
+                out.append(prev + frac * (latent - prev))
+            self._tick += 1
+        self._step += 1
+        self._prev = latent
+        return out
+
+
 class TokenFeed:
     """Thread-safe hand-over of latents from the policy loop to a 50 Hz consumer."""
 
     def __init__(self, config: FeedConfig | None = None, clock: Callable[[], float] = time.monotonic) -> None:
-        from omega0.runtime.controllers import LatentResampler
-
         self.config = config or FeedConfig()
         self.clock = clock
         self._resampler = LatentResampler(self.config.policy_fps, self.config.decoder_fps, self.config.resample)

@@ -292,7 +292,7 @@ def _task_images(args: argparse.Namespace) -> int:
     from omega0.fileio import atomic_write
     from omega0.registry import unknown_name
     from omega0.sim.collect import load_codec
-    from omega0.sim.render import task_contact_sheet
+    from omega0.sim.preview import task_contact_sheet
     from omega0.sim.tasks import TASKS
 
     tasks = sorted(TASKS) if args.tasks == "all" else [t for t in args.tasks.split(",") if t]

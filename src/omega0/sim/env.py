@@ -262,7 +262,7 @@ class HouseholdEnv:
         state = self.world.robot_state()
         if not self.privileged_objects:
             return state
-        from omega0.sim.object_labels import heading_frame_positions, object_bodies
+        from omega0.sim.object_poses import heading_frame_positions, object_bodies
 
         bodies = object_bodies(self.layout)[: self.privileged_objects]
         extra = np.zeros((self.privileged_objects, 3), np.float32)

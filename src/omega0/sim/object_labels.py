@@ -20,33 +20,11 @@ import numpy as np
 
 from omega0.data.keys import IMAGE_EGO, IMAGE_EXO
 from omega0.data.object_labels import LabelledFrames, load_labels, save_labels  # noqa: F401 (re-exported)
+from omega0.sim.object_poses import heading_frame_positions, object_bodies  # noqa: F401 (re-exported)
 
 log = logging.getLogger(__name__)
 
 VIEWS = (IMAGE_EGO, IMAGE_EXO)
-
-
-def object_bodies(layout) -> list[str]:
-    """The layout's task objects (records that name a body), in layout order."""
-    names: list[str] = []
-    for rec in layout.records.values():
-        for r in rec if isinstance(rec, list) else [rec]:
-            if isinstance(r, dict) and isinstance(r.get("body"), str) and r["body"] not in names:
-                names.append(r["body"])
-    if not names:
-        raise ValueError(f"task {layout.task!r}: its layout records no object bodies to label")
-    return names
-
-
-def heading_frame_positions(world, bodies: list[str]) -> np.ndarray:
-    """(len(bodies), 3) object positions in the robot's heading frame, relative to the pelvis."""
-    x, y, yaw, z = world.base_pose()
-    c, s = np.cos(yaw), np.sin(yaw)
-    out = np.empty((len(bodies), 3))
-    for i, name in enumerate(bodies):
-        dx, dy, dz = world.body_pos(name) - np.array([x, y, z])
-        out[i] = (c * dx + s * dy, -s * dx + c * dy, dz)
-    return out
 
 
 def labelled_frames(task: str, seeds: list[int], every: int = 6, action_noise: float = 0.08,

@@ -156,32 +156,3 @@ def contact_sheet(images, cols: int | None = None, pad: int = 2) -> np.ndarray:
         y, x = pad + r * (h + pad), pad + c * (w + pad)
         sheet[y : y + t.shape[0], x : x + t.shape[1]] = t
     return sheet
-
-
-def task_contact_sheet(task: str, seed: int = 0, codec=None, dataset=None) -> tuple[np.ndarray, list[int], list | None]:
-    """Rows ego / exo / exo depth at the start, middle and end of one episode of `task`.
-
-    The episode is the task expert's through the latent controller `codec` on `seed`, or with
-    `dataset` (a `sim collect` dataset directory) its episode 0. Returns (sheet, steps shown, stages).
-    """
-    if dataset is not None:
-        from omega0.data import OmegaDataset
-
-        ds = OmegaDataset(dataset, views=(IMAGE_EGO, IMAGE_EXO, DEPTH_EXO), load_future=False)
-        arrays = ds.read_episode(0, keys=[IMAGE_EGO, IMAGE_EXO, DEPTH_EXO, "stages"])
-        images = {k: arrays[k] for k in (IMAGE_EGO, IMAGE_EXO, DEPTH_EXO)}
-        T, stages = len(images[IMAGE_EGO]), (arrays["stages"] or {}).get("completed")
-    else:
-        from omega0.sim.collect import make_env, run_expert_episode
-
-        env = make_env(task, codec=codec, render=True)
-        try:
-            ep = run_expert_episode(env, seed, codec)
-        finally:
-            env.close()
-        images, T, stages = ep.images, ep.length, ep.stages
-    picks = [0, T // 2, T - 1]
-    depth = images[DEPTH_EXO][picks]
-    depth = depth[..., 0] if depth.ndim == 4 else depth
-    rows = [images[IMAGE_EGO][picks], images[IMAGE_EXO][picks], np.stack([depth_to_rgb(d) for d in depth])]
-    return contact_sheet([im for row in rows for im in row], cols=3), picks, stages

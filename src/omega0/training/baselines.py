@@ -23,6 +23,7 @@ import logging
 
 import torch
 
+from omega0.models.diagnostics import sampled_action_mse
 from omega0.training.config import TrainConfig, coerce_nested, parse_overrides
 from omega0.training.data import build_mixture, collate, merged_norm_stats
 from omega0.training.trainer import Recipe
@@ -62,7 +63,6 @@ def build_baseline(cfg: TrainConfig, norm_stats):
 
 def baseline_recipe(cfg: TrainConfig) -> Recipe:
     from omega0.models.baselines import load_baseline
-    from omega0.training.recipes import sampled_action_mse
 
     roots = [str(r) for r in cfg.datasets]
     if not roots:

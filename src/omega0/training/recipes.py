@@ -19,7 +19,8 @@ from pathlib import Path
 
 import torch
 
-from omega0.data.keys import ACTION, IMAGE_EGO
+from omega0.data.keys import IMAGE_EGO
+from omega0.models.diagnostics import sampled_action_mse
 from omega0.training.config import TrainConfig, coerce_nested, parse_overrides
 from omega0.training.data import FINGERPRINT_TO_CACHE, CacheSet, build_mixture, collate, merged_norm_stats
 from omega0.training.trainer import Recipe
@@ -174,20 +175,6 @@ def build_missing_caches(policy, roots, views, caches: CacheSet) -> None:
 
 
 @torch.no_grad()
-def sampled_action_mse(policy, batch) -> float:
-    """MSE (normalized units, valid frames) of DDIM-sampled chunks against the data's chunks.
-
-    sample_actions takes the batch as it is (normalized state, cached features or raw views), as
-    compute_loss does.
-    """
-    pred = policy.sample_actions(batch)  # (B, H, 66) normalized
-    target = batch[ACTION].to(pred.device).float()
-    valid = ~batch["action_is_pad"].to(pred.device).bool() if "action_is_pad" in batch else torch.ones(
-        target.shape[:2], dtype=torch.bool, device=pred.device)
-    err = ((pred - target) ** 2).mean(-1)  # (B, H)
-    return float((err * valid).sum() / valid.sum().clamp(min=1))
-
-
 def vlm_recipe(cfg: TrainConfig) -> Recipe:
     """Stage 1: the whole-body action VLM on FAST tokens (omega0.models.vlm.ActionVLM)."""
     from omega0.training.stage1 import stage1_recipe

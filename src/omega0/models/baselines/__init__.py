@@ -17,11 +17,10 @@ executor (`omega0 eval rollout --policy checkpoint --checkpoint DIR`). They are 
 from __future__ import annotations
 
 from omega0.models.baselines.act import ACTConfig, ACTPolicy, get_act_config
-from omega0.models.baselines.common import FORMAT, BaselinePolicy
+from omega0.models.baselines.common import BASELINES, FORMAT, BaselinePolicy
 from omega0.models.baselines.dp import DiffusionPolicy, DPConfig, get_dp_config
 from omega0.registry import lookup
 
-BASELINES = {"act": ACTPolicy, "dp": DiffusionPolicy}
 _CONFIGS = {"act": get_act_config, "dp": get_dp_config}
 
 

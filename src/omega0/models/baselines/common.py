@@ -35,15 +35,18 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from omega0.data.keys import ACTION, DEPTH_EXO, STATE, TASK, VIEW_KEYS
-from omega0.embodiment import check_norm_stats, get_embodiment
+from omega0.data.normalize import NormStats
+from omega0.embodiment import EMBODIMENTS, check_norm_stats, get_embodiment
 from omega0.fileio import atomic_write, atomic_write_json
+from omega0.models.checkpoint_dir import CONFIG, NORM_STATS, WEIGHTS, CheckpointError, read_checkpoint_config
+from omega0.models.config import _from_dict, split_dotted
 
 FORMAT = "omega0-baseline"
 FORMAT_VERSION = 1
-WEIGHTS, CONFIG, NORM_STATS = "model.safetensors", "config.json", "norm_stats.json"
 RGB_VIEWS = tuple(k for k in VIEW_KEYS if k != DEPTH_EXO)
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
+BASELINES: dict[str, type[BaselinePolicy]] = {}  # kind -> class, filled as each subclass is defined
 
 
 # ------------------------------------------------------------------------------ configs
@@ -78,15 +81,11 @@ def _down(n: int, k: int, s: int, p: int) -> int:
 
 def config_from_dict(tp, data: dict, where: str):
     """A frozen config dataclass from its to_dict() form (nested dataclasses and tuples)."""
-    from omega0.models.config import _from_dict
-
     return _from_dict(tp, data, where)
 
 
 def replace_config(cfg, overrides: Mapping[str, object]):
     """dataclasses.replace with dotted keys for nested configs ("backbone.widths": (8, 16))."""
-    from omega0.models.config import split_dotted
-
     flat, nested = split_dotted(overrides)
     names = {f.name for f in dataclasses.fields(cfg)}
     for head, kw in nested.items():
@@ -111,8 +110,6 @@ class BaselineConfig:
 
 def check_io_fields(cfg) -> list[str]:
     """Errors in the fields every baseline config has (embodiment, horizon, view, image_size)."""
-    from omega0.embodiment import EMBODIMENTS
-
     errors = []
     if cfg.embodiment not in EMBODIMENTS:
         errors.append(f"unknown embodiment {cfg.embodiment!r}; known: {sorted(EMBODIMENTS)}")
@@ -205,6 +202,11 @@ class BaselinePolicy(nn.Module):
 
     kind: ClassVar[str] = ""
     config_class: ClassVar[type] = object
+
+    def __init_subclass__(cls, **kwargs) -> None:
+        super().__init_subclass__(**kwargs)
+        if cls.kind:
+            BASELINES[cls.kind] = cls  # a subclass registers itself: from_pretrained finds it by config.json's "policy"
 
     def __init__(self, config, norm_stats) -> None:
         super().__init__()
@@ -306,16 +308,11 @@ class BaselinePolicy(nn.Module):
     @classmethod
     def from_pretrained(cls, directory: str | os.PathLike, *, map_location: str | torch.device = "cpu"):
         """Load a baseline checkpoint; on BaselinePolicy itself, the class named in config.json."""
-        from omega0.data.normalize import NormStats
-        from omega0.models.policy import CheckpointError, read_checkpoint_config
-
         d = Path(directory)
         meta = read_checkpoint_config(d, "baseline")
         if meta.get("format") != FORMAT or meta.get("version") != FORMAT_VERSION:
             raise CheckpointError(f"{d / CONFIG}: not an {FORMAT} v{FORMAT_VERSION} config "
                                   f"(format={meta.get('format')!r}, version={meta.get('version')!r})")
-        from omega0.models.baselines import BASELINES
-
         kind = meta.get("policy")
         if kind not in BASELINES:
             raise CheckpointError(f"{d / CONFIG}: unknown baseline {kind!r}; known: {sorted(BASELINES)}")
