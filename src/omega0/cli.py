@@ -39,7 +39,7 @@ COMMAND_GROUPS: list[tuple[str, str, str]] = [
     ("sim", "omega0.sim.cli", "the embedded MuJoCo household benchmark"),
     ("eval", "omega0.eval.cli", "score annotations and run closed-loop rollouts"),
     ("human", "omega0.sim.human_cli", "human motion for Stage 2: retarget to the G1, replay, filter, record"),
-    ("bench", "omega0.eval.paper", "reproduce the paper's tables on the embedded benchmark"),
+    ("bench", "omega0.eval.bench.cli", "reproduce the paper's tables on the embedded benchmark"),
 ]
 
 

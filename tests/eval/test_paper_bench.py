@@ -9,7 +9,7 @@ import pytest
 
 pytest.importorskip("mujoco")
 
-from omega0.eval.paper import SCALES, TABLES, Bench, Scale, config_hash, markdown, row_config, run_bench, wilson  # noqa: E402
+from omega0.eval.bench import SCALES, TABLES, Bench, Scale, config_hash, markdown, row_config, run_bench, wilson  # noqa: E402
 
 TOY = Scale(preset="tiny", steps=2, batch_size=2, trials=1, max_steps=2, train=("tensorboard=false", "val_batches=1"))
 
@@ -148,7 +148,7 @@ def test_markdown_shows_held_out_validation_lowest_in_bold():
 
 
 def test_held_out_validation_reads_the_trainer_state(tmp_path):
-    from omega0.eval.paper import held_out_validation
+    from omega0.eval.bench import held_out_validation
 
     (tmp_path / "trainer_state.json").write_text(json.dumps({"step": 5, "val": {"action_mse": 0.5, "loss": 1}}))
     assert held_out_validation(tmp_path) == {"action_mse": 0.5, "loss": 1.0}
@@ -185,10 +185,10 @@ def test_data_table_pretrains_then_fine_tunes_and_refuses_leakage(tmp_path):
     trained = []
 
     def train(cfg, run_dir):
-        from omega0.eval.paper import _train
+        from omega0.eval.bench.steps import train_run
 
         trained.append((cfg.stage, tuple(cfg.datasets), cfg.init_from, cfg.steps))
-        return _train(cfg, run_dir)
+        return train_run(cfg, run_dir)
 
     def evaluate(ckpt, tasks, trials, seed, d, scale, video, workers):
         return [TrialResult(t, i, (0, 0, 0)) for t in tasks for i in range(trials)]
@@ -262,7 +262,7 @@ def test_stopped_trials_are_carried_into_the_table_and_survive_a_resume(tmp_path
 
 def test_bench_paper_exits_1_on_stopped_trials_unless_allowed(tmp_path, monkeypatch, capsys):
     from omega0.cli import main
-    from omega0.eval import paper
+    from omega0.eval.bench import steps
 
     def train(cfg, run_dir):
         ckpt = run_dir / f"step-{cfg.steps:08d}"
@@ -270,9 +270,9 @@ def test_bench_paper_exits_1_on_stopped_trials_unless_allowed(tmp_path, monkeypa
         return ckpt
 
     evaluate, calls = _stopping_evaluate()
-    monkeypatch.setattr(paper, "_train", train)
-    monkeypatch.setattr(paper, "_evaluate", evaluate)
-    monkeypatch.setattr(paper, "ensure_caches", lambda configs, roots: None)
+    monkeypatch.setattr(steps, "train_run", train)
+    monkeypatch.setattr(steps, "evaluate_checkpoint", evaluate)
+    monkeypatch.setattr(steps, "ensure_caches", lambda configs, roots: None)
     data, out = _synthetic(tmp_path / "ds"), tmp_path / "bench"
     argv = ["bench", "paper", "--table", "main", "--rows", "act,dp", "--tasks", "pick_and_place", "--dataset",
             str(data), "--trials", "1", "--steps", "2", "--no-video", "--out", str(out)]
@@ -284,5 +284,5 @@ def test_bench_paper_exits_1_on_stopped_trials_unless_allowed(tmp_path, monkeypa
     assert "ACT: 1 of 1" in capsys.readouterr().err and len(calls) == 2
     clean = tmp_path / "clean"
     evaluate2, _ = _stopping_evaluate(stop_calls=())
-    monkeypatch.setattr(paper, "_evaluate", evaluate2)
+    monkeypatch.setattr(steps, "evaluate_checkpoint", evaluate2)
     assert main([*argv[:-1], str(clean)]) == 0 and "stopped" not in capsys.readouterr().err

@@ -25,14 +25,69 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     p.add_argument("--plot", metavar="DIR", help="write bar charts (PNG) and a markdown table into DIR")
     p.set_defaults(func=_score)
-    from omega0.eval import offline
-
-    offline.add_parser(sub)
+    add_offline_parser(sub)
     try:
         add_rollout_parser(sub)
     except ImportError as exc:  # the simulator's extra may be missing
         r = sub.add_parser("rollout", help=f"closed-loop rollouts in the simulator [unavailable: {exc}]")
         r.set_defaults(func=lambda args, _e=exc: _unavailable(_e))
+
+
+def add_offline_parser(subparsers) -> argparse.ArgumentParser:
+    """Add `offline` to the `omega0 eval` group."""
+    from omega0.eval import offline  # lazy: keeps `omega0 --help` from loading the training stack
+
+    p = subparsers.add_parser(
+        "offline",
+        help="x0 / sampled-chunk errors and baselines of a checkpoint on a dataset's train and held-out episodes",
+        description=offline.__doc__.split("\n\n")[0] + "\n\n" + offline.__doc__.split("\n\n")[2],
+    )
+    p.add_argument("--checkpoint", required=True, help="policy checkpoint dir (or a training run dir: its latest step)")
+    p.add_argument("--dataset", required=True, help="the ω-HOME dataset directory")
+    p.add_argument("--episodes", default=None, help="comma-separated episode indices (default: all)")
+    p.add_argument("--val-episodes", type=int, default=None,
+                   help="held-out episodes at the end of the dataset "
+                   "(default: the checkpoint's training config, else 1)")
+    p.add_argument("--batches", type=int, default=4, help="batches per group (0: every frame; default 4)")
+    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--samples", type=int, default=4, help="sampled chunks per frame (0: skip sampling; default 4)")
+    p.add_argument("--timesteps", default=None, help="comma-separated timesteps of the x0 curve "
+                   "(default 0,100,300,500,700,900,999)")
+    p.add_argument("--seed", type=int, default=0, help="frames, noise and timesteps are drawn from this seed")
+    p.add_argument("--noise-scale", type=float, default=None,
+                   help="sampling temperature of the sampled chunks (default: the checkpoint's sample_noise_scale)")
+    p.add_argument("--no-cache", action="store_true", help="run the encoders on raw frames even when caches exist")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--json", action="store_true", help="print the report as one JSON object (last line)")
+    p.set_defaults(func=_offline)
+    return p
+
+def _offline(args) -> int:
+    from omega0.eval import offline  # lazy: keeps `omega0 --help` from loading the training stack
+    from omega0.models import CheckpointError
+    from omega0.training.cache import CacheError
+    from omega0.training.checkpoint import CheckpointError as RunError
+
+    try:
+        report = offline.diagnose(
+            args.checkpoint, args.dataset, episodes=_int_list(args.episodes, "--episodes"),
+            val_episodes=args.val_episodes, batches=args.batches, batch_size=args.batch_size, samples=args.samples,
+            timesteps=_int_list(args.timesteps, "--timesteps"), seed=args.seed, noise_scale=args.noise_scale,
+            use_cache=not args.no_cache, device=args.device)
+    except (CheckpointError, RunError, CacheError, FileNotFoundError, ValueError, KeyError) as exc:
+        print(f"omega0 eval offline: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(report) if args.json else offline.format_table(report))
+    return 0
+
+
+def _int_list(spec: str | None, what: str) -> list[int] | None:
+    if spec is None:
+        return None
+    try:
+        return [int(x) for x in spec.split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"{what} must be comma-separated integers, got {spec!r}") from None
 
 
 def add_rollout_parser(subparsers) -> argparse.ArgumentParser:

@@ -14,45 +14,30 @@ on the raw frames. Each frame is seen through the view the policy uses for its t
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
-import sys
 from pathlib import Path
 
 import numpy as np
+from torch.utils.data import DataLoader, Subset
+
+from omega0.data import DatasetMeta
+from omega0.models import Omega0Policy
+from omega0.models.diagnostics import evaluate
+from omega0.training.cache import CacheError
+from omega0.training.checkpoint import resolve_checkpoint
+from omega0.training.data import (
+    FINGERPRINT_TO_CACHE,
+    CacheSet,
+    FrameViewDataset,
+    collate,
+    episode_frames,
+    split_episodes,
+)
 
 log = logging.getLogger(__name__)
 
 GROUP_NAMES = {"train": "train", "held_out": "held-out"}
-
-
-def add_parser(subparsers) -> argparse.ArgumentParser:
-    """Add `offline` to the `omega0 eval` group."""
-    p = subparsers.add_parser(
-        "offline",
-        help="x0 / sampled-chunk errors and baselines of a checkpoint on a dataset's train and held-out episodes",
-        description=__doc__.split("\n\n")[0] + "\n\n" + __doc__.split("\n\n")[2],
-    )
-    p.add_argument("--checkpoint", required=True, help="policy checkpoint dir (or a training run dir: its latest step)")
-    p.add_argument("--dataset", required=True, help="the ω-HOME dataset directory")
-    p.add_argument("--episodes", default=None, help="comma-separated episode indices (default: all)")
-    p.add_argument("--val-episodes", type=int, default=None,
-                   help="held-out episodes at the end of the dataset "
-                   "(default: the checkpoint's training config, else 1)")
-    p.add_argument("--batches", type=int, default=4, help="batches per group (0: every frame; default 4)")
-    p.add_argument("--batch-size", type=int, default=32)
-    p.add_argument("--samples", type=int, default=4, help="sampled chunks per frame (0: skip sampling; default 4)")
-    p.add_argument("--timesteps", default=None, help="comma-separated timesteps of the x0 curve "
-                   "(default 0,100,300,500,700,900,999)")
-    p.add_argument("--seed", type=int, default=0, help="frames, noise and timesteps are drawn from this seed")
-    p.add_argument("--noise-scale", type=float, default=None,
-                   help="sampling temperature of the sampled chunks (default: the checkpoint's sample_noise_scale)")
-    p.add_argument("--no-cache", action="store_true", help="run the encoders on raw frames even when caches exist")
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--json", action="store_true", help="print the report as one JSON object (last line)")
-    p.set_defaults(func=run_offline)
-    return p
 
 
 # ------------------------------------------------------------------------------ inputs
@@ -70,8 +55,6 @@ def checkpoint_val_episodes(ckpt: Path, default: int = 1) -> int:
 
 def episode_groups(num_episodes: int, val_episodes: int, episodes: list[int] | None) -> dict[str, list[int]]:
     """{"train": [...], "held_out": [...]}: the trainer's split, restricted to `episodes` if given."""
-    from omega0.training.data import split_episodes
-
     train, held = split_episodes(num_episodes, val_episodes, "dataset")
     if episodes is not None:
         bad = [e for e in episodes if not 0 <= e < num_episodes]
@@ -84,9 +67,6 @@ def episode_groups(num_episodes: int, val_episodes: int, episodes: list[int] | N
 
 def open_caches(policy, root: Path):
     """The dataset's caches of the features the diagnostics read (image, text, vlm), or None."""
-    from omega0.training.cache import CacheError
-    from omega0.training.data import FINGERPRINT_TO_CACHE, CacheSet
-
     fps = {FINGERPRINT_TO_CACHE[k]: v for k, v in policy.encoder_fingerprints().items() if k != "future"}
     try:
         return CacheSet(fps, policy.config.future_frames).open(root)
@@ -97,9 +77,6 @@ def open_caches(policy, root: Path):
 
 def group_dataset(policy, root: Path, episodes: list[int], caches):
     """The frames of `episodes`, each through the view the policy uses for its task."""
-    from omega0.data import DatasetMeta
-    from omega0.training.data import FrameViewDataset, episode_frames
-
     mc = policy.config
     meta = DatasetMeta.load(root)
     views = tuple(sorted({mc.view_for_task(str(meta.episodes[e]["task"])) for e in episodes}))
@@ -110,10 +87,6 @@ def group_dataset(policy, root: Path, episodes: list[int], caches):
 
 def group_batches(dataset, batches: int, batch_size: int, seed: int):
     """`batches` batches of distinct frames drawn with `seed` (all frames for batches=0), in frame order."""
-    from torch.utils.data import DataLoader, Subset
-
-    from omega0.training.data import collate
-
     n = len(dataset)
     take = n if batches <= 0 else min(n, batches * batch_size)
     idx = np.sort(np.random.default_rng(seed).permutation(n)[:take])
@@ -125,8 +98,6 @@ def offline_report(policy, root: str | Path, groups: dict[str, list[int]], *, ba
                    batch_size: int = 32, samples: int = 4, seed: int = 0, timesteps=None,
                    use_cache: bool = True, noise_scale: float = 1.0) -> dict:
     """{"features": "cache" | "raw", "groups": {group: {"episodes", **diagnostics.evaluate(...)}}}."""
-    from omega0.models.diagnostics import evaluate
-
     root = Path(root)
     caches = open_caches(policy, root) if use_cache else None
     out = {"features": "cache" if caches is not None else "raw", "groups": {}}
@@ -173,46 +144,28 @@ def _ranges(eps: list[int]) -> str:
     return ",".join(map(str, eps))
 
 
-def _int_list(spec: str | None, what: str) -> list[int] | None:
-    if spec is None:
-        return None
-    try:
-        return [int(x) for x in spec.split(",") if x.strip()]
-    except ValueError:
-        raise ValueError(f"{what} must be comma-separated integers, got {spec!r}") from None
-
-
-def run_offline(args) -> int:
-    from omega0.data import DatasetMeta
-    from omega0.models import CheckpointError, Omega0Policy
-    from omega0.training.cache import CacheError
-    from omega0.training.checkpoint import CheckpointError as RunError
-    from omega0.training.checkpoint import resolve_checkpoint
-
-    try:
-        episodes = _int_list(args.episodes, "--episodes")
-        timesteps = _int_list(args.timesteps, "--timesteps")
-        ckpt = resolve_checkpoint(args.checkpoint)
-        policy = Omega0Policy.from_pretrained(ckpt).to(args.device)
-        if getattr(policy, "kind", None) in ("act", "dp"):
-            raise ValueError(f"{ckpt} holds the {policy.kind} baseline; eval offline diagnoses ω-0 policies "
-                             "(evaluate a baseline with `omega0 eval rollout --policy checkpoint`)")
-        val = args.val_episodes if args.val_episodes is not None else checkpoint_val_episodes(ckpt)
-        meta = DatasetMeta.load(args.dataset)
-        groups = episode_groups(meta.num_episodes, val, episodes)
-        if not groups:
-            raise ValueError("no episode to evaluate")
-        scale = policy.sample_noise_scale if args.noise_scale is None else args.noise_scale
-        if not 0 <= scale <= 1:
-            raise ValueError(f"--noise-scale must be in [0, 1], got {scale}")
-        report = {"checkpoint": str(ckpt), "dataset": str(args.dataset), "val_episodes": val,
-                  "seed": args.seed, "samples": args.samples, "noise_scale": scale}
-        report.update(offline_report(policy, args.dataset, groups, batches=args.batches,
-                                     batch_size=args.batch_size, samples=args.samples, seed=args.seed,
-                                     timesteps=timesteps, use_cache=not args.no_cache, noise_scale=scale))
-    except (CheckpointError, RunError, CacheError, FileNotFoundError, ValueError, KeyError) as exc:
-        print(f"omega0 eval offline: {exc}", file=sys.stderr)
-        return 2
-    print(json.dumps(report) if args.json else format_table(report))
-    return 0
-
+def diagnose(checkpoint: str | Path, dataset: str | Path, *, episodes: list[int] | None = None,
+             val_episodes: int | None = None, batches: int = 4, batch_size: int = 32, samples: int = 4,
+             timesteps: list[int] | None = None, seed: int = 0, noise_scale: float | None = None,
+             use_cache: bool = True, device: str = "cpu") -> dict:
+    """The report of `omega0 eval offline`: the checkpoint (or a run's latest step) on the dataset's train and
+    held-out episodes (val_episodes: the checkpoint's own by default), or on `episodes`; noise_scale defaults to
+    the checkpoint's sample_noise_scale. Raises CheckpointError, CacheError, ValueError, ... on bad inputs."""
+    ckpt = resolve_checkpoint(checkpoint)
+    policy = Omega0Policy.from_pretrained(ckpt).to(device)
+    if getattr(policy, "kind", None) in ("act", "dp"):
+        raise ValueError(f"{ckpt} holds the {policy.kind} baseline; eval offline diagnoses ω-0 policies "
+                         "(evaluate a baseline with `omega0 eval rollout --policy checkpoint`)")
+    val = val_episodes if val_episodes is not None else checkpoint_val_episodes(ckpt)
+    meta = DatasetMeta.load(dataset)
+    groups = episode_groups(meta.num_episodes, val, episodes)
+    if not groups:
+        raise ValueError("no episode to evaluate")
+    scale = policy.sample_noise_scale if noise_scale is None else noise_scale
+    if not 0 <= scale <= 1:
+        raise ValueError(f"--noise-scale must be in [0, 1], got {scale}")
+    report = {"checkpoint": str(ckpt), "dataset": str(dataset), "val_episodes": val,
+              "seed": seed, "samples": samples, "noise_scale": scale}
+    report.update(offline_report(policy, dataset, groups, batches=batches, batch_size=batch_size, samples=samples,
+                                 seed=seed, timesteps=timesteps, use_cache=use_cache, noise_scale=scale))
+    return report

@@ -214,7 +214,7 @@ def _fit_controller(args: argparse.Namespace) -> int:
 def _collect(args: argparse.Namespace) -> int:
     _setup_logging()
     from omega0.registry import unknown_name
-    from omega0.sim.collect import CollectConfig, collect
+    from omega0.sim.collect import CollectConfig, collect, describe_summary
     from omega0.sim.tasks import TASKS
 
     if args.task not in TASKS:
@@ -234,16 +234,7 @@ def _collect(args: argparse.Namespace) -> int:
     if args.beta or args.takeover_range or args.policy_alone:
         raise UsageError("--beta, --takeover-range and --policy-alone need --dagger CHECKPOINT")
     summary = collect(args.out, cfg)
-    print(
-        f"{summary['task']}: {summary['kept']} episodes kept of {summary['attempted']} "
-        f"({summary['succeeded']} expert successes, {summary['dropped']} dropped) -> {args.out}  "
-        f"[{summary['seconds_per_episode']:.2f} s/episode wall, {summary['recording_seconds_per_episode']:.2f} s "
-        "recording]"
-    )
-    if "replay_success_rate" in summary:
-        print(f"  expert success through the latent controller {100 * summary['success_rate']:.0f}%; "
-              f"open-loop replay of the recorded latents {100 * summary['replay_success_rate']:.0f}% "
-              f"({summary['replay_matches_expert']}/{summary['attempted']} replays latch the same stages)")
+    print(describe_summary(summary, args.out))
     if args.json:
         print(json.dumps(summary))
     return 0 if summary["kept"] > 0 else 1

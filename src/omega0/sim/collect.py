@@ -351,6 +351,19 @@ def collect(out: str | os.PathLike, cfg: CollectConfig) -> dict:
     return summary
 
 
+def describe_summary(summary: dict, out) -> str:
+    """The lines `omega0 sim collect` prints of a collect() summary."""
+    text = (f"{summary['task']}: {summary['kept']} episodes kept of {summary['attempted']} "
+            f"({summary['succeeded']} expert successes, {summary['dropped']} dropped) -> {out}  "
+            f"[{summary['seconds_per_episode']:.2f} s/episode wall, {summary['recording_seconds_per_episode']:.2f} s "
+            "recording]")
+    if "replay_success_rate" in summary:
+        text += (f"\n  expert success through the latent controller {100 * summary['success_rate']:.0f}%; "
+                 f"open-loop replay of the recorded latents {100 * summary['replay_success_rate']:.0f}% "
+                 f"({summary['replay_matches_expert']}/{summary['attempted']} replays latch the same stages)")
+    return text
+
+
 def _check_new_output(out: Path, task: str) -> None:
     from omega0.sim.tasks import TASKS
 
