@@ -32,8 +32,11 @@ system-deps:
 		echo "Rendering needs these Debian packages; install them with: sudo apt-get install$$missing"; \
 	fi
 
+# ruff, then the layer contract (.importlinter: data -> tokenizer -> models -> training; runtime; sim on data
+# only; eval; cli on top; no cycles; tests/test_structure.py shows it failing on planted imports).
 lint: setup
 	$(VENV)/bin/ruff check src tests benchmarks scripts
+	PYTHONPATH=src $(VENV)/bin/lint-imports --no-cache
 
 # The linter and the strict docs build run first: `make test` (and so .ci/run) fails on a lint error,
 # a broken link or a missing page.

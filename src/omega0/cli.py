@@ -62,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _version() -> str:
-    from omega0 import __version__
+    from omega0 import __version__  # lazy: a command loads what it runs
 
     return __version__
 

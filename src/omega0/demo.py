@@ -33,6 +33,8 @@ import sys
 import time
 from pathlib import Path
 
+from omega0.training.checkpoint import latest_checkpoint
+
 DEFAULT_TASKS = ("pick_and_place", "wipe_table")
 
 
@@ -123,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"tasks: {', '.join(tasks)}; {args.episodes} demonstrations each; {args.steps} Stage-3 steps; "
           f"{args.trials} trials per task and policy; working folder {out}")
 
-    from omega0.sim.assets import shipped_policy_dir, shipped_vision_dir
+    from omega0.sim.assets import shipped_policy_dir, shipped_vision_dir  # lazy: the simulator needs the sim extra
 
     shipped = shipped_policy_dir().is_dir()
     n_trials = len(tasks) * args.trials
@@ -171,7 +173,6 @@ def main(argv: list[str] | None = None) -> int:
          log, progress)
 
     # 5. Stage 2, then Stage 3 (training-time RTC) initialized from it.
-    from omega0.training.checkpoint import latest_checkpoint
 
     s2, s3 = out / "stage2", out / "stage3"
     _run(["train", "stage2", "--config", "sim", "--dataset", str(data), "--out", str(s2),

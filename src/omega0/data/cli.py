@@ -70,7 +70,7 @@ _VIEW_BY_NAME = {"ego": "observation.images.ego", "exo": "observation.images.exo
 def _synth(args) -> int:
     """Write a synthetic ω-HOME dataset (smooth random trajectories, rendered moving shapes, depth,
     SMPL, tasks and stage marks). It passes `omega0 data validate`."""
-    from omega0.data.synth import write_synthetic
+    from omega0.data.synth import write_synthetic  # lazy: a command loads what it runs
 
     names = [v.strip() for v in args.views.split(",") if v.strip()]
     unknown = [v for v in names if v not in _VIEW_BY_NAME]
@@ -86,7 +86,7 @@ def _synth(args) -> int:
     except (ValueError, KeyError, FileExistsError) as exc:
         print(f"omega0 data synth: {error_line(exc)}", file=sys.stderr)
         return 2
-    from omega0.data.format import DatasetMeta
+    from omega0.data.format import DatasetMeta  # lazy: a command loads what it runs
 
     meta = DatasetMeta.load(out)
     print(f"wrote {meta.num_episodes} episodes, {meta.num_frames} frames to {out}")
@@ -97,7 +97,7 @@ def _validate(args) -> int:
     """Check schema, dimensions, NaN/inf, hand commands in [0, 1], timestamps at the declared fps and
     frame counts between parquet and videos. Every problem is listed with its file, episode, frames
     and field; the exit status is 1 if there is any error."""
-    from omega0.data.validate import validate_dataset
+    from omega0.data.validate import validate_dataset  # lazy: a command loads what it runs
 
     rep = validate_dataset(args.root, embodiment=args.embodiment, check_videos=not args.no_videos, decode=args.decode,
                            sample_groups=args.sample_groups)
@@ -107,14 +107,14 @@ def _validate(args) -> int:
 
 def _stats(args) -> int:
     """Stream the dataset into per-feature min/max/mean/std/count and q01..q99 (meta/stats.json)."""
-    from omega0.data.format import DatasetError
-    from omega0.data.stats import write_stats
+    from omega0.data.format import DatasetError  # lazy: a command loads what it runs
+    from omega0.data.stats import write_stats  # lazy: a command loads what it runs
 
     try:
         path = write_stats(args.root, embodiment=args.embodiment)
         print(f"wrote {path}")
         if args.norm_stats:
-            from omega0.data.normalize import NormStats
+            from omega0.data.normalize import NormStats  # lazy: a command loads what it runs
 
             ns = NormStats.from_dataset(args.root, embodiment=args.embodiment)
             ns.save(args.norm_stats)
@@ -127,7 +127,7 @@ def _stats(args) -> int:
 
 def _info(args) -> int:
     """Summarize a dataset: format, embodiment, fps, episodes, frames, views, tasks."""
-    from omega0.data.format import DatasetError, DatasetMeta
+    from omega0.data.format import DatasetError, DatasetMeta  # lazy: a command loads what it runs
 
     try:
         meta = DatasetMeta.load(args.root, embodiment=args.embodiment)
@@ -149,7 +149,7 @@ def _info(args) -> int:
 def _merge(args) -> int:
     """Append every episode of the input datasets, in order, to a new dataset OUT. The inputs must
     agree on embodiment, fps, views, image size and SMPL; episodes keep their task strings and stage marks."""
-    from omega0.data.merge import merge_datasets
+    from omega0.data.merge import merge_datasets  # lazy: a command loads what it runs
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     n = merge_datasets(args.out, args.inputs)

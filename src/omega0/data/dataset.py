@@ -43,7 +43,7 @@ _INDEX_KEYS = ("timestamp", "frame_index", "episode_index", "index", "task_index
 
 
 def _decode_image(blob: bytes, depth: bool) -> np.ndarray:
-    from PIL import Image
+    from PIL import Image  # lazy: Pillow only where images are drawn
 
     with Image.open(io.BytesIO(blob)) as im:
         if depth:

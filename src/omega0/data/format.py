@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import logging
+import unicodedata
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -363,8 +364,6 @@ class DatasetMeta:
 def printable(text: Any) -> str:
     """`text` safe to print on a terminal: control and format characters (ESC sequences, NUL,
     U+202E right-to-left override, ...) are shown as escapes; everything else is kept."""
-    import unicodedata
-
     text = str(text)
     if all(unicodedata.category(c)[0] != "C" for c in text):
         return text

@@ -40,6 +40,7 @@ import numpy as np
 
 from omega0.data.keys import FPS
 from omega0.data.motion import zero_yaw
+from omega0.fileio import atomic_write
 
 # The 15 keypoints retargeting matches, in this order.
 KEYPOINTS: tuple[str, ...] = (
@@ -224,7 +225,7 @@ def canonicalize(raw: RawMotion, robot_height: float = G1_HEIGHT, fps: float = F
     """The canonical keypoints of a raw motion (see the module docstring for the steps)."""
     pos = raw.positions
     if raw.up == "y":
-        from omega0.data.motion import Y_UP_TO_Z_UP
+        from omega0.data.motion import Y_UP_TO_Z_UP  # lazy: only on this path (keeps the module light to import)
 
         pos = pos @ Y_UP_TO_Z_UP.T
     kp = keypoints_of(RawMotion(raw.name, raw.source, pos, raw.joint_names, raw.fps, "z", raw.height))
@@ -266,8 +267,6 @@ def load_npz(path: str | os.PathLike, name: str | None = None) -> RawMotion:
 
 def save_npz(path: str | os.PathLike, raw: RawMotion) -> Path:
     """Write a RawMotion in the `load_npz` layout (atomically)."""
-    from omega0.fileio import atomic_write
-
     extra = {} if raw.height is None else {"height": np.float64(raw.height)}
     return atomic_write(path, lambda tmp: np.savez(tmp, joint_positions=raw.positions.astype(np.float32),
                                                    joint_names=np.array(raw.joint_names), fps=np.float64(raw.fps),
@@ -279,8 +278,8 @@ def joints_from_smpl(motion_file: str | os.PathLike, model_dir: str | os.PathLik
     """SMPL-family parameters (an AMASS .npz: poses, trans, betas, gender, mocap frame rate) to joint
     positions with the optional `smplx` package and the user's body-model files. AMASS is z-up."""
     try:
-        import smplx  # optional extra
-        import torch
+        import smplx  # lazy: optional extra
+        import torch  # lazy: torch only where tensors are needed
     except ImportError:
         raise MotionFormatError("SMPL parameters need the optional `smplx` package (pip install smplx) "
                                 "and the body-model files; or convert to joint positions first") from None
@@ -433,7 +432,7 @@ class HolosomaData:
         return out
 
     def _omomo(self, z: zipfile.ZipFile, member: str, max_frames: int | None) -> RawMotion:
-        import torch
+        import torch  # lazy: torch only where tensors are needed
 
         t = torch.load(io.BytesIO(z.read(member)), map_location="cpu", weights_only=True)
         arr = np.asarray(t.detach().numpy() if hasattr(t, "detach") else t)

@@ -13,6 +13,7 @@ from omega0.data.dataset import OmegaDataset
 from omega0.data.format import DatasetMeta, read_episode_stats
 from omega0.data.keys import ACTION, SMPL, STATE
 from omega0.data.stats import IMAGE_STAT_NAMES
+from omega0.data.video import extract_video
 from omega0.data.writer import DatasetWriter, video_config_from_info
 
 
@@ -90,8 +91,6 @@ def _same_encoding(meta: DatasetMeta, first: DatasetMeta) -> bool:
 
 def _cut_videos(meta: DatasetMeta, episode: int, tmp: Path, fps: int) -> dict[str, Path]:
     """Each view of one episode cut out of its shared file into a file of its own (no re-encoding)."""
-    from omega0.data.video import extract_video
-
     length = int(meta.episodes[episode]["length"])
     out = {}
     for key in meta.views:

@@ -21,6 +21,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from omega0.data.dataset import iter_frame_tables
+from omega0.data.format import DatasetMeta
+from omega0.data.keys import ACTION, STATE
 from omega0.data.stats import RunningStats
 from omega0.embodiment import ACTION_DIM, HAND_COMMAND_DIM, LATENT_DIM, Embodiment, get_embodiment
 from omega0.fileio import atomic_write_json
@@ -114,10 +117,6 @@ class NormStats:
     @classmethod
     def from_dataset(cls, root: str | Path, embodiment: str | Embodiment | None = None) -> NormStats:
         """Stream a dataset's frame tables (one data file at a time)."""
-        from omega0.data.dataset import iter_frame_tables
-        from omega0.data.format import DatasetMeta
-        from omega0.data.keys import ACTION, STATE
-
         meta = DatasetMeta.load(root, embodiment=embodiment)
         if meta.num_frames == 0:
             raise ValueError(f"{root}: dataset has no frames")

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from omega0.fileio import atomic_write
+
 
 @dataclass
 class LabelledFrames:
@@ -23,8 +25,6 @@ class LabelledFrames:
 
 def save_labels(frames: LabelledFrames, path) -> None:
     """Write the frames as one .npz (written atomically; read back with `load_labels`)."""
-    from omega0.fileio import atomic_write
-
     arrays = {f"images/{v}": a for v, a in frames.images.items()}
 
     def write(tmp):

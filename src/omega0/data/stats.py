@@ -15,7 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from omega0.data.format import QUANTILES, STATS_PATH, DatasetError
+from omega0.data.format import QUANTILES, STATS_PATH, DatasetError, DatasetMeta
+from omega0.data.validate import validate_dataset
+from omega0.data.video import VideoReader
 from omega0.fileio import atomic_write_json
 
 log = logging.getLogger(__name__)
@@ -163,8 +165,7 @@ def compute_stats(root: str | Path, reservoir: int = 100_000, image_frames_per_e
     Image statistics are per channel on [0, 1] pixel values (shape (C, 1, 1), as LeRobot's);
     depth statistics are in millimetres. They use `image_frames_per_episode` evenly spaced frames.
     """
-    from omega0.data.dataset import iter_data_files  # local: dataset imports this module's users
-    from omega0.data.format import DatasetMeta
+    from omega0.data.dataset import iter_data_files  # lazy: local: dataset imports this module's users
 
     meta = DatasetMeta.load(root, embodiment=embodiment)
     numeric = [k for k, ft in meta.features.items() if ft["dtype"] not in ("video", "image", "string")]
@@ -204,9 +205,6 @@ def _refuse_invalid(meta, embodiment) -> None:
     """Statistics are computed only over what `validate_dataset` accepts (declared dtypes, value
     bounds, timestamps, video sizes and depth formats): what validate refuses, stats refuses.
     meta/stats.json itself is not checked: it is what is about to be replaced."""
-    from omega0.data.format import STATS_PATH
-    from omega0.data.validate import validate_dataset
-
     rep = validate_dataset(meta.root, embodiment=embodiment)
     errors = [p for p in rep.errors if p.file != STATS_PATH]
     if errors:
@@ -236,8 +234,6 @@ def _c11(v, c: int) -> list:
 
 
 def _view_stats(meta, per_episode: int) -> dict:
-    from omega0.data.video import VideoReader
-
     out = {}
     for key in meta.video_keys:
         depth = meta.is_depth(key)

@@ -20,6 +20,7 @@ import numpy as np
 
 from omega0.data.keys import ACTION, DEPTH_EXO, IMAGE_EGO, IMAGE_EXO, SMPL, SMPL_DIM, STATE, VIEW_KEYS
 from omega0.data.rotations import axis_angle_to_quat, matrix_to_rot6d, quat_multiply, quat_to_matrix, yaw_to_quat
+from omega0.data.writer import DatasetWriter
 from omega0.embodiment import HAND_COMMAND_DIM, LATENT_DIM, Embodiment, get_embodiment
 
 log = logging.getLogger(__name__)
@@ -151,10 +152,8 @@ def write_synthetic(
 ) -> Path:
     """Write a synthetic dataset of `episodes` episodes (lengths vary +-25% around `frames`);
     episode i has the instruction TASKS[(first_task + i) % len(TASKS)]."""
-    from omega0.data.writer import DatasetWriter
-
     try:
-        from tqdm import tqdm
+        from tqdm import tqdm  # lazy: progress bars only here
     except ImportError:  # tqdm is a dependency; keep working without it
         tqdm = None
     if episodes < 1:

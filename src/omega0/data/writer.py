@@ -56,7 +56,17 @@ from omega0.data.format import (
 )
 from omega0.data.keys import ACTION, DEPTH_EXO, IMAGE_EGO, IMAGE_EXO, SMPL, SMPL_DIM, STATE, TASK, VIEW_KEYS
 from omega0.data.stats import IMAGE_STAT_NAMES, episode_stats_columns
-from omega0.data.video import VideoConfig, append_video, count_frames, encode_video, truncate_video
+from omega0.data.video import (
+    DEPTH_CODEC,
+    DEPTH_PIX_FMT,
+    VideoConfig,
+    append_video,
+    codec_family,
+    count_frames,
+    encode_video,
+    resolve_codec,
+    truncate_video,
+)
 from omega0.embodiment import HAND_COMMAND_DIM, LATENT_DIM, get_embodiment
 from omega0.fileio import atomic_write_json
 
@@ -147,7 +157,6 @@ class DatasetWriter:
         if fps <= 0:
             raise ValueError(f"fps must be positive, got {fps}")
         video_config = video_config or VideoConfig()
-        from omega0.data.video import DEPTH_CODEC, DEPTH_PIX_FMT, codec_family, resolve_codec
 
         rgb_codec = codec_family(resolve_codec(video_config))
         video_info = {}
@@ -540,7 +549,7 @@ class DatasetWriter:
             return
         self._closed = True
         if write_stats and self.info["total_episodes"]:
-            from omega0.data.stats import write_stats
+            from omega0.data.stats import write_stats  # lazy: only on this path (keeps the module light to import)
 
             write_stats(self.root)
 

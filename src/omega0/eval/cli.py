@@ -64,9 +64,9 @@ def add_offline_parser(subparsers) -> argparse.ArgumentParser:
 
 def _offline(args) -> int:
     from omega0.eval import offline  # lazy: keeps `omega0 --help` from loading the training stack
-    from omega0.models import CheckpointError
-    from omega0.training.cache import CacheError
-    from omega0.training.checkpoint import CheckpointError as RunError
+    from omega0.models import CheckpointError  # lazy: a command loads what it runs
+    from omega0.training.cache import CacheError  # lazy: a command loads what it runs
+    from omega0.training.checkpoint import CheckpointError as RunError  # lazy: a command loads what it runs
 
     try:
         report = offline.diagnose(
@@ -92,7 +92,7 @@ def _int_list(spec: str | None, what: str) -> list[int] | None:
 
 def add_rollout_parser(subparsers) -> argparse.ArgumentParser:
     """Add `rollout` to the `omega0 eval` group."""
-    from omega0.eval import rollout
+    from omega0.eval import rollout  # lazy: a command loads what it runs
 
     p = subparsers.add_parser(
         "rollout",
@@ -138,6 +138,7 @@ def _unavailable(exc: Exception) -> int:
 
 
 def _score(args) -> int:
+    # lazy: a command loads what it runs
     from omega0.eval.metrics import TrialsFileError, format_table, read_trials_csv, score_trials
 
     if args.plot and Path(args.plot).exists() and not Path(args.plot).is_dir():
@@ -148,14 +149,14 @@ def _score(args) -> int:
         print(f"omega0 eval score: {error_line(exc)}", file=sys.stderr)
         return 2
     if args.plot:
-        from omega0.eval.report import write_report
+        from omega0.eval.report import write_report  # lazy: a command loads what it runs
 
         for path in write_report(report, args.plot):
             print(f"wrote {path}", file=sys.stderr)
     if args.json:  # json.dumps escapes control characters itself
         print(json.dumps(report))
     else:  # task names are user text: never raw escape sequences on the terminal
-        from omega0.data.format import printable
+        from omega0.data.format import printable  # lazy: a command loads what it runs
 
         print(format_table({**report, "tasks": {printable(k): v for k, v in report["tasks"].items()}}))
     return 0
@@ -164,8 +165,8 @@ def _score(args) -> int:
 def run_rollout(args: argparse.Namespace) -> int:
     """`omega0 eval rollout`; returns the exit code."""
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    from omega0.eval.metrics import format_table
-    from omega0.eval.rollout import (
+    from omega0.eval.metrics import format_table  # lazy: a command loads what it runs
+    from omega0.eval.rollout import (  # lazy: a command loads what it runs
         RolloutConfig,
         evaluate,
         parse_tasks,
@@ -196,7 +197,7 @@ def run_rollout(args: argparse.Namespace) -> int:
         print(f"omega0 eval rollout: checkpoint {cfg.checkpoint} is not a directory", file=sys.stderr)
         return 2
     if cfg.policy == "remote":  # connect once before any trial: a wrong URL, key or server is one clear line
-        from omega0.eval.rollout import connect_remote
+        from omega0.eval.rollout import connect_remote  # lazy: a command loads what it runs
 
         try:
             connect_remote(cfg.url, cfg.noise_scale).client.close()

@@ -44,8 +44,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
+from omega0.data.keys import STATE, VIEW_KEYS
+from omega0.eval.rollout import checkpoint_driver, load_checkpoint_policy, run_checkpoint
 from omega0.sim.collect import CollectConfig
+from omega0.training.checkpoint import check_sim_latent_space
 
 logger = logging.getLogger(__name__)
 
@@ -69,7 +73,7 @@ class DaggerConfig:
     policy_alone: bool = False  # also run each seed's policy for the whole episode (did it solve it alone?)
 
     def __post_init__(self) -> None:
-        from omega0.sim.experts import takeover_tasks
+        from omega0.sim.experts import takeover_tasks  # lazy: the simulator needs the sim extra
 
         if not 0.0 <= self.beta <= 1.0:
             raise ValueError(f"dagger: --beta must be in [0, 1], got {self.beta}")
@@ -121,13 +125,11 @@ def run_takeover_episode(env, seed: int, codec, policy, takeover_step: int, *, a
     when the expert never took over; info dict: takeover_step, policy_stages, policy_solved, stages,
     failure, stopped).
     """
-    import torch
+    import torch  # lazy: torch only where tensors are needed
 
-    from omega0.data.keys import STATE, VIEW_KEYS
-    from omega0.eval.rollout import checkpoint_driver
-    from omega0.sim.collect import Episode, _base_step_error
-    from omega0.sim.controller import proprio_to_frame
-    from omega0.sim.episode import ExpertDriver, run_episode
+    from omega0.sim.collect import Episode, _base_step_error  # lazy: the simulator needs the sim extra
+    from omega0.sim.controller import proprio_to_frame  # lazy: the simulator needs the sim extra
+    from omega0.sim.episode import ExpertDriver, run_episode  # lazy: the simulator needs the sim extra
 
     stops: list[str] = []
     policy_act, close = checkpoint_driver(policy, seed, execute, delay, noise_scale, stops)
@@ -193,8 +195,6 @@ def run_takeover_episode(env, seed: int, codec, policy, takeover_step: int, *, a
 def policy_alone(env, seed: int, policy, *, execute: int | None = None, delay: int = 0,
                  noise_scale: float | None = None) -> list[int]:
     """The policy's whole episode on `seed` (what `eval rollout --policy checkpoint` runs); its stages."""
-    from omega0.eval.rollout import run_checkpoint
-
     stages, _ = run_checkpoint(env, seed, policy, env.max_steps, None, execute, delay, noise_scale)
     return list(stages)
 
@@ -204,9 +204,9 @@ def _worker(job: tuple[DaggerConfig, list[int], str]) -> list[DaggerEpisodeRepor
     """Run the episodes of `seeds` into the dataset `shard`; one report per episode."""
     cfg, seeds, shard = job
     os.environ.setdefault("MUJOCO_GL", "egl")
-    import torch
+    import torch  # lazy: torch only where tensors are needed
 
-    from omega0.eval.rollout import load_checkpoint_policy
+    # lazy: the simulator needs the sim extra
     from omega0.sim.collect import _close, _writer_create, episode_to_record, load_codec, make_env, run_expert_episode
 
     torch.set_num_threads(1)
@@ -258,10 +258,7 @@ def _worker(job: tuple[DaggerConfig, list[int], str]) -> list[DaggerEpisodeRepor
 def collect_dagger(out: str | os.PathLike, cfg: DaggerConfig) -> dict:
     """One DAgger round of cfg.collect.episodes episodes (seeds seed + i) into a new dataset at `out`;
     returns the round's report (see `summary`)."""
-    from tqdm import tqdm
-
-    from omega0.sim.collect import _assemble, _check_new_output
-    from omega0.training.checkpoint import check_sim_latent_space
+    from omega0.sim.collect import _assemble, _check_new_output  # lazy: the simulator needs the sim extra
 
     c = cfg.collect
     out = Path(out)

@@ -31,10 +31,10 @@ def markdown_table(report: dict) -> str:
 
 def write_report(report: dict, out_dir: str | Path) -> list[Path]:
     """Write `<metric>.png` bar charts, `report.md` and `report.json` into out_dir."""
-    import matplotlib
+    import matplotlib  # lazy: matplotlib only for plots
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: matplotlib only for plots
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

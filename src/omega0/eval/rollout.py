@@ -34,13 +34,27 @@ report.md, and `omega0 eval rollout` exits 1 unless `--allow-stops` is given.
 
 from __future__ import annotations
 
+import csv
+import io
 import logging
+import multiprocessing as mp
 import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
+
+from omega0.data.keys import VIEW_KEYS
+from omega0.embodiment import ACTION_DIM
+from omega0.eval.metrics import TrialResult, score_trials, write_trials_csv
+from omega0.fileio import atomic_write_text
+from omega0.models import Omega0Policy
+from omega0.runtime.client import PolicyClient, RemotePolicy
+from omega0.runtime.executor import ExecutorConfig, RecedingHorizonExecutor
+from omega0.runtime.safety import SafetyStop
+from omega0.training.checkpoint import resolve_checkpoint
 
 logger = logging.getLogger(__name__)
 # Headless rendering (software EGL) unless the user chose a backend; must precede `import mujoco`.
@@ -101,7 +115,7 @@ class RolloutConfig:
 
 def parse_tasks(spec: str) -> tuple[str, ...]:
     """'all' or comma-separated task names -> the names, each checked against the registry."""
-    from omega0.sim.tasks import TASKS
+    from omega0.sim.tasks import TASKS  # lazy: the simulator needs the sim extra
 
     names = sorted(TASKS) if spec.strip() == "all" else [t.strip() for t in spec.split(",") if t.strip()]
     dup = sorted({t for t in names if names.count(t) > 1})
@@ -109,7 +123,7 @@ def parse_tasks(spec: str) -> tuple[str, ...]:
         raise ValueError(f"tasks {dup} given more than once in --tasks (each would run its trials again)")
     for t in names:
         if t not in TASKS:
-            import difflib
+            import difflib  # lazy: difflib only here
 
             close = difflib.get_close_matches(t, TASKS, n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
@@ -122,14 +136,14 @@ def _frame_recorder(frames: list | None):
     """An `observe` for run_episode that appends each observation's video frame to `frames`."""
     if frames is None:
         return None
-    from omega0.sim.env import video_frame
+    from omega0.sim.env import video_frame  # lazy: the simulator needs the sim extra
 
     return lambda obs: frames.append(video_frame(obs))
 
 
 def run_expert(env, seed: int, codec, limit: int, frames: list | None):
     """Expert through the codec (as `omega0 sim collect` records it); returns (stages, steps, actions (T, 66))."""
-    from omega0.sim.episode import ExpertDriver, run_episode
+    from omega0.sim.episode import ExpertDriver, run_episode  # lazy: the simulator needs the sim extra
 
     driver = ExpertDriver(env, seed, codec)
     run = run_episode(env, seed, driver, limit, observe=_frame_recorder(frames))
@@ -138,7 +152,7 @@ def run_expert(env, seed: int, codec, limit: int, frames: list | None):
 
 def run_replay(env, seed: int, actions: np.ndarray, limit: int, frames: list | None):
     """Open-loop: the recorded [latent, hand] actions alone, from the same seed."""
-    from omega0.sim.episode import replay
+    from omega0.sim.episode import replay  # lazy: the simulator needs the sim extra
 
     run = replay(env, seed, actions, limit, observe=_frame_recorder(frames))
     return run.stages, run.steps
@@ -146,9 +160,6 @@ def run_replay(env, seed: int, actions: np.ndarray, limit: int, frames: list | N
 
 def load_checkpoint_policy(directory: str):
     """The policy in `directory`: a checkpoint, or a run directory (its latest checkpoint)."""
-    from omega0.models import Omega0Policy
-    from omega0.training.checkpoint import resolve_checkpoint
-
     policy = Omega0Policy.from_pretrained(resolve_checkpoint(directory))
     policy.eval()
     return policy
@@ -167,9 +178,6 @@ def checkpoint_driver(policy, seed: int, execute: int | None = None, delay: int 
     executor's default 25 (a remote policy's advertised "horizon"); K, the prefix and the overlap
     are then capped to fit it.
     """
-    from omega0.runtime.executor import ExecutorConfig, RecedingHorizonExecutor
-    from omega0.runtime.safety import SafetyStop
-
     shape: dict = {} if execute is None else {"execute": execute}
     if horizon is not None and horizon != ExecutorConfig.horizon:
         k = min(execute if execute is not None else ExecutorConfig.execute, horizon)
@@ -199,7 +207,7 @@ def run_checkpoint(env, seed: int, policy, limit: int, frames: list | None, exec
                    horizon: int | None = None):
     """One trial of the policy (see `checkpoint_driver`); (stages, steps). A safety stop's reason
     is appended to `stops`."""
-    from omega0.sim.episode import run_episode
+    from omega0.sim.episode import run_episode  # lazy: the simulator needs the sim extra
 
     act, close = checkpoint_driver(policy, seed, execute, delay, noise_scale, stops, horizon)
     try:
@@ -218,8 +226,6 @@ def connect_remote(url: str, noise_scale: float | None = None):
     against the simulator (see `check_remote_metadata`). The executor's seeded noise is sent
     when `noise_scale` is given or the server advertises "sample_noise_scale"; else the server
     samples its own start noise."""
-    from omega0.runtime.client import PolicyClient, RemotePolicy
-
     client = PolicyClient(url, api_key=os.environ.get(API_KEY_ENV, "").strip() or None)
     try:
         check_remote_metadata(client.metadata, url)
@@ -232,9 +238,7 @@ def connect_remote(url: str, noise_scale: float | None = None):
 
 def check_remote_metadata(meta: dict, url: str) -> None:
     """Refuse a server whose policy cannot drive the simulated G1 (ValueError naming the field)."""
-    from omega0.data.keys import VIEW_KEYS
-    from omega0.embodiment import ACTION_DIM
-    from omega0.sim.env import EnvConfig
+    from omega0.sim.env import EnvConfig  # lazy: the simulator needs the sim extra
 
     env = EnvConfig()
     want = {"embodiment": "g1_dex3", "action_dim": ACTION_DIM, "state_dim": 49}
@@ -270,12 +274,13 @@ def _release(loaded: dict) -> None:
 
 
 def _codec_and_policy(cfg: RolloutConfig):
-    from omega0.sim.collect import load_codec
+    from omega0.sim.collect import load_codec  # lazy: the simulator needs the sim extra
 
     source = {"checkpoint": cfg.checkpoint, "remote": cfg.url}.get(cfg.policy)
     key = (cfg.controller_dir, cfg.policy, source, cfg.noise_scale if cfg.policy == "remote" else None)
     if key not in _LOADED:
         if cfg.policy == "checkpoint":  # its latents must be this codec's (a SONIC checkpoint is refused)
+            # lazy: only on this path (keeps the module light to import)
             from omega0.training.checkpoint import check_sim_latent_space
             check_sim_latent_space(cfg.checkpoint, cfg.controller_dir, "eval rollout")
         _release(_LOADED)
@@ -292,7 +297,7 @@ def _transport_errors(cfg: RolloutConfig) -> tuple[type[BaseException], ...]:
     """What a lost or silent policy server raises (a remote policy's trial then crashed)."""
     if cfg.policy != "remote":
         return ()
-    from websockets.exceptions import WebSocketException
+    from websockets.exceptions import WebSocketException  # lazy: the network stack only for the server and client
 
     return (OSError, WebSocketException)
 
@@ -305,10 +310,10 @@ def _filmed(cfg: RolloutConfig, trial: int) -> bool:
 def _run_job(job: tuple[RolloutConfig, str, list[int]]) -> list[dict]:
     """Run some trials of one task (in this process); one record per trial."""
     cfg, task, trials = job
-    import torch
+    import torch  # lazy: torch only where tensors are needed
 
-    from omega0.sim.collect import make_env
-    from omega0.sim.tasks import make_task
+    from omega0.sim.collect import make_env  # lazy: the simulator needs the sim extra
+    from omega0.sim.tasks import make_task  # lazy: the simulator needs the sim extra
 
     torch.set_num_threads(1)
     codec, policy = _codec_and_policy(cfg)
@@ -349,7 +354,7 @@ def _run_job(job: tuple[RolloutConfig, str, list[int]]) -> list[dict]:
             rec.update(stages=stages, steps=steps, seconds=round(time.time() - t0, 2),
                        stopped=stops[0] if stops else None)
             if frames:
-                from omega0.sim.env import render_video
+                from omega0.sim.env import render_video  # lazy: the simulator needs the sim extra
 
                 rec["video"] = str(render_video(Path(cfg.out) / "videos" / f"{task}.mp4", frames, env.fps))
             records.append(rec)
@@ -362,12 +367,9 @@ def _run_job(job: tuple[RolloutConfig, str, list[int]]) -> list[dict]:
 
 def run_trials(cfg: RolloutConfig, progress: bool = True, workers: int | None = None) -> tuple[list, dict]:
     """Run every trial (spread over cfg.workers processes, or `workers`); returns (TrialResults, extras per task)."""
-    import multiprocessing as mp
 
-    from tqdm import tqdm
 
-    from omega0.eval.metrics import TrialResult
-    from omega0.sim.tasks import make_task
+    from omega0.sim.tasks import make_task  # lazy: the simulator needs the sim extra
 
     workers = cfg.workers if workers is None else workers
     if workers <= 1:  # one job per task
@@ -411,8 +413,6 @@ def run_trials(cfg: RolloutConfig, progress: bool = True, workers: int | None = 
 def evaluate(cfg: RolloutConfig, progress: bool = True) -> dict:
     """Run and score every trial (omega0.eval.metrics); with cfg.out, write the per-trial CSV (and
     the replays' expert runs), report.json, report.md and the charts. Returns the report."""
-    from omega0.eval.metrics import TrialResult, score_trials, write_trials_csv
-
     results, extras = run_trials(cfg, progress=progress)
     report = score_trials(results)
     report["policy"] = cfg.policy
@@ -433,7 +433,7 @@ def evaluate(cfg: RolloutConfig, progress: bool = True) -> dict:
             write_trials_csv(out / "expert_trials.csv", [
                 TrialResult(t, i, tuple(s)) for t, ex in extras.items() for i, s in enumerate(ex["expert_stages"])
             ])
-        from omega0.eval.report import write_report
+        from omega0.eval.report import write_report  # lazy: only on this path (keeps the module light to import)
 
         write_report(report, out)  # report.json, report.md and the charts
         _write_trial_status(out, results, report["stopped_trials"])
@@ -454,8 +454,6 @@ def stop_summary(report: dict) -> str | None:
 
 def _write_trial_status(out: Path, results, stopped: list[dict]) -> None:
     """trial_status.csv (task,trial,status,reason: ok | stopped) and a section in report.md."""
-    from omega0.fileio import atomic_write_text
-
     write_trial_status(out / "trial_status.csv", results, stopped)
     if stopped:
         md = out / "report.md"
@@ -468,10 +466,6 @@ def _write_trial_status(out: Path, results, stopped: list[dict]) -> None:
 
 def write_trial_status(path: Path, results, stopped: list[dict]) -> None:
     """task,trial,status,reason (ok | stopped) for each trial, written atomically."""
-    import csv
-    import io
-
-    from omega0.fileio import atomic_write_text
 
     why = {(s["task"], int(s["trial"])): s["reason"] for s in stopped}
     buf = io.StringIO()
@@ -485,7 +479,7 @@ def write_trial_status(path: Path, results, stopped: list[dict]) -> None:
 
 def shipped_checkpoint() -> Path:
     """The policy shipped with omega0, or a clear error saying it is not there yet."""
-    from omega0.sim.assets import shipped_policy_dir
+    from omega0.sim.assets import shipped_policy_dir  # lazy: the simulator needs the sim extra
 
     directory = shipped_policy_dir()
     if not directory.is_dir():

@@ -40,7 +40,7 @@ def register(subparsers, name: str, help_text: str) -> None:
 
 
 def _onnx(args: argparse.Namespace) -> int:
-    from omega0.export.onnx import check_parity, export_onnx
+    from omega0.export.onnx import check_parity, export_onnx  # lazy: a command loads what it runs
 
     out = export_onnx(args.checkpoint, args.out, steps=args.steps, image_size=args.image_size,
                       overwrite=args.overwrite)

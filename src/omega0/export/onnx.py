@@ -28,6 +28,7 @@ from __future__ import annotations
 import json
 import logging
 import shutil
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +37,9 @@ from torch import nn
 
 from omega0.data.keys import STATE, TASK, VIEW_KEYS, VIEW_NAMES
 from omega0.errors import CheckpointError
+from omega0.models import Omega0Policy
+from omega0.models.policy import _batch_size, _batchify
+from omega0.models.predictor import VIEW_INDEX
 
 log = logging.getLogger(__name__)
 
@@ -79,8 +83,6 @@ class UpdateGraph(nn.Module):
 def example_inputs(policy, image_size: tuple[int, int], text_len: int, view_key: str | None = None,
                    seed: int = 0) -> dict[str, torch.Tensor]:
     """Inputs of the graph's shapes (random image, state, noise; an RTC prefix of 3 frames)."""
-    from omega0.models.predictor import VIEW_INDEX
-
     g = torch.Generator().manual_seed(seed)
     H, A = policy.config.horizon, policy.embodiment.action_dim
     view_key = view_key or policy.config.default_view
@@ -101,8 +103,6 @@ def example_inputs(policy, image_size: tuple[int, int], text_len: int, view_key:
 def export_onnx(checkpoint: str | Path, out: str | Path, *, steps: int | None = None,
                 image_size: tuple[int, int] | None = None, overwrite: bool = False) -> Path:
     """Export the checkpoint's policy update to ``out`` (see the module docstring); returns ``out``."""
-    from omega0.models import Omega0Policy
-
     src, out = Path(checkpoint), Path(out)
     if out.resolve() == src.resolve():
         raise ValueError("--out must be another directory than --checkpoint")
@@ -119,7 +119,6 @@ def export_onnx(checkpoint: str | Path, out: str | Path, *, steps: int | None = 
     out.mkdir(parents=True, exist_ok=True)
     for name in ("config.json", "norm_stats.json", "model.safetensors"):
         shutil.copyfile(src / name, out / name)
-    import warnings
 
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the tracer's notes on shape checks it bakes in (shapes are fixed here)
@@ -159,9 +158,7 @@ class OnnxPolicy:
     backend = "onnx"
 
     def __init__(self, directory: str | Path, *, threads: int | None = None) -> None:
-        import onnxruntime as ort
-
-        from omega0.models import Omega0Policy
+        import onnxruntime as ort  # lazy: onnxruntime only for ONNX policies
 
         d = Path(directory)
         meta_path = d / META
@@ -222,9 +219,6 @@ class OnnxPolicy:
     def sample_actions(self, observation, prefix=None, noise=None, steps: int | None = None) -> torch.Tensor:
         """A NORMALIZED chunk (B, H, A), as Omega0Policy.sample_actions (raw uint8 images, the
         NORMALIZED state); the graph runs once per example (it was exported at batch 1)."""
-        from omega0.models.policy import _batch_size, _batchify
-        from omega0.models.predictor import VIEW_INDEX
-
         if steps is not None and int(steps) != int(self.meta["steps"]):
             raise ValueError(f"this graph was exported for {self.meta['steps']} DDIM steps, asked for {steps} "
                              f"(export again with --steps {steps})")
@@ -295,6 +289,5 @@ def load_policy(checkpoint: str | Path, backend: str = "torch", *, threads: int 
         return OnnxPolicy(checkpoint, threads=threads)
     if backend != "torch":
         raise ValueError(f"unknown backend {backend!r}; known: torch, onnx")
-    from omega0.models import Omega0Policy
 
     return Omega0Policy.from_pretrained(checkpoint).eval()

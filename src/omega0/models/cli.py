@@ -23,11 +23,12 @@ def register(subparsers, name: str, help_text: str) -> None:
 
 
 def _summary(args: argparse.Namespace) -> int:
+    # lazy: a command loads what it runs
     from omega0.models.config import PRESETS
     from omega0.models.summary import PAPER_FORWARD_S, implied_h100_seconds, summarize
 
     if args.preset not in PRESETS:
-        import difflib
+        import difflib  # lazy: a command loads what it runs
 
         close = difflib.get_close_matches(args.preset, PRESETS, n=1)
         hint = f" (did you mean {close[0]!r}?)" if close else ""
@@ -46,7 +47,7 @@ def _summary(args: argparse.Namespace) -> int:
 
 
 def _presets(args: argparse.Namespace) -> int:
-    from omega0.models.config import PRESETS
+    from omega0.models.config import PRESETS  # lazy: a command loads what it runs
 
     for name in sorted(PRESETS):
         print(name)

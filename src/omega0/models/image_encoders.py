@@ -84,7 +84,7 @@ class VJEPAImageEncoder(nn.Module):
 
     @classmethod
     def build(cls, config: VJEPAConfig) -> VJEPAImageEncoder:
-        from transformers import VJEPA2Config, VJEPA2Model
+        from transformers import VJEPA2Config, VJEPA2Model  # lazy: transformers is slow to import
 
         if config.path is not None:
             return cls.from_pretrained(config.path, config)
@@ -98,7 +98,7 @@ class VJEPAImageEncoder(nn.Module):
 
     @classmethod
     def from_pretrained(cls, local_dir: str | Path, config: VJEPAConfig | None = None) -> VJEPAImageEncoder:
-        from transformers import VJEPA2Model
+        from transformers import VJEPA2Model  # lazy: transformers is slow to import
 
         root = require_files(local_dir, "V-JEPA 2", ("config.json",),
                              ("model.safetensors", "model.safetensors.index.json"))
@@ -168,7 +168,7 @@ class WanVideoEncoder(nn.Module):
 
     @classmethod
     def build(cls, config: WanConfig) -> WanVideoEncoder:
-        from diffusers import AutoencoderKLWan
+        from diffusers import AutoencoderKLWan  # lazy: diffusers is slow to import
 
         if config.path is not None:
             return cls.from_pretrained(config.path, config)
@@ -178,7 +178,7 @@ class WanVideoEncoder(nn.Module):
 
     @classmethod
     def from_pretrained(cls, local_dir: str | Path, config: WanConfig | None = None) -> WanVideoEncoder:
-        from diffusers import AutoencoderKLWan
+        from diffusers import AutoencoderKLWan  # lazy: diffusers is slow to import
 
         root = require_files(local_dir, "Wan 2.1 VAE", ("config.json",),
                              ("diffusion_pytorch_model.safetensors", "diffusion_pytorch_model.safetensors.index.json"))
@@ -234,6 +234,7 @@ class WanVideoEncoder(nn.Module):
         """Frames before f that the streamed latent at frame f can depend on (its causal receptive
         field, a multiple of 4): the sum over the causal convolutions of (kernel - 1) x the
         frame stride of their layer."""
+        # lazy: diffusers is slow to import
         from diffusers.models.autoencoders.autoencoder_kl_wan import WanCausalConv3d, WanResample
 
         reach, stride = 0, 1
@@ -246,7 +247,7 @@ class WanVideoEncoder(nn.Module):
         return -(-reach // self.temporal) * self.temporal
 
     def _downsamples(self):
-        from diffusers.models.autoencoders.autoencoder_kl_wan import WanResample
+        from diffusers.models.autoencoders.autoencoder_kl_wan import WanResample  # lazy: diffusers is slow to import
 
         return [m for m in self.vae.encoder.down_blocks if isinstance(m, WanResample) and m.mode == "downsample3d"]
 

@@ -59,7 +59,7 @@ VIEW_KEY_OF_INDEX = {VIEW_INDEX[VIEW_NAMES[k]]: k for k in VIEW_KEYS}  # predict
 
 
 def _norm_stats_class():
-    from omega0.data.normalize import NormStats  # imported when a checkpoint's norm stats are read
+    from omega0.data.normalize import NormStats  # lazy: imported when a checkpoint's norm stats are read
 
     return NormStats
 

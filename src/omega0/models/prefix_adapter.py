@@ -118,7 +118,7 @@ class VLMPrefix(nn.Module):
 
     @classmethod
     def from_pretrained(cls, local_dir: str | Path, config: VLMPrefixConfig | None = None) -> VLMPrefix:
-        from omega0.models import vlm as vlm_mod  # the Stage-1 action VLM, imported when a prefix loads one
+        from omega0.models import vlm as vlm_mod  # lazy: the Stage-1 action VLM, imported when a prefix loads one
 
         if not Path(local_dir).is_dir():
             raise FileNotFoundError(f"action VLM: checkpoint directory {str(local_dir)!r} does not exist")

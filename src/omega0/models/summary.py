@@ -23,6 +23,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from omega0.data.keys import IMAGE_EGO, STATE, TASK
 from omega0.embodiment import get_embodiment
 from omega0.models.config import Omega0Config, get_config
+from omega0.models.policy import Omega0Policy
 
 H100_BF16_DENSE_TFLOPS = 989.0
 PAPER_FORWARD_S = 0.14  # paper App. B.1: one forward pass ~0.14 s (> 7 Hz)
@@ -82,7 +83,7 @@ class _MetaNormStats:
 
 def qwen3vl_2b_estimate(image_size: int, text_tokens: int) -> tuple[int, float]:
     """(parameters, GFLOP) of Qwen3-VL-2B on one image + instruction, analytic 2·P·N."""
-    from transformers import Qwen3VLConfig, Qwen3VLForConditionalGeneration
+    from transformers import Qwen3VLConfig, Qwen3VLForConditionalGeneration  # lazy: transformers is slow to import
 
     cfg = Qwen3VLConfig(
         text_config=dict(hidden_size=2048, intermediate_size=6144, num_hidden_layers=28, num_attention_heads=16,
@@ -107,8 +108,6 @@ def _count(module: nn.Module | None) -> int:
 
 
 def summarize(preset: str | Omega0Config, steps: int | None = None) -> Summary:
-    from omega0.models.policy import Omega0Policy
-
     config = get_config(preset) if isinstance(preset, str) else preset
     steps = steps or config.diffusion.sample_steps
     emb = get_embodiment(config.embodiment)

@@ -37,8 +37,8 @@ class T5Config:
 
 def byte_tokenizer():
     """A byte-level tokenizer built offline: <pad>=0, </s>=1, <unk>=2, then the 256 byte symbols."""
-    from tokenizers import Tokenizer, decoders, models, pre_tokenizers, processors
-    from transformers import PreTrainedTokenizerFast
+    from tokenizers import Tokenizer, decoders, models, pre_tokenizers, processors  # lazy: only where text is tokenized
+    from transformers import PreTrainedTokenizerFast  # lazy: transformers is slow to import
 
     alphabet = pre_tokenizers.ByteLevel.alphabet()
     vocab = {"<pad>": 0, "</s>": 1, "<unk>": 2}
@@ -70,8 +70,8 @@ class T5TextEncoder(nn.Module):
 
     @classmethod
     def build(cls, config: T5Config) -> T5TextEncoder:
-        from transformers import T5Config as HFT5Config
-        from transformers import T5EncoderModel
+        from transformers import T5Config as HFT5Config  # lazy: transformers is slow to import
+        from transformers import T5EncoderModel  # lazy: transformers is slow to import
 
         if config.path is not None:
             return cls.from_pretrained(config.path, config)
@@ -83,7 +83,7 @@ class T5TextEncoder(nn.Module):
 
     @classmethod
     def from_pretrained(cls, local_dir: str | Path, config: T5Config | None = None) -> T5TextEncoder:
-        from transformers import AutoTokenizer, T5EncoderModel
+        from transformers import AutoTokenizer, T5EncoderModel  # lazy: transformers is slow to import
 
         root = require_files(local_dir, "T5 encoder", ("config.json",),
                              ("model.safetensors", "model.safetensors.index.json"),

@@ -45,6 +45,7 @@ from omega0.models.vlm_processor import (
 )
 from omega0.registry import lookup
 from omega0.tokenizer.fast import FastTokenizer, FastTokenizerConfig
+from omega0.tokenizer.synthetic import smooth_chunks
 
 logger = logging.getLogger(__name__)
 
@@ -229,6 +230,7 @@ class ActionVLM(nn.Module):
 
     @classmethod
     def _from_qwen_dir(cls, local_dir, config: ActionVLMConfig, fast_tokenizer: FastTokenizer) -> ActionVLM:
+        # lazy: transformers is slow to import
         from transformers import AutoTokenizer, Qwen3VLForConditionalGeneration
         from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import Qwen2VLImageProcessorPil
 
@@ -250,7 +252,7 @@ class ActionVLM(nn.Module):
     def save_pretrained(self, directory: str | os.PathLike) -> Path:
         """Write a Stage-1 checkpoint dir: vlm_config.json, backbone_config.json, model.safetensors,
         fast_tokenizer/, text_tokenizer/, image_processor/ (each file written atomically)."""
-        from safetensors.torch import save_model
+        from safetensors.torch import save_model  # lazy: torch only where tensors are needed
 
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
@@ -266,6 +268,7 @@ class ActionVLM(nn.Module):
 
     @classmethod
     def _from_checkpoint(cls, root: Path) -> ActionVLM:
+        # lazy: torch only where tensors are needed; transformers is slow to import
         from safetensors.torch import load_model
         from transformers import PreTrainedTokenizerFast, Qwen3VLConfig, Qwen3VLForConditionalGeneration
         from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import Qwen2VLImageProcessorPil
@@ -290,9 +293,9 @@ class ActionVLM(nn.Module):
         backbone_cfg = Qwen3VLConfig.from_json_file(str(root / "backbone_config.json"))
         # Every weight is loaded below: build in the target dtype and skip the random init (2B: minutes).
         try:
-            from transformers.initialization import no_init_weights
+            from transformers.initialization import no_init_weights  # lazy: transformers is slow to import
         except ImportError:  # an older transformers: initialize, then overwrite
-            from contextlib import nullcontext as no_init_weights
+            from contextlib import nullcontext as no_init_weights  # lazy: contextlib only here
         with no_init_weights():
             backbone = Qwen3VLForConditionalGeneration._from_config(backbone_cfg, dtype=config.torch_dtype)
         backbone.tie_weights()  # the skipped init is also where the lm_head gets tied to the embeddings
@@ -429,7 +432,7 @@ class ActionVLM(nn.Module):
         Returns NORMALIZED chunks (B, H, 66) float32 (CPU), a malformed flag per row, the FAST ids.
         Never raises on a bad generation: such a row is flagged and decodes to a valid-shape chunk.
         """
-        from transformers import GenerationConfig, LogitsProcessorList
+        from transformers import GenerationConfig, LogitsProcessorList  # lazy: transformers is slow to import
 
         was_training = self.training
         self.eval()
@@ -529,8 +532,6 @@ class ActionVLM(nn.Module):
 # ---------------------------------------------------------------------- helpers
 def _synthetic_fast_tokenizer() -> FastTokenizer:
     """A FAST tokenizer fitted on smooth synthetic chunks: a stand-in until a dataset's is given."""
-    from omega0.tokenizer.synthetic import smooth_chunks
-
     logger.info("ActionVLM: no FAST tokenizer given; fitting one on synthetic chunks (tests / tiny preset only)")
     return FastTokenizer.fit(smooth_chunks(256, 25, rng=np.random.default_rng(0)),
                              FastTokenizerConfig(horizon=25, vocab_size=512))

@@ -11,7 +11,7 @@ def tiny_backbone(config, text_tokenizer):
     The parts transformers' Qwen3-VL needs: an mrope_section summing to head_dim / 2, a square
     num_position_embeddings, deepstack indexes inside the vision depth, the vision special ids.
     """
-    from transformers import Qwen3VLConfig, Qwen3VLForConditionalGeneration
+    from transformers import Qwen3VLConfig, Qwen3VLForConditionalGeneration  # lazy: transformers is slow to import
 
     half = config.head_dim // 2
     hw = half * 5 // 16 or 1
@@ -89,7 +89,7 @@ def init_new_rows(backbone, new_ids: list[int]) -> None:
 
 def apply_lora(backbone, config, new_ids: list[int]) -> None:
     """LoRA on the language model's projections (in place); the new token rows stay trainable."""
-    from peft import LoraConfig, get_peft_model
+    from peft import LoraConfig, get_peft_model  # lazy: the lora extra
 
     pattern = r".*language_model.*\.(" + "|".join(config.lora_targets) + r")$"
     token_rows = {"embed_tokens": list(new_ids)}

@@ -101,8 +101,8 @@ def build_tiny_text_tokenizer():
     256 byte symbols and no merges (each UTF-8 byte is one token), the byte-to-unicode
     mapping of GPT-2/Qwen, and the Qwen chat/vision special tokens. For tests and the tiny preset.
     """
-    from tokenizers import Tokenizer, decoders, models, pre_tokenizers
-    from transformers import PreTrainedTokenizerFast
+    from tokenizers import Tokenizer, decoders, models, pre_tokenizers  # lazy: only where text is tokenized
+    from transformers import PreTrainedTokenizerFast  # lazy: transformers is slow to import
 
     alphabet = sorted(pre_tokenizers.ByteLevel.alphabet())
     bpe = Tokenizer(models.BPE(vocab={c: i for i, c in enumerate(alphabet)}, merges=[]))
@@ -124,6 +124,7 @@ def build_image_processor(image_size: int, patch_size: int = 16, merge_size: int
     min_pixels = max_pixels = image_size**2 fixes the grid, so a square image always gives
     (image_size / (patch_size * merge_size))**2 image tokens. Qwen3-VL normalizes with mean = std = 0.5.
     """
+    # lazy: transformers is slow to import
     from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import Qwen2VLImageProcessorPil
 
     factor = patch_size * merge_size

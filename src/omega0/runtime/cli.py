@@ -77,7 +77,7 @@ def api_key(args) -> str | None:
 
 def check_exposure(host: str, key: str | None, insecure: bool) -> None:
     """Refuse to serve beyond loopback without a key unless --insecure says it is meant."""
-    from omega0.runtime.server import _is_loopback
+    from omega0.runtime.server import _is_loopback  # lazy: a command loads what it runs
 
     if key is None and not _is_loopback(host):
         if not insecure:
@@ -89,7 +89,7 @@ def check_exposure(host: str, key: str | None, insecure: bool) -> None:
 
 def _serve(args) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    from omega0.runtime.server import PolicyServer, ServerConfig
+    from omega0.runtime.server import PolicyServer, ServerConfig  # lazy: a command loads what it runs
 
     try:
         key = api_key(args)
@@ -99,7 +99,7 @@ def _serve(args) -> int:
         return 2
 
     try:
-        from omega0.models import CheckpointError, Omega0Policy
+        from omega0.models import CheckpointError, Omega0Policy  # lazy: a command loads what it runs
     except ImportError as exc:
         print(f"omega0 serve policy: the policy package is unavailable: {exc}", file=sys.stderr)
         return 2
@@ -107,7 +107,7 @@ def _serve(args) -> int:
         print(f"omega0 serve policy: checkpoint directory {args.checkpoint!r} does not exist", file=sys.stderr)
         return 2
     if args.threads:
-        import torch
+        import torch  # lazy: a command loads what it runs
 
         torch.set_num_threads(args.threads)
     try:
@@ -120,7 +120,7 @@ def _serve(args) -> int:
         return 2
     try:
         if getattr(args, "backend", "torch") == "onnx":
-            from omega0.export.onnx import OnnxPolicy
+            from omega0.export.onnx import OnnxPolicy  # lazy: a command loads what it runs
 
             policy = OnnxPolicy(args.checkpoint, threads=args.threads)
         else:

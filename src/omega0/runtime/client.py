@@ -42,7 +42,7 @@ class PolicyClient:
 
     def __init__(self, url: str = "ws://127.0.0.1:8765", api_key: str | None = None, timeout: float = 30.0,
                  max_message_bytes: int = 64 * 2**20) -> None:
-        from websockets.sync.client import connect
+        from websockets.sync.client import connect  # lazy: the network stack only for the server and client
 
         headers = {"Authorization": f"Bearer {api_key}"} if api_key else None
         self.url, self.timeout = url, timeout
@@ -105,6 +105,7 @@ class PolicyClient:
     def norm_stats(self, norm_stats_type=None):
         """The served policy's NormStats, checked against the advertised hash."""
         if norm_stats_type is None:
+            # lazy: only on this path (keeps the module light to import)
             from omega0.data.normalize import NormStats as norm_stats_type
         stats = norm_stats_type.from_dict(self.metadata["norm_stats"])
         if stats.fingerprint() != self.metadata["norm_stats_hash"]:

@@ -212,7 +212,7 @@ class SonicOnnxController:
 
     def __init__(self, decoder_path: str | Path, robot: SonicRobotIO, config: SonicConfig | None = None,
                  clock=time.monotonic) -> None:
-        import onnxruntime as ort
+        import onnxruntime as ort  # lazy: onnxruntime only for ONNX policies
 
         self.config = config or SonicConfig()
         if self.config.decoder_thread and not callable(getattr(robot, "write", None)):

@@ -59,7 +59,7 @@ def register(subparsers, name: str, help_text: str) -> None:
 
 
 def _sonic_space(args) -> dict:
-    from omega0.training import checkpoint as ck
+    from omega0.training import checkpoint as ck  # lazy: a command loads what it runs
 
     if args.sonic_decoder:
         return ck.latent_space(ck.SONIC, ck.sonic_decoder_fingerprint(args.sonic_decoder))
@@ -67,7 +67,7 @@ def _sonic_space(args) -> dict:
 
 
 def _stamp(args) -> int:
-    from omega0.training import checkpoint as ck
+    from omega0.training import checkpoint as ck  # lazy: a command loads what it runs
 
     ckpt = ck.resolve_checkpoint(args.checkpoint)
     space = (ck.latent_space(ck.SIM_CODEC, ck.sim_codec_fingerprint(args.controller_dir)) if args.sim
@@ -83,8 +83,8 @@ def _stamp(args) -> int:
 
 def _sonic(args) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    from omega0.runtime.sonic_zmq import POSE_PORT, STATE_PORT, parse_endpoint
-    from omega0.training import checkpoint as ck
+    from omega0.runtime.sonic_zmq import POSE_PORT, STATE_PORT, parse_endpoint  # lazy: a command loads what it runs
+    from omega0.training import checkpoint as ck  # lazy: a command loads what it runs
 
     bind = parse_endpoint(args.zmq, POSE_PORT)
     robot = parse_endpoint(args.robot, STATE_PORT)
@@ -93,26 +93,26 @@ def _sonic(args) -> int:
     ckpt = ck.resolve_checkpoint(args.checkpoint)
     ck.check_latent_space(ckpt, _sonic_space(args), "deploy sonic")  # before anything moves
 
-    import numpy as np
+    import numpy as np  # lazy: a command loads what it runs
 
-    from omega0.data.keys import IMAGE_EGO
-    from omega0.runtime.executor import ExecutorConfig, RecedingHorizonExecutor
-    from omega0.runtime.sonic_deploy import DeployConfig, SonicDeployment
-    from omega0.runtime.sonic_zmq import SonicZmqLink
+    from omega0.data.keys import IMAGE_EGO  # lazy: a command loads what it runs
+    from omega0.runtime.executor import ExecutorConfig, RecedingHorizonExecutor  # lazy: a command loads what it runs
+    from omega0.runtime.sonic_deploy import DeployConfig, SonicDeployment  # lazy: a command loads what it runs
+    from omega0.runtime.sonic_zmq import SonicZmqLink  # lazy: a command loads what it runs
 
     if args.policy_url:
-        from omega0.runtime.cli import api_key
-        from omega0.runtime.client import PolicyClient, RemotePolicy
+        from omega0.runtime.cli import api_key  # lazy: a command loads what it runs
+        from omega0.runtime.client import PolicyClient, RemotePolicy  # lazy: a command loads what it runs
 
         args.api_key = None
         policy = RemotePolicy(PolicyClient(args.policy_url, api_key=api_key(args)))
-        from omega0.data.normalize import NormStats
+        from omega0.data.normalize import NormStats  # lazy: a command loads what it runs
 
         local = NormStats.load(ckpt / "norm_stats.json") if (ckpt / "norm_stats.json").is_file() else None
         if local is not None and local.fingerprint() != policy.norm_stats.fingerprint():
             raise UsageError(f"the policy at {args.policy_url} is not {ckpt} (their norm stats differ)")
     else:
-        from omega0.models import Omega0Policy
+        from omega0.models import Omega0Policy  # lazy: a command loads what it runs
 
         policy = Omega0Policy.from_pretrained(ckpt)
         policy.eval()

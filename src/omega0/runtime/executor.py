@@ -402,7 +402,7 @@ class RecedingHorizonExecutor:
         return self.guard.filter(self._plan[t - self._plan_start], t)
 
     def _infer(self, obs: dict[str, Any], prefix: np.ndarray | None, noise: np.ndarray) -> tuple[np.ndarray, float]:
-        import torch
+        import torch  # lazy: torch only where tensors are needed
 
         kwargs: dict[str, Any] = {"noise": torch.from_numpy(noise)}
         if prefix is not None:
@@ -425,7 +425,7 @@ class RecedingHorizonExecutor:
         """The observation as the policy takes it: a batch dim of 1, the images the policy reads
         (`policy.image_keys`, where it has one; else all) as given (uint8), the state NORMALIZED
         with `policy.norm_stats` (float32; the one place it is normalized)."""
-        import torch
+        import torch  # lazy: torch only where tensors are needed
 
         if STATE not in observation:
             raise KeyError(f"observation has no {STATE!r} (keys: {sorted(observation)})")

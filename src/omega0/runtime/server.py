@@ -231,7 +231,7 @@ class PolicyServer:
         self.stop()
 
     async def _main(self, ready: threading.Event | None) -> None:
-        from websockets.asyncio.server import serve
+        from websockets.asyncio.server import serve  # lazy: the network stack only for the server and client
 
         self._loop = asyncio.get_running_loop()
         self._stop_event = asyncio.Event()
@@ -276,7 +276,7 @@ class PolicyServer:
 
     # ------------------------------------------------------------------ WebSocket side
     async def _handler(self, ws) -> None:
-        from websockets.exceptions import ConnectionClosed
+        from websockets.exceptions import ConnectionClosed  # lazy: the network stack only for the server and client
 
         session = _Session(id=next(self._ids))
         self.clients += 1
@@ -517,7 +517,7 @@ class PolicyServer:
         return set(self.metadata["views"])
 
     def _sample(self, obs: dict[str, Any], prefix, noise, steps, batch: int) -> np.ndarray:
-        import torch
+        import torch  # lazy: torch only where tensors are needed
 
         tobs = {k: (torch.from_numpy(np.array(v)) if isinstance(v, np.ndarray) else v) for k, v in obs.items()}
         kwargs: dict[str, Any] = {}

@@ -31,6 +31,7 @@ import numpy as np
 
 from omega0.data.keys import STATE, TASK
 from omega0.embodiment import LATENT_DIM, get_embodiment
+from omega0.runtime.controllers import _torso_rot6d
 from omega0.runtime.sonic_safety import EMPTY, TIMEOUT, FeedConfig, Ticker, TokenFeed
 from omega0.runtime.sonic_zmq import SonicRobotState, hand_to_dex3
 
@@ -62,8 +63,6 @@ class DeployConfig:
 
 def robot_state_vector(s: SonicRobotState, embodiment: str = SONIC_EMBODIMENT) -> np.ndarray:
     """g1_debug -> the embodiment state [body joints (MuJoCo order), Dex3 hands, torso rot6d]."""
-    from omega0.runtime.controllers import _torso_rot6d
-
     emb = get_embodiment(embodiment)
     if emb.num_hand_joints != 14:
         raise ValueError(f"embodiment {embodiment!r} has {emb.num_hand_joints} hand joints; SONIC's state "

@@ -151,7 +151,7 @@ _STATE_FIELDS = (("body_q", 29), ("body_dq", 29), ("base_quat", 4), ("base_ang_v
 
 def parse_state(data: bytes, topic: str = STATE_TOPIC) -> SonicRobotState:
     """A `g1_debug` message (topic + msgpack map) -> SonicRobotState, checked field by field."""
-    import msgpack
+    import msgpack  # lazy: the wire format only for the server and client
 
     t = topic.encode()
     if not data.startswith(t):
@@ -213,7 +213,7 @@ class SonicZmqLink:
     `state` is (host, port) of SONIC's g1_debug publisher, or None for no state."""
 
     def __init__(self, bind: tuple[str, int], state: tuple[str, int] | None = None) -> None:
-        import zmq
+        import zmq  # lazy: ZMQ only for a real robot
 
         self._zmq = zmq
         self.context = zmq.Context()

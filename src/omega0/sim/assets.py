@@ -12,7 +12,9 @@ license requires; :func:`notice_text` gives the text for a NOTICE file.
 from __future__ import annotations
 
 import hashlib
+import importlib
 import importlib.metadata
+import io
 import logging
 import os
 from dataclasses import dataclass
@@ -65,7 +67,6 @@ def package_version() -> str:
 def g1_dir() -> Path:
     """The menagerie unitree_g1 folder inside the installed asset package."""
     package_version()  # clear error if missing
-    import importlib
 
     mod = importlib.import_module(ASSET_PACKAGE_MODULE)
     root = Path(mod.__file__).resolve().parent.joinpath(*G1_SUBDIR)
@@ -138,7 +139,7 @@ def decimate(verts: np.ndarray, faces: np.ndarray, target_faces: int) -> tuple[n
     """
     if faces.shape[0] <= target_faces:
         return verts, faces
-    import fast_simplification
+    import fast_simplification  # lazy: the sim extra
 
     def quadric(v, f):
         if f.shape[0] <= target_faces:
@@ -212,7 +213,6 @@ def lowpoly_meshes(config: LowPolyConfig = LowPolyConfig()) -> dict[str, tuple[n
         total_in += fa.shape[0]
         total_out += f2.shape[0]
     log.info("decimated %d G1 meshes: %d -> %d triangles (cache %s)", len(files), total_in, total_out, cache)
-    import io
 
     buf = io.BytesIO()
     arrays = {"names": np.asarray(list(out))}

@@ -159,8 +159,8 @@ def _setup_logging() -> None:
 
 
 def _tasks(args: argparse.Namespace) -> int:
-    from omega0.data.keys import FPS
-    from omega0.sim.tasks import TASKS
+    from omega0.data.keys import FPS  # lazy: a command loads what it runs
+    from omega0.sim.tasks import TASKS  # lazy: a command loads what it runs
 
     rows = [{"name": name, "time_limit_s": cls.time_limit_s, "max_steps": cls().max_steps(FPS),
              "stages": list(cls.stages)} for name, cls in TASKS.items()]
@@ -176,8 +176,8 @@ def _tasks(args: argparse.Namespace) -> int:
 
 def _task_counts(spec: str) -> tuple[tuple[str, int], ...]:
     """'clean_bed=16,mop_floor=8' -> (("clean_bed", 16), ("mop_floor", 8)); a clear error otherwise."""
-    from omega0.registry import unknown_name
-    from omega0.sim.tasks import TASKS
+    from omega0.registry import unknown_name  # lazy: a command loads what it runs
+    from omega0.sim.tasks import TASKS  # lazy: a command loads what it runs
 
     out = []
     for item in filter(None, spec.split(",")):
@@ -192,6 +192,7 @@ def _task_counts(spec: str) -> tuple[tuple[str, int], ...]:
 
 def _fit_controller(args: argparse.Namespace) -> int:
     _setup_logging()
+    # lazy: a command loads what it runs
     from omega0.sim.codec_train import FitControllerConfig, fit_controller, format_report
 
     cfg = FitControllerConfig(
@@ -213,9 +214,9 @@ def _fit_controller(args: argparse.Namespace) -> int:
 
 def _collect(args: argparse.Namespace) -> int:
     _setup_logging()
-    from omega0.registry import unknown_name
-    from omega0.sim.collect import CollectConfig, collect, describe_summary
-    from omega0.sim.tasks import TASKS
+    from omega0.registry import unknown_name  # lazy: a command loads what it runs
+    from omega0.sim.collect import CollectConfig, collect, describe_summary  # lazy: a command loads what it runs
+    from omega0.sim.tasks import TASKS  # lazy: a command loads what it runs
 
     if args.task not in TASKS:
         raise UsageError(f"{unknown_name('task', args.task, TASKS).args[0]} (`omega0 sim tasks` lists them)")
@@ -242,9 +243,9 @@ def _collect(args: argparse.Namespace) -> int:
 
 def _collect_dagger(args: argparse.Namespace, cfg) -> int:
     """`sim collect --dagger`: one DAgger round (omega0.eval.dagger; imported here: eval drives the policy)."""
-    import dataclasses
+    import dataclasses  # lazy: a command loads what it runs
 
-    from omega0.eval.dagger import TAKEOVER_RANGE, DaggerConfig, collect_dagger
+    from omega0.eval.dagger import TAKEOVER_RANGE, DaggerConfig, collect_dagger  # lazy: a command loads what it runs
 
     rng = TAKEOVER_RANGE
     if args.takeover_range:
@@ -278,13 +279,13 @@ def _collect_dagger(args: argparse.Namespace, cfg) -> int:
 
 def _task_images(args: argparse.Namespace) -> int:
     _setup_logging()
-    from PIL import Image
+    from PIL import Image  # lazy: a command loads what it runs
 
-    from omega0.fileio import atomic_write
-    from omega0.registry import unknown_name
-    from omega0.sim.collect import load_codec
-    from omega0.sim.preview import task_contact_sheet
-    from omega0.sim.tasks import TASKS
+    from omega0.fileio import atomic_write  # lazy: a command loads what it runs
+    from omega0.registry import unknown_name  # lazy: a command loads what it runs
+    from omega0.sim.collect import load_codec  # lazy: a command loads what it runs
+    from omega0.sim.preview import task_contact_sheet  # lazy: a command loads what it runs
+    from omega0.sim.tasks import TASKS  # lazy: a command loads what it runs
 
     tasks = sorted(TASKS) if args.tasks == "all" else [t for t in args.tasks.split(",") if t]
     for task in tasks:
@@ -303,8 +304,8 @@ def _task_images(args: argparse.Namespace) -> int:
 
 
 def _object_labels(args) -> int:
-    from omega0.sim.object_labels import labelled_frames, save_labels
-    from omega0.sim.tasks import make_task
+    from omega0.sim.object_labels import labelled_frames, save_labels  # lazy: a command loads what it runs
+    from omega0.sim.tasks import make_task  # lazy: a command loads what it runs
 
     try:
         make_task(args.task)

@@ -25,9 +25,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
+from omega0.data import DatasetWriter
 from omega0.data.keys import ACTION, STATE, VIEW_KEYS
+from omega0.data.video import VIDEO_PRESETS
+from omega0.embodiment import get_embodiment
+from omega0.sim.controller import MotionCodec, proprio_to_frame
+from omega0.sim.env import HouseholdEnv
 from omega0.sim.episode import ExpertDriver, replay, run_episode
+from omega0.sim.tasks import TASKS
 
 logger = logging.getLogger(__name__)
 
@@ -74,8 +81,6 @@ class CollectConfig:
 
 # --------------------------------------------------------------------------- env plumbing
 def load_codec(controller_dir: str | None = None):
-    from omega0.sim.controller import MotionCodec
-
     return MotionCodec.load(controller_dir) if controller_dir else MotionCodec.load_default()
 
 
@@ -83,9 +88,6 @@ def make_env(task: str, codec=None, max_steps: int | None = None, render: bool =
              embodiment: str = EMBODIMENT):
     """The HouseholdEnv for `task`, decoding latents with `codec` (default: the shipped one); its state is
     `embodiment`'s (`g1_dex3`, or the diagnostic `g1_dex3_oracle` whose state carries object positions)."""
-    from omega0.embodiment import get_embodiment
-    from omega0.sim.env import HouseholdEnv
-
     emb = get_embodiment(embodiment)
     if emb.body_joints != get_embodiment(EMBODIMENT).body_joints or emb.hand_joints != get_embodiment(
             EMBODIMENT).hand_joints:
@@ -138,9 +140,7 @@ def run_expert_episode(
     codec-independent training motions and a baseline for tracking error. With action_noise > 0
     the executed latent is perturbed (seeded by `seed`), the recorded one is the clean latent.
     """
-    import torch
-
-    from omega0.sim.controller import proprio_to_frame
+    import torch  # lazy: torch only where tensors are needed
 
     driver = ExpertDriver(env, seed, codec, raw=not through_codec, action_noise=action_noise,
                           stance_jitter=stance_jitter)
@@ -255,9 +255,6 @@ def _close(env) -> None:
 # ------------------------------------------------------------------------------- writing
 def _writer_create(root: Path, image_size: tuple[int, int], embodiment: str = EMBODIMENT):
     """RGB is recorded losslessly (FFV1): a policy trains on exactly the frames it is shown live."""
-    from omega0.data import DatasetWriter
-    from omega0.data.video import VIDEO_PRESETS
-
     return DatasetWriter.create(
         root, embodiment=embodiment, fps=30, views=VIEW_KEYS, image_size=image_size, has_smpl=False,
         robot_type="unitree_g1_dex3_sim", video_config=VIDEO_PRESETS["lossless"],
@@ -289,7 +286,7 @@ def _worker(cfg: CollectConfig, seeds: list[int], shard: str, queue) -> None:
     """Collect `seeds` into the dataset `shard`; put an EpisodeReport per episode, then a WorkerDone."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     try:
-        import torch
+        import torch  # lazy: torch only where tensors are needed
 
         torch.set_num_threads(1)
         codec = load_codec(cfg.controller_dir)
@@ -318,7 +315,7 @@ def _worker(cfg: CollectConfig, seeds: list[int], shard: str, queue) -> None:
                 _close(replay_env)
         queue.put(WorkerDone(shard))
     except BaseException as exc:  # report and re-raise: the parent names the failing worker
-        import traceback
+        import traceback  # lazy: traceback only here
 
         queue.put(WorkerDone(shard, error=f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"))
         raise
@@ -365,12 +362,10 @@ def describe_summary(summary: dict, out) -> str:
 
 
 def _check_new_output(out: Path, task: str) -> None:
-    from omega0.sim.tasks import TASKS
-
     if out.exists():
         raise FileExistsError(f"collect: output {out} already exists")
     if task not in TASKS:
-        import difflib
+        import difflib  # lazy: difflib only here
 
         close = difflib.get_close_matches(task, TASKS, n=1)
         hint = f" (did you mean {close[0]!r}?)" if close else ""
@@ -379,8 +374,6 @@ def _check_new_output(out: Path, task: str) -> None:
 
 def _run_in_process(cfg: CollectConfig, blocks: list[list[int]], shards: list[str]) -> list[EpisodeReport]:
     """One worker, run here (no renderer contention); the progress bar advances per episode."""
-    from tqdm import tqdm
-
     queue = _ListQueue()
     with tqdm(total=len(blocks[0]), desc=f"collect {cfg.task}", disable=not cfg.progress) as bar:
         queue.on_put = lambda msg: (bar.update(1) if isinstance(msg, EpisodeReport) else None)
@@ -390,8 +383,6 @@ def _run_in_process(cfg: CollectConfig, blocks: list[list[int]], shards: list[st
 
 def _run_in_processes(cfg: CollectConfig, blocks: list[list[int]], shards: list[str]) -> list[EpisodeReport]:
     """One spawned process per block; a failing worker stops them all."""
-    from tqdm import tqdm
-
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
     procs = [ctx.Process(target=_worker, args=(cfg, b, s, queue), daemon=True)
@@ -423,7 +414,7 @@ def _assemble(shards: list[str], tmp: Path, out: Path) -> None:
     if len(kept_shards) == 1:  # nothing to merge: the shard is the dataset
         os.replace(kept_shards[0], out)
     elif kept_shards:
-        from omega0.data.merge import merge_datasets
+        from omega0.data.merge import merge_datasets  # lazy: only on this path (keeps the module light to import)
 
         final = tmp / "dataset"
         merge_datasets(final, kept_shards, progress=False)

@@ -49,6 +49,7 @@ from torch import nn
 from omega0.embodiment import LATENT_DIM, LATENT_TOKEN_DIM, LATENT_TOKENS, get_embodiment
 from omega0.fileio import atomic_write, atomic_write_json
 from omega0.registry import lookup
+from omega0.sim.types import WholeBodyTarget
 
 logger = logging.getLogger(__name__)
 
@@ -358,7 +359,7 @@ class MotionCodec(nn.Module):
     # ---------------------------------------------------------------------------- checkpoint
     def save(self, directory: str | os.PathLike, report: dict[str, Any] | None = None) -> Path:
         """Write model.safetensors + config.json atomically into `directory`."""
-        from safetensors.torch import save_file
+        from safetensors.torch import save_file  # lazy: torch only where tensors are needed
 
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
@@ -376,7 +377,7 @@ class MotionCodec(nn.Module):
     @classmethod
     def load(cls, directory: str | os.PathLike) -> MotionCodec:
         """Load a codec saved by `save`; a missing or mismatching part fails loudly."""
-        from safetensors.torch import load_file
+        from safetensors.torch import load_file  # lazy: torch only where tensors are needed
 
         directory = Path(directory)
         cfg_path, w_path = directory / CONFIG_FILE, directory / WEIGHTS_FILE
@@ -467,8 +468,6 @@ class SimLatentController:
 
     def decode(self, latent: np.ndarray, hand: np.ndarray):
         """latent (64,) + hand (2,) -> the WholeBodyTarget the world will be given (no side effect)."""
-        from omega0.sim.types import WholeBodyTarget
-
         latent = np.asarray(latent, dtype=np.float32).reshape(-1)
         hand = np.asarray(hand, dtype=np.float32).reshape(-1)
         if latent.shape != (self.codec.config.latent_dim,) or hand.shape != (2,):

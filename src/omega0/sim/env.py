@@ -37,7 +37,10 @@ import numpy as np
 
 from omega0.data.keys import DEPTH_EXO, IMAGE_EXO, STATE, TASK, VIEW_KEYS
 from omega0.embodiment import ACTION_DIM, HAND_COMMAND_DIM, LATENT_DIM
+from omega0.fileio import atomic_write
 from omega0.registry import lookup
+from omega0.sim.object_poses import heading_frame_positions, object_bodies
+from omega0.sim.render import contact_sheet
 from omega0.sim.scene import SceneConfig, new_scene
 from omega0.sim.types import WholeBodyTarget
 from omega0.sim.world import World, WorldConfig
@@ -90,7 +93,7 @@ class HouseholdEnv:
         if task is None:
             if task_name is None:
                 raise ValueError("HouseholdEnv needs a task_name or a task object")
-            from omega0.sim.tasks import make_task
+            from omega0.sim.tasks import make_task  # lazy: only on this path (keeps the module light to import)
 
             task = make_task(task_name)
         self.task = task
@@ -134,6 +137,7 @@ class HouseholdEnv:
     def controller(self):
         if self._controller is None:
             try:
+                # lazy: only on this path (keeps the module light to import)
                 from omega0.sim.controller import MotionCodec, SimLatentController
             except ImportError as err:
                 raise RuntimeError("HouseholdEnv.step(action66) needs the latent controller "
@@ -262,7 +266,6 @@ class HouseholdEnv:
         state = self.world.robot_state()
         if not self.privileged_objects:
             return state
-        from omega0.sim.object_poses import heading_frame_positions, object_bodies
 
         bodies = object_bodies(self.layout)[: self.privileged_objects]
         extra = np.zeros((self.privileged_objects, 3), np.float32)
@@ -316,8 +319,6 @@ class LazyObservation(Mapping):
 
 def video_frame(obs: dict, views=VIEW_KEYS) -> np.ndarray:
     """One video frame from an observation: its views side by side (depth as grey)."""
-    from omega0.sim.render import contact_sheet
-
     present = [obs[k] for k in views if k in obs]
     if not present:
         raise KeyError(f"video_frame: the observation has none of the views {list(views)}")
@@ -326,9 +327,7 @@ def video_frame(obs: dict, views=VIEW_KEYS) -> np.ndarray:
 
 def render_video(path: str | Path, frames, fps: int = 30, scale: int = 2) -> Path:
     """Write an MP4 (H.264 via PyAV, atomically) of ``frames``: (H,W,3) uint8 arrays or observations."""
-    import av
-
-    from omega0.fileio import atomic_write
+    import av  # lazy: PyAV only where video is read or written
 
     imgs = [video_frame(f) if isinstance(f, dict) else np.asarray(f, dtype=np.uint8) for f in frames]
     if not imgs:

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from omega0.sim.controller import LATENT_SOURCES, frames_from_targets
+from omega0.sim.experts import make_expert
 from omega0.sim.types import WholeBodyTarget
 
 SETTLE_STEPS = 30  # steps run on after the expert's script ends (a released object falls, a door swings)
@@ -86,8 +88,6 @@ def replay(env, seed: int, actions: Iterable, limit: int | None = None, *,
 # --------------------------------------------------------------------------- the expert
 def make_task_expert(env, seed: int, stance_jitter: float = 0.0, takeover: bool = False):
     """The task's expert on the env's world; `takeover`: built mid-episode, it re-plans from the world's state."""
-    from omega0.sim.experts import make_expert
-
     # seed + 1: the same expert randomness as omega0.sim.experts.validate (raw tracking).
     return make_expert(env.task.name, env.world, env.layout, np.random.default_rng(seed + 1),
                        stance_jitter=stance_jitter, takeover=takeover)
@@ -110,8 +110,6 @@ class ExpertEnd:
 
 def reference_window(expert, world) -> tuple[np.ndarray, np.ndarray]:
     """The expert's next W reference frames as (W, 33) and the first frame's hand command (2,)."""
-    from omega0.sim.controller import frames_from_targets
-
     refs = expert.reference(world)
     return frames_from_targets(refs), np.asarray(refs[0].hand, dtype=np.float32)
 
@@ -141,8 +139,6 @@ class ExpertAction:
 def expert_action(expert, world, codec=None, latent_source: str | None = None) -> ExpertAction:
     """The expert's next reference window and its latent by `codec` with the world's proprio: the encoder's
     (latent_source "encode") or the decoder's inversion ("invert"); None: the expert's own `latent_source`."""
-    from omega0.sim.controller import LATENT_SOURCES
-
     source = latent_source or getattr(expert, "latent_source", "encode")
     if source not in LATENT_SOURCES:
         raise ValueError(f"latent_source must be one of {LATENT_SOURCES}, got {source!r}")

@@ -39,6 +39,10 @@ from typing import Any
 
 import numpy as np
 
+from omega0.sim.collect import load_codec
+from omega0.sim.env import HouseholdEnv, get_env_config, video_frame
+from omega0.sim.tasks import TASKS
+
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering unless the user chose a backend
 
 import gymnasium  # noqa: E402
@@ -99,10 +103,8 @@ def _read_instruction(space: InstructionText, shared_memory, n: int = 1) -> _Liv
 
 def env_id(task: str) -> str:
     """The Gymnasium id of a task name (``pick_and_place`` -> ``omega0/PickAndPlace-v0``)."""
-    from omega0.sim.tasks import TASKS
-
     if task not in TASKS:
-        from omega0.registry import lookup
+        from omega0.registry import lookup  # lazy: only on this path (keeps the module light to import)
 
         lookup(TASKS, task, "task")  # raises, naming the closest task
     return f"{NAMESPACE}/{TASKS[task].__name__}-v{VERSION}"
@@ -127,9 +129,6 @@ class Omega0Env(gymnasium.Env):
 
     def __init__(self, task: str = "pick_and_place", render_mode: str | None = None, config: Any = "sim",
                  max_steps: int | None = None, controller_dir: str | None = None) -> None:
-        from omega0.sim.collect import load_codec
-        from omega0.sim.env import HouseholdEnv, get_env_config
-
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"Omega0Env: render_mode must be None or one of {self.metadata['render_modes']}, "
                              f"got {render_mode!r}")
@@ -176,7 +175,6 @@ class Omega0Env(gymnasium.Env):
     def render(self):
         if self.render_mode != "rgb_array" or self._last_obs is None:
             return None
-        from omega0.sim.env import video_frame
 
         return video_frame(self._last_obs)
 
@@ -194,8 +192,6 @@ class Omega0Env(gymnasium.Env):
 
 def register_envs() -> list[str]:
     """Register ``omega0/<Task>-v0`` for every task (idempotent); returns the ids."""
-    from omega0.sim.tasks import TASKS
-
     ids = []
     for name in TASKS:
         eid = env_id(name)
@@ -218,8 +214,6 @@ def _make(task_or_id: str, kwargs: dict[str, Any]):
 
 
 def _register_all() -> dict[str, str]:
-    from omega0.sim.tasks import TASKS
-
     return dict(zip(TASKS, register_envs(), strict=True))
 
 

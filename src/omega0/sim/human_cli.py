@@ -72,7 +72,7 @@ def _setup_logging() -> None:
 
 def load_sources(args: argparse.Namespace):
     """The RawMotions named by --source (and --wheel, --sequences, --max-seconds)."""
-    from omega0.data.human_motion import load_motions
+    from omega0.data.human_motion import load_motions  # lazy: a command loads what it runs
 
     if args.sequences is not None and args.sequences < 1:
         raise UsageError(f"--sequences must be >= 1, got {args.sequences}")
@@ -86,7 +86,7 @@ def load_sources(args: argparse.Namespace):
         raise UsageError(f"--source: {exc}") from None
     raws = raws[: args.sequences] if args.sequences else raws
     if args.max_seconds is not None:
-        from omega0.data.human_motion import RawMotion
+        from omega0.data.human_motion import RawMotion  # lazy: a command loads what it runs
 
         raws = [RawMotion(r.name, r.source, r.positions[: max(2, int(args.max_seconds * r.fps))], r.joint_names,
                           r.fps, r.up, r.height) for r in raws]
@@ -95,7 +95,7 @@ def load_sources(args: argparse.Namespace):
 
 def _replay(args: argparse.Namespace) -> int:
     _setup_logging()
-    from omega0.sim.human_replay import ReplayConfig, replay_motions
+    from omega0.sim.human_replay import ReplayConfig, replay_motions  # lazy: a command loads what it runs
 
     if args.out.exists():
         raise UsageError(f"--out {args.out} already exists")
@@ -119,11 +119,11 @@ def _replay(args: argparse.Namespace) -> int:
 
 def _retarget(args: argparse.Namespace) -> int:
     _setup_logging()
-    import numpy as np
+    import numpy as np  # lazy: a command loads what it runs
 
-    from omega0.data.human_motion import canonicalize
-    from omega0.fileio import atomic_write
-    from omega0.sim.retarget import Retargeter
+    from omega0.data.human_motion import canonicalize  # lazy: a command loads what it runs
+    from omega0.fileio import atomic_write  # lazy: a command loads what it runs
+    from omega0.sim.retarget import Retargeter  # lazy: a command loads what it runs
 
     retargeter = Retargeter()
     rows = []
@@ -154,12 +154,12 @@ def _retarget(args: argparse.Namespace) -> int:
 
 def _image(args: argparse.Namespace) -> int:
     _setup_logging()
-    from PIL import Image
+    from PIL import Image  # lazy: a command loads what it runs
 
-    from omega0.data.human_motion import canonicalize
-    from omega0.fileio import atomic_write
-    from omega0.sim.human_image import retarget_strip
-    from omega0.sim.retarget import Retargeter
+    from omega0.data.human_motion import canonicalize  # lazy: a command loads what it runs
+    from omega0.fileio import atomic_write  # lazy: a command loads what it runs
+    from omega0.sim.human_image import retarget_strip  # lazy: a command loads what it runs
+    from omega0.sim.retarget import Retargeter  # lazy: a command loads what it runs
 
     raws = load_sources(args)
     raw = next((r for r in raws if args.sequence in r.name), None) if args.sequence else raws[0]

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import os
 
+from omega0.embodiment import G1_BODY_JOINTS
+from omega0.sim.scene import new_scene
+
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import mujoco  # noqa: E402
@@ -43,9 +46,6 @@ def _project(points: np.ndarray, cam, size: int, fovy: float) -> np.ndarray:
 def retarget_strip(rt, frames: int = 6, size: int = 240) -> np.ndarray:
     """(2*size, frames*size, 3) uint8: evenly spaced frames of a Retargeted motion (omega0.sim.retarget),
     the human keypoints on top, the G1 in the retargeted pose below, from the same camera."""
-    from omega0.embodiment import G1_BODY_JOINTS
-    from omega0.sim.scene import new_scene
-
     spec = new_scene()
     model = spec.compile()
     data = mujoco.MjData(model)

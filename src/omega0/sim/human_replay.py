@@ -42,8 +42,15 @@ from pathlib import Path
 
 import numpy as np
 
+from omega0.data import DatasetWriter
 from omega0.data.human_motion import HumanMotion, RawMotion, canonicalize, source_instruction
 from omega0.data.keys import ACTION, FPS, STATE, VIEW_KEYS
+from omega0.data.video import VIDEO_PRESETS
+from omega0.fileio import atomic_write_json
+from omega0.sim.controller import LATENT_SOURCES, MotionCodec
+from omega0.sim.env import EnvConfig, HouseholdEnv
+from omega0.sim.retarget import Retargeter
+from omega0.sim.world import WorldConfig
 
 logger = logging.getLogger(__name__)
 
@@ -71,7 +78,6 @@ class ReplayConfig:
         if not 0 < self.min_window_s <= self.window_s:
             raise ValueError(f"human replay: need 0 < min_window_s <= window_s, got {self.min_window_s}, "
                              f"{self.window_s}")
-        from omega0.sim.controller import LATENT_SOURCES
 
         if self.latent_source not in LATENT_SOURCES:
             raise ValueError(f"human replay: latent_source must be one of {LATENT_SOURCES}, got {self.latent_source!r}")
@@ -153,9 +159,6 @@ def replay_window(reference: np.ndarray, base: np.ndarray, codec, text: str, ren
     latent_source="invert" the decoder's inversion from it (MotionCodec.invert_numpy).
     Returns the recorded arrays and the errors.
     """
-    from omega0.sim.env import EnvConfig, HouseholdEnv
-    from omega0.sim.world import WorldConfig
-
     T = len(reference)
     env = HouseholdEnv(task=EmptyRoom(reference[0, :29].astype(np.float64), text), codec=codec, render=render,
                        config=EnvConfig(world=WorldConfig(render_size=tuple(image_size))))
@@ -246,12 +249,6 @@ def replay_motions(raws: list[RawMotion], out: str | os.PathLike, cfg: ReplayCon
     Returns the summary (see `omega0 human replay --json`); the per-window report is also written
     to `out/meta/human_replay.json`. Nothing is written at `out` when no window is kept.
     """
-    from omega0.data import DatasetWriter
-    from omega0.data.video import VIDEO_PRESETS
-    from omega0.fileio import atomic_write_json
-    from omega0.sim.controller import MotionCodec
-    from omega0.sim.retarget import Retargeter
-
     cfg = cfg or ReplayConfig()
     out = Path(out)
     if out.exists():

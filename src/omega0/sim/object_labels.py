@@ -17,9 +17,12 @@ from __future__ import annotations
 import logging
 
 import numpy as np
+from tqdm import tqdm
 
 from omega0.data.keys import IMAGE_EGO, IMAGE_EXO
 from omega0.data.object_labels import LabelledFrames, load_labels, save_labels  # noqa: F401 (re-exported)
+from omega0.sim.collect import load_codec, make_env
+from omega0.sim.episode import ExpertDriver, run_episode
 from omega0.sim.object_poses import heading_frame_positions, object_bodies  # noqa: F401 (re-exported)
 
 log = logging.getLogger(__name__)
@@ -35,10 +38,6 @@ def labelled_frames(task: str, seeds: list[int], every: int = 6, action_noise: f
     Episodes the expert fails are dropped unless `keep_failed`: in them an object may have fallen and
     rolled metres away (the apple off the table), targets that would dominate a regression's error. A run
     capped by `max_steps` cannot finish and is kept."""
-    from tqdm import tqdm
-
-    from omega0.sim.collect import load_codec, make_env
-    from omega0.sim.episode import ExpertDriver, run_episode
 
     if every < 1:
         raise ValueError(f"labelled_frames: every must be >= 1, got {every}")

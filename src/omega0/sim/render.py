@@ -50,7 +50,7 @@ class SceneRenderer:
         model.vis.map.zfar = FAR_M / model.stat.extent
         self.model = model
         self.height, self.width = height, width
-        from mujoco import gl_context
+        from mujoco import gl_context  # lazy: the sim extra (MuJoCo)
 
         if gl_context.GLContext is None:
             raise RuntimeError("SceneRenderer: no OpenGL backend; set MUJOCO_GL=egl (or osmesa) before importing "

@@ -35,9 +35,9 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from omega0.data.human_motion import KEYPOINTS, KP, HumanMotion
+from omega0.data.human_motion import KEYPOINTS, KP, HumanMotion, heading_yaw
 from omega0.embodiment import G1_BODY_JOINTS
-from omega0.sim.motion.robot_model import kinematic_spec
+from omega0.sim.motion.robot_model import foot_site_height, kinematic_spec
 from omega0.sim.robot import BODY_VELOCITY_LIMITS, FOOT_SITES, STAND_JOINTS
 
 # G1 point of each keypoint: (body, offset in the body frame). Offsets put sites where the human
@@ -202,7 +202,7 @@ class Retargeter:
     """Whole-body IK from canonical human keypoints to the G1 (see the module docstring)."""
 
     def __init__(self, config: RetargetConfig | None = None) -> None:
-        import mink
+        import mink  # lazy: the sim extra (mink)
 
         self.config = cfg = config or RetargetConfig()
         self.mink = mink
@@ -263,8 +263,6 @@ class Retargeter:
 
     def retarget(self, motion: HumanMotion) -> Retargeted:
         """Retarget every frame of `motion` (canonical keypoints) to G1 joints and base poses."""
-        from omega0.data.human_motion import heading_yaw
-
         mink, cfg, m = self.mink, self.config, self.model
         kp = np.asarray(motion.keypoints, dtype=np.float64)
         T = kp.shape[0]
@@ -308,8 +306,6 @@ class Retargeter:
         return self._finish(motion, qs, kp, contacts)
 
     def _foot_site_height(self) -> float:
-        from omega0.sim.motion.robot_model import foot_site_height
-
         return foot_site_height()
 
     def _finish(self, motion: HumanMotion, qs: np.ndarray, kp: np.ndarray, contacts: np.ndarray) -> Retargeted:

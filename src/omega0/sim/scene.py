@@ -361,7 +361,7 @@ def add_item(spec, name, kind, pos, yaw=0.0, size=None, rgba=None, mass=None, wi
     Items are graspable; cloths and towels are also wipers (they clean stains they slide over).
     """
     if kind not in _ITEM_KINDS:
-        import difflib
+        import difflib  # lazy: difflib only here
 
         close = difflib.get_close_matches(kind, _ITEM_KINDS, n=1)
         hint = f" (did you mean {close[0]!r}?)" if close else ""

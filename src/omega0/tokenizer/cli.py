@@ -36,6 +36,7 @@ def register(subparsers, name: str, help_text: str) -> None:
 
 
 def _fit(args) -> int:
+    # lazy: a command loads what it runs
     from omega0.tokenizer.dataset import dataset_chunks, evaluate, fit_from_dataset, save_with_stats
 
     tok, stats = fit_from_dataset(
@@ -52,8 +53,8 @@ def _fit(args) -> int:
 
 
 def _eval(args) -> int:
-    from omega0.tokenizer.dataset import dataset_chunks, evaluate, load_stats
-    from omega0.tokenizer.fast import FastTokenizer
+    from omega0.tokenizer.dataset import dataset_chunks, evaluate, load_stats  # lazy: a command loads what it runs
+    from omega0.tokenizer.fast import FastTokenizer  # lazy: a command loads what it runs
 
     tok = FastTokenizer.load(args.tokenizer)
     stats = load_stats(args.tokenizer, tok)

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from omega0.data import NormStats
+from omega0.data.keys import ACTION
 from omega0.tokenizer.fast import FastTokenizer, FastTokenizerConfig
 
 logger = logging.getLogger(__name__)
@@ -53,8 +55,7 @@ def dataset_chunks(
     norm_stats: a `NormStats` (default: `NormStats.from_dataset(root)`). `episodes`
     restricts to those episode indices; `max_chunks` keeps a seeded random subset.
     """
-    from omega0.data import NormStats, OmegaDataset  # the data layer sits below the tokenizer
-    from omega0.data.keys import ACTION
+    from omega0.data import NormStats, OmegaDataset  # lazy: the data layer sits below the tokenizer
 
     root = Path(root)
     ds = OmegaDataset(root, horizon=horizon, load_future=False)
@@ -95,7 +96,7 @@ def fit_from_dataset(
     if not roots:
         raise ValueError("fit_from_dataset: no dataset given")
     if norm_stats is None:
-        from omega0.data import NormStats
+        from omega0.data import NormStats  # lazy: only on this path (keeps the module light to import)
 
         per = [NormStats.from_dataset(r) for r in roots]
         norm_stats = per[0] if len(per) == 1 else NormStats.merge(per)
@@ -124,7 +125,6 @@ def load_stats(directory: str | os.PathLike, tokenizer: FastTokenizer):
     path = Path(directory) / NORM_STATS_FILE
     if not path.is_file():
         return None
-    from omega0.data import NormStats
 
     stats = NormStats.load(path)
     if tokenizer.norm_stats_fingerprint is not None and stats.fingerprint() != tokenizer.norm_stats_fingerprint:

@@ -151,7 +151,7 @@ class FastTokenizer:
 
         Deterministic: the same chunks and config give the same tokenizer.json.
         """
-        from tokenizers import Tokenizer, models, pre_tokenizers, trainers
+        from tokenizers import Tokenizer, models, pre_tokenizers, trainers  # lazy: only where text is tokenized
 
         config = config or FastTokenizerConfig()
         chunks = _as_batch(chunks, config, "fit")
@@ -269,7 +269,7 @@ class FastTokenizer:
     @classmethod
     def load(cls, directory: str | os.PathLike) -> FastTokenizer:
         """Load a directory written by `save`; a missing or mismatched part is a clear error."""
-        from tokenizers import Tokenizer
+        from tokenizers import Tokenizer  # lazy: only where text is tokenized
 
         d = Path(directory)
         for name in (CONFIG_FILE, BPE_FILE):

@@ -23,6 +23,7 @@ import logging
 
 import torch
 
+from omega0.models.baselines import get_baseline_config, load_baseline, make_baseline
 from omega0.models.diagnostics import sampled_action_mse
 from omega0.training.config import TrainConfig, coerce_nested, parse_overrides
 from omega0.training.data import build_mixture, collate, merged_norm_stats
@@ -33,8 +34,6 @@ log = logging.getLogger(__name__)
 
 def baseline_model_config(cfg: TrainConfig, base=None):
     """The baseline's config: preset `cfg.model` (or `base`) + `model.*` overrides."""
-    from omega0.models.baselines import get_baseline_config
-
     mc = base if base is not None else get_baseline_config(cfg.policy, cfg.model)
     user = parse_overrides(cfg.model_overrides)
     if user:
@@ -44,8 +43,6 @@ def baseline_model_config(cfg: TrainConfig, base=None):
 
 def build_baseline(cfg: TrainConfig, norm_stats):
     """A fresh baseline (seeded by init_seed), or one initialized from `init_from`."""
-    from omega0.models.baselines import load_baseline, make_baseline
-
     torch.manual_seed(cfg.init_seed)
     if cfg.init_from:
         src = load_baseline(cfg.init_from)
@@ -62,8 +59,6 @@ def build_baseline(cfg: TrainConfig, norm_stats):
 
 
 def baseline_recipe(cfg: TrainConfig) -> Recipe:
-    from omega0.models.baselines import load_baseline
-
     roots = [str(r) for r in cfg.datasets]
     if not roots:
         raise ValueError(f"{cfg.stage} --policy {cfg.policy} needs a dataset: pass --dataset DIR (repeat to mix "

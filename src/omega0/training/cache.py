@@ -44,7 +44,9 @@ import numpy as np
 import torch
 from safetensors import safe_open
 from safetensors.torch import save_file
+from tqdm import tqdm
 
+from omega0.data import DatasetMeta, OmegaDataset
 from omega0.data.keys import VIEW_NAMES
 
 log = logging.getLogger(__name__)
@@ -131,8 +133,6 @@ def build_cache(
     progress: bool = True,
 ) -> Path:
     """Compute `spec`'s features for every frame x view (or instruction) of the dataset."""
-    from omega0.data import DatasetMeta
-
     if spec.encoder not in ENCODERS:
         raise ValueError(f"unknown encoder {spec.encoder!r}; known: {ENCODERS}")
     for name, v in (("batch_size", batch_size), ("shard_rows", shard_rows), ("horizon", horizon)):
@@ -190,8 +190,6 @@ def _write_shard(tmp: Path, shards: list[dict], buf: dict[str, list[torch.Tensor
 def _build_text(meta, spec: CacheSpec, tmp: Path, batch_size: int,
                 progress: bool) -> tuple[list[dict], dict, dict]:
     """The t5 cache: one row per instruction (the episodes' and the dataset's tasks, sorted), one shard."""
-    from tqdm import tqdm
-
     tasks = sorted({str(e["task"]) for e in meta.episodes} | set(meta.tasks or []))
     rows = {k: [] for k in FEATURE_KEYS["t5"]}
     for i in tqdm(range(0, len(tasks), batch_size), desc="cache t5", disable=not progress):
@@ -207,9 +205,6 @@ def _build_text(meta, spec: CacheSpec, tmp: Path, batch_size: int,
 def _build_per_frame(root: Path, meta, spec: CacheSpec, tmp: Path, horizon: int, batch_size: int,
                      shard_rows: int, progress: bool) -> tuple[list[dict], dict]:
     """A per-(frame, view) cache from dataset items (vjepa, vlm, reference wan), rows frame-major."""
-    from tqdm import tqdm
-
-    from omega0.data import OmegaDataset
 
     need_future = spec.encoder == "wan"
     bases = [OmegaDataset(root, horizon=horizon, future_frames=spec.future_frames if need_future else 0,
@@ -275,9 +270,6 @@ def _move_into_place(root: Path, tmp: Path, final: Path) -> None:
 def _build_streamed(root: Path, meta, spec: CacheSpec, tmp: Path, shard_rows: int,
                     progress: bool) -> tuple[list[dict], dict]:
     """The streamed wan cache: each episode x view decoded and encoded once, rows frame-major."""
-    from tqdm import tqdm
-
-    from omega0.data import OmegaDataset
 
     ds = OmegaDataset(root, horizon=1, future_frames=0, views=tuple(spec.views), load_future=False)
     keys = FEATURE_KEYS["wan"]
@@ -332,8 +324,6 @@ class FeatureCache:
 
     def __init__(self, dataset_root: str | Path, encoder: str, fingerprint: str, future_frames: int,
                  command_suffix: str = "", wan_mode: str = "stream") -> None:
-        from omega0.data import DatasetMeta
-
         self.root = Path(dataset_root)
         self.encoder = encoder
         key = cache_key(encoder, fingerprint, future_frames, wan_mode)

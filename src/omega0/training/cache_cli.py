@@ -37,6 +37,7 @@ def register(subparsers, name: str, help_text: str) -> None:
 
 
 def _build(args) -> int:
+    # lazy: a command loads what it runs
     import torch
 
     from omega0.data import DatasetMeta, NormStats

@@ -26,6 +26,7 @@ the old one), and the next save puts it back under its name (`recover_swaps`).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import os
@@ -319,9 +320,7 @@ _SIM_LATENT_CONFIG = ("window", "frame_dim", "proprio_dim", "tokens", "token_dim
 
 def sim_codec_fingerprint(controller_dir: str | Path | None = None) -> str:
     """16 hex digits identifying a simulator codec's latent space (default: the shipped codec)."""
-    import hashlib
-
-    from safetensors.numpy import load_file as load_np
+    from safetensors.numpy import load_file as load_np  # lazy: torch only where tensors are needed
 
     d = Path(controller_dir) if controller_dir else _SIM_CODEC_DIR
     try:
@@ -340,8 +339,6 @@ def sim_codec_fingerprint(controller_dir: str | Path | None = None) -> str:
 
 def sonic_decoder_fingerprint(decoder: str | Path) -> str:
     """16 hex digits of the sha256 of a SONIC model_decoder.onnx (the file's bytes)."""
-    import hashlib
-
     path = Path(decoder)
     if not path.is_file():
         raise CheckpointError(f"SONIC decoder {path} not found (gear_sonic_deploy/policy/release/model_decoder.onnx)")

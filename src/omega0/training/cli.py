@@ -66,7 +66,7 @@ def register(subparsers, name: str, help_text: str) -> None:
 
 
 def _vision(args) -> int:
-    from omega0.training.vision import VisionSSLConfig, pretrain_vision
+    from omega0.training.vision import VisionSSLConfig, pretrain_vision  # lazy: a command loads what it runs
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     kw = {"views": tuple(v for v in args.views.split(",") if v)} if args.views else {}
@@ -82,9 +82,9 @@ def _vision(args) -> int:
 
 
 def _train(args) -> int:
-    from omega0.training.cache import CacheError
-    from omega0.training.config import resolve_config
-    from omega0.training.distributed import cleanup_distributed, init_distributed
+    from omega0.training.cache import CacheError  # lazy: a command loads what it runs
+    from omega0.training.config import resolve_config  # lazy: a command loads what it runs
+    from omega0.training.distributed import cleanup_distributed, init_distributed  # lazy: a command loads what it runs
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     overrides = list(args.overrides) + list(args.set)
@@ -105,7 +105,7 @@ def _train(args) -> int:
         print(json.dumps(cfg.to_dict(), indent=2))
         return 0
     if args.resume:  # before any data is read: a run without a complete checkpoint is one line
-        from omega0.training.checkpoint import CheckpointError, latest_checkpoint
+        from omega0.training.checkpoint import CheckpointError, latest_checkpoint  # lazy: a command loads what it runs
 
         try:
             latest_checkpoint(args.resume)
@@ -122,9 +122,9 @@ def _train(args) -> int:
         out = Path("outputs/train") / (f"{args.stage}-{cfg.name}" + suffix)
     env = init_distributed(args.device)
     try:
-        from omega0.training import checkpoint as ckpt_io
-        from omega0.training.recipes import make_recipe
-        from omega0.training.trainer import Trainer
+        from omega0.training import checkpoint as ckpt_io  # lazy: a command loads what it runs
+        from omega0.training.recipes import make_recipe  # lazy: a command loads what it runs
+        from omega0.training.trainer import Trainer  # lazy: a command loads what it runs
 
         try:
             recipe = make_recipe(cfg)

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from torch.utils.data import ConcatDataset, Dataset
 
+from omega0.data import DatasetMeta, NormStats, OmegaDataset
 from omega0.training.cache import FeatureCache, view_index
 
 log = logging.getLogger(__name__)
@@ -68,8 +69,6 @@ class FrameViewDataset(Dataset):
     def __init__(self, root: str | Path, frames: np.ndarray, views: tuple[str, ...], *, horizon: int,
                  future_frames: int, norm_stats, caches: dict[str, FeatureCache] | None,
                  load_future: bool, embodiment=None, task_view=None) -> None:
-        from omega0.data import OmegaDataset
-
         self.root, self.frames, self.views = Path(root), np.asarray(frames, dtype=np.int64), tuple(views)
         self.caches = caches
         if caches is not None:
@@ -124,8 +123,6 @@ def build_mixture(roots: list[str] | tuple[str, ...], *, views: tuple[str, ...],
                   norm_stats, val_episodes: int, caches: CacheSet | None, load_future: bool = True,
                   embodiment=None, task_view=None) -> Mixture:
     """One FrameViewDataset per root for training (and one for its held-out episodes)."""
-    from omega0.data import DatasetMeta
-
     if not roots:
         raise ValueError("no dataset given: pass --dataset DIR (or datasets=DIR1,DIR2)")
     train, val = [], []
@@ -145,8 +142,6 @@ def build_mixture(roots: list[str] | tuple[str, ...], *, views: tuple[str, ...],
 
 def merged_norm_stats(roots, embodiment=None):
     """NormStats of every dataset, merged exactly (count-weighted moments, global min/max)."""
-    from omega0.data import NormStats
-
     stats = [NormStats.from_dataset(r, embodiment=embodiment) for r in roots]
     return stats[0] if len(stats) == 1 else NormStats.merge(stats)
 

@@ -82,11 +82,12 @@ def wrap(model: nn.Module, strategy: str, env: DistEnv) -> nn.Module:
     if strategy == "none" or not env.distributed:
         return loss_module
     if strategy == "ddp":
-        from torch.nn.parallel import DistributedDataParallel as DDP
+        from torch.nn.parallel import DistributedDataParallel as DDP  # lazy: torch only where tensors are needed
 
         ids = [env.device.index] if env.device.type == "cuda" else None
         return DDP(loss_module, device_ids=ids, find_unused_parameters=False)
     if strategy == "fsdp":
+        # lazy: torch only where tensors are needed
         from torch.distributed.fsdp import fully_shard, register_fsdp_forward_method
 
         # Shard every transformer block, then the model itself as the root; frozen parameters

@@ -19,10 +19,14 @@ from pathlib import Path
 
 import torch
 
+from omega0.data.format import DatasetMeta
 from omega0.data.keys import IMAGE_EGO
-from omega0.models.diagnostics import sampled_action_mse
+from omega0.models import Omega0Policy, get_config
+from omega0.models.diagnostics import mean_baseline, sampled_action_mse, x0_error_high_noise
+from omega0.training.cache import CacheError, FeatureCache, build_cache, policy_cache_spec
 from omega0.training.config import TrainConfig, coerce_nested, parse_overrides
 from omega0.training.data import FINGERPRINT_TO_CACHE, CacheSet, build_mixture, collate, merged_norm_stats
+from omega0.training.stage1 import stage1_recipe
 from omega0.training.trainer import Recipe
 
 log = logging.getLogger(__name__)
@@ -30,8 +34,6 @@ log = logging.getLogger(__name__)
 
 def model_config(cfg: TrainConfig, base=None):
     """The policy's Omega0Config for this run: preset (or `base`) + stage settings + model.* overrides."""
-    from omega0.models import get_config
-
     mc = base if base is not None else get_config(cfg.model)
     kw = {"lambda_video": cfg.lambda_video, "use_rtc": cfg.stage == "stage3" and cfg.rtc}
     if cfg.vlm_checkpoint:
@@ -62,8 +64,6 @@ def cache_command_suffix(cfg: TrainConfig) -> str:
 
 def build_policy(cfg: TrainConfig, norm_stats):
     """The policy to train: fresh (seeded by init_seed) or initialized from `init_from`."""
-    from omega0.models import Omega0Policy
-
     torch.manual_seed(cfg.init_seed)  # random-init frozen encoders must match their caches
     if cfg.init_from:
         src = Omega0Policy.from_pretrained(cfg.init_from)
@@ -82,6 +82,7 @@ def build_policy(cfg: TrainConfig, norm_stats):
         if policy.encoders.vjepa is None or policy.config.encoders.vjepa.path:
             raise ValueError("vision_init= needs a random-init V-JEPA image encoder (image_encoder='vjepa', no "
                              "vjepa.path)")
+        # lazy: only on this path (keeps the module light to import)
         from omega0.training.vision import load_vision_init
 
         load_vision_init(policy.encoders.vjepa, cfg.vision_init)
@@ -96,7 +97,6 @@ def resolve_views(cfg: TrainConfig, mc) -> tuple[tuple[str, ...], object]:
         return tuple(cfg.views), None
     if mc.view_mode == "ego":
         return (IMAGE_EGO,), None
-    from omega0.data.format import DatasetMeta
 
     try:
         tasks = {t for root in cfg.datasets for t in DatasetMeta.load(root).tasks}
@@ -108,8 +108,6 @@ def resolve_views(cfg: TrainConfig, mc) -> tuple[tuple[str, ...], object]:
 
 def policy_recipe(cfg: TrainConfig) -> Recipe:
     """Stages 2 and 3."""
-    from omega0.models import Omega0Policy
-
     roots = [str(r) for r in cfg.datasets]
     if not roots:
         raise ValueError(f"{cfg.stage} needs a dataset: pass --dataset DIR (repeat to mix several)")
@@ -124,7 +122,7 @@ def policy_recipe(cfg: TrainConfig) -> Recipe:
                           cache_command_suffix(cfg))
     views, task_view = resolve_views(cfg, mc)
     if caches is not None and cfg.build_caches:
-        import os
+        import os  # lazy: os only here
 
         if int(os.environ.get("WORLD_SIZE", "1")) > 1:  # every rank would write the same cache
             raise ValueError("build_caches=true is single-process only; build the caches first with "
@@ -140,8 +138,6 @@ def policy_recipe(cfg: TrainConfig) -> Recipe:
     def validate_extra(model, batch):
         """The conditional part, visible from the first validation: x0 at high noise (latent dims)
         against predicting the mean; a DiT that ignores its observation scores the baseline."""
-        from omega0.models.diagnostics import mean_baseline, x0_error_high_noise
-
         out = {"x0_high_noise": x0_error_high_noise(model, batch, generator=torch.Generator().manual_seed(0))["latent"],
                "baseline_mean": mean_baseline(model, batch)["latent"]}
         if cfg.stage == "stage3":
@@ -163,8 +159,6 @@ def policy_recipe(cfg: TrainConfig) -> Recipe:
 
 def build_missing_caches(policy, roots, views, caches: CacheSet) -> None:
     """Build every cache `caches` names that a dataset lacks (build_caches=true)."""
-    from omega0.training.cache import CacheError, FeatureCache, build_cache, policy_cache_spec
-
     for root in roots:
         for name, fp in caches.fingerprints.items():
             try:
@@ -177,8 +171,6 @@ def build_missing_caches(policy, roots, views, caches: CacheSet) -> None:
 @torch.no_grad()
 def vlm_recipe(cfg: TrainConfig) -> Recipe:
     """Stage 1: the whole-body action VLM on FAST tokens (omega0.models.vlm.ActionVLM)."""
-    from omega0.training.stage1 import stage1_recipe
-
     return stage1_recipe(cfg)
 
 
@@ -186,6 +178,7 @@ def make_recipe(cfg: TrainConfig) -> Recipe:
     if cfg.spec.model == "vlm":
         return vlm_recipe(cfg)
     if cfg.policy != "omega0":
+        # lazy: only on this path (keeps the module light to import)
         from omega0.training.baselines import baseline_recipe
 
         return baseline_recipe(cfg)

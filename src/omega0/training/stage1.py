@@ -18,7 +18,11 @@ from pathlib import Path
 
 import torch
 
+from omega0.data import DatasetMeta
 from omega0.data.keys import IMAGE_EGO, IMAGE_EXO
+from omega0.models.vlm import ActionVLM, get_vlm_config
+from omega0.tokenizer.dataset import fit_from_dataset, load_stats
+from omega0.tokenizer.fast import FastTokenizer
 from omega0.training.config import TrainConfig
 from omega0.training.data import build_mixture, collate, merged_norm_stats
 from omega0.training.trainer import Recipe
@@ -27,9 +31,6 @@ log = logging.getLogger(__name__)
 
 
 def _tokenizer_and_stats(cfg: TrainConfig, roots: list[str], horizon: int):
-    from omega0.tokenizer.dataset import fit_from_dataset, load_stats
-    from omega0.tokenizer.fast import FastTokenizer
-
     if cfg.fast_tokenizer:
         tok = FastTokenizer.load(cfg.fast_tokenizer)
         stats = load_stats(cfg.fast_tokenizer, tok) or merged_norm_stats(roots)
@@ -40,9 +41,6 @@ def _tokenizer_and_stats(cfg: TrainConfig, roots: list[str], horizon: int):
 
 
 def stage1_recipe(cfg: TrainConfig) -> Recipe:
-    from omega0.data import DatasetMeta
-    from omega0.models.vlm import ActionVLM, get_vlm_config
-
     roots = [str(r) for r in cfg.datasets]
     if not roots:
         raise ValueError("stage1 needs a dataset: --dataset DIR")

@@ -164,7 +164,7 @@ def _full(t: torch.Tensor) -> torch.Tensor:
 def _like(param: torch.Tensor, full: torch.Tensor) -> torch.Tensor:
     """`full` placed like `param` (sharded the same way when `param` is a DTensor)."""
     if hasattr(param, "device_mesh"):
-        from torch.distributed.tensor import distribute_tensor
+        from torch.distributed.tensor import distribute_tensor  # lazy: torch only where tensors are needed
 
         return distribute_tensor(full.to(param.dtype), param.device_mesh, param.placements)
     return full.to(device=param.device, dtype=param.dtype)
@@ -266,7 +266,7 @@ class Trainer:
         self.writer = None
         if env.is_main and cfg.tensorboard:
             try:
-                from torch.utils.tensorboard import SummaryWriter
+                from torch.utils.tensorboard import SummaryWriter  # lazy: torch only where tensors are needed
 
                 self.writer = SummaryWriter(str(self.out / "tb"))
             except ImportError as exc:  # tensorboard is a pinned dependency; say so if it is absent
@@ -278,6 +278,7 @@ class Trainer:
     def _restore(self, ckpt: Path, state: dict) -> None:
         opt = ckpt_io.load_optimizer_state(ckpt)
         if self.strategy == "fsdp":
+            # lazy: torch only where tensors are needed
             from torch.distributed.checkpoint.state_dict import StateDictOptions, set_optimizer_state_dict
 
             set_optimizer_state_dict(self.wrapped, self.optimizer, optim_state_dict=opt,
@@ -315,7 +316,7 @@ class Trainer:
         trained = {n: _full(p) for n, p in self.trained}
         ema = {n: _full(t) for n, t in self.ema.shadow.items()} if self.ema is not None else None
         if self.strategy == "fsdp":
-            from torch.distributed.checkpoint.state_dict import (
+            from torch.distributed.checkpoint.state_dict import (  # lazy: torch only where tensors are needed
                 StateDictOptions,
                 get_model_state_dict,
                 get_optimizer_state_dict,
@@ -407,7 +408,7 @@ class Trainer:
         losses, val_history = [], []
         last_ckpt, interrupted = None, False
         try:
-            from tqdm import tqdm
+            from tqdm import tqdm  # lazy: progress bars only here
 
             bar = tqdm(total=total, initial=self.step, desc=f"{cfg.stage}", disable=not env.is_main,
                        dynamic_ncols=True, leave=True)
@@ -508,7 +509,7 @@ def _gather_rng(env: DistEnv) -> dict[str, torch.Tensor] | None:
     """Every rank's torch generator state (a uint8 tensor; all_gather, nothing pickled)."""
     if not env.distributed:
         return None
-    import torch.distributed as dist
+    import torch.distributed as dist  # lazy: torch only where tensors are needed
 
     out = {}
     kinds = [("torch", torch.get_rng_state)]
@@ -525,6 +526,6 @@ def _gather_rng(env: DistEnv) -> dict[str, torch.Tensor] | None:
 
 def _barrier(env: DistEnv) -> None:
     if env.distributed:
-        import torch.distributed as dist
+        import torch.distributed as dist  # lazy: torch only where tensors are needed
 
         dist.barrier()

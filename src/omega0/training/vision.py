@@ -40,8 +40,14 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import nn
+from tqdm import tqdm
 
+from omega0.data import OmegaDataset
 from omega0.data.keys import IMAGE_EGO
+from omega0.data.object_labels import load_labels
+from omega0.models import get_config
+from omega0.models.backbone_utils import require_files
+from omega0.models.image_encoders import VJEPAImageEncoder
 from omega0.training.optim import WarmupCosine
 
 log = logging.getLogger(__name__)
@@ -74,9 +80,6 @@ class VisionSSLConfig:
 
 def load_images(roots: list[str], views: tuple[str, ...], stride: int) -> np.ndarray:
     """Every `stride`-th frame of every episode's views, (N, H, W, 3) uint8."""
-    from tqdm import tqdm
-
-    from omega0.data import OmegaDataset
 
     out = []
     for root in roots:
@@ -169,11 +172,6 @@ def localization_loss(encoder, tasks: list[LocalizationTask], step: int, batch_s
 def pretrain_vision(roots: list[str], out: str | Path, cfg: VisionSSLConfig, progress: bool = True,
                     labels: list[str] = ()) -> Path:
     """Train the preset's V-JEPA encoder on the datasets' images (and labelled frames); write it atomically."""
-    from tqdm import tqdm
-
-    from omega0.data.object_labels import load_labels
-    from omega0.models import get_config
-    from omega0.models.image_encoders import VJEPAImageEncoder
 
     out = Path(out)
     torch.manual_seed(cfg.seed)
@@ -251,9 +249,7 @@ def pretrain_vision(roots: list[str], out: str | Path, cfg: VisionSSLConfig, pro
 
 def load_vision_init(encoder, directory: str | Path) -> None:
     """Copy a `pretrain_vision` encoder's weights into a (random-init) VJEPAImageEncoder, in place."""
-    from transformers import VJEPA2Model
-
-    from omega0.models.backbone_utils import require_files
+    from transformers import VJEPA2Model  # lazy: transformers is slow to import
 
     root = require_files(directory, "vision_init (an `omega0 train vision` output)", ("config.json",),
                          ("model.safetensors",))

@@ -33,7 +33,7 @@ def make_expert(task_name: str, world, layout, rng: np.random.Generator | None =
     ``stance_jitter`` (m): see :meth:`ScriptedExpert.jittered` (pick_and_place's grasp stance).
     ``takeover``: the world is mid-episode (another driver ran it); the expert re-plans from its state
     (ScriptedExpert, "Taking over"); a task whose expert cannot (``supports_takeover`` false) is refused."""
-    from omega0.sim.tasks import make_task
+    from omega0.sim.tasks import make_task  # lazy: only on this path (keeps the module light to import)
 
     cls = lookup(EXPERTS, task_name, "expert task")
     if takeover and not cls.supports_takeover:

@@ -28,7 +28,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from omega0.sim.motion.gait import DT
+from omega0.sim.motion.gait import DT, min_jerk
 from omega0.sim.motion.ik import NOMINAL_POSTURE
 from omega0.sim.motion.planner import Frame, MotionPlanner, PlannerConfig, ReferenceStream, se2_compose
 from omega0.sim.types import WholeBodyTarget
@@ -102,8 +102,6 @@ class ScriptedExpert:
         """The first ``n`` frames' joint targets blended (min-jerk) from the robot's joints ``q0`` to the
         IK's: the IK fills the arms' redundancy (elbow swivel, wrist) from its nominal posture in one
         frame, which from a posture a policy left would be a jump."""
-        from omega0.sim.motion.gait import min_jerk
-
         for i, frame in enumerate(frames, 1):
             if i <= n:
                 a = min_jerk(i / (n + 1))

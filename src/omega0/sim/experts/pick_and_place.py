@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from omega0.sim.experts.base import ScriptedExpert
+from omega0.sim.tasks.common import region_from
 
 APPLE_R = 0.04
 
@@ -47,6 +48,5 @@ class PickAndPlaceExpert(ScriptedExpert):
     def _apple_in_basket(self) -> bool:
         """The apple lies in the basket (inside its region, released)."""
         inside = self.layout.records["basket"]["regions"]["inside"]
-        from omega0.sim.tasks.common import region_from
 
         return bool(self.world.in_region(region_from(inside), self.world.body_pos("apple")))

@@ -11,6 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from omega0.sim.env import HouseholdEnv
+from omega0.sim.experts import make_expert
+
 log = logging.getLogger(__name__)
 
 
@@ -30,9 +33,6 @@ class ExpertTrial:
 def run_expert(task_name: str, seed: int, max_steps: int | None = None, env=None,
                stance_jitter: float = 0.0) -> ExpertTrial:
     """One expert episode on ``seed`` through ``env.step_target`` (an env is made if not given)."""
-    from omega0.sim.env import HouseholdEnv
-    from omega0.sim.experts import make_expert
-
     own = env is None
     env = env or HouseholdEnv(task_name, render=False)
     try:

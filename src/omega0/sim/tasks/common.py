@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from omega0.sim import scene
 from omega0.sim.scene import Region
 
 REST_SPEED = 0.05  # m/s: an object slower than this is at rest
@@ -22,7 +23,7 @@ def held_by_any(world, body: str) -> bool:
 
 def body_speed(world, body: str) -> float:
     """Linear speed (m/s) of a free body."""
-    import mujoco
+    import mujoco  # lazy: the sim extra (MuJoCo)
 
     vel = np.zeros(6)
     m, d = world.model, world.data
@@ -80,8 +81,6 @@ _REST_AXIS = {"apple": 0, "orange": 0, "banana": 0, "pear": 2, "box": 2, "cup": 
 
 def rest_height(kind: str, size=None) -> float:
     """Centre height above a supporting surface for an item of a scene kind (default sizes)."""
-    from omega0.sim import scene
-
     if kind not in _REST_AXIS:
         raise KeyError(f"rest_height: unknown item kind {kind!r}; known: {sorted(_REST_AXIS)}")
     if size is None:
