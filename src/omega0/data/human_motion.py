@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from omega0.data.keys import FPS
-from omega0.data.motion import zero_yaw
+from omega0.data.motion import Y_UP_TO_Z_UP, zero_yaw
 from omega0.fileio import atomic_write
 
 # The 15 keypoints retargeting matches, in this order.
@@ -225,8 +225,6 @@ def canonicalize(raw: RawMotion, robot_height: float = G1_HEIGHT, fps: float = F
     """The canonical keypoints of a raw motion (see the module docstring for the steps)."""
     pos = raw.positions
     if raw.up == "y":
-        from omega0.data.motion import Y_UP_TO_Z_UP  # lazy: only on this path (keeps the module light to import)
-
         pos = pos @ Y_UP_TO_Z_UP.T
     kp = keypoints_of(RawMotion(raw.name, raw.source, pos, raw.joint_names, raw.fps, "z", raw.height))
     kp[..., 2] -= ground_height(kp)

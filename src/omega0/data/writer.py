@@ -56,6 +56,7 @@ from omega0.data.format import (
 )
 from omega0.data.keys import ACTION, DEPTH_EXO, IMAGE_EGO, IMAGE_EXO, SMPL, SMPL_DIM, STATE, TASK, VIEW_KEYS
 from omega0.data.stats import IMAGE_STAT_NAMES, episode_stats_columns
+from omega0.data.stats import write_stats as write_dataset_stats
 from omega0.data.video import (
     DEPTH_CODEC,
     DEPTH_PIX_FMT,
@@ -549,9 +550,7 @@ class DatasetWriter:
             return
         self._closed = True
         if write_stats and self.info["total_episodes"]:
-            from omega0.data.stats import write_stats  # lazy: only on this path (keeps the module light to import)
-
-            write_stats(self.root)
+            write_dataset_stats(self.root)
 
     def __enter__(self) -> DatasetWriter:
         return self

@@ -49,12 +49,13 @@ from tqdm import tqdm
 from omega0.data.keys import VIEW_KEYS
 from omega0.embodiment import ACTION_DIM
 from omega0.eval.metrics import TrialResult, score_trials, write_trials_csv
+from omega0.eval.report import write_report
 from omega0.fileio import atomic_write_text
 from omega0.models import Omega0Policy
 from omega0.runtime.client import PolicyClient, RemotePolicy
 from omega0.runtime.executor import ExecutorConfig, RecedingHorizonExecutor
 from omega0.runtime.safety import SafetyStop
-from omega0.training.checkpoint import resolve_checkpoint
+from omega0.training.checkpoint import check_sim_latent_space, resolve_checkpoint
 
 logger = logging.getLogger(__name__)
 # Headless rendering (software EGL) unless the user chose a backend; must precede `import mujoco`.
@@ -280,8 +281,6 @@ def _codec_and_policy(cfg: RolloutConfig):
     key = (cfg.controller_dir, cfg.policy, source, cfg.noise_scale if cfg.policy == "remote" else None)
     if key not in _LOADED:
         if cfg.policy == "checkpoint":  # its latents must be this codec's (a SONIC checkpoint is refused)
-            # lazy: only on this path (keeps the module light to import)
-            from omega0.training.checkpoint import check_sim_latent_space
             check_sim_latent_space(cfg.checkpoint, cfg.controller_dir, "eval rollout")
         _release(_LOADED)
         policy = None
@@ -433,7 +432,6 @@ def evaluate(cfg: RolloutConfig, progress: bool = True) -> dict:
             write_trials_csv(out / "expert_trials.csv", [
                 TrialResult(t, i, tuple(s)) for t, ex in extras.items() for i, s in enumerate(ex["expert_stages"])
             ])
-        from omega0.eval.report import write_report  # lazy: only on this path (keeps the module light to import)
 
         write_report(report, out)  # report.json, report.md and the charts
         _write_trial_status(out, results, report["stopped_trials"])

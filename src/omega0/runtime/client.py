@@ -105,7 +105,7 @@ class PolicyClient:
     def norm_stats(self, norm_stats_type=None):
         """The served policy's NormStats, checked against the advertised hash."""
         if norm_stats_type is None:
-            # lazy: only on this path (keeps the module light to import)
+            # lazy: keeps the client free of the dataset stack (pyarrow, PyAV)
             from omega0.data.normalize import NormStats as norm_stats_type
         stats = norm_stats_type.from_dict(self.metadata["norm_stats"])
         if stats.fingerprint() != self.metadata["norm_stats_hash"]:

@@ -29,6 +29,7 @@ from tqdm import tqdm
 
 from omega0.data import DatasetWriter
 from omega0.data.keys import ACTION, STATE, VIEW_KEYS
+from omega0.data.merge import merge_datasets
 from omega0.data.video import VIDEO_PRESETS
 from omega0.embodiment import get_embodiment
 from omega0.sim.controller import MotionCodec, proprio_to_frame
@@ -414,8 +415,6 @@ def _assemble(shards: list[str], tmp: Path, out: Path) -> None:
     if len(kept_shards) == 1:  # nothing to merge: the shard is the dataset
         os.replace(kept_shards[0], out)
     elif kept_shards:
-        from omega0.data.merge import merge_datasets  # lazy: only on this path (keeps the module light to import)
-
         final = tmp / "dataset"
         merge_datasets(final, kept_shards, progress=False)
         os.replace(final, out)

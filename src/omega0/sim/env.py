@@ -42,6 +42,7 @@ from omega0.registry import lookup
 from omega0.sim.object_poses import heading_frame_positions, object_bodies
 from omega0.sim.render import contact_sheet
 from omega0.sim.scene import SceneConfig, new_scene
+from omega0.sim.tasks import make_task
 from omega0.sim.types import WholeBodyTarget
 from omega0.sim.world import World, WorldConfig
 
@@ -93,8 +94,6 @@ class HouseholdEnv:
         if task is None:
             if task_name is None:
                 raise ValueError("HouseholdEnv needs a task_name or a task object")
-            from omega0.sim.tasks import make_task  # lazy: only on this path (keeps the module light to import)
-
             task = make_task(task_name)
         self.task = task
         if isinstance(config, str):
@@ -137,7 +136,7 @@ class HouseholdEnv:
     def controller(self):
         if self._controller is None:
             try:
-                # lazy: only on this path (keeps the module light to import)
+                # lazy: the controller needs torch; step_target() works without it
                 from omega0.sim.controller import MotionCodec, SimLatentController
             except ImportError as err:
                 raise RuntimeError("HouseholdEnv.step(action66) needs the latent controller "

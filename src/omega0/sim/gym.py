@@ -51,6 +51,7 @@ from gymnasium.vector.utils import read_from_shared_memory  # noqa: E402
 
 from omega0.data.keys import DEPTH_EXO, IMAGE_EGO, IMAGE_EXO, STATE, TASK, VIEW_KEYS  # noqa: E402
 from omega0.embodiment import ACTION_DIM, HAND_COMMAND_DIM, LATENT_DIM  # noqa: E402
+from omega0.registry import lookup
 
 NAMESPACE = "omega0"
 VERSION = 0
@@ -104,8 +105,6 @@ def _read_instruction(space: InstructionText, shared_memory, n: int = 1) -> _Liv
 def env_id(task: str) -> str:
     """The Gymnasium id of a task name (``pick_and_place`` -> ``omega0/PickAndPlace-v0``)."""
     if task not in TASKS:
-        from omega0.registry import lookup  # lazy: only on this path (keeps the module light to import)
-
         lookup(TASKS, task, "task")  # raises, naming the closest task
     return f"{NAMESPACE}/{TASKS[task].__name__}-v{VERSION}"
 

@@ -559,7 +559,7 @@ class World:
     def render(self, views=VIEW_KEYS) -> dict[str, np.ndarray]:
         """{view key: image} at ``config.render_size``; ego/exo RGB uint8 (H,W,3), exo depth uint16 mm (H,W)."""
         if self._renderer is None:
-            from omega0.sim.render import SceneRenderer  # lazy: only on this path (keeps the module light to import)
+            from omega0.sim.render import SceneRenderer  # lazy: GL loads when a world first renders
 
             h, w = self.config.render_size
             self._renderer = SceneRenderer(self.model, height=h, width=w)

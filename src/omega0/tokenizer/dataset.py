@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from omega0.data import NormStats
+from omega0.data import NormStats, OmegaDataset
 from omega0.data.keys import ACTION
 from omega0.tokenizer.fast import FastTokenizer, FastTokenizerConfig
 
@@ -55,8 +55,6 @@ def dataset_chunks(
     norm_stats: a `NormStats` (default: `NormStats.from_dataset(root)`). `episodes`
     restricts to those episode indices; `max_chunks` keeps a seeded random subset.
     """
-    from omega0.data import NormStats, OmegaDataset  # lazy: the data layer sits below the tokenizer
-
     root = Path(root)
     ds = OmegaDataset(root, horizon=horizon, load_future=False)
     if norm_stats is None:
@@ -96,8 +94,6 @@ def fit_from_dataset(
     if not roots:
         raise ValueError("fit_from_dataset: no dataset given")
     if norm_stats is None:
-        from omega0.data import NormStats  # lazy: only on this path (keeps the module light to import)
-
         per = [NormStats.from_dataset(r) for r in roots]
         norm_stats = per[0] if len(per) == 1 else NormStats.merge(per)
     share = None if max_chunks is None else max(1, max_chunks // len(roots))

@@ -23,11 +23,13 @@ from omega0.data.format import DatasetMeta
 from omega0.data.keys import IMAGE_EGO
 from omega0.models import Omega0Policy, get_config
 from omega0.models.diagnostics import mean_baseline, sampled_action_mse, x0_error_high_noise
+from omega0.training.baselines import baseline_recipe
 from omega0.training.cache import CacheError, FeatureCache, build_cache, policy_cache_spec
 from omega0.training.config import TrainConfig, coerce_nested, parse_overrides
 from omega0.training.data import FINGERPRINT_TO_CACHE, CacheSet, build_mixture, collate, merged_norm_stats
 from omega0.training.stage1 import stage1_recipe
 from omega0.training.trainer import Recipe
+from omega0.training.vision import load_vision_init
 
 log = logging.getLogger(__name__)
 
@@ -82,8 +84,6 @@ def build_policy(cfg: TrainConfig, norm_stats):
         if policy.encoders.vjepa is None or policy.config.encoders.vjepa.path:
             raise ValueError("vision_init= needs a random-init V-JEPA image encoder (image_encoder='vjepa', no "
                              "vjepa.path)")
-        # lazy: only on this path (keeps the module light to import)
-        from omega0.training.vision import load_vision_init
 
         load_vision_init(policy.encoders.vjepa, cfg.vision_init)
         log.info("V-JEPA weights from %s", cfg.vision_init)
@@ -178,9 +178,6 @@ def make_recipe(cfg: TrainConfig) -> Recipe:
     if cfg.spec.model == "vlm":
         return vlm_recipe(cfg)
     if cfg.policy != "omega0":
-        # lazy: only on this path (keeps the module light to import)
-        from omega0.training.baselines import baseline_recipe
-
         return baseline_recipe(cfg)
     return policy_recipe(cfg)
 

@@ -17,6 +17,7 @@ from omega0.sim.experts.put_clothes_into_bucket import PutClothesIntoBucketExper
 from omega0.sim.experts.retrieve_from_fridge import RetrieveFromFridgeExpert
 from omega0.sim.experts.washing_machine import WashingMachineExpert
 from omega0.sim.experts.wipe_table import WipeTableExpert
+from omega0.sim.tasks import make_task
 
 EXPERTS: dict[str, type[ScriptedExpert]] = {
     cls.task_name: cls
@@ -33,8 +34,6 @@ def make_expert(task_name: str, world, layout, rng: np.random.Generator | None =
     ``stance_jitter`` (m): see :meth:`ScriptedExpert.jittered` (pick_and_place's grasp stance).
     ``takeover``: the world is mid-episode (another driver ran it); the expert re-plans from its state
     (ScriptedExpert, "Taking over"); a task whose expert cannot (``supports_takeover`` false) is refused."""
-    from omega0.sim.tasks import make_task  # lazy: only on this path (keeps the module light to import)
-
     cls = lookup(EXPERTS, task_name, "expert task")
     if takeover and not cls.supports_takeover:
         raise ValueError(f"the {task_name!r} expert cannot take over mid-episode yet (experts that can: "
