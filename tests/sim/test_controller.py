@@ -112,7 +112,7 @@ def test_latent_noise_and_temporal_term_in_the_codec_loss():
 
 
 def test_consecutive_samples_finds_motion_boundaries():
-    from omega0.sim.codec_train import FitConfig, consecutive_samples, fit_codec, windows_from_motion
+    from omega0.sim.codec import FitConfig, consecutive_samples, fit_codec, windows_from_motion
 
     rng = np.random.default_rng(0)
     t = np.linspace(0, 2, 40)[:, None]
@@ -134,7 +134,7 @@ SMALL_FIT = dict(preset="tiny", source="synthetic", motions=4, closed_loop_motio
 @pytest.fixture
 def tiny_codec_dir(tmp_path):
     """A tiny codec fitted on a few synthetic motions, for the fine-tuning tests."""
-    from omega0.sim.codec_train import FitControllerConfig, fit_controller
+    from omega0.sim.codec import FitControllerConfig, fit_controller
 
     fit_controller(FitControllerConfig(out=str(tmp_path / "base"), **SMALL_FIT))
     return tmp_path / "base"
@@ -145,7 +145,7 @@ def test_decoder_only_fine_tune_keeps_the_latents(tmp_path, tiny_codec_dir):
     trained on them keeps working); a fine-tune of the whole codec does change them."""
     import copy
 
-    from omega0.sim.codec_train import (
+    from omega0.sim.codec import (
         FitConfig,
         FitControllerConfig,
         fit_codec,
@@ -173,7 +173,7 @@ def test_a_larger_decoder_under_the_frozen_encoder(tmp_path, tiny_codec_dir):
     latents bit for bit; the size is saved with the checkpoint; only the decoder's size may change."""
     import dataclasses
 
-    from omega0.sim.codec_train import (
+    from omega0.sim.codec import (
         FitControllerConfig,
         fit_controller,
         same_latents,
@@ -203,7 +203,7 @@ def test_proprio_reorder():
 
 def test_shipped_checkpoint_reconstructs_held_out_motions():
     """Encode -> decode with the shipped codec on synthetic motions it was not trained on."""
-    from omega0.sim.codec_train import g1_joint_limits, reconstruction_error, synthetic_motion, windows_from_motion
+    from omega0.sim.codec import g1_joint_limits, reconstruction_error, synthetic_motion, windows_from_motion
 
     codec = MotionCodec.load_default()
     rng, limits = np.random.default_rng(424242), g1_joint_limits()  # a seed the training never used
@@ -260,7 +260,7 @@ def test_sim_latent_controller_follows_an_encoded_reference():
 
 def test_per_task_expert_episodes_and_their_flag():
     from omega0.sim.cli import _task_counts
-    from omega0.sim.codec_train import _episodes_of
+    from omega0.sim.codec.samples import _episodes_of
 
     counts = {"*": 4, **dict(_task_counts("clean_bed=16,mop_floor=0"))}
     assert [_episodes_of(counts, t) for t in ("clean_bed", "mop_floor", "wipe_table")] == [16, 0, 4]
@@ -273,7 +273,7 @@ def test_per_task_expert_episodes_and_their_flag():
 
 def test_inverting_the_decoder_beats_the_encoders_next_frame():
     """invert_numpy: a grid latent whose decoded next frame is nearer the reference than the encoder's."""
-    from omega0.sim.codec_train import g1_joint_limits, synthetic_motion, windows_from_motion
+    from omega0.sim.codec import g1_joint_limits, synthetic_motion, windows_from_motion
 
     codec = MotionCodec.load_default()
     rng, limits = np.random.default_rng(424243), g1_joint_limits()  # held out, as above
@@ -299,7 +299,7 @@ def test_expert_action_takes_the_experts_latent_source():
     """The recorded latent is the encoder's unless the expert (or the caller) asks for the inversion."""
     from types import SimpleNamespace
 
-    from omega0.sim.codec_train import g1_joint_limits, synthetic_motion, windows_from_motion
+    from omega0.sim.codec import g1_joint_limits, synthetic_motion, windows_from_motion
     from omega0.sim.episode import expert_action
     from omega0.sim.types import WholeBodyTarget
 

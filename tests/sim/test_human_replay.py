@@ -145,7 +145,7 @@ def test_holosoma_slice_retargets_within_centimetres(retargeter):
 def test_fit_controller_takes_human_motion_among_its_motions(tmp_path, retargeter):
     """--human: the retargeted reference's windows join the training motions, counted in the report."""
     from omega0.data.human_motion import canonicalize, load_motions
-    from omega0.sim.codec_train import FitControllerConfig, fit_controller, human_samples
+    from omega0.sim.codec import FitControllerConfig, fit_controller, human_samples
 
     folder = tmp_path / "motions"
     folder.mkdir()

@@ -193,7 +193,7 @@ def _task_counts(spec: str) -> tuple[tuple[str, int], ...]:
 def _fit_controller(args: argparse.Namespace) -> int:
     _setup_logging()
     # lazy: a command loads what it runs
-    from omega0.sim.codec_train import FitControllerConfig, fit_controller, format_report
+    from omega0.sim.codec import FitControllerConfig, fit_controller, format_report
 
     cfg = FitControllerConfig(
         out=str(args.out) if args.out else None, steps=args.steps, preset=args.preset, source=args.source,
