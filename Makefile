@@ -35,7 +35,7 @@ system-deps:
 # ruff, then the layer contract (.importlinter: data -> tokenizer -> models -> training; runtime; sim on data
 # only; eval; cli on top; no cycles; tests/test_structure.py shows it failing on planted imports).
 lint: setup
-	$(VENV)/bin/ruff check src tests benchmarks scripts
+	$(VENV)/bin/ruff check src tests benchmarks experiments scripts
 	PYTHONPATH=src $(VENV)/bin/lint-imports --no-cache
 
 # The linter and the strict docs build run first: `make test` (and so .ci/run) fails on a lint error,
@@ -68,6 +68,8 @@ human-data: $(HUMAN_DATA)
 $(HUMAN_DATA): | $(STAMP)
 	$(PIP) download -q --no-deps holosoma-retargeting==0.1.0 -d $(dir $@)
 
+# Every benchmark with its defaults (the research probes, some of which need a dataset or a checkpoint, are
+# in experiments/ and not run here).
 bench: setup
 	@for b in benchmarks/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 

@@ -16,8 +16,9 @@ from __future__ import annotations
 
 import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-os.environ.setdefault("OMP_NUM_THREADS", "1")
+from omega0.threads import pin_threads
+
+pin_threads(1, gl=True)
 
 import argparse  # noqa: E402
 import json  # noqa: E402

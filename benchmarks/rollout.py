@@ -13,10 +13,9 @@ pixels are rendered, never which.
 
 from __future__ import annotations
 
-import os
+from omega0.threads import pin_threads
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-os.environ.setdefault("OMP_NUM_THREADS", "1")
+pin_threads(1, gl=True)
 
 import argparse  # noqa: E402
 import json  # noqa: E402

@@ -15,11 +15,11 @@ from __future__ import annotations
 
 import os
 
+from omega0.threads import pin_threads
+
 # One core: set before numpy / tokenizers start their thread pools.
 os.environ["TOKENIZERS_PARALLELISM"] = "false"
-os.environ.setdefault("OMP_NUM_THREADS", "1")
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-os.environ.setdefault("MKL_NUM_THREADS", "1")
+pin_threads(1, blas=True)
 
 import argparse  # noqa: E402
 import json  # noqa: E402

@@ -29,9 +29,9 @@ alternating rounds, `steps_per_s_compiled`, with its compile + warm-up time `com
 
 from __future__ import annotations
 
-import os
+from omega0.threads import pin_threads
 
-os.environ.setdefault("OMP_NUM_THREADS", "2")
+pin_threads(2)
 
 import argparse  # noqa: E402
 import json  # noqa: E402

@@ -94,7 +94,7 @@ def test_dp_sampling_is_deterministic_given_noise_and_keeps_the_prefix(norm_stat
 
 def test_dp_sampled_chunks_reproduce_a_memorized_toy_batch(norm_stats):
     # The control that matters for acting: after training on a batch, DDIM's samples must come back
-    # to its chunks (a low diffusion loss alone does not show it; see benchmarks/dp_prediction.py).
+    # to its chunks (a low diffusion loss alone does not show it; see experiments/dp_prediction.py).
     torch.set_num_threads(1)
     policy = _policy("dp", norm_stats, down_dims=(32, 64))
     assert policy.config.prediction == "sample"

@@ -34,7 +34,7 @@ def register(subparsers, name: str, help_text: str) -> None:
         help="record camera frames labelled with the task objects' positions (privileged, for vision training)",
         description="Run the task's expert (DART noise, jittered grasp stance) on seeds SEED.. and keep every "
         "n-th frame: ego and exo images with each task object's position in the robot's heading frame. "
-        "The .npz feeds `omega0 train vision --labels` and benchmarks/vision_probe.py.",
+        "The .npz feeds `omega0 train vision --labels` and experiments/vision_probe.py.",
     )
     p.add_argument("--task", required=True)
     p.add_argument("--episodes", type=int, required=True)

@@ -19,7 +19,7 @@ Localization (with `--labels`, frames from `omega0 sim object-labels`): the simu
 every task object is, so beside the masked-patch loss a linear head per (task, view) reads each
 object's position in the robot's heading frame from the encoder's flattened tokens of the
 *unmasked* frame (targets standardized per task and view; `label_weight` weighs the term). A
-linear read-out of the flattened tokens is what `benchmarks/vision_probe.py` measures, and the
+linear read-out of the flattened tokens is what `experiments/vision_probe.py` measures, and the
 policy's predictor attends to those same tokens. SIMPLIFICATION: this privileged supervision
 stands in for what V-JEPA 2's pretraining at scale gives a real encoder; the labels are never a
 policy input. The held-out seeds' R² of each head (per object, x, y, z pooled; averaged) is written to vision_ssl.json.

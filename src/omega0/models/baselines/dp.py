@@ -15,7 +15,7 @@ Why x0 by default: the original code offers both targets. With epsilon, x0 = (z 
 / sqrt(abar) multiplies the U-Net's error by 1 / sqrt(abar) = 2,000 at DDIM's first step (t = 99), and
 on this machine's budgets the U-Net never learned eps = z there closely enough: on a toy batch of 8
 chunks the `sim` preset's sampled chunks stayed pinned at the clip bound (MSE 23 after 300 steps)
-where x0-prediction memorized them (MSE 0.007); `benchmarks/dp_prediction.py` measures it.
+where x0-prediction memorized them (MSE 0.007); `experiments/dp_prediction.py` measures it.
 
 Timing contract, as run by the receding-horizon executor (H = 25, execute K, prefix M):
 

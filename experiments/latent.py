@@ -1,6 +1,6 @@
 """How predictable is the simulator's controller latent, and how much error does its decoder forgive?
 
-    .venv/bin/python benchmarks/latent.py --dataset DIR --seed S [--episodes 8] [--json]
+    .venv/bin/python experiments/latent.py --dataset DIR --seed S [--episodes 8] [--json]
 
 DIR is a one-task dataset named after its task, recorded with `omega0 sim collect --seed S`
 (episode i has layout seed S+i: every expert episode succeeded, none was dropped; a failed
@@ -30,7 +30,9 @@ import sys
 
 import numpy as np
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+from omega0.threads import pin_threads
+
+pin_threads(None, gl=True)
 SIGMAS = (0.0, 0.1, 0.2, 0.3, 0.5)
 HOLD_STEPS = 45  # 1.5 s after the recorded actions
 

@@ -1,6 +1,6 @@
 """The memorization gate: can the `sim` recipe learn ONE pick_and_place episode, conditionally?
 
-    .venv/bin/python benchmarks/memorize.py [--seed 20000] [--steps 1500] [--action-noise 0.08] [--json]
+    .venv/bin/python experiments/memorize.py [--seed 20000] [--steps 1500] [--action-noise 0.08] [--json]
 
 A policy that cannot memorize one demonstration cannot learn a benchmark. This records one
 expert episode (seed S; with the shipped recipe's DART noise on the executed latent, so the
@@ -27,7 +27,9 @@ import tempfile
 import time
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+from omega0.threads import pin_threads
+
+pin_threads(None, gl=True)
 TASK = "pick_and_place"
 EGO = "observation.images.ego"
 

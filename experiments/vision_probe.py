@@ -1,6 +1,6 @@
 """Does the `sim` image encoder see where the task objects are? Linear and MLP probes on held-out layouts.
 
-    .venv/bin/python benchmarks/vision_probe.py --labels FRAMES.npz [--labels ...] [--vision-init DIR]
+    .venv/bin/python experiments/vision_probe.py --labels FRAMES.npz [--labels ...] [--vision-init DIR]
         [--val-share 0.15] [--json]
 
 FRAMES are `omega0 sim object-labels` files: frames from expert episodes (the robot walking,

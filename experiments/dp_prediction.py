@@ -1,6 +1,6 @@
 """Diffusion Policy's target: can the U-Net memorize a toy batch when it predicts the noise, or x0?
 
-    .venv/bin/python benchmarks/dp_prediction.py [--preset sim] [--steps 300] [--batch 8] [--json]
+    .venv/bin/python experiments/dp_prediction.py [--preset sim] [--steps 300] [--batch 8] [--json]
 
 Both targets train the same network, from the same weights, on the same batch: B smooth
 normalized chunks (sines of random phase and frequency, |a| <= 1.5) with random images and

@@ -1,6 +1,6 @@
 """Where a pick_and_place policy misses the apple: its stance, or its reach?
 
-    .venv/bin/python benchmarks/grasp_reach.py [--checkpoint DIR] [--seed 7000] [--trials 4] [--json]
+    .venv/bin/python experiments/grasp_reach.py [--checkpoint DIR] [--seed 7000] [--trials 4] [--json]
 
 For each seed, the expert (through the shipped codec) and the policy (default: the shipped
 checkpoint; `omega0 eval rollout`'s executor, simulated delay 0) run the same layout. At the first
@@ -22,12 +22,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 
 import numpy as np
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+from omega0.threads import pin_threads
+
+pin_threads(None, gl=True)
 
 
 def _base_frame(world, point: np.ndarray) -> np.ndarray:
