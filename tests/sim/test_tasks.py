@@ -1,5 +1,6 @@
 """Every registered task builds, resets and steps; stage names, layouts and checkers are honest."""
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -11,8 +12,9 @@ from omega0.sim.tasks import TASKS, make_task
 
 from sim_fixtures import task_world
 
-# The paper's files sit in the shared folder beside the repository; a clone does not have them.
-STAGES_YAML = Path(__file__).resolve().parents[3] / "shared" / "paper" / "task_stages.yaml"
+# The ordered progress stages of the 11 evaluated tasks, verbatim from the paper's Appendix C.2 (its
+# task_stages.yaml as JSON, kept in the repository).
+STAGES_JSON = Path(__file__).resolve().parents[1] / "fixtures" / "task_stages.json"
 REQUIRED = {"pick_and_place", "arrange_fruit_in_the_closet", "put_apple_and_close_drawer", "wipe_table",
             "pick_garbage", "retrieve_from_fridge"}
 
@@ -51,13 +53,10 @@ def test_task_builds_resets_and_steps(name):
 
 
 def test_stage_names_match_the_paper():
-    if not STAGES_YAML.is_file():
-        pytest.skip(f"the paper's stage names ({STAGES_YAML}, beside the repository) are absent")
-    yaml = pytest.importorskip("yaml")
-    paper = yaml.safe_load(STAGES_YAML.read_text())
+    paper = json.loads(STAGES_JSON.read_text())
+    assert set(paper) == set(TASKS)  # all eleven tasks are built
     for name, cls in TASKS.items():
-        if name in paper:
-            assert cls.stages == paper[name], name
+        assert cls.stages == paper[name], name
 
 
 @pytest.mark.parametrize("name", sorted(REQUIRED))
