@@ -3,10 +3,9 @@
 import argparse
 import json
 
+import mujoco  # noqa: F401 (pinned in the sim extra: missing, it fails)
 import numpy as np
 import pytest
-
-pytest.importorskip("mujoco")
 
 
 def _stats():

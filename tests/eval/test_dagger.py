@@ -2,9 +2,7 @@
 
 import json
 
-import pytest
-
-pytest.importorskip("mujoco")
+import mujoco  # noqa: F401 (pinned in the sim extra: missing, it fails)
 
 
 def _tiny_checkpoint(tmp_path):

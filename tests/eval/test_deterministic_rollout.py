@@ -7,11 +7,11 @@ test fails: the RTC prefix follows the load (e.g. 3 steps on the idle run, 8 on 
 
 import time
 
+import mujoco  # noqa: F401 (pinned in the sim extra: missing, it fails)
 import numpy as np
 import pytest
 import torch
 
-pytest.importorskip("mujoco")
 torch.set_num_threads(1)
 
 TASK = "pick_and_place"

@@ -5,11 +5,10 @@ from __future__ import annotations
 import csv
 import json
 
+import mujoco  # noqa: F401 (pinned in the sim extra: missing, it fails)
 import pytest
 
-pytest.importorskip("mujoco")
-
-from omega0.eval.bench import SCALES, TABLES, Bench, Scale, config_hash, markdown, row_config, run_bench, wilson  # noqa: E402
+from omega0.eval.bench import SCALES, TABLES, Bench, Scale, config_hash, markdown, row_config, run_bench, wilson
 
 TOY = Scale(preset="tiny", steps=2, batch_size=2, trials=1, max_steps=2, train=("tensorboard=false", "val_batches=1"))
 

@@ -3,9 +3,8 @@
 import argparse
 import json
 
+import mujoco  # noqa: F401 (pinned in the sim extra: missing, it fails)
 import pytest
-
-pytest.importorskip("mujoco")
 
 
 def _args(out, policy, **kw):

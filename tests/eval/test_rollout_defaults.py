@@ -2,9 +2,8 @@
 
 import argparse
 
+import mujoco  # noqa: F401 (pinned in the sim extra: missing, it fails)
 import pytest
-
-pytest.importorskip("mujoco")
 
 
 class _Captured(Exception):

@@ -29,7 +29,8 @@ def _nan_checkpoint(tmp_path):
 
 
 def test_a_nan_checkpoint_is_a_safety_stop_in_the_csv_and_report_and_exits_1(tmp_path, capsys):
-    pytest.importorskip("mujoco")
+    import mujoco  # noqa: F401 (pinned in the sim extra: missing, it fails)
+
     from omega0.eval.cli import run_rollout
 
     out = tmp_path / "out"
@@ -62,7 +63,7 @@ def test_a_nan_checkpoint_is_a_safety_stop_in_the_csv_and_report_and_exits_1(tmp
     (["--execute", "0"], "--execute"),
 ])
 def test_rollout_numbers_are_refused_at_parse_time(capsys, argv, problem):
-    pytest.importorskip("mujoco")
+    import mujoco  # noqa: F401 (pinned in the sim extra: missing, it fails)
     with pytest.raises(SystemExit) as exit_:
         main(["eval", "rollout", "--policy", "expert", "--tasks", "pick_and_place", *argv])
     assert exit_.value.code == 2
@@ -70,7 +71,7 @@ def test_rollout_numbers_are_refused_at_parse_time(capsys, argv, problem):
 
 
 def test_duplicated_tasks_are_refused_not_run_twice(capsys):
-    pytest.importorskip("mujoco")
+    import mujoco  # noqa: F401 (pinned in the sim extra: missing, it fails)
     assert main(["eval", "rollout", "--policy", "expert", "--tasks", "pick_and_place,pick_and_place"]) == 2
     assert "given more than once" in capsys.readouterr().err
 

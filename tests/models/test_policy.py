@@ -280,7 +280,7 @@ def test_config_presets_and_validation():
 
 
 def test_with_the_stage1_action_vlm_as_prefix(norm_stats, tmp_path):
-    vlm_mod = pytest.importorskip("omega0.models.vlm")
+    from omega0.models import vlm as vlm_mod
     torch.manual_seed(0)
     vlm = vlm_mod.ActionVLM.tiny()
     torch.manual_seed(0)

@@ -199,7 +199,7 @@ def test_from_pretrained_names_the_missing_file(tmp_path, fast):
 
 
 def test_lora_trains_only_adapters_and_new_token_rows(fast, data):
-    pytest.importorskip("peft")
+    import peft  # noqa: F401 (pinned in the lora extra: missing, it fails)
     vlm = ActionVLM.tiny(fast, lora_rank=4)
     names = vlm.trainable_parameter_names()
     assert names and all("lora_" in n or "trainable_tokens" in n for n in names), names

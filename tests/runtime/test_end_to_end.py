@@ -16,13 +16,14 @@ from .conftest import make_real_norm_stats, observation
 
 @pytest.fixture(scope="module")
 def tiny_policy():
-    models = pytest.importorskip("omega0.models")
+    from omega0 import models
     return models.Omega0Policy(models.get_config("tiny"), make_real_norm_stats("g1_dex3")).eval()
 
 
 def test_served_policy_runs_one_sim_episode(tiny_policy):
-    pytest.importorskip("mujoco")
-    env_mod = pytest.importorskip("omega0.sim.env")
+    import mujoco  # noqa: F401 (pinned in the sim extra: missing, it fails)
+
+    from omega0.sim import env as env_mod
 
     env = env_mod.HouseholdEnv("pick_and_place", seed=0, views=(IMAGE_EGO,), max_steps=18)
     with PolicyServer(tiny_policy, ServerConfig(port=0)) as server, PolicyClient(server.url) as client:
@@ -82,7 +83,6 @@ def test_serve_cli(tmp_path, capsys):
     assert "does not exist" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         parser.parse_args(["serve", "policy"])  # --checkpoint is required
-    pytest.importorskip("omega0.models")
     (tmp_path / "empty").mkdir()
     args = parser.parse_args(["serve", "policy", "--checkpoint", str(tmp_path / "empty")])
     assert args.func(args) == 2

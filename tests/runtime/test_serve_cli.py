@@ -79,8 +79,9 @@ def test_idle_timeout_flag(fake_serving):
 
 def test_truncated_weights_are_one_line(tmp_path, monkeypatch, capsys):
     """`omega0 serve policy` on a checkpoint whose model.safetensors was cut short (issue 15 #9)."""
-    models = pytest.importorskip("omega0.models")
     import torch
+
+    from omega0 import models
 
     from .conftest import make_real_norm_stats
 

@@ -239,7 +239,7 @@ def test_async_executor_against_the_server(real_norm_stats):
 def test_metadata_lists_every_view_of_an_omni_policy(real_norm_stats):
     from types import SimpleNamespace
 
-    models = pytest.importorskip("omega0.models")
+    from omega0 import models
     from omega0.data.keys import IMAGE_EXO
     from omega0.runtime.server import policy_metadata
 

@@ -1,11 +1,10 @@
 """Recording through the latent controller: one short episode becomes a dataset that validates."""
 
+import mujoco  # noqa: F401 (pinned in the sim extra: missing, it fails)
 import numpy as np
 import pytest
 
 from omega0.data.keys import ACTION, DEPTH_EXO, IMAGE_EGO, IMAGE_EXO, STATE
-
-pytest.importorskip("mujoco")
 
 TASK = "pick_and_place"
 

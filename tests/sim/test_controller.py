@@ -229,7 +229,8 @@ def test_shipped_checkpoint_reconstructs_held_out_motions():
 
 def test_sim_latent_controller_follows_an_encoded_reference():
     """Controller contract: step(latent 64, hand 2) -> 49-D state; the world tracks the encoded reference."""
-    pytest.importorskip("mujoco")
+    import mujoco  # noqa: F401 (pinned in the sim extra: missing, it fails)
+
     from omega0.sim.controller import SimLatentController
     from omega0.sim.scene import new_scene
     from omega0.sim.world import World

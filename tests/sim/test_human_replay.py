@@ -5,16 +5,15 @@ from __future__ import annotations
 
 import json
 
+import mink  # noqa: F401 (pinned in the sim extra: missing, it fails)
 import numpy as np
 import pytest
 
-pytest.importorskip("mink")
-
-from omega0.data.human_motion import KEYPOINTS, SKELETONS, RawMotion, find_holosoma_wheel, save_npz  # noqa: E402
-from omega0.sim.controller import MotionCodec  # noqa: E402
-from omega0.sim.human_replay import ReplayConfig, replay_retargeted, split_windows, window_frames  # noqa: E402
-from omega0.sim.retarget import Retargeted, Retargeter  # noqa: E402
-from omega0.sim.robot import STAND_HEIGHT, STAND_JOINTS  # noqa: E402
+from omega0.data.human_motion import KEYPOINTS, SKELETONS, RawMotion, find_holosoma_wheel, save_npz
+from omega0.sim.controller import MotionCodec
+from omega0.sim.human_replay import ReplayConfig, replay_retargeted, split_windows, window_frames
+from omega0.sim.retarget import Retargeted, Retargeter
+from omega0.sim.robot import STAND_HEIGHT, STAND_JOINTS
 
 J = {n: i for i, n in enumerate(__import__("omega0.embodiment", fromlist=["G1_BODY_JOINTS"]).G1_BODY_JOINTS)}
 

@@ -1,13 +1,13 @@
 """Image parity: the RGB frames a collected dataset gives back are, bit for bit, the frames the
 env rendered live for the same episode, so a policy trains on exactly the images it is shown."""
 
+import mujoco  # noqa: F401 (pinned in the sim extra: missing, it fails)
 import numpy as np
 import pytest
 import torch
 
 from omega0.data.keys import FUTURE_PREFIX, IMAGE_EGO, IMAGE_EXO
 
-pytest.importorskip("mujoco")
 torch.set_num_threads(1)
 
 TASK, SEED, STEPS = "pick_and_place", 5, 10

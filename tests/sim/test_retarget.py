@@ -3,15 +3,14 @@ planted feet do not slide; joint position and speed limits hold."""
 
 from __future__ import annotations
 
+import mink  # noqa: F401 (pinned in the sim extra: missing, it fails)
 import numpy as np
 import pytest
 
-pytest.importorskip("mink")
-
-from omega0.data.human_motion import KP, HumanMotion  # noqa: E402
-from omega0.embodiment import G1_BODY_JOINTS  # noqa: E402
-from omega0.sim.retarget import RetargetConfig, Retargeter, detect_contacts, gaussian_smooth  # noqa: E402
-from omega0.sim.robot import BODY_VELOCITY_LIMITS, STAND_HEIGHT, STAND_JOINTS  # noqa: E402
+from omega0.data.human_motion import KP, HumanMotion
+from omega0.embodiment import G1_BODY_JOINTS
+from omega0.sim.retarget import RetargetConfig, Retargeter, detect_contacts, gaussian_smooth
+from omega0.sim.robot import BODY_VELOCITY_LIMITS, STAND_HEIGHT, STAND_JOINTS
 
 J = {n: i for i, n in enumerate(G1_BODY_JOINTS)}
 # Joints the 15 keypoints determine when the legs stand still (wrist roll/pitch/yaw move no keypoint).

@@ -2,10 +2,9 @@
 driver left re-plans from it and finishes the task, whether the apple is still on the table, already held or
 already in the basket; experts that cannot take over are refused."""
 
+import mujoco  # noqa: F401 (pinned in the sim extra: missing, it fails)
 import numpy as np
 import pytest
-
-pytest.importorskip("mujoco")
 
 SEED = 0
 

@@ -17,7 +17,7 @@ def fitted():
 
 
 def test_dct_matrix_is_orthonormal_dct2():
-    scipy_fft = pytest.importorskip("scipy.fft")
+    from scipy import fft as scipy_fft
     m = dct_matrix(25)
     np.testing.assert_allclose(m @ m.T, np.eye(25), atol=1e-12)
     x = np.random.default_rng(1).normal(size=(25, 3))
@@ -148,7 +148,7 @@ def test_presets_by_name():
 
 
 def test_decode_never_raises_on_arbitrary_ids(fitted):
-    hypothesis = pytest.importorskip("hypothesis")
+    import hypothesis
     st = hypothesis.strategies
     tok, chunks = fitted
     good = tok.encode(chunks[0])
