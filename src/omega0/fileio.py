@@ -3,6 +3,7 @@
     atomic_write(path, write_fn)    write_fn(tmp) writes a temporary file beside `path`;
                                     it is fsynced and renamed over `path`
     atomic_write_bytes / _text / _json(path, ...)
+    replace_dir(tmp, final, old)    a complete directory `tmp` renamed into place as `final`
 
 A write that fails (an exception, a KeyboardInterrupt) leaves `path` as it was and removes
 the temporary file. The temporary file is created like any other (the umask sets its
@@ -14,6 +15,7 @@ from __future__ import annotations
 import json
 import os
 import secrets
+import shutil
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -50,6 +52,20 @@ def atomic_write_json(path: str | os.PathLike, obj: Any, *, indent: int = 4, sor
     """`obj` as UTF-8 JSON with a final newline."""
     text = json.dumps(obj, indent=indent, sort_keys=sort_keys, ensure_ascii=False) + "\n"
     return atomic_write_text(path, text)
+
+
+def replace_dir(tmp: str | os.PathLike, final: str | os.PathLike, old: str | os.PathLike) -> Path:
+    """Rename the complete directory `tmp` to `final`. A `final` already there is first renamed to `old`
+    (a name the caller's recovery knows) and removed afterwards, so that a complete directory is in place
+    at every moment but between the two renames. Returns `final`."""
+    tmp, final, old = Path(tmp), Path(final), Path(old)
+    if final.exists():
+        os.replace(final, old)
+        os.replace(tmp, final)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, final)
+    return final
 
 
 def _new_temp(path: Path, suffix: str) -> Path:

@@ -48,6 +48,7 @@ from tqdm import tqdm
 
 from omega0.data import DatasetMeta, OmegaDataset
 from omega0.data.keys import VIEW_NAMES
+from omega0.fileio import replace_dir
 
 log = logging.getLogger(__name__)
 
@@ -258,13 +259,7 @@ def _write_index(tmp: Path, info: dict) -> None:
 
 def _move_into_place(root: Path, tmp: Path, final: Path) -> None:
     """Rename the complete build `tmp` to `final`, replacing an old cache there."""
-    if final.exists():
-        old = root / "cache" / f".tmp-old-{final.name}-{os.getpid()}"
-        os.replace(final, old)
-        os.replace(tmp, final)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(tmp, final)
+    replace_dir(tmp, final, root / "cache" / f".tmp-old-{final.name}-{os.getpid()}")
 
 
 def _build_streamed(root: Path, meta, spec: CacheSpec, tmp: Path, shard_rows: int,

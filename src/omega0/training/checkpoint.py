@@ -40,7 +40,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from omega0.errors import CheckpointError  # the models' error too: one `except` catches both
-from omega0.fileio import atomic_write_json
+from omega0.fileio import atomic_write_json, replace_dir
 
 log = logging.getLogger(__name__)
 
@@ -250,13 +250,8 @@ def save_checkpoint(
     save_tensors(tmp / "rng.safetensors", rng_tensors)
     write_json(tmp / STATE_FILE, {**trainer_state, "rng": rng_meta, "step": step})  # last: marks complete
     _fsync_dir(tmp)
-    if final.exists():  # re-saving a step (e.g. a signal right after a periodic save)
-        old = run_dir / f".tmp-old-{final.name}-{os.getpid()}"
-        os.replace(final, old)
-        os.replace(tmp, final)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(tmp, final)
+    # a step saved again (e.g. a signal right after a periodic save) replaces the first
+    replace_dir(tmp, final, run_dir / f".tmp-old-{final.name}-{os.getpid()}")
     _fsync_dir(run_dir)
     for old in list_checkpoints(run_dir)[:-keep_last]:
         shutil.rmtree(old, ignore_errors=True)

@@ -32,7 +32,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import shutil
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -45,6 +44,7 @@ from tqdm import tqdm
 from omega0.data import OmegaDataset
 from omega0.data.keys import IMAGE_EGO
 from omega0.data.object_labels import load_labels
+from omega0.fileio import replace_dir
 from omega0.models import get_config
 from omega0.models.backbone_utils import require_files
 from omega0.models.image_encoders import VJEPAImageEncoder
@@ -172,7 +172,6 @@ def localization_loss(encoder, tasks: list[LocalizationTask], step: int, batch_s
 def pretrain_vision(roots: list[str], out: str | Path, cfg: VisionSSLConfig, progress: bool = True,
                     labels: list[str] = ()) -> Path:
     """Train the preset's V-JEPA encoder on the datasets' images (and labelled frames); write it atomically."""
-
     out = Path(out)
     torch.manual_seed(cfg.seed)
     enc_cfg = get_config(cfg.model).encoders.vjepa
@@ -182,6 +181,30 @@ def pretrain_vision(roots: list[str], out: str | Path, cfg: VisionSSLConfig, pro
     if not roots and not labels:
         raise ValueError("train vision: give --dataset or --labels")
     encoder = VJEPAImageEncoder.build(enc_cfg)
+    tasks = _localization_tasks(labels, cfg, encoder)
+    pools = ([load_images(roots, cfg.views, cfg.frame_stride)] if roots else []) + [t.images for t in tasks]
+    images = np.concatenate(pools)  # every image also feeds the masked-patch loss
+    t0 = time.perf_counter()
+    losses, loc_losses = _train(encoder, tasks, images, cfg, progress)
+    localization = {t.name: {"labels": t.path, "bodies": t.bodies, "frames": int(len(t.images)),
+                             "held_out_frames": int(len(t.val_images)),
+                             "loss_last_100": float(np.mean(loc_losses.get(t.name, [np.nan])[-100:])),
+                             "held_out_r2": t.held_out_r2(encoder)} for t in tasks}
+    record = {"config": asdict(cfg), "datasets": [str(r) for r in roots], "images": int(len(images)),
+              "loss_first_100": float(np.mean(losses[:100])), "loss_last_100": float(np.mean(losses[-100:])),
+              "seconds": round(time.perf_counter() - t0, 1), "localization": localization}
+    tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"
+    tmp.mkdir(parents=True, exist_ok=True)
+    encoder.backbone_model.save_pretrained(str(tmp), safe_serialization=True)
+    (tmp / RECORD).write_text(json.dumps(record, indent=2))
+    # a complete encoder is in place at every moment but the renames
+    replace_dir(tmp, out, out.parent / f".{out.name}.old-{os.getpid()}")
+    log.info("wrote %s (masked-pixel loss %.4f -> %.4f)", out, record["loss_first_100"], record["loss_last_100"])
+    return out
+
+
+def _localization_tasks(labels, cfg: VisionSSLConfig, encoder) -> list[LocalizationTask]:
+    """One localization head per labelled-frames file and view."""
     num_tokens = encoder.grid[0] * encoder.grid[1]
     tasks: list[LocalizationTask] = []
     for path in labels:
@@ -191,8 +214,12 @@ def pretrain_vision(roots: list[str], out: str | Path, cfg: VisionSSLConfig, pro
             raise ValueError(f"{path}: holds no frames of view(s) {missing}")
         tasks += [LocalizationTask(str(path), v, frames, cfg.label_val_share, num_tokens, encoder.dim)
                   for v in cfg.views]
-    pools = ([load_images(roots, cfg.views, cfg.frame_stride)] if roots else []) + [t.images for t in tasks]
-    images = np.concatenate(pools)  # every image also feeds the masked-patch loss
+    return tasks
+
+
+def _train(encoder, tasks: list[LocalizationTask], images: np.ndarray, cfg: VisionSSLConfig,
+           progress: bool) -> tuple[list[float], dict[str, list[float]]]:
+    """The masked-pixel (and localization) training loop; (losses, localization losses by task)."""
     for prm in encoder.backbone.parameters():
         prm.requires_grad_(True)
     encoder.backbone.train()
@@ -204,7 +231,6 @@ def pretrain_vision(roots: list[str], out: str | Path, cfg: VisionSSLConfig, pro
     gen = torch.Generator().manual_seed(cfg.seed)
     losses: list[float] = []
     loc_losses: dict[str, list[float]] = {}
-    t0 = time.perf_counter()
     bar = tqdm(range(cfg.steps), desc="vision ssl", disable=not progress)
     for _ in bar:
         idx = torch.randint(0, len(images), (cfg.batch_size,), generator=gen)
@@ -226,25 +252,7 @@ def pretrain_vision(roots: list[str], out: str | Path, cfg: VisionSSLConfig, pro
         if len(losses) % 50 == 0:
             bar.set_postfix(loss=f"{np.mean(losses[-50:]):.4f}")
     encoder.backbone.eval()
-    localization = {t.name: {"labels": t.path, "bodies": t.bodies, "frames": int(len(t.images)),
-                             "held_out_frames": int(len(t.val_images)),
-                             "loss_last_100": float(np.mean(loc_losses.get(t.name, [np.nan])[-100:])),
-                             "held_out_r2": t.held_out_r2(encoder)} for t in tasks}
-    model = encoder.backbone_model
-    tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"
-    tmp.mkdir(parents=True, exist_ok=True)
-    model.save_pretrained(str(tmp), safe_serialization=True)
-    record = {"config": asdict(cfg), "datasets": [str(r) for r in roots], "images": int(len(images)),
-              "loss_first_100": float(np.mean(losses[:100])), "loss_last_100": float(np.mean(losses[-100:])),
-              "seconds": round(time.perf_counter() - t0, 1), "localization": localization}
-    (tmp / RECORD).write_text(json.dumps(record, indent=2))
-    old = out.parent / f".{out.name}.old-{os.getpid()}"
-    if out.exists():  # swap, so that a complete encoder is in place at every moment but the rename
-        os.replace(out, old)
-    os.replace(tmp, out)
-    shutil.rmtree(old, ignore_errors=True)
-    log.info("wrote %s (masked-pixel loss %.4f -> %.4f)", out, record["loss_first_100"], record["loss_last_100"])
-    return out
+    return losses, loc_losses
 
 
 def load_vision_init(encoder, directory: str | Path) -> None:
