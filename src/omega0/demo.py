@@ -33,6 +33,7 @@ import sys
 import time
 from pathlib import Path
 
+from omega0.sim.assets import shipped_policy_dir, shipped_vision_dir
 from omega0.training.checkpoint import latest_checkpoint
 
 DEFAULT_TASKS = ("pick_and_place", "wipe_table")
@@ -100,19 +101,8 @@ def _last_json(text: str) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m omega0.demo", description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="outputs/demo", help="working folder (replaced)")
-    ap.add_argument("--tasks", default=",".join(DEFAULT_TASKS), help="comma-separated task names")
-    ap.add_argument("--episodes", type=int, default=8, help="expert demonstrations per task")
-    ap.add_argument("--steps", type=int, default=300, help="Stage-3 training steps (Stage 2 gets half)")
-    ap.add_argument("--trials", type=int, default=3, help="closed-loop trials per task and policy")
-    ap.add_argument("--workers", type=int, default=max(1, min(2, os.cpu_count() or 1)))
-    ap.add_argument("--quick", action="store_true", help="a smoke run: 2 episodes, 20 steps, 1 trial")
-    args = ap.parse_args(argv)
-    if args.quick:
-        args.episodes, args.steps, args.trials = 2, 20, 1
+    args = _parse(argv)
     os.environ.setdefault("MUJOCO_GL", "egl")
-
     out = Path(args.out)
     if out.exists():
         shutil.rmtree(out)
@@ -124,67 +114,97 @@ def main(argv: list[str] | None = None) -> int:
     print("omega0 demo: the embedded MuJoCo household benchmark, end to end")
     print(f"tasks: {', '.join(tasks)}; {args.episodes} demonstrations each; {args.steps} Stage-3 steps; "
           f"{args.trials} trials per task and policy; working folder {out}")
-
-    from omega0.sim.assets import shipped_policy_dir, shipped_vision_dir  # lazy: the simulator needs the sim extra
-
     shipped = shipped_policy_dir().is_dir()
+    progress = _progress(args, tasks, shipped)
+
+    def run(cmd: list[str], capture: bool = False) -> str:
+        return _run(cmd, log, progress, capture=capture)
+
+    data, collected = _demonstrations(run, args, tasks, out)
+    tok_report = _dataset_and_tokenizer(run, data, out)
+    checkpoint = _train(run, args, data, out)
+    reports = _evaluate(run, args, tasks, out, checkpoint, shipped)
+    _summary(collected, tok_report, reports)
+    print(f"\nfinished in {time.perf_counter() - t_start:.0f} s; outputs in {out}")
+    (out / "commands.txt").write_text("\n".join(log) + "\n")
+    return 0
+
+
+def _parse(argv: list[str] | None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="python -m omega0.demo", description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="outputs/demo", help="working folder (replaced)")
+    ap.add_argument("--tasks", default=",".join(DEFAULT_TASKS), help="comma-separated task names")
+    ap.add_argument("--episodes", type=int, default=8, help="expert demonstrations per task")
+    ap.add_argument("--steps", type=int, default=300, help="Stage-3 training steps (Stage 2 gets half)")
+    ap.add_argument("--trials", type=int, default=3, help="closed-loop trials per task and policy")
+    ap.add_argument("--workers", type=int, default=max(1, min(2, os.cpu_count() or 1)))
+    ap.add_argument("--quick", action="store_true", help="a smoke run: 2 episodes, 20 steps, 1 trial")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.episodes, args.steps, args.trials = 2, 20, 1
+    return args
+
+
+def _progress(args: argparse.Namespace, tasks: list[str], shipped: bool) -> Progress:
+    """The steps main runs, in order, with their sizes (for the time-left estimate)."""
     n_trials = len(tasks) * args.trials
-    progress = Progress(
+    return Progress(
         [("collect", args.episodes)] * len(tasks) + [("merge", args.episodes * len(tasks))] * (len(tasks) > 1)
         + [("data", 1)] * 3 + [("tokenizer", 1)] * 2 + [("cache", 1)]
         + [("train", max(2, args.steps // 2)), ("train", args.steps)]
         + [("eval", n_trials)] * 2 + [("eval policy", n_trials)] * (2 if shipped else 1) + [("data", 1)])
 
-    # 1. Demonstrations through the latent controller.
+
+def _demonstrations(run, args: argparse.Namespace, tasks: list[str], out: Path) -> tuple[Path, dict]:
+    """1. Demonstrations through the latent controller, one dataset (merged when several tasks)."""
     parts = []
     collected = {}
     for i, task in enumerate(tasks):
         part = out / f"data_{task}"
-        text = _run(["sim", "collect", "--task", task, "--episodes", str(args.episodes), "--out", str(part),
-                     "--workers", str(args.workers), "--seed", str(1000 * (i + 1)), "--json"], log, progress,
-                    capture=True)
+        text = run(["sim", "collect", "--task", task, "--episodes", str(args.episodes), "--out", str(part),
+                    "--workers", str(args.workers), "--seed", str(1000 * (i + 1)), "--json"], capture=True)
         collected[task] = _last_json(text)
         parts.append(str(part))
     data = out / "data"
     if len(parts) > 1:
-        _run(["sim", "merge", str(data), *parts], log, progress)
+        run(["sim", "merge", str(data), *parts])
     else:
         Path(parts[0]).rename(data)
+    return data, collected
 
-    # 2. The dataset.
-    _run(["data", "validate", str(data)], log, progress)
-    _run(["data", "stats", str(data)], log, progress)
-    _run(["data", "info", str(data)], log, progress)
 
-    # 3. The whole-body FAST tokenizer.
+def _dataset_and_tokenizer(run, data: Path, out: Path) -> dict:
+    """2. The dataset checked and described; 3. the whole-body FAST tokenizer fitted on it (its report)."""
+    run(["data", "validate", str(data)])
+    run(["data", "stats", str(data)])
+    run(["data", "info", str(data)])
     tok = out / "tokenizer"
     # Chunks 4 frames apart: consecutive ones overlap in 24 of 25 frames (the fit is 3x faster, the same
     # tokens per chunk and L1 on this data).
-    _run(["tokenizer", "fit", "--dataset", str(data), "--out", str(tok), "--stride", "4"], log, progress)
-    tok_report = _last_json(_run(["tokenizer", "eval", "--tokenizer", str(tok), "--dataset", str(data), "--json"],
-                                 log, progress, capture=True))
+    run(["tokenizer", "fit", "--dataset", str(data), "--out", str(tok), "--stride", "4"])
+    return _last_json(run(["tokenizer", "eval", "--tokenizer", str(tok), "--dataset", str(data), "--json"],
+                          capture=True))
 
-    # 4. Frozen features, computed once.
+
+def _train(run, args: argparse.Namespace, data: Path, out: Path) -> Path:
+    """4. Frozen features, computed once; 5. Stage 2, then Stage 3 (training-time RTC) from it."""
     # The demo trains ω-0_Ego (egocentric images only), so only the ego view is encoded.
     # The V-JEPA encoder is the sim preset's self-supervised one that ships with omega0 (omega0 train vision).
     view = "observation.images.ego"
     init = [f"vision_init={shipped_vision_dir()}"] if shipped_vision_dir().is_dir() else []
-    _run(["cache", "build", "--dataset", str(data), "--encoder", "all", "--config", "sim", "--views", view, *init],
-         log, progress)
-
-    # 5. Stage 2, then Stage 3 (training-time RTC) initialized from it.
-
+    run(["cache", "build", "--dataset", str(data), "--encoder", "all", "--config", "sim", "--views", view, *init])
     s2, s3 = out / "stage2", out / "stage3"
-    _run(["train", "stage2", "--config", "sim", "--dataset", str(data), "--out", str(s2),
-          "--steps", str(max(2, args.steps // 2)), f"views={view}", "val_every=0", *init], log, progress)
-    _run(["train", "stage3", "--config", "sim", "--dataset", str(data), "--out", str(s3),
-          "--steps", str(args.steps), "--init-from", str(latest_checkpoint(s2)), f"views={view}", "val_every=0"],
-         log, progress)
-    checkpoint = latest_checkpoint(s3)
+    run(["train", "stage2", "--config", "sim", "--dataset", str(data), "--out", str(s2),
+         "--steps", str(max(2, args.steps // 2)), f"views={view}", "val_every=0", *init])
+    run(["train", "stage3", "--config", "sim", "--dataset", str(data), "--out", str(s3),
+         "--steps", str(args.steps), "--init-from", str(latest_checkpoint(s2)), f"views={view}", "val_every=0"])
+    return latest_checkpoint(s3)
 
-    # 6. Closed-loop evaluation with the paper's metrics.
-    # The demo's briefly trained checkpoint, and the policy omega0 ships (`make sim-policy` trains it)
-    # through the same command (--policy checkpoint without --checkpoint loads the shipped one).
+
+def _evaluate(run, args: argparse.Namespace, tasks: list[str], out: Path, checkpoint: Path, shipped: bool) -> dict:
+    """6. Closed-loop evaluation with the paper's metrics: the expert, replay, the demo's briefly trained
+    checkpoint and the policy omega0 ships (`make sim-policy` trains it), through the same command
+    (--policy checkpoint without --checkpoint loads the shipped one)."""
     reports = {}
     runs = [("expert", []), ("replay", []), ("checkpoint", ["--checkpoint", str(checkpoint)])]
     if shipped:
@@ -196,10 +216,13 @@ def main(argv: list[str] | None = None) -> int:
                "--seed", "7000", "--out", str(out / f"eval_{name}"), "--workers", str(args.workers), "--json", *extra]
         if name != filmed:
             cmd.append("--no-video")
-        reports[name] = _last_json(_run(cmd, log, progress, capture=True))
-    _run(["eval", "score", str(out / "eval_checkpoint" / "trials.csv"), "--plot",
-          str(out / "eval_checkpoint" / "plots")], log, progress)
+        reports[name] = _last_json(run(cmd, capture=True))
+    run(["eval", "score", str(out / "eval_checkpoint" / "trials.csv"), "--plot",
+         str(out / "eval_checkpoint" / "plots")])
+    return reports
 
+
+def _summary(collected: dict, tok_report: dict, reports: dict) -> None:
     print("\n== summary (all computed by this run)")
     for task, c in collected.items():
         print(f"collect {task}: {json.dumps(c)}")
@@ -208,9 +231,6 @@ def main(argv: list[str] | None = None) -> int:
     for policy, rep in reports.items():
         o = rep["overall"]
         print(f"{policy:<12} {o['success_rate']:>9.1f} {o['score']:>7.2f} / {o['score_max']:<3} {o['progress']:>10.1f}")
-    print(f"\nfinished in {time.perf_counter() - t_start:.0f} s; outputs in {out}")
-    (out / "commands.txt").write_text("\n".join(log) + "\n")
-    return 0
 
 
 if __name__ == "__main__":

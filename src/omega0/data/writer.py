@@ -54,8 +54,8 @@ from omega0.data.format import (
     read_tasks,
     tasks_table,
 )
-from omega0.data.keys import ACTION, DEPTH_EXO, IMAGE_EGO, IMAGE_EXO, SMPL, SMPL_DIM, STATE, TASK, VIEW_KEYS
-from omega0.data.stats import IMAGE_STAT_NAMES, episode_stats_columns
+from omega0.data.keys import ACTION, DEPTH_EXO, IMAGE_EGO, IMAGE_EXO, SMPL, STATE, TASK
+from omega0.data.stats import episode_stats_columns
 from omega0.data.stats import write_stats as write_dataset_stats
 from omega0.data.video import (
     DEPTH_CODEC,
@@ -68,7 +68,8 @@ from omega0.data.video import (
     resolve_codec,
     truncate_video,
 )
-from omega0.embodiment import HAND_COMMAND_DIM, LATENT_DIM, get_embodiment
+from omega0.data.writer_checks import check_episode, check_layout
+from omega0.embodiment import get_embodiment
 from omega0.fileio import atomic_write_json
 
 log = logging.getLogger(__name__)
@@ -147,34 +148,8 @@ class DatasetWriter:
             raise FileExistsError(f"{root}: a dataset exists here already; use DatasetWriter.open to append")
         emb = get_embodiment(embodiment)
         views = tuple(views)
-        for v in views:
-            if v not in VIEW_KEYS:
-                raise ValueError(f"unknown view {v!r}; known: {VIEW_KEYS}")
-        if len(set(views)) != len(views):
-            raise ValueError(f"views repeat: {views}")
-        h, w = (int(x) for x in image_size)
-        if h <= 0 or w <= 0 or h % 2 or w % 2:
-            raise ValueError(f"image_size must be positive and even (yuv420p video), got {image_size}")
-        if fps <= 0:
-            raise ValueError(f"fps must be positive, got {fps}")
+        h, w = check_layout(views, image_size, fps)
         video_config = video_config or VideoConfig()
-
-        rgb_codec = codec_family(resolve_codec(video_config))
-        video_info = {}
-        for v in views:
-            depth = v == DEPTH_EXO
-            video_info[v] = {
-                "video.height": h,
-                "video.width": w,
-                "video.codec": DEPTH_CODEC if depth else rgb_codec,
-                "video.pix_fmt": DEPTH_PIX_FMT if depth else video_config.pix_fmt,
-                "video.is_depth_map": depth,
-                "video.fps": fps,
-                "video.channels": 1 if depth else 3,
-                "has_audio": False,
-                **({"video.depth_unit": "mm"} if depth else {}),
-                **({"video.lossless": True} if depth or rgb_codec == "ffv1" else {}),
-            }
         info = {
             "codebase_version": CODEBASE_VERSION,
             "robot_type": robot_type or "unitree_g1",
@@ -188,7 +163,7 @@ class DatasetWriter:
             "splits": {},
             "data_path": DATA_PATH,
             "video_path": VIDEO_PATH if views else None,
-            "features": build_features(emb, views, (h, w), has_smpl, video_info),
+            "features": build_features(emb, views, (h, w), has_smpl, _video_info(views, h, w, fps, video_config)),
             # omega0's additions (LeRobot ignores unknown keys)
             "embodiment": emb.name,
             "views": list(views),
@@ -267,71 +242,8 @@ class DatasetWriter:
 
     # ----------------------------------------------------------------------------- writing
     def _check_episode(self, ep: dict, encoded: dict, image_stats: dict) -> int:
-        if not isinstance(ep, dict):
-            raise TypeError(f"an episode is a dict of arrays, got {type(ep).__name__}")
-        idx = self.info["total_episodes"]
-        where = f"episode {idx}"
-        for key, st in image_stats.items():
-            if key not in encoded:
-                raise ValueError(f"{where}: image_stats for {key!r}, which is not an encoded view of this episode")
-            if not isinstance(st, dict) or set(st) != set(IMAGE_STAT_NAMES):
-                raise ValueError(f"{where}: image_stats[{key!r}] must hold {list(IMAGE_STAT_NAMES)}, got "
-                                 f"{sorted(st) if isinstance(st, dict) else type(st).__name__}")
-        for key in (STATE, ACTION) + self.views:
-            if key not in ep and key not in image_stats:
-                raise ValueError(f"{where}: missing {key!r}")
-        task = ep.get(TASK)
-        if not isinstance(task, str) or not task.strip():
-            raise ValueError(f"{where}: 'task' must be a non-empty string, got {task!r}")
-        T = len(ep[STATE])
-        if T == 0:
-            raise ValueError(f"{where}: no frames")
-        specs = {STATE: (self.embodiment.state_dim,), ACTION: (self.embodiment.action_dim,)}
-        if SMPL in self.features:
-            if SMPL not in ep:
-                raise ValueError(f"{where}: this dataset has {SMPL!r}; the episode lacks it")
-            specs[SMPL] = (SMPL_DIM,)
-        elif SMPL in ep:
-            raise ValueError(f"{where}: {SMPL!r} given but the dataset was created with has_smpl=False")
-        for key, shape in specs.items():
-            a = np.asarray(ep[key])
-            if a.shape != (T,) + shape:
-                raise ValueError(f"{where}: {key!r} must have shape ({T}, {shape[0]}), got {a.shape}")
-            if not np.issubdtype(a.dtype, np.floating):
-                raise ValueError(f"{where}: {key!r} must be float, got {a.dtype}")
-            bad = ~np.isfinite(a)
-            if bad.any():
-                t, d = np.argwhere(bad)[0]
-                raise ValueError(f"{where}: {key!r} has {int(bad.sum())} NaN/inf values (first at frame {t}, dim {d})")
-        hand = np.asarray(ep[ACTION])[:, LATENT_DIM : LATENT_DIM + HAND_COMMAND_DIM]
-        if (hand < 0).any() or (hand > 1).any():
-            t, d = np.argwhere((hand < 0) | (hand > 1))[0]
-            raise ValueError(f"{where}: hand command {['left', 'right'][d]} = {hand[t, d]:g} at frame {t} is outside "
-                             "[0, 1]")
-        h, w = self.features[self.views[0]]["shape"][:2] if self.views else (0, 0)
-        for key, path in encoded.items():
-            if key not in self.views:
-                raise ValueError(f"{where}: encoded video for {key!r}, which is not a view of this dataset")
-            n = count_frames(path)
-            if n != T:
-                raise ValueError(f"{where}: the encoded {key!r} video {path} has {n} frames, the episode {T}")
-        for key in self.views:
-            if key not in ep:  # encoded, its stats given
-                continue
-            a = np.asarray(ep[key])
-            want = (T, h, w) if key == DEPTH_EXO else (T, h, w, 3)
-            dtype = np.uint16 if key == DEPTH_EXO else np.uint8
-            if a.shape != want or a.dtype != dtype:
-                raise ValueError(f"{where}: {key!r} must be {np.dtype(dtype).name} {want}, got {a.dtype} {a.shape}")
-        stages = ep.get("stages")
-        if stages is not None:
-            if not isinstance(stages, dict) or set(stages) - {"names", "completed"} or "names" not in stages:
-                raise ValueError(f"{where}: 'stages' must be {{'names': [...], 'completed': [0/1, ...]}}, got "
-                                 f"{stages!r}")
-            names, done = list(stages["names"]), list(stages.get("completed", [0] * len(stages["names"])))
-            if len(names) != len(done) or any(int(x) not in (0, 1) for x in done):
-                raise ValueError(f"{where}: stage marks must be one 0/1 per stage name, got {stages!r}")
-        return T
+        return check_episode(ep, encoded, image_stats, index=self.info["total_episodes"],
+                             embodiment=self.embodiment, features=self.features, views=self.views)
 
     def add_episode(self, ep: dict, encoded: dict[str, Path] | None = None,
                     image_stats: dict[str, dict] | None = None) -> int:
@@ -562,3 +474,22 @@ class DatasetWriter:
             self._closed = True  # leave the dataset as committed; the next open cleans up
 
 
+def _video_info(views: tuple[str, ...], h: int, w: int, fps: int, video_config: VideoConfig) -> dict:
+    """Each view's `info` entry in the features: RGB in the configured codec, depth lossless."""
+    rgb_codec = codec_family(resolve_codec(video_config))
+    video_info = {}
+    for v in views:
+        depth = v == DEPTH_EXO
+        video_info[v] = {
+            "video.height": h,
+            "video.width": w,
+            "video.codec": DEPTH_CODEC if depth else rgb_codec,
+            "video.pix_fmt": DEPTH_PIX_FMT if depth else video_config.pix_fmt,
+            "video.is_depth_map": depth,
+            "video.fps": fps,
+            "video.channels": 1 if depth else 3,
+            "has_audio": False,
+            **({"video.depth_unit": "mm"} if depth else {}),
+            **({"video.lossless": True} if depth or rgb_codec == "ffv1" else {}),
+        }
+    return video_info

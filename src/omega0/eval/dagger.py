@@ -44,11 +44,27 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from omega0.data.keys import STATE, VIEW_KEYS
 from omega0.eval.rollout import checkpoint_driver, load_checkpoint_policy, run_checkpoint
-from omega0.sim.collect import CollectConfig
+from omega0.sim.collect import (
+    CollectConfig,
+    Episode,
+    _assemble,
+    _base_step_error,
+    _check_new_output,
+    _close,
+    _writer_create,
+    episode_to_record,
+    load_codec,
+    make_env,
+    run_expert_episode,
+)
+from omega0.sim.controller import proprio_to_frame
+from omega0.sim.episode import ExpertDriver, run_episode
+from omega0.sim.experts import takeover_tasks
 from omega0.training.checkpoint import check_sim_latent_space
 
 logger = logging.getLogger(__name__)
@@ -73,8 +89,6 @@ class DaggerConfig:
     policy_alone: bool = False  # also run each seed's policy for the whole episode (did it solve it alone?)
 
     def __post_init__(self) -> None:
-        from omega0.sim.experts import takeover_tasks  # lazy: the simulator needs the sim extra
-
         if not 0.0 <= self.beta <= 1.0:
             raise ValueError(f"dagger: --beta must be in [0, 1], got {self.beta}")
         lo, hi = self.takeover_range
@@ -125,53 +139,18 @@ def run_takeover_episode(env, seed: int, codec, policy, takeover_step: int, *, a
     when the expert never took over; info dict: takeover_step, policy_stages, policy_solved, stages,
     failure, stopped).
     """
-    import torch  # lazy: torch only where tensors are needed
-
-    from omega0.sim.collect import Episode, _base_step_error  # lazy: the simulator needs the sim extra
-    from omega0.sim.controller import proprio_to_frame  # lazy: the simulator needs the sim extra
-    from omega0.sim.episode import ExpertDriver, run_episode  # lazy: the simulator needs the sim extra
-
     stops: list[str] = []
     policy_act, close = checkpoint_driver(policy, seed, execute, delay, noise_scale, stops)
     expert = ExpertDriver(env, seed, codec, action_noise=action_noise, stance_jitter=stance_jitter, takeover=True)
-    phase = {"t": 0, "takeover": None, "policy_stages": None, "expert_step": False}
-    states, achieved, base_err, pose_before = [], [], [], []
-    frames: dict[str, list[np.ndarray]] = {k: [] for k in VIEW_KEYS} if record_images else {}
-
-    def act(obs):
-        if phase["takeover"] is None:
-            if phase["t"] < takeover_step:
-                action = policy_act(obs)
-                if action is not None:
-                    phase["t"] += 1
-                    return action
-            phase["takeover"] = phase["t"]  # the step cap, or a safety stop: the expert takes over here
-            phase["policy_stages"] = list(env.info()["stages"])
-        action = expert(obs)
-        phase["expert_step"] = action is not None
-        if action is not None:  # frame t: the observation before action t
-            states.append(np.asarray(obs[STATE], dtype=np.float32))
-            for k in frames:
-                frames[k].append(obs[k])
-            pose_before[:] = env.world.base_pose()[:3]
-        return action
-
-    def after_step(obs):
-        if not phase["expert_step"]:
-            return
-        proprio = np.asarray(env.world.proprio(), dtype=np.float32)
-        achieved.append(proprio_to_frame(torch.as_tensor(proprio)).numpy())
-        base_err.append(_base_step_error(pose_before, expert.decided[-1].window[0], env.world.base_pose(),
-                                         1.0 / env.fps))
-
+    rec = _Takeover(env, policy_act, expert, takeover_step, record_images)
     try:
-        run = run_episode(env, seed, act, max_steps, after_step=after_step)
+        run = run_episode(env, seed, rec.act, max_steps, after_step=rec.after_step)
     finally:
         close()
-    took_over = phase["takeover"] is not None
+    took_over = rec.takeover is not None
     info = {
-        "takeover_step": phase["takeover"],
-        "policy_stages": phase["policy_stages"] if took_over else list(run.stages),
+        "takeover_step": rec.takeover,
+        "policy_stages": rec.policy_stages if took_over else list(run.stages),
         "policy_solved": (not took_over) and run.success,
         "stages": list(run.stages),
         "failure": expert.failure,
@@ -179,17 +158,61 @@ def run_takeover_episode(env, seed: int, codec, policy, takeover_step: int, *, a
     }
     if not took_over or not expert.decided:
         return None, info
-    decided = expert.decided
-    ep = Episode(
-        task=env.task.name, seed=seed, instruction=str(env.instruction), stages=run.stages,
-        stage_names=list(env.task.stages), actions=np.stack([d.action for d in decided]),
-        states=np.stack(states), references=np.stack([d.window[0] for d in decided]),
-        achieved=np.stack(achieved), base_step_err=np.asarray(base_err),
-        images={k: np.stack(v) for k, v in frames.items()}, failure=expert.failure,
-        windows=np.stack([d.window for d in decided]).astype(np.float32),
-        proprios=np.stack([d.proprio for d in decided]).astype(np.float32),
-    )
-    return ep, info
+    return rec.episode(env, seed, run), info
+
+
+class _Takeover:
+    """The driver of a takeover episode: the policy until `takeover_step` (or a safety stop), then the
+    expert, whose frames (the observation before each of its actions, and what the world did) it records."""
+
+    def __init__(self, env, policy_act, expert, takeover_step: int, record_images: bool) -> None:
+        self.env, self.policy_act, self.expert, self.takeover_step = env, policy_act, expert, takeover_step
+        self.t, self.takeover, self.policy_stages, self.expert_step = 0, None, None, False
+        self.states: list[np.ndarray] = []
+        self.achieved: list[np.ndarray] = []
+        self.base_err: list[float] = []
+        self.pose_before: list = []
+        self.frames: dict[str, list[np.ndarray]] = {k: [] for k in VIEW_KEYS} if record_images else {}
+
+    def act(self, obs):
+        if self.takeover is None:
+            if self.t < self.takeover_step:
+                action = self.policy_act(obs)
+                if action is not None:
+                    self.t += 1
+                    return action
+            self.takeover = self.t  # the step cap, or a safety stop: the expert takes over here
+            self.policy_stages = list(self.env.info()["stages"])
+        action = self.expert(obs)
+        self.expert_step = action is not None
+        if action is not None:  # frame t: the observation before action t
+            self.states.append(np.asarray(obs[STATE], dtype=np.float32))
+            for k in self.frames:
+                self.frames[k].append(obs[k])
+            self.pose_before[:] = self.env.world.base_pose()[:3]
+        return action
+
+    def after_step(self, obs) -> None:
+        if not self.expert_step:
+            return
+        env = self.env
+        proprio = np.asarray(env.world.proprio(), dtype=np.float32)
+        self.achieved.append(proprio_to_frame(torch.as_tensor(proprio)).numpy())
+        self.base_err.append(_base_step_error(self.pose_before, self.expert.decided[-1].window[0],
+                                              env.world.base_pose(), 1.0 / env.fps))
+
+    def episode(self, env, seed: int, run) -> Episode:
+        """The frames from the takeover on, with the expert's recorded actions."""
+        decided = self.expert.decided
+        return Episode(
+            task=env.task.name, seed=seed, instruction=str(env.instruction), stages=run.stages,
+            stage_names=list(env.task.stages), actions=np.stack([d.action for d in decided]),
+            states=np.stack(self.states), references=np.stack([d.window[0] for d in decided]),
+            achieved=np.stack(self.achieved), base_step_err=np.asarray(self.base_err),
+            images={k: np.stack(v) for k, v in self.frames.items()}, failure=self.expert.failure,
+            windows=np.stack([d.window for d in decided]).astype(np.float32),
+            proprios=np.stack([d.proprio for d in decided]).astype(np.float32),
+        )
 
 
 def policy_alone(env, seed: int, policy, *, execute: int | None = None, delay: int = 0,
@@ -204,10 +227,6 @@ def _worker(job: tuple[DaggerConfig, list[int], str]) -> list[DaggerEpisodeRepor
     """Run the episodes of `seeds` into the dataset `shard`; one report per episode."""
     cfg, seeds, shard = job
     os.environ.setdefault("MUJOCO_GL", "egl")
-    import torch  # lazy: torch only where tensors are needed
-
-    # lazy: the simulator needs the sim extra
-    from omega0.sim.collect import _close, _writer_create, episode_to_record, load_codec, make_env, run_expert_episode
 
     torch.set_num_threads(1)
     c = cfg.collect
@@ -258,8 +277,6 @@ def _worker(job: tuple[DaggerConfig, list[int], str]) -> list[DaggerEpisodeRepor
 def collect_dagger(out: str | os.PathLike, cfg: DaggerConfig) -> dict:
     """One DAgger round of cfg.collect.episodes episodes (seeds seed + i) into a new dataset at `out`;
     returns the round's report (see `summary`)."""
-    from omega0.sim.collect import _assemble, _check_new_output  # lazy: the simulator needs the sim extra
-
     c = cfg.collect
     out = Path(out)
     _check_new_output(out, c.task)

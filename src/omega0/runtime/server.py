@@ -61,9 +61,10 @@ from typing import Any
 
 import numpy as np
 
-from omega0.data.keys import DEPTH_EXO, FPS, IMAGE_EGO, STATE, TASK, VIEW_KEYS
+from omega0.data.keys import FPS, IMAGE_EGO, VIEW_KEYS
 from omega0.embodiment import ACTION_DIM, get_embodiment
 from omega0.runtime.executor import ExecutorConfig, RecedingHorizonExecutor
+from omega0.runtime.observation import check_observation, optional_array
 from omega0.runtime.protocol import MAX_ELEMENTS, MAX_STR_BYTES, PROTOCOL_VERSION, ProtocolError, pack, unpack
 from omega0.runtime.safety import SafetyStop
 
@@ -358,8 +359,8 @@ class PolicyServer:
     async def _infer(self, msg, session, received):
         obs, batch = self._observation(msg.get("observation"), batched=True)
         H = self.metadata["horizon"]
-        prefix = _optional_array(msg, "prefix", (batch, None, ACTION_DIM), max_len=H)
-        noise = _optional_array(msg, "noise", (batch, H, ACTION_DIM))
+        prefix = optional_array(msg, "prefix", (batch, None, ACTION_DIM), max_len=H)
+        noise = optional_array(msg, "noise", (batch, H, ACTION_DIM))
         steps = msg.get("steps")
         if steps is not None and (not isinstance(steps, int) or isinstance(steps, bool)
                                   or not 1 <= steps <= self.config.max_steps):
@@ -434,76 +435,8 @@ class PolicyServer:
     # ------------------------------------------------------------------ validation and inference
     def _observation(self, obs, batched: bool) -> tuple[dict[str, Any], int]:
         """Check an observation against the metadata; returns (numpy obs, batch size)."""
-        if not isinstance(obs, dict):
-            raise ProtocolError("'observation' must be a map of observation keys")
-        meta = self.metadata
-        out: dict[str, Any] = {}
-        batch = None
-        unbatched: list[str] = []
-
-        def lead(key: str, arr: np.ndarray, item_ndim: int) -> None:
-            nonlocal batch
-            if batched and arr.ndim == item_ndim + 1:
-                b = arr.shape[0]
-            elif arr.ndim == item_ndim:
-                b = None
-                unbatched.append(key)
-            else:
-                raise ProtocolError(f"observation[{key!r}]: {arr.ndim} dims, expected {item_ndim}"
-                                    + (f" or {item_ndim + 1} (batched)" if batched else ""))
-            if b is not None:
-                if not 1 <= b <= self.config.max_batch:
-                    raise ProtocolError(f"observation[{key!r}]: batch {b} not in [1, {self.config.max_batch}]")
-                if batch is not None and batch != b:
-                    raise ProtocolError(f"observation[{key!r}]: batch {b} differs from {batch}")
-                batch = b
-
-        state = obs.get(STATE)
-        if not isinstance(state, np.ndarray):
-            raise ProtocolError(f"observation[{STATE!r}] missing or not an array")
-        if state.dtype.kind != "f" or state.shape[-1:] != (meta["state_dim"],):
-            raise ProtocolError(f"observation[{STATE!r}]: float array (..., {meta['state_dim']}) expected, "
-                                f"got {state.dtype} {tuple(state.shape)}")
-        lead(STATE, state, 1)
-        out[STATE] = _finite_float32(state, f"observation[{STATE!r}]")
-        task = obs.get(TASK)
-        n = batch or 1
-        if isinstance(task, str):
-            task = [task] * n
-        if not (isinstance(task, list) and len(task) == n and all(isinstance(s, str) for s in task)):
-            raise ProtocolError(f"observation[{TASK!r}] must be a string or a list of {n} strings")
-        for t in set(task):
-            self._check_task_length(f"observation[{TASK!r}]", t)
-        required = self._required_views(task)
-        for key in meta["views"]:
-            img = obs.get(key)
-            if img is None and key not in required:
-                continue
-            if not isinstance(img, np.ndarray):
-                raise ProtocolError(f"observation[{key!r}] missing or not an array (views: {meta['views']})")
-            depth = key == DEPTH_EXO
-            want_dtype, item_ndim = (np.uint16, 2) if depth else (np.uint8, 3)
-            if img.dtype != want_dtype:
-                raise ProtocolError(f"observation[{key!r}]: dtype {img.dtype}, expected {np.dtype(want_dtype)}")
-            lead(key, img, item_ndim)
-            hw = tuple(img.shape[-2:]) if depth else tuple(img.shape[-3:-1])
-            if not depth and img.shape[-1] != 3:
-                raise ProtocolError(f"observation[{key!r}]: last dim {img.shape[-1]}, expected 3 (RGB)")
-            size = meta.get("image_size")
-            if size is not None and hw != tuple(size):
-                raise ProtocolError(f"observation[{key!r}]: image {hw}, expected {tuple(size)}")
-            if min(hw) < 1 or max(hw) > 4096:
-                raise ProtocolError(f"observation[{key!r}]: image size {hw} out of bounds")
-            out[key] = img
-        extra = set(obs) - set(out) - {TASK} - set(VIEW_KEYS)
-        if extra:
-            logger.debug("ignoring observation keys %s", sorted(extra))
-        if batch is not None and unbatched:
-            raise ProtocolError(f"observation: {unbatched} have no batch dim while others have batch {batch}")
-        if batched and batch is None:  # unbatched input: add the batch dim
-            out = {k: v[None] for k, v in out.items()}
-        out[TASK] = task
-        return out, n
+        return check_observation(obs, batched, self.metadata, max_batch=self.config.max_batch,
+                                 required_views=self._required_views, check_task=self._check_task_length)
 
     def _check_task_length(self, name: str, task: str) -> None:
         if len(task) > self.config.max_task_chars:
@@ -551,30 +484,3 @@ def _is_loopback(host: str) -> bool:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:  # a host name: it may resolve to anything
         return False
-
-
-def _finite_float32(arr: np.ndarray, name: str) -> np.ndarray:
-    """`arr` as float32, refused if it holds NaN or inf before or after the cast
-    (a float64 1e300 is finite but becomes inf in float32)."""
-    with np.errstate(over="ignore"):
-        out = arr.astype(np.float32)
-    if not np.all(np.isfinite(out)):
-        what = "NaN or inf" if not np.all(np.isfinite(arr)) else "values beyond the float32 range (inf after the cast)"
-        raise ProtocolError(f"{name} contains {what}")
-    return out
-
-
-def _optional_array(msg: dict[str, Any], name: str, shape: tuple[int | None, ...], max_len: int | None = None):
-    arr = msg.get(name)
-    if arr is None:
-        return None
-    if not isinstance(arr, np.ndarray) or arr.dtype.kind != "f":
-        raise ProtocolError(f"'{name}' must be a float array or absent")
-    if arr.ndim == len(shape) - 1:
-        arr = arr[None]
-    if arr.ndim != len(shape) or any(w is not None and s != w for s, w in zip(arr.shape, shape, strict=True)):
-        raise ProtocolError(f"'{name}': shape {tuple(arr.shape)}, expected "
-                            f"{tuple('M' if w is None else w for w in shape)}")
-    if max_len is not None and arr.shape[1] > max_len:
-        raise ProtocolError(f"'{name}': length {arr.shape[1]} exceeds the horizon {max_len}")
-    return _finite_float32(arr, f"'{name}'")

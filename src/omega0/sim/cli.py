@@ -19,7 +19,15 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 def register(subparsers, name: str, help_text: str) -> None:
     _, sub = add_group(subparsers, name, help_text)
+    _add_tasks_parser(sub)
+    _add_object_labels_parser(sub)
+    _add_fit_controller_parser(sub)
+    _add_collect_parser(sub)
+    _add_task_images_parser(sub)
+    add_merge_parser(sub, help_text="merge ω-HOME datasets into a new one (`omega0 data merge`)")
 
+
+def _add_tasks_parser(sub) -> None:
     p = sub.add_parser(
         "tasks",
         help="list the simulator's tasks with their stages and time limits",
@@ -29,6 +37,8 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--json", action="store_true", help="print the list as one JSON array")
     p.set_defaults(func=_tasks)
 
+
+def _add_object_labels_parser(sub) -> None:
     p = sub.add_parser(
         "object-labels",
         help="record camera frames labelled with the task objects' positions (privileged, for vision training)",
@@ -46,6 +56,8 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--out", type=Path, required=True, help="the .npz to write (replaced atomically)")
     p.set_defaults(func=_object_labels)
 
+
+def _add_fit_controller_parser(sub) -> None:
     p = sub.add_parser(
         "fit-controller",
         help="train the motion codec (the simulator's SONIC-shaped latent controller)",
@@ -96,6 +108,8 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--json", action="store_true", help="print the report as one JSON line at the end")
     p.set_defaults(func=_fit_controller)
 
+
+def _add_collect_parser(sub) -> None:
     p = sub.add_parser(
         "collect",
         help="record expert demonstrations through the latent controller into an ω-HOME dataset",
@@ -138,6 +152,8 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as one JSON line at the end")
     p.set_defaults(func=_collect)
 
+
+def _add_task_images_parser(sub) -> None:
     p = sub.add_parser(
         "task-images",
         help="write per-task contact sheets (ego / exo / exo depth at start, middle, end) as PNGs",
@@ -150,8 +166,6 @@ def register(subparsers, name: str, help_text: str) -> None:
                    help="take episode 0 of DIR/<task> (datasets written by `sim collect`) instead of running the "
                         "expert")
     p.set_defaults(func=_task_images)
-
-    add_merge_parser(sub, help_text="merge ω-HOME datasets into a new one (`omega0 data merge`)")
 
 
 def _setup_logging() -> None:

@@ -136,10 +136,17 @@ class CleanBedExpert(ScriptedExpert):
         yield from self.planner.move(palms={"right": self.planner.palm_world("right") + np.array([0.0, 0.0, 0.10])})
 
     def script(self):
-        w = self.world
-        rec_pan, rec_brush = self.layout.records["dustpan"], self.layout.records["brush"]
+        rec_pan = self.layout.records["dustpan"]
         surface = float(self.layout.params["bed_height"])
         yield from self.stand_up()
+        yield from self._take_tools()
+        yield from self._sweep_into_pan(surface, rec_pan)
+        basket, rim = yield from self._carry_to_basket(surface)
+        yield from self._pour(basket, rim)
+
+    def _take_tools(self):
+        w = self.world
+        rec_pan, rec_brush = self.layout.records["dustpan"], self.layout.records["brush"]
         # 1. The brush (right hand), then the dustpan (left hand) after a side step.
         bar = w.geom_pos(rec_brush["bar_geom"])
         yield from self.walk_to(self.stance_for(bar, "right", 0.0))
@@ -147,6 +154,9 @@ class CleanBedExpert(ScriptedExpert):
                                   lift=0.10)
         bar = w.geom_pos(rec_pan["bar_geom"])
         yield from self.walk_to(self.stance_for(bar, "left", 0.0, lateral=0.22), carry=("right",))
+
+    def _sweep_into_pan(self, surface: float, rec_pan: dict):
+        w = self.world
         # 2. Sweep: from beyond the farthest ball into the dustpan; again for any ball left out.
         for attempt in range(3):
             left = self.outside()
@@ -166,6 +176,10 @@ class CleanBedExpert(ScriptedExpert):
         yield from self.planner.stand(10)
         yield from self.grasp_top("left", "dustpan", lambda: self.world.geom_pos(rec_pan["bar_geom"]) + BAR_TOP,
                                   lift=0.0)
+
+    def _carry_to_basket(self, surface: float):
+        """The brush aside, the dustpan lifted tipped up, turned and stepped over the basket; (basket, rim)."""
+        w = self.world
         # 3. The brush out of the way (back over the bed, right of the dustpan), then lift the
         #    dustpan with its open side tipped up (the balls roll against its back wall), turn left
         #    and step to the basket with the dustpan over it.
@@ -205,6 +219,9 @@ class CleanBedExpert(ScriptedExpert):
         _, k, level = self.pan_axes()
         yield from self.hold_tilt(axis_angle_to_matrix(-CARRY_TILT * k) @ level)
         yield from self.walk_to(stance, carry=("left", "right"))
+        return basket, rim
+
+    def _pour(self, basket: np.ndarray, rim: float):
         # 4. The pour. Levelled first about the dustpan's back edge, where the balls rest (a turn
         #    about the lip would lift them and fling them out), the lip low over the basket and well
         #    inside its near rim; then tipped slowly about the lip, so the balls roll out at a gentle
