@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 # Debian packages for offscreen MuJoCo rendering (EGL through Mesa's llvmpipe; OSMesa as fallback).
 DEB_PACKAGES := libegl1 libgl1 libosmesa6
 
-.PHONY: setup lint test demo bench clean system-deps sim-policy human-data docs docs-serve docs-check
+.PHONY: setup lint test test-fast demo bench clean system-deps sim-policy human-data docs docs-serve docs-check
 
 # The public human-motion demo data for `omega0 human replay --source holosoma` (the holosoma-retargeting
 # 0.1.0 wheel, ~100 MB, Apache-2.0): downloaded once as data by setup, never installed; offline afterwards.
@@ -42,6 +42,10 @@ lint: setup
 # a broken link or a missing page.
 test: lint docs-check
 	$(PY) -m pytest
+
+# The fast tier (under a minute): every test not marked `slow` (pytest -m "not slow"); no lint, no docs.
+test-fast: setup
+	$(PY) -m pytest -q -m "not slow"
 
 # The documentation site (MkDocs + mkdocs-material, mkdocs.yml): `make docs` builds it into site/ (ignored by
 # git), `make docs-serve` previews it; docs-check is the same strict build into a temporary directory.

@@ -82,6 +82,7 @@ def function_level_imports(root: Path = SRC / "omega0") -> list[tuple[str, int, 
     return sorted((f, n, ok) for (f, n), ok in found.items())
 
 
+@pytest.mark.slow
 def test_every_function_level_import_gives_its_reason():
     found = function_level_imports()
     missing = [f"{f}:{n}" for f, n, ok in found if not ok and f not in NOT_YET]

@@ -105,6 +105,7 @@ def info_edits(draw, info: dict):
     return info
 
 
+@pytest.mark.slow
 @settings(FUZZ, max_examples=60)
 @given(data=st.data())
 def test_a_damaged_info_json_is_refused_naming_the_file(tiny_dataset, capsys, data):
@@ -139,6 +140,7 @@ def _damage_table(table: pa.Table, draw) -> pa.Table:
 # meta/tasks.parquet raise a raw KeyError, TypeError, ValueError (reshape) or UnicodeDecodeError
 # from validate_dataset / DatasetMeta.load instead of a DatasetError naming the file. Remove the
 # xfail once they are fixed (not strict: which examples run first depends on the session).
+@pytest.mark.slow
 @pytest.mark.xfail(reason="open: damaged parquet columns (nulls, dropped) raise raw exceptions", strict=False)
 @settings(FUZZ, max_examples=60)
 @given(rel=st.sampled_from(PARQUETS), data=st.data())

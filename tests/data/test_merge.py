@@ -20,6 +20,7 @@ def _episodes(root):
     return [ds.read_episode(i, keys=[*VIEWS, STATE, ACTION, "task"]) for i in range(ds.meta.num_episodes)]
 
 
+@pytest.mark.slow
 def test_merge_copies_the_videos_exactly_and_validates(tmp_path, monkeypatch):
     a = write_synthetic(tmp_path / "a", episodes=3, frames=10, image_size=(32, 32), views=VIEWS, seed=0)
     b = write_synthetic(tmp_path / "b", episodes=2, frames=9, image_size=(32, 32), views=VIEWS, seed=1)

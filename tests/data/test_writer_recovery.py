@@ -84,6 +84,7 @@ def test_crash_mid_episode_then_recover(tmp_path, tiny_episodes, monkeypatch, st
     assert validate_dataset(root).ok
 
 
+@pytest.mark.slow
 def test_killed_process_leaves_finished_episodes(tmp_path):
     """A real crash: the writing process is killed (os._exit) in the middle of an episode."""
     root = tmp_path / "ds"

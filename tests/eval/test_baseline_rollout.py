@@ -16,6 +16,7 @@ def _stats():
                                  rng.normal(size=(64, 66)).astype(np.float32), "g1_dex3")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind,overrides,execute", [("dp", {}, None), ("act", {"temporal_ensemble": 0.1}, 1)])
 def test_baseline_checkpoint_runs_through_the_runtime_executor(kind, overrides, execute, tmp_path, capsys):
     """A tiny, untrained baseline (32 px model; the simulator's 96 px frames are resized) is

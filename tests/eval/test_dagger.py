@@ -3,6 +3,7 @@
 import json
 
 import mujoco  # noqa: F401 (pinned in the sim extra: missing, it fails)
+import pytest
 
 
 def _tiny_checkpoint(tmp_path):
@@ -31,6 +32,7 @@ def test_plan_is_deterministic_and_beta_picks_expert_episodes():
     assert 5 < sum(plan_episode(s, 0.5, (60, 240))[0] == "expert" for s in range(40)) < 35
 
 
+@pytest.mark.slow
 def test_dagger_round_end_to_end_writes_a_dataset_that_validates(tmp_path, capsys):
     """A tiny policy drives 5-10 steps, the expert takes over and is recorded until the step cap; the
     dataset (the collect writer's) validates, and the JSON reports the round."""

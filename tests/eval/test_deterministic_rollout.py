@@ -72,6 +72,7 @@ def _rollout(env, policy, seed, delay):
     return stages, steps, np.stack(rec.actions), env.world.robot_state().copy()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("delay", [2])
 def test_checkpoint_rollout_is_identical_on_an_idle_and_a_loaded_machine(tiny_policy, delay):
     from omega0.sim.collect import load_codec, make_env

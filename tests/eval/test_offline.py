@@ -68,6 +68,7 @@ def _args(ckpt, ds, *extra):
     return ("--checkpoint", ckpt, "--dataset", ds, "--batches", "1", "--batch-size", "8", "--samples", "2", *extra)
 
 
+@pytest.mark.slow
 def test_cli_reports_every_number_for_train_and_held_out(capsys, checkpoint, cached_dataset):
     raw = _run(capsys, *_args(checkpoint, cached_dataset, "--no-cache"))
     assert raw["features"] == "raw" and raw["val_episodes"] == 1
@@ -117,6 +118,7 @@ def test_val_episodes_come_from_the_checkpoint(tmp_path):
     assert checkpoint_val_episodes(tmp_path) == 3
 
 
+@pytest.mark.slow
 def test_same_seed_same_numbers_other_seed_other_numbers(capsys, checkpoint, dataset):
     a = _run(capsys, *_args(checkpoint, dataset, "--seed", "3"))
     b = _run(capsys, *_args(checkpoint, dataset, "--seed", "3"))
@@ -181,6 +183,7 @@ def test_an_oracle_dit_scores_its_offset_and_the_baselines_are_exact(checkpoint,
         {"latent": float(hold[:, :64].mean()), "hand": float(hold[:, 64:].mean())}, rel=1e-6)
 
 
+@pytest.mark.slow
 def test_the_mean_of_samples_is_no_worse_than_one_sample_and_evaluate_pools_frames(checkpoint, dataset):
     """By convexity the MSE of the samples' mean is at most their mean MSE, strictly when they differ."""
     from omega0.models import diagnostics as dg
@@ -197,6 +200,7 @@ def test_the_mean_of_samples_is_no_worse_than_one_sample_and_evaluate_pools_fram
     assert r["frames"] == int((~batch["action_is_pad"]).sum())
 
 
+@pytest.mark.slow
 def test_samples_follow_the_checkpoints_temperature(capsys, checkpoint, dataset, tmp_path):
     import shutil
 

@@ -20,6 +20,7 @@ def _synthetic(root):
     return write_synthetic(root, episodes=3, frames=14, image_size=(32, 32), views=(IMAGE_EGO, IMAGE_EXO), seed=0)
 
 
+@pytest.mark.slow
 def test_main_table_end_to_end_and_resume(tmp_path):
     """Every row trains (2 steps) and runs 1 trial of 2 control steps in the simulator; a second
     call reuses everything."""
@@ -48,6 +49,7 @@ def test_main_table_end_to_end_and_resume(tmp_path):
     assert run_bench(again) == table and again.done == []  # resumed: nothing trained or evaluated twice
 
 
+@pytest.mark.slow
 def test_ablation_table_collects_trains_each_row_and_formats(tmp_path):
     """Data is collected when none is given; every distinct row trains; the table marks the best,
     gives the Wilson interval and the paper's numbers. (Rollouts replaced by fixed outcomes.)"""
@@ -80,6 +82,7 @@ def test_ablation_table_collects_trains_each_row_and_formats(tmp_path):
     assert json.loads((out / "ablation.json").read_text())["seeds"] == [0, 5]
 
 
+@pytest.mark.slow
 def test_a_table_split_over_calls_by_rows(tmp_path):
     """--rows runs some rows only; calls with other rows share the out dir, and a call over the
     union reuses both (trained once, evaluated once)."""
@@ -169,6 +172,7 @@ def test_wilson_interval():
     assert wilson(0, 10)[0] == 0.0 and wilson(10, 10)[1] == 100.0
 
 
+@pytest.mark.slow
 def test_data_table_pretrains_then_fine_tunes_and_refuses_leakage(tmp_path):
     """The pre-training data table: Stage 3 alone, and Stage 2 on each row's sources then Stage 3
     from its last checkpoint (Stage 2 at its own step count); a robot pre-training set holding an
@@ -230,6 +234,7 @@ def _stopping_evaluate(stop_calls=(0,)):
     return evaluate, calls
 
 
+@pytest.mark.slow
 def test_stopped_trials_are_carried_into_the_table_and_survive_a_resume(tmp_path):
     """Issue 31: a row whose trials were stopped (safety guard, crash) says so in its table: a
     "stopped" column, a marked label, the trials listed under the table and in the JSON; the seed's
@@ -259,6 +264,7 @@ def test_stopped_trials_are_carried_into_the_table_and_survive_a_resume(tmp_path
     assert "stopped" not in markdown(clean) and "⚠" not in markdown(clean)
 
 
+@pytest.mark.slow
 def test_bench_paper_exits_1_on_stopped_trials_unless_allowed(tmp_path, monkeypatch, capsys):
     from omega0.cli import main
     from omega0.eval.bench import steps

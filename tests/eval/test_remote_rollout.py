@@ -104,6 +104,7 @@ def test_example_server_does_not_import_omega0():
     assert "import omega0" not in text and "from omega0" not in text
 
 
+@pytest.mark.slow
 def test_remote_gives_the_checkpoints_trials(tmp_path, omega0_server):
     rc_local, local = _rollout(tmp_path, "checkpoint", "--policy", "checkpoint", "--checkpoint", str(POLICY))
     rc_remote, remote = _rollout(tmp_path, "remote", "--policy", "remote", "--url", omega0_server)
@@ -117,6 +118,7 @@ def test_remote_gives_the_checkpoints_trials(tmp_path, omega0_server):
     assert (remote / "videos" / "pick_and_place.mp4").stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_remote_commands_equal_local_step_by_step(omega0_server):
     """Stronger than the scores: every command of an episode is the same, bit for bit."""
     from omega0.sim.collect import make_env
@@ -148,6 +150,7 @@ def test_remote_commands_equal_local_step_by_step(omega0_server):
     assert np.abs(np.diff(local_a[:, :64], axis=0)).max() > 0  # the policy moves: not a trivial match
 
 
+@pytest.mark.slow
 def test_example_server_commands_and_rollout(tmp_path, example_server):
     remote = connect_remote(example_server)
     try:

@@ -29,6 +29,7 @@ def _tiny_checkpoint(tmp_path):
     return Omega0Policy(get_config("tiny"), stats).save_pretrained(tmp_path / "ckpt")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("policy", ["expert", "replay"])
 def test_rollout_writes_csv_report_and_video(tmp_path, policy, capsys):
     from omega0.eval.cli import run_rollout
@@ -119,6 +120,7 @@ def test_a_run_directory_loads_its_latest_checkpoint(tmp_path):
         load_checkpoint_policy(str(tmp_path))
 
 
+@pytest.mark.slow
 def test_trials_spread_over_workers_give_the_same_results(tmp_path):
     """Two worker processes, one job per trial: the same stages and steps, in the same order, as
     one process (a trial depends on its seed and settings only), and trial 0's video is recorded."""

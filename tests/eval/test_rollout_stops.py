@@ -28,6 +28,7 @@ def _nan_checkpoint(tmp_path):
     return policy.save_pretrained(tmp_path / "nan-ckpt")
 
 
+@pytest.mark.slow
 def test_a_nan_checkpoint_is_a_safety_stop_in_the_csv_and_report_and_exits_1(tmp_path, capsys):
     import mujoco  # noqa: F401 (pinned in the sim extra: missing, it fails)
 

@@ -105,6 +105,7 @@ def test_fingerprints_change_with_weights():
     assert a.fingerprint() != b.fingerprint()
 
 
+@pytest.mark.slow
 def test_fingerprints_are_stable_across_processes():
     """Cache invalidation compares fingerprints written by another process (hash seed differs)."""
     import os

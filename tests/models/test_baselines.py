@@ -92,6 +92,7 @@ def test_dp_sampling_is_deterministic_given_noise_and_keeps_the_prefix(norm_stat
     assert policy.sample_actions(obs, noise=noise, steps=3).shape == (2, 25, EMB.action_dim)
 
 
+@pytest.mark.slow
 def test_dp_sampled_chunks_reproduce_a_memorized_toy_batch(norm_stats):
     # The control that matters for acting: after training on a batch, DDIM's samples must come back
     # to its chunks (a low diffusion loss alone does not show it; see experiments/dp_prediction.py).

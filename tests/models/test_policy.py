@@ -39,6 +39,7 @@ def test_sim_preset_shapes(norm_stats):
     assert policy.sample_actions(raw_observation(size=96), steps=2).shape == (1, 25, 66)
 
 
+@pytest.mark.slow
 def test_full_preset_shapes_on_meta():
     from omega0.models.summary import ShapeOnlyVLM, _MetaNormStats
 
@@ -186,6 +187,7 @@ def test_the_state_reaches_the_state_encoder_normalized_once(norm_stats):
     assert torch.allclose(seen[0], expected.float())
 
 
+@pytest.mark.slow
 def test_ablations_remove_what_they_say(norm_stats):
     full = make_policy(norm_stats)
     n_full = sum(p.numel() for p in full.parameters())

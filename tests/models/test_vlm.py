@@ -51,6 +51,7 @@ def trained(fast, data):
     return vlm, losses
 
 
+@pytest.mark.slow
 def test_tokens_are_added_and_embeddings_resized(trained, fast):
     vlm, _ = trained
     vocab = vlm.text_tokenizer.get_vocab()

@@ -65,6 +65,7 @@ def test_async_prefix_is_what_runs_during_inference(norm_stats):
     np.testing.assert_allclose(policy.log[1]["prefix"][0, :, 0], first_plan_rows, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_missed_deadline_lets_the_chunk_continue(norm_stats):
     policy = ScriptedPolicy(offset=1.0, delays={0: 0.15, 1: 0.5}, norm_stats=norm_stats)
     ex = RecedingHorizonExecutor(policy, ExecutorConfig(execute=8, prefix=0, overlap=0, deadline_s=0.1), seed=0)
@@ -89,6 +90,7 @@ def test_missed_deadline_lets_the_chunk_continue(norm_stats):
     assert np.max(np.abs(np.diff(z[:12]))) < 0.02  # no jump while the late chunk was dropped
 
 
+@pytest.mark.slow
 def test_async_late_result_past_deadline_is_dropped(norm_stats):
     policy = ScriptedPolicy(offset=1.0, delays={1: 0.25}, norm_stats=norm_stats)
     ex = AsyncExecutor(policy, ExecutorConfig(execute=8, prefix=0, overlap=0, expected_delay=3, deadline_s=0.05))
@@ -103,6 +105,7 @@ def test_async_late_result_past_deadline_is_dropped(norm_stats):
     assert not np.any(np.isclose(z - 0.01 * np.arange(30), 1.0))  # chunk 1 never executed
 
 
+@pytest.mark.slow
 def test_async_robot_loop_keeps_the_control_rate(norm_stats):
     """Inference (150 ms, ~4.5 control steps) runs while the chunk executes: steps never wait on it."""
     from omega0.data.keys import IMAGE_EGO

@@ -142,6 +142,7 @@ def _count(obj) -> int:
     return 1
 
 
+@pytest.mark.slow
 @settings(FUZZ, max_examples=1000)
 @given(data=frames)
 def test_unpack_returns_a_map_or_raises_protocol_error(data):
@@ -155,6 +156,7 @@ def test_unpack_returns_a_map_or_raises_protocol_error(data):
     assert check_structure(data) == _count(raw)
 
 
+@pytest.mark.slow
 @settings(FUZZ, max_examples=300)
 @given(tree=trees)
 def test_msgpack_structures_without_array_markers_round_trip(tree):
@@ -182,6 +184,7 @@ def _reply(srv: PolicyServer, data: bytes, session: _Session) -> dict:
     return asyncio.run(srv._reply(data, session, time.perf_counter()))
 
 
+@pytest.mark.slow
 @settings(FUZZ, max_examples=600)
 @given(data=frames)
 def test_every_server_reply_is_a_clear_error_or_a_valid_answer(fuzz_server, data):

@@ -217,6 +217,7 @@ def test_random_bytes_and_msgpack_never_crash_the_server(server, payload):
         ws.close()
 
 
+@pytest.mark.slow
 def test_async_executor_against_the_server(real_norm_stats):
     """The robot-side AsyncExecutor over RemotePolicy: inference (60 ms) overlaps execution."""
     import time
@@ -318,6 +319,7 @@ def test_reset_bounds_executor_steps_as_infer_does(client, steps):
     assert client.act(observation(0)).shape == (66,)
 
 
+@pytest.mark.slow
 def test_idle_connections_are_closed_and_free_their_slot(real_norm_stats):
     import time
 

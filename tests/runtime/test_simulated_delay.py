@@ -42,6 +42,7 @@ def assert_same_rollout(a, b):
             np.testing.assert_array_equal(x["prefix"], y["prefix"])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("delay,deadline_s", [(0, None), (2, None), (5, None), (1, 0.05), (3, 0.05)])
 def test_sync_rollout_is_identical_on_an_idle_and_a_loaded_machine(norm_stats, delay, deadline_s):
     cfg = ExecutorConfig(prefix=None, max_prefix=8, simulated_delay=delay, deadline_s=deadline_s)
@@ -56,6 +57,7 @@ def test_sync_rollout_is_identical_on_an_idle_and_a_loaded_machine(norm_stats, d
         assert [u.prefix_len for u in updates] == [0] + [min(8, max(1, delay))] * (len(updates) - 1)
 
 
+@pytest.mark.slow
 def test_async_rollout_is_identical_on_an_idle_and_a_loaded_machine(norm_stats):
     cfg = ExecutorConfig(execute=8, prefix=None, simulated_delay=3)
     idle = rollout(AsyncExecutor, cfg, norm_stats)

@@ -112,6 +112,7 @@ def check_stream(fake, sent):
     assert not fake.dropped
 
 
+@pytest.mark.slow
 def test_stream_start_tokens_and_stop_at_the_end(bench):
     policy = ScriptedPolicy(norm_stats=FakeNormStats(mean=0.0, std=1.0))
     stats = bench.deployment(policy).run("wipe the table", max_steps=30)
@@ -126,6 +127,7 @@ def test_stream_start_tokens_and_stop_at_the_end(bench):
     np.testing.assert_allclose(fake.tokens[-1]["left"], 0.5 * DEX3_CLOSED_LEFT, atol=1e-6)  # hands 0.5
 
 
+@pytest.mark.slow
 def test_stalled_policy_holds_then_stops_sonic(bench):
     policy = ScriptedPolicy(norm_stats=FakeNormStats(mean=0.0, std=1.0))
     gate = threading.Event()
@@ -149,6 +151,7 @@ def test_stalled_policy_holds_then_stops_sonic(bench):
     assert stats.steps < 100
 
 
+@pytest.mark.slow
 def test_crashed_policy_stops_sonic(bench):
     class Crashing(ScriptedPolicy):
         def sample_actions(self, *a, **k):
@@ -169,6 +172,7 @@ def test_refuses_a_non_dex3_policy(bench):
         bench.deployment(ScriptedPolicy(norm_stats=FakeNormStats(embodiment="g1_inspire")))
 
 
+@pytest.mark.slow
 def test_stream_loses_no_frame(bench):
     """Two seconds of stream: every frame arrives, frame_index monotone (no wall-clock assert)."""
     policy = ScriptedPolicy(norm_stats=FakeNormStats(mean=0.0, std=1.0))

@@ -140,6 +140,7 @@ def tiny_codec_dir(tmp_path):
     return tmp_path / "base"
 
 
+@pytest.mark.slow
 def test_decoder_only_fine_tune_keeps_the_latents(tmp_path, tiny_codec_dir):
     """--init --decoder-only: the decoder learns, the encoder's latents stay bit for bit (a policy
     trained on them keeps working); a fine-tune of the whole codec does change them."""
@@ -168,6 +169,7 @@ def test_decoder_only_fine_tune_keeps_the_latents(tmp_path, tiny_codec_dir):
         FitControllerConfig(decoder_only=True)
 
 
+@pytest.mark.slow
 def test_a_larger_decoder_under_the_frozen_encoder(tmp_path, tiny_codec_dir):
     """--decoder-hidden/--decoder-depth with --init --decoder-only: a fresh decoder of that size, the
     latents bit for bit; the size is saved with the checkpoint; only the decoder's size may change."""

@@ -32,6 +32,7 @@ def test_reference_window_contract():
 
 
 # One seed per task in the default run (about 1-8 s each); more in the slow sweep.
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(TASKS))
 def test_expert_solves_task(name):
     trial = run_expert(name, seed=11)
@@ -78,6 +79,7 @@ def test_expert_through_env_stages_latch_in_order():
 # faster than the gait could step, a grasp that pushed the cloth away, an item dropped on the
 # bin's rim, clean_bed's balls flung over the dustpan's lip as it tipped); each exercises a recovery
 # the experts now have.
+@pytest.mark.slow
 @pytest.mark.parametrize("name,seed", [("wipe_table", 105), ("pick_garbage", 112), ("retrieve_from_fridge", 102),
                                        ("clean_bed", 105)])
 def test_expert_through_the_latent_controller(name, seed):
@@ -93,6 +95,7 @@ def test_expert_through_the_latent_controller(name, seed):
     assert ep.success, ep.stages
 
 
+@pytest.mark.slow
 def test_stance_jitter_moves_the_grasp_stance_and_the_expert_still_succeeds():
     """stance_jitter varies where pick_and_place's expert stands to grasp (within ±j in the stance's
     frame); j = 0 draws nothing and changes nothing."""

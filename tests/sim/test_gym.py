@@ -24,6 +24,7 @@ def test_every_task_is_registered():
     assert og.register_envs() == list(og.ENV_IDS.values())  # idempotent
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", sorted(TASKS))
 def test_check_env(task):
     env = gymnasium.make(og.ENV_IDS[task], render_mode="rgb_array", max_steps=50)
@@ -63,6 +64,7 @@ def test_spaces_step_and_info():
         env.close()
 
 
+@pytest.mark.slow
 def test_same_seed_same_layout_and_module_form():
     # "module:id" imports omega0.sim.gym itself (gymnasium 1.x loads no plugin entry points)
     a = gymnasium.make("omega0.sim.gym:omega0/WipeTable-v0")
@@ -86,6 +88,7 @@ def test_same_seed_same_layout_and_module_form():
         b.close()
 
 
+@pytest.mark.slow
 def test_async_vector_env_of_two():
     envs = gymnasium.vector.AsyncVectorEnv([og.make_env_fn("pick_and_place", max_steps=4)] * 2, context="spawn")
     try:

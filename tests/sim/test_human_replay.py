@@ -53,6 +53,7 @@ def test_windows_and_reference_padding():
     assert np.all(win[2:, 29:32] == 0) and np.all(win[2:, 32] == ref[4, 32])
 
 
+@pytest.mark.slow
 def test_filter_keeps_a_feasible_motion_and_discards_impossible_ones(codec, retargeter):
     cfg = ReplayConfig(window_s=2.0, image_size=(32, 32))
     joints, base = arm_wave()
@@ -75,6 +76,7 @@ def test_filter_keeps_a_feasible_motion_and_discards_impossible_ones(codec, reta
     assert fast[0].states is None  # discarded windows are not recorded
 
 
+@pytest.mark.slow
 def test_replay_with_the_inverted_decoder_tracks_closer(codec, retargeter):
     """latent_source="invert" (the default): each step's latent from MotionCodec.invert_numpy; the wave is
     tracked closer than through the encoder's latent."""
@@ -99,6 +101,7 @@ def write_wave_npz(path, retargeter) -> None:
     save_npz(path, RawMotion("wave", "npz", pos, tuple(names), 30.0, "z", 1.32))
 
 
+@pytest.mark.slow
 def test_cli_replay_writes_a_dataset_that_validates(tmp_path, capsys, retargeter):
     from omega0.cli import main
     from omega0.data.validate import validate_dataset
@@ -141,6 +144,7 @@ def test_holosoma_slice_retargets_within_centimetres(retargeter):
         assert out.foot_slip.max() < 0.01
 
 
+@pytest.mark.slow
 def test_fit_controller_takes_human_motion_among_its_motions(tmp_path, retargeter):
     """--human: the retargeted reference's windows join the training motions, counted in the report."""
     from omega0.data.human_motion import canonicalize, load_motions

@@ -30,6 +30,7 @@ def recorded_and_live(tmp_path_factory):
     return out, live
 
 
+@pytest.mark.slow
 def test_dataset_frames_equal_the_live_render_bit_for_bit(recorded_and_live):
     from omega0.data import OmegaDataset
 

@@ -68,6 +68,7 @@ def _part_way(env, codec, until=None, steps=100):
     return obs, k
 
 
+@pytest.mark.slow
 def test_an_expert_takes_over_mid_task_and_succeeds(env, codec):
     obs, _ = _part_way(env, codec, steps=100)  # walking to the table
     assert env.world.held_object("left") is None and env.world.held_object("right") is None
@@ -91,6 +92,7 @@ def test_an_expert_takes_over_with_the_apple_already_grasped(env, codec):
     assert max(jumps[:15]) < 0.25
 
 
+@pytest.mark.slow
 def test_an_expert_taking_over_with_the_apple_in_the_basket_relaxes(env, codec):
     from omega0.sim.episode import ExpertDriver, make_task_expert
 

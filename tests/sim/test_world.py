@@ -252,6 +252,7 @@ def test_set_robot_state_roundtrip(world):
         world.set_robot_state(np.zeros(47))
 
 
+@pytest.mark.slow
 def test_lowpoly_cache_and_license(tmp_path, monkeypatch):
     from omega0.sim import assets
 

@@ -55,6 +55,7 @@ def test_cached_features_equal_online(tiny_cached):
     torch.testing.assert_close(cached["view"], online["view"].cpu())
 
 
+@pytest.mark.slow
 def test_action_vlm_features_read_back_identical(tiny_dataset, tmp_path):
     """The Stage-1 VLM's features through the cache equal ActionVLM.features on the same frames."""
     from omega0.models.vlm import ActionVLM

@@ -60,6 +60,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow
 def test_ddp_two_processes_match_one(tmp_path):
     one = Trainer(_cfg(), standin_recipe(noise=0.0), tmp_path / "one").fit()
     out = str(tmp_path / "two")

@@ -44,6 +44,7 @@ def _run(root, out, fast: bool, extra=()):
     return res.losses, load_tensors(res.checkpoint / "train_model.safetensors")
 
 
+@pytest.mark.slow
 def test_fast_step_losses_equal_the_reference(sim_cached, tmp_path):
     ref_losses, ref_w = _run(sim_cached, tmp_path / "ref", fast=False)
     fast_losses, fast_w = _run(sim_cached, tmp_path / "fast", fast=True)
@@ -54,6 +55,7 @@ def test_fast_step_losses_equal_the_reference(sim_cached, tmp_path):
         torch.testing.assert_close(fast_w[n], ref_w[n], rtol=1e-3, atol=1e-5, msg=n)
 
 
+@pytest.mark.slow
 def test_fast_step_switches_the_paths(sim_cached, tmp_path):
     from omega0.training.config import resolve_config
     from omega0.training.recipes import make_recipe

@@ -25,6 +25,7 @@ def _train_resume(cfg, out):
     return first, second
 
 
+@pytest.mark.slow
 def test_stage2_and_stage3_train_save_resume(tiny_cached, tmp_path):
     common = [f"datasets={tiny_cached}", "steps=4", "tensorboard=true", "batch_size=2"]
     cfg2 = resolve_config("tiny", "stage2", common)
@@ -51,6 +52,7 @@ def test_stage2_and_stage3_train_save_resume(tiny_cached, tmp_path):
     assert state["train_config"]["init_from"] == str(s2.checkpoint)
 
 
+@pytest.mark.slow
 def test_stage1_train_save_resume(tiny_dataset, tmp_path):
     from omega0.models.vlm import ActionVLM
 

@@ -105,6 +105,7 @@ def test_configs_and_overrides():
         TrainConfig(datasets=("a", "b"), dataset_weights=(1.0,))
 
 
+@pytest.mark.slow
 def test_sigterm_writes_checkpoint_then_exits(tmp_path):
     out = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, str(HERE / "_run_standin.py"), str(out), "100000", "0"],
@@ -124,6 +125,7 @@ def test_sigterm_writes_checkpoint_then_exits(tmp_path):
     StandInModel.from_pretrained(ck)
 
 
+@pytest.mark.slow
 def test_sigkill_during_checkpoint_write_keeps_previous(tmp_path):
     """SIGKILL while a checkpoint is half written: the previous one stays complete and resumable."""
     out = tmp_path / "run"

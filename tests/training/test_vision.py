@@ -21,6 +21,7 @@ def pretrained(tiny_dataset, tmp_path_factory):
     return pretrain_vision([str(tiny_dataset)], out, cfg, progress=False)
 
 
+@pytest.mark.slow
 def test_masked_patch_loss_falls_and_the_result_is_a_vjepa2_dir(pretrained):
     record = json.loads((pretrained / "vision_ssl.json").read_text())
     assert record["loss_last_100"] < 0.9 * record["loss_first_100"]

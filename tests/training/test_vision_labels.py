@@ -38,6 +38,7 @@ def test_labels_round_trip_and_refusals(tmp_path):
         load_labels(tmp_path / "nan.npz")
 
 
+@pytest.mark.slow
 def test_localization_head_learns_what_it_sees(tmp_path):
     torch.set_num_threads(1)
     save_labels(square_frames(160), tmp_path / "sq.npz")
