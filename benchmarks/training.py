@@ -54,10 +54,10 @@ def measure(cfg, steps: int) -> tuple[float, float]:
     """(samples/s over `steps` timed steps after one warm-up step, seconds per step)."""
     from torch.utils.data import DataLoader
 
+    from omega0.training.model_prep import freeze
     from omega0.training.optim import build_optimizer
     from omega0.training.recipes import make_recipe
     from omega0.training.sampler import MixtureSampler
-    from omega0.training.trainer import freeze
 
     recipe = make_recipe(cfg)
     policy = recipe.build_model()
@@ -168,10 +168,10 @@ def profile_step(cfg, steps: int, out: Path) -> tuple[dict, dict]:
         handles += [mod.register_forward_pre_hook(pre), mod.register_forward_hook(post)]
 
     def timed_step():
-        from omega0.training.trainer import _to_device
+        from omega0.training.model_prep import to_device
 
         t0 = time.perf_counter()
-        batch = _to_device(next(it), trainer.env.device)
+        batch = to_device(next(it), trainer.env.device)
         t1 = time.perf_counter()
         loss, _ = trainer.wrapped(batch)
         t2 = time.perf_counter()

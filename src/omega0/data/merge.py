@@ -29,6 +29,31 @@ def merge_datasets(out: str | os.PathLike, inputs, progress: bool = True) -> int
     if out.exists():
         raise FileExistsError(f"merge: output {out} already exists")
     inputs = [Path(p) for p in inputs]
+    metas = _check_inputs(inputs)
+    first = metas[0]
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.merge.", dir=out.parent if out.parent.exists() else None))
+    root = tmp / "dataset"
+    n = 0
+    try:
+        writer = DatasetWriter.create(
+            root, embodiment=first.embodiment.name, fps=first.fps, views=tuple(first.views),
+            image_size=tuple(first.image_size or (96, 96)), has_smpl=bool(first.has_smpl),
+            robot_type=first.info.get("robot_type"), video_config=video_config_from_info(first.info),
+        )
+        with writer:
+            bar = tqdm(total=sum(m.num_episodes for m in metas), desc="merge", disable=not progress)
+            for p, m in zip(inputs, metas, strict=True):
+                n += _append_dataset(writer, p, m, first, tmp, bar)
+            bar.close()
+        out.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(root, out)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return n
+
+
+def _check_inputs(inputs: list[Path]) -> list[DatasetMeta]:
+    """The inputs' metadata, once they exist and agree on embodiment, fps, views, image size and SMPL."""
     if not inputs:
         raise ValueError("merge: no input datasets")
     metas = []
@@ -45,41 +70,27 @@ def merge_datasets(out: str | os.PathLike, inputs, progress: bool = True) -> int
         if sig(m) != sig(first):
             raise ValueError(f"merge: {p} has (embodiment, fps, views, image size, smpl) {sig(m)}, {inputs[0]} has "
                              f"{sig(first)}")
+    return metas
+
+
+def _append_dataset(writer: DatasetWriter, p: Path, m: DatasetMeta, first: DatasetMeta, tmp: Path, bar) -> int:
+    """Every episode of the dataset at `p` appended to `writer`; how many."""
     has_smpl = bool(first.has_smpl)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.merge.", dir=out.parent if out.parent.exists() else None))
-    root = tmp / "dataset"
-    n = 0
-    try:
-        writer = DatasetWriter.create(
-            root, embodiment=first.embodiment.name, fps=first.fps, views=tuple(first.views),
-            image_size=tuple(first.image_size or (96, 96)), has_smpl=has_smpl,
-            robot_type=first.info.get("robot_type"), video_config=video_config_from_info(first.info),
-        )
-        with writer:
-            total = sum(m.num_episodes for m in metas)
-            bar = tqdm(total=total, desc="merge", disable=not progress)
-            for p, m in zip(inputs, metas, strict=True):
-                ds = OmegaDataset(p, views=tuple(m.views), load_future=False)
-                copy = _same_encoding(m, first)  # copy the videos' packets, or decode and encode
-                stats = read_episode_stats(p, m.views) if copy else None
-                stored = copy and all(set(e[k]) == set(IMAGE_STAT_NAMES) for e in stats for k in m.views)
-                for idx in range(m.num_episodes):  # frames are read only to compute stats not stored
-                    keys = ([] if stored else [*m.views]) + [STATE, ACTION] + ([SMPL] if has_smpl else [])
-                    arrays = ds.read_episode(idx, keys=keys + ["task", "stages"])
-                    rec = {k: arrays[k] for k in keys}
-                    rec["task"] = arrays["task"]
-                    if arrays.get("stages") is not None:
-                        rec["stages"] = arrays["stages"]
-                    writer.add_episode(rec, encoded=_cut_videos(m, idx, tmp, first.fps) if copy else None,
-                                       image_stats=stats[idx] if stored else None)
-                    n += 1
-                    bar.update(1)
-            bar.close()
-        out.parent.mkdir(parents=True, exist_ok=True)
-        os.replace(root, out)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    return n
+    ds = OmegaDataset(p, views=tuple(m.views), load_future=False)
+    copy = _same_encoding(m, first)  # copy the videos' packets, or decode and encode
+    stats = read_episode_stats(p, m.views) if copy else None
+    stored = copy and all(set(e[k]) == set(IMAGE_STAT_NAMES) for e in stats for k in m.views)
+    for idx in range(m.num_episodes):  # frames are read only to compute stats not stored
+        keys = ([] if stored else [*m.views]) + [STATE, ACTION] + ([SMPL] if has_smpl else [])
+        arrays = ds.read_episode(idx, keys=keys + ["task", "stages"])
+        rec = {k: arrays[k] for k in keys}
+        rec["task"] = arrays["task"]
+        if arrays.get("stages") is not None:
+            rec["stages"] = arrays["stages"]
+        writer.add_episode(rec, encoded=_cut_videos(m, idx, tmp, first.fps) if copy else None,
+                           image_stats=stats[idx] if stored else None)
+        bar.update(1)
+    return m.num_episodes
 
 
 def _same_encoding(meta: DatasetMeta, first: DatasetMeta) -> bool:

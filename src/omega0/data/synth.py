@@ -86,10 +86,29 @@ def synth_episode(
     task_id = int(rng.integers(len(TASKS))) if task_id is None else task_id % len(TASKS)
     task, stage_names = TASKS[task_id]
 
+    action, state, traj, yaw = _motion(rng, emb, T, fps)
+    ep: dict = {STATE: state.astype(np.float32), ACTION: action.astype(np.float32), "task": task}
+    if has_smpl:
+        pose = _smooth(rng, T, 72, fps, scale=0.3)
+        pose[:, :3] = np.stack([np.zeros(T), np.zeros(T), yaw], 1)  # root: upright, turning
+        trans = np.cumsum(_smooth(rng, T, 3, fps, scale=0.01), axis=0) + [0.0, 0.0, 0.9]
+        ep[SMPL] = np.concatenate([pose, trans], axis=1).astype(np.float32)
+        assert ep[SMPL].shape[1] == SMPL_DIM
+    ep.update(_views(rng, traj, views, image_size, fps))
+    done = np.zeros(len(stage_names), dtype=int)
+    n_done = int(rng.integers(0, len(stage_names) + 1))
+    done[:n_done] = 1
+    if n_done < len(stage_names) - 1 and rng.random() < 0.3:
+        done[-1] = 1  # a later stage done after an earlier failure: score differs from progress
+    ep["stages"] = {"names": list(stage_names), "completed": done.tolist()}
+    return ep
+
+
+def _motion(rng: np.random.Generator, emb: Embodiment, T: int, fps: int):
+    """(action (T, 66), state (T, S), the image trajectory (T, 4) in [-1, 1], the torso yaw (T,))."""
     latent = _smooth(rng, T, LATENT_DIM, fps, scale=1.5)
     hand = 1 / (1 + np.exp(-3 * _smooth(rng, T, HAND_COMMAND_DIM, fps, scale=2.0, max_hz=0.3)))  # in (0, 1)
     action = np.concatenate([latent, hand], axis=1)
-
     body = _smooth(rng, T, emb.num_body_joints, fps, scale=0.6)
     per_hand = emb.num_hand_joints // 2
     hand_joints = np.concatenate(
@@ -100,24 +119,22 @@ def synth_episode(
     q = quat_multiply(yaw_to_quat(yaw), axis_angle_to_quat(np.concatenate([tilt[:, :2], np.zeros((T, 1))], 1)))
     torso6d = matrix_to_rot6d(quat_to_matrix(q))
     state = np.concatenate([body, hand_joints, torso6d], axis=1)
-
-    ep: dict = {STATE: state.astype(np.float32), ACTION: action.astype(np.float32), "task": task}
-    if has_smpl:
-        pose = _smooth(rng, T, 72, fps, scale=0.3)
-        pose[:, :3] = np.stack([np.zeros(T), np.zeros(T), yaw], 1)  # root: upright, turning
-        trans = np.cumsum(_smooth(rng, T, 3, fps, scale=0.01), axis=0) + [0.0, 0.0, 0.9]
-        ep[SMPL] = np.concatenate([pose, trans], axis=1).astype(np.float32)
-        assert ep[SMPL].shape[1] == SMPL_DIM
-
     traj = np.tanh(np.concatenate([body[:, :2], latent[:, :2]], axis=1))  # (T, 4) in [-1, 1]
+    return action, state, traj, yaw
+
+
+def _views(rng: np.random.Generator, traj: np.ndarray, views, image_size: tuple[int, int], fps: int) -> dict:
+    """The episode's images: a disc and a square moving along `traj` over a shaded floor, and exo depth."""
+    T = len(traj)
+    out = {}
     room = rng.uniform(40, 200, 3)
     palette = np.stack([room, rng.uniform(0, 255, 3), rng.uniform(0, 255, 3)])
     if IMAGE_EGO in views:
-        ep[IMAGE_EGO] = _render(traj, image_size, palette, 0.0)[0]
+        out[IMAGE_EGO] = _render(traj, image_size, palette, 0.0)[0]
     if IMAGE_EXO in views or DEPTH_EXO in views:
         rgb, disc, square = _render(traj[:, ::-1], image_size, palette[[0, 2, 1]], 1.0)
         if IMAGE_EXO in views:
-            ep[IMAGE_EXO] = rgb
+            out[IMAGE_EXO] = rgb
         if DEPTH_EXO in views:
             H, W = image_size
             floor = np.linspace(3500, 1200, H)[None, :, None] * np.ones((T, 1, W))  # (T, H, W) mm, far at the top
@@ -125,15 +142,8 @@ def synth_episode(
             depth = np.where(square, 900.0, depth)
             # the disc moves in depth too
             depth = np.where(disc, (700 + 100 * np.tanh(traj[:, 0]))[:, None, None], depth)
-            ep[DEPTH_EXO] = np.clip(depth, 0, 65535).round().astype(np.uint16)
-
-    done = np.zeros(len(stage_names), dtype=int)
-    n_done = int(rng.integers(0, len(stage_names) + 1))
-    done[:n_done] = 1
-    if n_done < len(stage_names) - 1 and rng.random() < 0.3:
-        done[-1] = 1  # a later stage done after an earlier failure: score differs from progress
-    ep["stages"] = {"names": list(stage_names), "completed": done.tolist()}
-    return ep
+            out[DEPTH_EXO] = np.clip(depth, 0, 65535).round().astype(np.uint16)
+    return out
 
 
 def write_synthetic(

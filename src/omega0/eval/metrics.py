@@ -129,34 +129,44 @@ def read_trials_csv(path: str | Path) -> list[TrialResult]:
     errors: list[str] = []
     marks: dict[tuple[str, int], dict[int, int]] = {}
     for lineno, row in enumerate(rows[1:], start=2):
-        if not row or all(not c.strip() for c in row):
-            continue
-        if len(row) != 4:
-            errors.append(f"{path}:{lineno}: expected 4 fields, got {len(row)}: {row}")
-            continue
-        task, trial_s, stage_s, value_s = (c.strip() for c in row)
-        if not task:
-            errors.append(f"{path}:{lineno}: empty task name")
-            continue
-        try:
-            trial, stage = int(trial_s), int(stage_s)
-        except ValueError:
-            errors.append(f"{path}:{lineno}: trial and stage must be integers, got {trial_s!r}, {stage_s!r}")
-            continue
-        if not 1 <= stage <= MAX_STAGES:
-            errors.append(f"{path}:{lineno}: stage must be in [1, {MAX_STAGES}] (stages are numbered from 1), "
-                          f"got {stage}")
-            continue
-        if value_s not in ("0", "1"):
-            errors.append(f"{path}:{lineno}: completed must be 0 or 1, got {value_s!r}")
-            continue
-        stages = marks.setdefault((task, trial), {})
-        if stage in stages:
-            errors.append(f"{path}:{lineno}: duplicate row for task {task!r} trial {trial} stage {stage}")
-            continue
-        stages[stage] = int(value_s)
+        problem = _read_row(row, marks)
+        if problem:
+            errors.append(f"{path}:{lineno}: {problem}")
+    results = _complete_trials(path, marks, errors)
+    if errors:
+        more = len(errors) - MAX_ERRORS
+        raise TrialsFileError("\n".join(errors[:MAX_ERRORS] + ([f"... and {more} more problems"] if more > 0 else [])))
+    if not results:
+        raise TrialsFileError(f"{path}: no trial rows")
+    return results
 
-    # Every trial of a task must mark every stage of that task.
+
+def _read_row(row: list[str], marks: dict[tuple[str, int], dict[int, int]]) -> str | None:
+    """Record one CSV row's mark in `marks` ({(task, trial): {stage: 0/1}}); what is wrong with it, if anything."""
+    if not row or all(not c.strip() for c in row):
+        return None
+    if len(row) != 4:
+        return f"expected 4 fields, got {len(row)}: {row}"
+    task, trial_s, stage_s, value_s = (c.strip() for c in row)
+    if not task:
+        return "empty task name"
+    try:
+        trial, stage = int(trial_s), int(stage_s)
+    except ValueError:
+        return f"trial and stage must be integers, got {trial_s!r}, {stage_s!r}"
+    if not 1 <= stage <= MAX_STAGES:
+        return f"stage must be in [1, {MAX_STAGES}] (stages are numbered from 1), got {stage}"
+    if value_s not in ("0", "1"):
+        return f"completed must be 0 or 1, got {value_s!r}"
+    stages = marks.setdefault((task, trial), {})
+    if stage in stages:
+        return f"duplicate row for task {task!r} trial {trial} stage {stage}"
+    stages[stage] = int(value_s)
+    return None
+
+
+def _complete_trials(path: Path, marks: dict[tuple[str, int], dict[int, int]], errors: list[str]) -> list[TrialResult]:
+    """The trials that mark every stage of their task (its most stages in any trial); the others into `errors`."""
     n_stages: dict[str, int] = {}
     for (task, _), stages in marks.items():
         n_stages[task] = max(n_stages.get(task, 0), max(stages))
@@ -169,11 +179,6 @@ def read_trials_csv(path: str | Path) -> list[TrialResult]:
                           f"(of {n_stages[task]})")
         else:
             results.append(TrialResult(task, trial, tuple(stages[s] for s in range(1, n_stages[task] + 1))))
-    if errors:
-        more = len(errors) - MAX_ERRORS
-        raise TrialsFileError("\n".join(errors[:MAX_ERRORS] + ([f"... and {more} more problems"] if more > 0 else [])))
-    if not results:
-        raise TrialsFileError(f"{path}: no trial rows")
     return results
 
 

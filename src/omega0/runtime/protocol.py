@@ -132,35 +132,7 @@ def check_structure(data: bytes | bytearray | memoryview, max_elements: int = MA
         if elements > max_elements:
             raise ProtocolError(f"message holds more than {max_elements} msgpack objects (send arrays as "
                                 "raw-byte arrays, see omega0.runtime.protocol); refused before decoding")
-        count = 0
-        if b <= 0x7F or b >= 0xE0:  # fixint
-            continue
-        if b <= 0x8F:  # fixmap
-            count = 2 * (b & 0x0F)
-        elif b <= 0x9F:  # fixarray
-            count = b & 0x0F
-        elif b <= 0xBF:  # fixstr
-            pos += b & 0x1F
-            continue
-        elif b in _FIXED:
-            pos += _FIXED[b]
-            continue
-        elif b in _SIZED or b in _CONTAINERS:
-            width, per = _SIZED.get(b) or _CONTAINERS[b]
-            if pos + width > n:
-                raise ProtocolError(f"not a valid msgpack message: truncated at byte {pos}")
-            size = int.from_bytes(view[pos:pos + width], "big")
-            pos += width
-            if b in _SIZED:
-                if per == "string" and size > max_str_bytes:
-                    raise ProtocolError(f"a string of {size} bytes at byte {pos} exceeds the limit of "
-                                        f"{max_str_bytes} bytes")
-                pos += size
-                continue
-            count = size * per
-        else:
-            raise ProtocolError(f"not a valid msgpack message: type byte 0x{b:02x} at byte {pos - 1} "
-                                "(extension types are not accepted)")
+        pos, count = _header(view, pos, b, max_str_bytes)
         if count:
             if count > max_elements:  # cannot fit; refuse before walking it
                 raise ProtocolError(f"a container of {count} objects exceeds the limit of {max_elements} "
@@ -173,6 +145,34 @@ def check_structure(data: bytes | bytearray | memoryview, max_elements: int = MA
     if pos < n:
         raise ProtocolError(f"not a valid msgpack message: {n - pos} bytes after the end of the message")
     return elements
+
+
+def _header(view: memoryview, pos: int, b: int, max_str_bytes: int) -> tuple[int, int]:
+    """After type byte `b` (read at pos - 1): (where the next object starts, how many objects this one holds)."""
+    if b <= 0x7F or b >= 0xE0:  # fixint
+        return pos, 0
+    if b <= 0x8F:  # fixmap
+        return pos, 2 * (b & 0x0F)
+    if b <= 0x9F:  # fixarray
+        return pos, b & 0x0F
+    if b <= 0xBF:  # fixstr
+        return pos + (b & 0x1F), 0
+    if b in _FIXED:
+        return pos + _FIXED[b], 0
+    if b in _SIZED or b in _CONTAINERS:
+        width, per = _SIZED.get(b) or _CONTAINERS[b]
+        if pos + width > len(view):
+            raise ProtocolError(f"not a valid msgpack message: truncated at byte {pos}")
+        size = int.from_bytes(view[pos:pos + width], "big")
+        pos += width
+        if b in _SIZED:
+            if per == "string" and size > max_str_bytes:
+                raise ProtocolError(f"a string of {size} bytes at byte {pos} exceeds the limit of "
+                                    f"{max_str_bytes} bytes")
+            return pos + size, 0
+        return pos, size * per
+    raise ProtocolError(f"not a valid msgpack message: type byte 0x{b:02x} at byte {pos - 1} "
+                        "(extension types are not accepted)")
 
 
 def pack(message: dict[str, Any]) -> bytes:

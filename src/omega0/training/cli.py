@@ -82,22 +82,11 @@ def _vision(args) -> int:
 
 
 def _train(args) -> int:
-    from omega0.training.cache import CacheError  # lazy: a command loads what it runs
     from omega0.training.config import resolve_config  # lazy: a command loads what it runs
-    from omega0.training.distributed import cleanup_distributed, init_distributed  # lazy: a command loads what it runs
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    overrides = list(args.overrides) + list(args.set)
-    if args.dataset:
-        overrides.append("datasets=" + ",".join(args.dataset))
-    if args.steps is not None:
-        overrides.append(f"steps={args.steps}")
-    if args.init_from:
-        overrides.append(f"init_from={args.init_from}")
-    if getattr(args, "policy", None):
-        overrides.append(f"policy={args.policy}")
     try:
-        cfg = resolve_config(args.config, args.stage, overrides)
+        cfg = resolve_config(args.config, args.stage, _overrides(args))
     except (KeyError, ValueError) as exc:
         print(f"omega0 train {args.stage}: {error_line(exc)}", file=sys.stderr)
         return 2
@@ -112,20 +101,45 @@ def _train(args) -> int:
         except CheckpointError as exc:
             print(f"omega0 train {args.stage}: --resume: {error_line(exc)}", file=sys.stderr)
             return 2
+    return _fit(args, cfg, _out_dir(args, cfg))
+
+
+def _overrides(args) -> list[str]:
+    """KEY=VALUE overrides (positional and --set), then those the options stand for."""
+    overrides = list(args.overrides) + list(args.set)
+    if args.dataset:
+        overrides.append("datasets=" + ",".join(args.dataset))
+    if args.steps is not None:
+        overrides.append(f"steps={args.steps}")
+    if args.init_from:
+        overrides.append(f"init_from={args.init_from}")
+    if getattr(args, "policy", None):
+        overrides.append(f"policy={args.policy}")
+    return overrides
+
+
+def _out_dir(args, cfg) -> Path:
+    """--out; else the run directory being resumed; else outputs/train/<stage>-<config>[-<policy>]."""
     if args.out:
-        out = Path(args.out)
-    elif args.resume:  # continue in the run directory being resumed
+        return Path(args.out)
+    if args.resume:  # continue in the run directory being resumed
         r = Path(args.resume)
-        out = r.parent if (r / "trainer_state.json").is_file() else r
-    else:
-        suffix = "" if cfg.policy == "omega0" else f"-{cfg.policy}"
-        out = Path("outputs/train") / (f"{args.stage}-{cfg.name}" + suffix)
+        return r.parent if (r / "trainer_state.json").is_file() else r
+    suffix = "" if cfg.policy == "omega0" else f"-{cfg.policy}"
+    return Path("outputs/train") / (f"{args.stage}-{cfg.name}" + suffix)
+
+
+def _fit(args, cfg, out: Path) -> int:
+    """Build the recipe and train (on every rank of a torchrun); the main rank prints a JSON summary."""
+    # lazy: a command loads what it runs
+    from omega0.training import checkpoint as ckpt_io
+    from omega0.training.cache import CacheError
+    from omega0.training.distributed import cleanup_distributed, init_distributed
+    from omega0.training.recipes import make_recipe
+    from omega0.training.trainer import Trainer
+
     env = init_distributed(args.device)
     try:
-        from omega0.training import checkpoint as ckpt_io  # lazy: a command loads what it runs
-        from omega0.training.recipes import make_recipe  # lazy: a command loads what it runs
-        from omega0.training.trainer import Trainer  # lazy: a command loads what it runs
-
         try:
             recipe = make_recipe(cfg)
         except (CacheError, ValueError, OSError, KeyError) as exc:  # bad data, cache or config

@@ -23,11 +23,10 @@ from __future__ import annotations
 import json
 import logging
 import math
-import random
 import signal
 import time
 from collections.abc import Callable
-from contextlib import contextmanager, nullcontext
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -39,6 +38,16 @@ from torch.utils.data import DataLoader, Dataset
 from omega0.training import checkpoint as ckpt_io
 from omega0.training.config import TrainConfig
 from omega0.training.distributed import DistEnv, all_mean, any_rank, unwrap, wrap
+from omega0.training.model_prep import (  # noqa: F401 (freeze, set_fast_step ... are used from here too)
+    COMPILED,
+    FAST_SWITCHES,
+    compile_for_training,
+    freeze,
+    seed_everything,
+    set_fast_step,
+    swapped_in,
+    to_device,
+)
 from omega0.training.optim import EMA, build_optimizer, build_scheduler, optimizer_kernel, relay_schedule
 from omega0.training.sampler import MixtureSampler
 
@@ -84,74 +93,6 @@ class TrainResult:
     checkpoint: Path | None
     step: int
     interrupted: bool = False
-
-
-def seed_everything(seed: int) -> None:
-    random.seed(seed)
-    np.random.seed(seed % 2**32)
-    torch.manual_seed(seed)
-
-
-def freeze(model: nn.Module, frozen: tuple[str, ...]) -> list[str]:
-    """Set requires_grad=False on parameters under the `frozen` prefixes; return trained names."""
-    names = []
-    for n, p in model.named_parameters():
-        if any(n.startswith(prefix) for prefix in frozen):
-            p.requires_grad_(False)
-        elif p.requires_grad:
-            names.append(n)
-    if not names:
-        raise ValueError(f"nothing to train: every parameter is frozen (frozen prefixes {frozen})")
-    return names
-
-
-# The model's fast-step switches (class attributes, True by default): the predictor's query
-# stacks once per batch (JointPredictor.shared_queries), RoPE's fused rotation
-# (AxialRoPE.fused_rotation), attention as matmuls on CPU (Attention.math_attention). Off, the
-# model computes as first written.
-FAST_SWITCHES = ("shared_queries", "fused_rotation", "math_attention")
-
-
-def set_fast_step(model: nn.Module, on: bool) -> None:
-    """Switch the model's fast-step paths (TrainConfig.fast_step) on every submodule that has one."""
-    for m in model.modules():
-        for name in FAST_SWITCHES:
-            if hasattr(type(m), name):
-                setattr(m, name, bool(on))
-
-
-COMPILED = ("predictor", "fusion", "dit")  # the submodules TrainConfig.compile compiles
-
-
-def compile_for_training(model: nn.Module) -> dict[str, nn.Module]:
-    """torch.compile'd twins of the model's COMPILED submodules (the same parameters), swapped in
-    for the training step only (`swapped_in`): validation, sampling and saving see the eager modules."""
-    return {n: torch.compile(getattr(model, n), dynamic=False) for n in COMPILED
-            if isinstance(getattr(model, n, None), nn.Module)}
-
-
-@contextmanager
-def swapped_in(model: nn.Module, modules: dict[str, nn.Module]):
-    """`model`'s submodules replaced by `modules` (by name) inside the block."""
-    if not modules:
-        yield
-        return
-    orig = {n: model._modules[n] for n in modules}
-    model._modules.update(modules)
-    try:
-        yield
-    finally:
-        model._modules.update(orig)
-
-
-def _to_device(batch, device: torch.device):
-    if torch.is_tensor(batch):
-        return batch.to(device, non_blocking=True)
-    if isinstance(batch, dict):
-        return {k: _to_device(v, device) for k, v in batch.items()}
-    if isinstance(batch, (list, tuple)) and batch and torch.is_tensor(batch[0]):
-        return type(batch)(_to_device(v, device) for v in batch)
-    return batch
 
 
 def _full(t: torch.Tensor) -> torch.Tensor:
@@ -215,25 +156,7 @@ class Trainer:
         if resume is not None:
             resume = ckpt_io.latest_checkpoint(resume)
             state = ckpt_io.load_trainer_state(resume)
-            saved = TrainConfig.from_dict(state["train_config"])
-            for key in ("seed", "batch_size", "stage", "policy", "datasets", "dataset_weights", "views"):
-                if getattr(saved, key) != getattr(cfg, key):
-                    raise ckpt_io.CheckpointError(
-                        f"cannot resume {resume}: {key} was {getattr(saved, key)!r}, now {getattr(cfg, key)!r}")
-            model = recipe.load_model(resume)
-            raw = ckpt_io.load_tensors(resume / "train_model.safetensors")
-            params = dict(model.named_parameters())
-            missing = sorted(set(raw) - set(params))
-            if missing:
-                raise ckpt_io.CheckpointError(f"{resume}: trained parameters not in the model: {missing[:5]}")
-            with torch.no_grad():
-                for n, t in raw.items():
-                    params[n].copy_(t)
-        else:
-            model = recipe.build_model()
-        self.trained_names = freeze(model, recipe.frozen)
-        if resume is not None and set(self.trained_names) != set(raw):
-            raise ckpt_io.CheckpointError(f"{resume}: the trained parameter set differs from the checkpoint's")
+        model = self._model(resume, state)
         model.to(env.device)
         set_fast_step(model, cfg.fast_step)
         self.strategy = recipe.strategy if env.distributed else "none"
@@ -252,6 +175,39 @@ class Trainer:
         self.step = 0
         if resume is not None:
             self._restore(resume, state)
+        self._loader(seed_everything_after=resume is None)
+        self._outputs()
+
+    def _model(self, resume: Path | None, state: dict | None) -> nn.Module:
+        """A new model, or the checkpoint's with its trained parameters (the run's settings must match);
+        sets trained_names."""
+        cfg, recipe = self.cfg, self.recipe
+        if resume is None:
+            model = recipe.build_model()
+            self.trained_names = freeze(model, recipe.frozen)
+            return model
+        saved = TrainConfig.from_dict(state["train_config"])
+        for key in ("seed", "batch_size", "stage", "policy", "datasets", "dataset_weights", "views"):
+            if getattr(saved, key) != getattr(cfg, key):
+                raise ckpt_io.CheckpointError(
+                    f"cannot resume {resume}: {key} was {getattr(saved, key)!r}, now {getattr(cfg, key)!r}")
+        model = recipe.load_model(resume)
+        raw = ckpt_io.load_tensors(resume / "train_model.safetensors")
+        params = dict(model.named_parameters())
+        missing = sorted(set(raw) - set(params))
+        if missing:
+            raise ckpt_io.CheckpointError(f"{resume}: trained parameters not in the model: {missing[:5]}")
+        with torch.no_grad():
+            for n, t in raw.items():
+                params[n].copy_(t)
+        self.trained_names = freeze(model, recipe.frozen)
+        if set(self.trained_names) != set(raw):
+            raise ckpt_io.CheckpointError(f"{resume}: the trained parameter set differs from the checkpoint's")
+        return model
+
+    def _loader(self, seed_everything_after: bool) -> None:
+        """The rank's mixture sampler (at the current step) and data loader."""
+        cfg, env, recipe = self.cfg, self.env, self.recipe
         seed_rank = cfg.seed * 1000 + env.rank
         self.sampler = MixtureSampler(recipe.sizes, recipe.weights, seed=cfg.seed, rank=env.rank,
                                       world_size=env.world_size)
@@ -261,19 +217,23 @@ class Trainer:
             num_workers=cfg.num_workers, generator=torch.Generator().manual_seed(seed_rank),
             persistent_workers=cfg.num_workers > 0, pin_memory=env.device.type == "cuda",
         )
-        if resume is None:
+        if seed_everything_after:
             seed_everything(seed_rank)  # the loss's noise / timesteps / RTC prefixes draw from here
+
+    def _outputs(self) -> None:
+        """TensorBoard (main rank, when on) and the run's train_config.json."""
+        cfg, env = self.cfg, self.env
         self.writer = None
         if env.is_main and cfg.tensorboard:
             try:
-                from torch.utils.tensorboard import SummaryWriter  # lazy: torch only where tensors are needed
+                from torch.utils.tensorboard import SummaryWriter  # lazy: tensorboard loads only when logging is on
 
                 self.writer = SummaryWriter(str(self.out / "tb"))
             except ImportError as exc:  # tensorboard is a pinned dependency; say so if it is absent
                 log.warning("TensorBoard logging off: %s", exc)
         if env.is_main:
             self.out.mkdir(parents=True, exist_ok=True)
-            ckpt_io.write_json(self.out / "train_config.json", {"train_config": cfg.to_dict(), **recipe.describe})
+            ckpt_io.write_json(self.out / "train_config.json", {"train_config": cfg.to_dict(), **self.recipe.describe})
 
     def _restore(self, ckpt: Path, state: dict) -> None:
         opt = ckpt_io.load_optimizer_state(ckpt)
@@ -387,7 +347,7 @@ class Trainer:
         with ctx, torch.random.fork_rng(devices=devices):
             torch.manual_seed(self.cfg.seed + 10_007)
             for batch in loader:
-                batch = _to_device(batch, self.env.device)
+                batch = to_device(batch, self.env.device)
                 with torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.use_amp):
                     loss, metrics = self.model.compute_loss(batch)
                     extra = self.recipe.validate_extra(self.model, batch) if self.recipe.validate_extra else {}
@@ -445,7 +405,7 @@ class Trainer:
     def _train_step(self, batch) -> tuple[float, dict[str, float], float]:
         """One optimizer step on `batch`; -> (loss, metrics, grad norm), loss and metrics averaged over ranks."""
         cfg, env = self.cfg, self.env
-        batch = _to_device(batch, env.device)
+        batch = to_device(batch, env.device)
         with torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.use_amp), swapped_in(self.model, self._compiled):
             loss, metrics = self.wrapped(batch)
         if not torch.isfinite(loss):

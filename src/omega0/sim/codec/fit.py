@@ -105,11 +105,28 @@ def fit_codec(
     if len(pool) == 0:
         raise ValueError("fit_codec: temporal_weight > 0 but no two consecutive samples of one motion were found")
     pool_t = torch.as_tensor(pool)
+    t0 = time.time()
+    metrics = _train_loop(codec, r_t, p_t, pool_t, temporal, fit, progress)
+    codec.eval()
+    report = {
+        "train_samples": int(len(train)),
+        "holdout_samples": int(n_hold),
+        "steps": fit.steps,
+        "final_train_metrics": metrics,
+        "train_seconds": round(time.time() - t0, 1),
+        "reconstruction_holdout": reconstruction_error(codec, ref[hold], proprio[hold]),
+    }
+    codec.training_report = report
+    return codec, report
+
+
+def _train_loop(codec: MotionCodec, r_t: torch.Tensor, p_t: torch.Tensor, pool_t: torch.Tensor, temporal: bool,
+                fit: FitConfig, progress: bool) -> dict:
+    """AdamW with a one-cycle schedule on batches drawn from `pool_t`; the last step's metrics."""
     trainable = [p for p in codec.parameters() if p.requires_grad]  # the decoder alone after freeze_latent
     opt = torch.optim.AdamW(trainable, lr=fit.lr, weight_decay=fit.weight_decay)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=fit.lr, total_steps=fit.steps, pct_start=0.05)
     codec.train()
-    t0 = time.time()
     bar = tqdm(range(fit.steps), desc="fit-controller", disable=not progress)
     metrics = {}
     for step in bar:
@@ -123,17 +140,7 @@ def fit_codec(
         sched.step()
         if step % 50 == 0:
             bar.set_postfix(next_mse=f"{metrics['next_mse']:.4f}", win=f"{metrics['window_mse']:.3f}")
-    codec.eval()
-    report = {
-        "train_samples": int(len(train)),
-        "holdout_samples": int(n_hold),
-        "steps": fit.steps,
-        "final_train_metrics": metrics,
-        "train_seconds": round(time.time() - t0, 1),
-        "reconstruction_holdout": reconstruction_error(codec, ref[hold], proprio[hold]),
-    }
-    codec.training_report = report
-    return codec, report
+    return metrics
 
 
 def freeze_latent(codec: MotionCodec) -> MotionCodec:
