@@ -63,13 +63,18 @@ def fingerprint(module: nn.Module | None, meta: dict) -> str:
     """sha256 over the adapter's description (class, config) and every weight tensor's bytes."""
     h = hashlib.sha256(json.dumps(meta, sort_keys=True, default=str).encode())
     if module is not None:
-        for name, t in sorted(module.state_dict().items()):
-            h.update(f"{name}:{t.dtype}:{tuple(t.shape)}".encode())
-            if t.device.type == "meta":
-                h.update(b"meta")
-                continue
-            h.update(t.detach().to("cpu").contiguous().view(torch.uint8).numpy().tobytes())
+        hash_weights(h, module)
     return h.hexdigest()[:16]
+
+
+def hash_weights(h, module: nn.Module) -> None:
+    """Feed every tensor of `module`'s state dict (name, dtype, shape, bytes; by name) into the hash `h`."""
+    for name, t in sorted(module.state_dict().items()):
+        h.update(f"{name}:{t.dtype}:{tuple(t.shape)}".encode())
+        if t.device.type == "meta":
+            h.update(b"meta")
+            continue
+        h.update(t.detach().to("cpu").contiguous().view(torch.uint8).numpy().tobytes())
 
 
 def freeze(module: nn.Module) -> nn.Module:

@@ -33,7 +33,14 @@ from torch import nn
 
 from omega0.data.keys import ACTION, TASK, VIEW_KEYS, VIEW_NAMES
 from omega0.fileio import atomic_write, atomic_write_json, atomic_write_text
+from omega0.models.backbone_utils import hash_weights, require_files
 from omega0.models.vlm_backbone import apply_lora, init_new_rows, tiny_backbone
+from omega0.models.vlm_config import (  # noqa: F401 (the presets re-exported)
+    _LORA_TARGETS,
+    VLM_PRESETS,
+    ActionVLMConfig,
+    get_vlm_config,
+)
 from omega0.models.vlm_processor import (
     IGNORE_INDEX,
     ActionVLMProcessor,
@@ -43,7 +50,6 @@ from omega0.models.vlm_processor import (
     build_tiny_text_tokenizer,
     special_ids,
 )
-from omega0.registry import lookup
 from omega0.tokenizer.fast import FastTokenizer, FastTokenizerConfig
 from omega0.tokenizer.synthetic import smooth_chunks
 
@@ -53,7 +59,6 @@ CHECKPOINT_CONFIG = "vlm_config.json"
 CHECKPOINT_FORMAT = "omega0.action_vlm"
 CHECKPOINT_VERSION = 1
 VIEW_IDS = {"ego": 0, "exo": 1, "exo_depth": 2}  # the view token / policy "view" convention
-_LORA_TARGETS = ("q_proj", "k_proj", "v_proj", "o_proj", "gate_proj", "up_proj", "down_proj")
 # Files a local Qwen3-VL directory must hold (one of each group).
 _QWEN_FILES = (
     ("config.json",),
@@ -62,70 +67,6 @@ _QWEN_FILES = (
     ("tokenizer_config.json",),
     ("preprocessor_config.json",),
 )
-
-
-@dataclass(frozen=True)
-class ActionVLMConfig:
-    """The action VLM. `backbone_dir=None` builds the tiny random backbone from the fields below."""
-
-    backbone_dir: str | None = None  # local Qwen3-VL dir; None: tiny random Qwen3-VL built offline
-    image_size: int = 64  # every image is resized to image_size^2 pixels: (image_size/32)^2 image tokens
-    feature_tokens: int = 8  # N readout tokens <|feat_i|>, the rows of features()
-    lora_rank: int = 0  # 0: full fine-tune; > 0: LoRA on the language model + trainable new token rows
-    lora_alpha: int = 32
-    lora_dropout: float = 0.05
-    lora_targets: tuple[str, ...] = _LORA_TARGETS
-    freeze_vision: bool = False  # full fine-tune only: keep the vision tower (and its merger) frozen
-    dtype: str = "float32"  # "float32" | "bfloat16"
-    max_new_tokens: int | None = None  # generation cap; None: H * 66 + 1 (the most a chunk can take)
-    # Tiny backbone (used only when backbone_dir is None).
-    text_hidden: int = 64
-    text_layers: int = 2
-    text_heads: int = 4
-    text_kv_heads: int = 2
-    head_dim: int = 16
-    text_intermediate: int = 128
-    vision_hidden: int = 32
-    vision_depth: int = 1
-    vision_heads: int = 2
-    vision_intermediate: int = 64
-    patch_size: int = 16
-    merge_size: int = 2
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        factor = self.patch_size * self.merge_size
-        if self.image_size < factor or self.image_size % factor:
-            raise ValueError(f"ActionVLMConfig.image_size={self.image_size} must be a positive multiple of {factor}")
-        if self.feature_tokens < 1:
-            raise ValueError(f"ActionVLMConfig.feature_tokens must be >= 1, got {self.feature_tokens}")
-        if self.lora_rank < 0:
-            raise ValueError(f"ActionVLMConfig.lora_rank must be >= 0, got {self.lora_rank}")
-        if self.dtype not in ("float32", "bfloat16"):
-            raise ValueError(f"ActionVLMConfig.dtype must be 'float32' or 'bfloat16', got {self.dtype!r}")
-        if self.head_dim % 2 or self.text_hidden % self.text_heads or self.text_heads % self.text_kv_heads:
-            raise ValueError("ActionVLMConfig: head_dim must be even, text_heads | text_hidden, text_kv_heads | "
-                             "text_heads")
-
-    @property
-    def torch_dtype(self) -> torch.dtype:
-        return torch.bfloat16 if self.dtype == "bfloat16" else torch.float32
-
-
-VLM_PRESETS: dict[str, ActionVLMConfig] = {
-    "tiny": ActionVLMConfig(),
-    # The embedded benchmark on CPU: still a random backbone, a bit wider, 96x96 images.
-    "sim": ActionVLMConfig(image_size=96, feature_tokens=8, text_hidden=128, text_layers=4, head_dim=32,
-                           text_intermediate=256, vision_hidden=64, vision_depth=2, vision_intermediate=128),
-    # The paper: Qwen3-VL-2B-Instruct, full fine-tune (set backbone_dir, or pass the dir to from_pretrained).
-    "full": ActionVLMConfig(image_size=256, feature_tokens=16, dtype="bfloat16"),
-    "full_lora": ActionVLMConfig(image_size=256, feature_tokens=16, dtype="bfloat16", lora_rank=16),
-}
-
-
-def get_vlm_config(name: str, **overrides) -> ActionVLMConfig:
-    """A preset by name ("tiny", "sim", "full", "full_lora"), with field overrides."""
-    return replace(lookup(VLM_PRESETS, name, "action-VLM preset"), **overrides)
 
 
 @dataclass
@@ -234,7 +175,7 @@ class ActionVLM(nn.Module):
         from transformers import AutoTokenizer, Qwen3VLForConditionalGeneration
         from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import Qwen2VLImageProcessorPil
 
-        root = _require_files(local_dir, "Qwen3-VL", _QWEN_FILES)
+        root = require_files(local_dir, "Qwen3-VL", *_QWEN_FILES)
         text_tok = AutoTokenizer.from_pretrained(root, local_files_only=True)
         ref = Qwen2VLImageProcessorPil.from_pretrained(root, local_files_only=True)
         if config.patch_size != ref.patch_size or config.merge_size != ref.merge_size:
@@ -273,10 +214,10 @@ class ActionVLM(nn.Module):
         from transformers import PreTrainedTokenizerFast, Qwen3VLConfig, Qwen3VLForConditionalGeneration
         from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import Qwen2VLImageProcessorPil
 
-        _require_files(root, "action VLM checkpoint",
-                       ((CHECKPOINT_CONFIG,), ("backbone_config.json",), ("model.safetensors",),
-                        ("fast_tokenizer/config.json",), ("text_tokenizer/tokenizer.json",),
-                        ("image_processor/preprocessor_config.json",)))
+        require_files(root, "action VLM checkpoint",
+                      (CHECKPOINT_CONFIG,), ("backbone_config.json",), ("model.safetensors",),
+                      ("fast_tokenizer/config.json",), ("text_tokenizer/tokenizer.json",),
+                      ("image_processor/preprocessor_config.json",))
         meta = json.loads((root / CHECKPOINT_CONFIG).read_text())
         if meta.get("format") != CHECKPOINT_FORMAT or meta.get("version") != CHECKPOINT_VERSION:
             raise ValueError(f"{root / CHECKPOINT_CONFIG}: not an action-VLM checkpoint v{CHECKPOINT_VERSION} "
@@ -511,9 +452,7 @@ class ActionVLM(nn.Module):
         h.update(json.dumps([self.fast.min_value, self.fast.max_value, asdict(self.fast.config)]).encode())
         h.update(json.dumps(sorted(self.text_tokenizer.get_vocab().items())).encode())
         h.update(json.dumps(self.processor.image_processor.to_dict(), sort_keys=True, default=str).encode())
-        for name, t in sorted(self.state_dict().items()):
-            h.update(f"{name}:{t.dtype}:{tuple(t.shape)}".encode())
-            h.update(t.detach().to("cpu").contiguous().view(torch.uint8).numpy().tobytes())
+        hash_weights(h, self)
         return h.hexdigest()[:16]
 
     def check_norm_stats(self, norm_stats) -> None:
@@ -541,14 +480,3 @@ def _config_dict(config: ActionVLMConfig) -> dict:
     d = asdict(config)
     d["lora_targets"] = list(config.lora_targets)
     return d
-
-
-def _require_files(local_dir, what: str, groups) -> Path:
-    root = Path(local_dir)
-    if not root.is_dir():
-        raise FileNotFoundError(f"{what}: local directory {str(root)!r} does not exist (no model hub here)")
-    for alternatives in groups:
-        if not any((root / name).is_file() for name in alternatives):
-            names = " or ".join(repr(n) for n in alternatives)
-            raise FileNotFoundError(f"{what}: {str(root)!r} is missing {names}")
-    return root

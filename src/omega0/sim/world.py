@@ -35,11 +35,11 @@ from omega0.data.keys import VIEW_KEYS
 from omega0.data.rotations import matrix_to_rot6d
 from omega0.embodiment import get_embodiment
 from omega0.sim import robot as R
+from omega0.sim.grasping import SIDES, Grasping, _Grasp
 from omega0.sim.scene import META_PREFIX, Region
 from omega0.sim.types import NUM_BODY_JOINTS, WholeBodyTarget
 
 log = logging.getLogger(__name__)
-SIDES = ("left", "right")
 
 
 @dataclass(frozen=True)
@@ -69,13 +69,6 @@ class WorldConfig:
 
 
 @dataclass
-class _Grasp:
-    body: int = -1  # welded body id, -1 if none
-    eq: int = -1
-    closed_steps: int = 1 << 30  # steps since the command crossed the threshold
-
-
-@dataclass
 class _Snapshot:
     qpos: np.ndarray
     qvel: np.ndarray
@@ -92,7 +85,7 @@ class _Snapshot:
     steps: int = 0
 
 
-class World:
+class World(Grasping):
     """A compiled household scene with the G1; see the module docstring for the step semantics.
 
     ``World(spec)`` compiles ``spec`` (from :func:`omega0.sim.scene.new_scene` plus primitives);
@@ -304,114 +297,6 @@ class World:
         """A target that keeps the robot where it is (zero base velocity)."""
         return WholeBodyTarget(self.data.qpos[self.idx.body_qpos].copy(), np.zeros(2), 0.0, self.base_pose()[3],
                                self._command.copy() if hand is None else np.asarray(hand, dtype=np.float64))
-
-    # ------------------------------------------------------------------ grasping
-    def _update_grasps(self, command: np.ndarray) -> None:
-        thr = self.config.grasp_threshold
-        for side in range(2):
-            g = self._grasps[side]
-            closing = command[side] > thr
-            if closing and self._command[side] <= thr:
-                g.closed_steps = 0
-            elif closing:
-                g.closed_steps += 1
-            if g.body >= 0 and not closing:
-                self._release(side)
-            elif g.body < 0 and closing and g.closed_steps <= self.config.grasp_window_steps:
-                body = self._nearest_graspable(side)
-                if body >= 0:
-                    self._weld(side, body)
-        self._command = np.clip(command, 0.0, 1.0).copy()
-
-    def _nearest_graspable(self, side: int) -> int:
-        m, d = self.model, self.data
-        best, best_d = -1, self.config.grasp_distance
-        palm = d.site_xpos[self.idx.palm_sites[side]]
-        held = {g.body for g in self._grasps}
-        for body in self.graspable.values():
-            if body in held:
-                continue
-            if np.linalg.norm(d.xpos[body] - palm) > 1.5:  # cheap reject before exact distances
-                continue
-            for geom in self._body_geoms[body]:
-                dist = mujoco.mj_geomDistance(m, d, int(self._probe[side]), int(geom), best_d + 0.01, None)
-                dist += float(m.geom_size[self._probe[side], 0])  # probe radius -> distance from the palm site
-                if dist < best_d:
-                    best, best_d = body, dist
-        return best
-
-    def _weld(self, side: int, body: int) -> None:
-        m, d = self.model, self.data
-        name = m.body(body).name
-        eq = self._eq[(side, name)]
-        hand = self.idx.palm_bodies[side]
-        # The weld point is the palm site: anchor = its position in the object's frame, relpos = its
-        # position in the hand's frame, relquat = the object's orientation in the hand's frame
-        # (MuJoCo's weld semantics), so activation holds the current relative pose exactly.
-        palm = d.site_xpos[self.idx.palm_sites[side]]
-        r1 = d.xmat[hand].reshape(3, 3)
-        r2 = d.xmat[body].reshape(3, 3)
-        q1inv = np.zeros(4)
-        mujoco.mju_negQuat(q1inv, d.xquat[hand])
-        relquat = np.zeros(4)
-        mujoco.mju_mulQuat(relquat, q1inv, d.xquat[body])
-        m.eq_data[eq, 0:3] = r2.T @ (palm - d.xpos[body])
-        m.eq_data[eq, 3:6] = r1.T @ (palm - d.xpos[hand])
-        m.eq_data[eq, 6:10] = relquat
-        # torquescale: free objects are held rigidly; articulated parts (door, drawer) only by position
-        # (the weld acts as a ball joint at the palm), so a door swings about its hinge while held
-        m.eq_data[eq, 10] = 1.0 if body in self._free_bodies else 0.0
-        d.eq_active[eq] = 1
-        geoms = self._body_geoms[body]
-        m.geom_conaffinity[geoms] = self._conaff0[geoms] & ~R.ROBOT_BIT
-        self._pending.pop(body, None)
-        self._grasps[side] = _Grasp(body, eq, self._grasps[side].closed_steps)
-        log.debug("grasp: %s hand welded %s", SIDES[side], name)
-
-    def _release(self, side: int) -> None:
-        g = self._grasps[side]
-        self.data.eq_active[g.eq] = 0
-        if all(o.body != g.body for i, o in enumerate(self._grasps) if i != side):
-            self._pending[g.body] = side
-        log.debug("grasp: %s hand released %s", SIDES[side], self.model.body(g.body).name)
-        self._grasps[side] = _Grasp(closed_steps=g.closed_steps)
-
-    def _break_overstretched(self) -> None:
-        """A hand cannot hold what is held back: release welds stretched past ``grasp_break_distance``."""
-        d = self.data
-        for side, g in enumerate(self._grasps):
-            if g.body < 0:
-                continue
-            anchor = d.xpos[g.body] + d.xmat[g.body].reshape(3, 3) @ self.model.eq_data[g.eq, 0:3]
-            if np.linalg.norm(anchor - d.site_xpos[self.idx.palm_sites[side]]) > self.config.grasp_break_distance:
-                log.debug("grasp: %s hand's hold on %s broke", SIDES[side], self.model.body(g.body).name)
-                self._release(side)
-
-    def _update_pending(self) -> None:
-        """Restore robot collision of released objects once no robot geom overlaps them."""
-        for body in list(self._pending):
-            if self._clear_of_robot(body):
-                geoms = self._body_geoms[body]
-                self.model.geom_conaffinity[geoms] = self._conaff0[geoms]
-                del self._pending[body]
-
-    def _clear_of_robot(self, body: int) -> bool:
-        m, d, margin = self.model, self.data, self.config.release_clearance
-        for g in self._body_geoms[body]:
-            if not self._conaff0[g] & R.ROBOT_BIT:
-                continue
-            near = np.linalg.norm(d.geom_xpos[self._robot_colliders] - d.geom_xpos[g], axis=1) \
-                < m.geom_rbound[self._robot_colliders] + m.geom_rbound[g] + margin
-            for r in self._robot_colliders[near]:
-                if mujoco.mj_geomDistance(m, d, int(r), int(g), margin, None) < margin:
-                    return False
-        return True
-
-    def held_object(self, side: str | int) -> str | None:
-        """Name of the body welded to a hand ('left'/'right' or 0/1), or None."""
-        s = SIDES.index(side) if isinstance(side, str) else int(side)
-        b = self._grasps[s].body
-        return None if b < 0 else self.model.body(b).name
 
     # ------------------------------------------------------------------ wiping
     def _wiper_points(self) -> np.ndarray:
