@@ -205,7 +205,13 @@ def profile_step(cfg, steps: int, out: Path) -> tuple[dict, dict]:
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         for _ in range(steps):
             timed_step()
-    # (the fast step's attention runs as matmuls + softmax on CPU: its bmm count as matmul here)
+    trainer.close()
+    return table, _op_classes(prof, steps)
+
+
+def _op_classes(prof, steps: int) -> dict[str, float]:
+    """ms per step of aten ops by class: matmul, attention, the rest (torch.profiler self CPU time).
+    (The fast step's attention runs as matmuls + softmax on CPU: its bmm count as matmul here.)"""
     classes = {"matmul (mm/addmm/bmm)": 0.0, "attention (sdpa fwd+bwd)": 0.0, "elementwise, norms, copies": 0.0}
     for ev in prof.key_averages():
         if not ev.key.startswith("aten::"):
@@ -217,12 +223,10 @@ def profile_step(cfg, steps: int, out: Path) -> tuple[dict, dict]:
             classes["attention (sdpa fwd+bwd)"] += us
         else:
             classes["elementwise, norms, copies"] += us
-    classes = {k: v / 1e3 / steps for k, v in classes.items()}
-    trainer.close()
-    return table, classes
+    return {k: v / 1e3 / steps for k, v in classes.items()}
 
 
-def main() -> int:
+def main() -> int:  # noqa: PLR0915 (a benchmark: set up, measure, print one flat report)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     ap.add_argument("--batch", type=int, default=32, help="the sim config's batch")

@@ -1,6 +1,7 @@
 """The shape of the package, checked: the layer contract (.importlinter, run by `make lint` too) holds and
 fails on a planted upward import, a planted cycle or a library import of a command module; every
-function-level import says why it is not at the top of its module."""
+function-level import says why it is not at the top of its module; no module is over 500 lines and no
+function over 60 (ruff has no rule for these; its complexity and statement limits are in pyproject.toml)."""
 
 from __future__ import annotations
 
@@ -16,8 +17,13 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 SRC = REPO / "src"
 LAZY = "# lazy:"  # the reason a function-level import gives, on its line or the comment line just above
-# Files the reason check passes over for now, and why.
-NOT_YET = {"data/validate.py": "changed on another branch at the moment; its four lazy imports get reasons there"}
+# Files the checks below pass over for now, and why.
+NOT_YET = {"data/validate.py": "changed on another branch at the moment; its lazy imports and its three long "
+                               "functions are dealt with there"}
+MAX_MODULE_LINES = 500
+MAX_FUNCTION_LINES = 60  # from the `def` line to the last line of the body, docstring included
+LONG_MODULES_NOT_YET = {"data/validate.py": NOT_YET["data/validate.py"],
+                        "data/format.py": "changed on another branch at the moment (DatasetMeta moving out)"}
 
 
 def _lint_imports(src: Path, cwd: Path) -> subprocess.CompletedProcess:
@@ -89,3 +95,23 @@ def test_every_function_level_import_gives_its_reason():
     print(f"{len(found)} function-level imports in {len({f for f, _, _ in found})} files")
     assert not missing, (f"{len(missing)} function-level imports without a `{LAZY} why` comment (move them to the "
                          f"top of the module, or say why they cannot be there): {missing[:20]}")
+
+
+def test_no_module_over_500_lines_and_no_function_over_60():
+    root = SRC / "omega0"
+    long_modules, long_functions = [], []
+    for f in sorted(root.rglob("*.py")):
+        rel = str(f.relative_to(root))
+        text = f.read_text()
+        if len(text.splitlines()) > MAX_MODULE_LINES and rel not in LONG_MODULES_NOT_YET:
+            long_modules.append(f"{rel} ({len(text.splitlines())})")
+        if rel in NOT_YET:
+            continue
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                n = node.end_lineno - node.lineno + 1
+                if n > MAX_FUNCTION_LINES:
+                    long_functions.append(f"{rel}:{node.lineno} {node.name} ({n})")
+    assert not long_modules, f"modules over {MAX_MODULE_LINES} lines (split them by concern): {long_modules}"
+    assert not long_functions, f"functions over {MAX_FUNCTION_LINES} lines (cut them into named steps): " \
+                               f"{long_functions}"

@@ -163,6 +163,21 @@ class SonicDeployment:
     def _wait_state(self, timeout_s: float) -> SonicRobotState | None:
         return self.link.read_state(timeout_s)
 
+    def _observation(self, state_msg, task: str) -> dict:
+        """The policy's observation: the robot's state vector, the task and what `observe` adds."""
+        state = robot_state_vector(state_msg)
+        obs = dict(self.observe(state))
+        obs.setdefault(STATE, state)
+        obs.setdefault(TASK, task)
+        return obs
+
+    def _start_stream(self) -> None:
+        """The 50 Hz token stream starts with the first latent (and, with send_start, SONIC's start command)."""
+        self.streamer.start()
+        if self.config.send_start:
+            for _ in range(self.config.stop_repeats):
+                self.link.send_command(start=True, stop=False, planner=False)
+
     def run(self, task: str, max_steps: int | None = None,
             should_stop: Callable[[], bool] | None = None) -> DeployStats:
         stats = DeployStats()
@@ -186,21 +201,14 @@ class SonicDeployment:
                 elif self.clock() - last_state_t > cfg.state_timeout_s:
                     self.streamer.fallback(f"no robot state for more than {cfg.state_timeout_s:.2f} s")
                     break
-                state = robot_state_vector(state_msg)
-                obs = dict(self.observe(state))
-                obs.setdefault(STATE, state)
-                obs.setdefault(TASK, task)
-                action = np.asarray(self.executor.act(obs), dtype=np.float64)
+                action = np.asarray(self.executor.act(self._observation(state_msg, task)), dtype=np.float64)
                 if self.streamer.stopped:  # the stream gave up while the policy was busy
                     break
                 if not self.feed.push(action[:LATENT_DIM], action[LATENT_DIM:]):
                     stats.refused += 1
                 stats.steps += 1
                 if not started:
-                    self.streamer.start()
-                    if cfg.send_start:
-                        for _ in range(cfg.stop_repeats):
-                            self.link.send_command(start=True, stop=False, planner=False)
+                    self._start_stream()
                     started = True
                 nxt += period
                 slack = nxt - self.clock()

@@ -231,29 +231,7 @@ class World(Grasping):
         """One 30 Hz control step toward ``target`` (see the module docstring)."""
         m, d, idx, dt = self.model, self.data, self.idx, self.dt
         q0 = d.qpos[self._robot_qpos].copy()
-        # joints: position limits, then speed limits
-        j_now = d.qpos[idx.body_qpos]
-        j_tgt = np.clip(target.joints, idx.body_range[:, 0], idx.body_range[:, 1])
-        step = np.clip(j_tgt - j_now, -R.BODY_VELOCITY_LIMITS * dt, R.BODY_VELOCITY_LIMITS * dt)
-        j_new = j_now + step
-        h_now = d.qpos[idx.hand_qpos]
-        h_tgt = np.clip(R.hand_pose(target.hand), idx.hand_range[:, 0], idx.hand_range[:, 1])
-        h_new = h_now + np.clip(h_tgt - h_now, -R.HAND_VELOCITY_LIMIT * dt, R.HAND_VELOCITY_LIMIT * dt)
-        # base: planar velocity in the heading frame, speed-limited; yaw at the midpoint
-        v = np.asarray(target.base_velocity, dtype=np.float64)
-        speed = float(np.linalg.norm(v))
-        if speed > R.MAX_BASE_SPEED:
-            v = v * (R.MAX_BASE_SPEED / speed)
-        wz = float(np.clip(target.yaw_rate, -R.MAX_YAW_RATE, R.MAX_YAW_RATE))
-        ym = self._yaw + 0.5 * wz * dt
-        c, s = np.cos(ym), np.sin(ym)
-        self._x += (c * v[0] - s * v[1]) * dt
-        self._y += (s * v[0] + c * v[1]) * dt
-        self._yaw = float(np.arctan2(np.sin(self._yaw + wz * dt), np.cos(self._yaw + wz * dt)))
-        self._vel = np.array([v[0], v[1], wz])
-        d.qpos[idx.body_qpos] = j_new
-        d.qpos[idx.hand_qpos] = h_new
-        self._set_base(self._x, self._y, self._yaw)
+        self._move_robot(target)
         q1 = d.qpos[self._robot_qpos].copy()
         d.qpos[self._robot_qpos] = q0
         mujoco.mj_kinematics(m, d)  # grasp decisions on the pose at the start of the step
@@ -287,6 +265,33 @@ class World(Grasping):
         self._update_pending()
         self._wipe(wipe_before)
         self._steps += 1
+
+    def _move_robot(self, target: WholeBodyTarget) -> None:
+        """Steps 1-2: the robot's joints, fingers and base moved toward `target` within their limits (qpos)."""
+        d, idx, dt = self.data, self.idx, self.dt
+        # joints: position limits, then speed limits
+        j_now = d.qpos[idx.body_qpos]
+        j_tgt = np.clip(target.joints, idx.body_range[:, 0], idx.body_range[:, 1])
+        step = np.clip(j_tgt - j_now, -R.BODY_VELOCITY_LIMITS * dt, R.BODY_VELOCITY_LIMITS * dt)
+        j_new = j_now + step
+        h_now = d.qpos[idx.hand_qpos]
+        h_tgt = np.clip(R.hand_pose(target.hand), idx.hand_range[:, 0], idx.hand_range[:, 1])
+        h_new = h_now + np.clip(h_tgt - h_now, -R.HAND_VELOCITY_LIMIT * dt, R.HAND_VELOCITY_LIMIT * dt)
+        # base: planar velocity in the heading frame, speed-limited; yaw at the midpoint
+        v = np.asarray(target.base_velocity, dtype=np.float64)
+        speed = float(np.linalg.norm(v))
+        if speed > R.MAX_BASE_SPEED:
+            v = v * (R.MAX_BASE_SPEED / speed)
+        wz = float(np.clip(target.yaw_rate, -R.MAX_YAW_RATE, R.MAX_YAW_RATE))
+        ym = self._yaw + 0.5 * wz * dt
+        c, s = np.cos(ym), np.sin(ym)
+        self._x += (c * v[0] - s * v[1]) * dt
+        self._y += (s * v[0] + c * v[1]) * dt
+        self._yaw = float(np.arctan2(np.sin(self._yaw + wz * dt), np.cos(self._yaw + wz * dt)))
+        self._vel = np.array([v[0], v[1], wz])
+        d.qpos[idx.body_qpos] = j_new
+        d.qpos[idx.hand_qpos] = h_new
+        self._set_base(self._x, self._y, self._yaw)
 
     def hold(self, steps: int = 1, hand: np.ndarray | None = None) -> None:
         """Stand still for ``steps`` control steps (objects keep simulating)."""

@@ -142,14 +142,7 @@ class TrainConfig:
             errors.append(f"policy must be one of {POLICY_NAMES}, got {self.policy!r}")
         elif self.policy != "omega0" and self.stage == "stage1":
             errors.append(f"policy={self.policy} trains in stage2/stage3 (stage1 is the ω-0 action VLM)")
-        if self.dataset_weights and len(self.dataset_weights) != len(self.datasets):
-            errors.append(
-                f"dataset_weights has {len(self.dataset_weights)} entries for {len(self.datasets)} datasets"
-            )
-        if any(w < 0 for w in self.dataset_weights) or (
-            self.dataset_weights and sum(self.dataset_weights) <= 0
-        ):
-            errors.append(f"dataset_weights must be >= 0 with a positive sum, got {self.dataset_weights}")
+        errors += self._data_errors()
         bad_views = [v for v in self.views if v not in VIEW_KEYS]
         if bad_views:
             errors.append(f"views {bad_views} are not view keys; known: {list(VIEW_KEYS)}")
@@ -169,6 +162,19 @@ class TrainConfig:
             errors.append("grad_clip, lambda_video and weight_decay must be >= 0")
         if errors:
             raise ValueError("invalid TrainConfig: " + "; ".join(errors))
+
+    def _data_errors(self) -> list[str]:
+        """What is wrong with the dataset weights (one per dataset, >= 0, a positive sum)."""
+        errors = []
+        if self.dataset_weights and len(self.dataset_weights) != len(self.datasets):
+            errors.append(
+                f"dataset_weights has {len(self.dataset_weights)} entries for {len(self.datasets)} datasets"
+            )
+        if any(w < 0 for w in self.dataset_weights) or (
+            self.dataset_weights and sum(self.dataset_weights) <= 0
+        ):
+            errors.append(f"dataset_weights must be >= 0 with a positive sum, got {self.dataset_weights}")
+        return errors
 
     @property
     def spec(self) -> StageSpec:
