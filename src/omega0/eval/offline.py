@@ -24,6 +24,7 @@ from torch.utils.data import DataLoader, Subset
 from omega0.data import DatasetMeta
 from omega0.models import Omega0Policy
 from omega0.models.diagnostics import evaluate
+from omega0.models.diffusion import check_noise_scale, policy_noise_scale
 from omega0.training.cache import CacheError
 from omega0.training.checkpoint import resolve_checkpoint
 from omega0.training.data import (
@@ -161,9 +162,7 @@ def diagnose(checkpoint: str | Path, dataset: str | Path, *, episodes: list[int]
     groups = episode_groups(meta.num_episodes, val, episodes)
     if not groups:
         raise ValueError("no episode to evaluate")
-    scale = policy.sample_noise_scale if noise_scale is None else noise_scale
-    if not 0 <= scale <= 1:
-        raise ValueError(f"--noise-scale must be in [0, 1], got {scale}")
+    scale = check_noise_scale(policy_noise_scale(policy, noise_scale), "--noise-scale")
     report = {"checkpoint": str(ckpt), "dataset": str(dataset), "val_episodes": val,
               "seed": seed, "samples": samples, "noise_scale": scale}
     report.update(offline_report(policy, dataset, groups, batches=batches, batch_size=batch_size, samples=samples,

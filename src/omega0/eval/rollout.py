@@ -52,6 +52,7 @@ from omega0.eval.metrics import TrialResult, score_trials, write_trials_csv
 from omega0.eval.report import write_report
 from omega0.fileio import atomic_write_text
 from omega0.models import Omega0Policy
+from omega0.models.diffusion import check_noise_scale
 from omega0.runtime.client import PolicyClient, RemotePolicy
 from omega0.runtime.executor import ExecutorConfig, RecedingHorizonExecutor
 from omega0.runtime.safety import SafetyStop
@@ -106,8 +107,8 @@ class RolloutConfig:
             raise ValueError(f"rollout: --max-steps must be >= 1, got {self.max_steps}")
         if not 0 <= self.delay <= MAX_DELAY:
             raise ValueError(f"rollout: --delay must be in [0, {MAX_DELAY}] control steps, got {self.delay}")
-        if self.noise_scale is not None and not 0.0 <= self.noise_scale <= 1.0:
-            raise ValueError(f"rollout: --noise-scale must be in [0, 1], got {self.noise_scale}")
+        if self.noise_scale is not None:
+            check_noise_scale(self.noise_scale, "rollout: --noise-scale")
         if not 1 <= self.workers <= 256:
             raise ValueError(f"rollout: --workers must be in [1, 256], got {self.workers}")
         if self.execute is not None and self.execute < 1:

@@ -25,6 +25,20 @@ from omega0.registry import unknown_name
 SCHEDULES = ("squaredcos_cap_v2", "linear", "scaled_linear")
 
 
+def check_noise_scale(scale: float, name: str = "sample_noise_scale") -> float:
+    """`scale` once it is a sampling temperature in [0, 1]: DDIM starts from N(0, scale²). ValueError naming
+    `name` (the setting as its user wrote it) otherwise."""
+    if not 0 <= scale <= 1:
+        raise ValueError(f"{name} must be in [0, 1], got {scale}")
+    return scale
+
+
+def policy_noise_scale(policy, scale: float | None = None) -> float:
+    """The sampling temperature to use: `scale` when given, else the policy's own (its checkpoint's
+    `sample_noise_scale`, a remote server's advertised one), else 1."""
+    return float(getattr(policy, "sample_noise_scale", 1.0) if scale is None else scale)
+
+
 @dataclass(frozen=True)
 class DiffusionConfig:
     schedule: str = "squaredcos_cap_v2"
@@ -51,8 +65,7 @@ class DiffusionConfig:
             raise ValueError(f"sample_steps must be in [1, {self.num_train_timesteps}], got {self.sample_steps}")
         if self.eta < 0:
             raise ValueError(f"eta must be >= 0, got {self.eta}")
-        if not 0 <= self.sample_noise_scale <= 1:
-            raise ValueError(f"sample_noise_scale must be in [0, 1], got {self.sample_noise_scale}")
+        check_noise_scale(self.sample_noise_scale)
         if not 0 <= self.high_noise_share <= 1 or not 0 <= self.high_noise_from < 1:
             raise ValueError(f"need 0 <= high_noise_share <= 1 and 0 <= high_noise_from < 1, got "
                              f"{self.high_noise_share}, {self.high_noise_from}")

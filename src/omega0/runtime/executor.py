@@ -63,6 +63,7 @@ import numpy as np
 
 from omega0.data.keys import FPS, STATE, TASK, VIEW_KEYS
 from omega0.embodiment import ACTION_DIM
+from omega0.models.diffusion import check_noise_scale, policy_noise_scale
 from omega0.registry import lookup
 from omega0.runtime.safety import CommandGuard, SafetyConfig
 
@@ -116,8 +117,8 @@ class ExecutorConfig:
         if self.hang_timeout_s is not None and not 0 < self.hang_timeout_s < float("inf"):
             raise ValueError(f"ExecutorConfig.hang_timeout_s must be positive and finite or None, got "
                              f"{self.hang_timeout_s}")
-        if self.noise_scale is not None and not 0.0 <= self.noise_scale <= 1.0:
-            raise ValueError(f"ExecutorConfig.noise_scale must be in [0, 1], got {self.noise_scale}")
+        if self.noise_scale is not None:
+            check_noise_scale(self.noise_scale, "ExecutorConfig.noise_scale")
         if self.simulated_delay is not None and self.simulated_delay < 0:
             raise ValueError(f"ExecutorConfig.simulated_delay must be None or >= 0, got {self.simulated_delay}")
 
@@ -190,7 +191,7 @@ class RecedingHorizonExecutor:
         self.seed = int(seed)
         self.guard = CommandGuard(self.config.safety, policy.norm_stats)
         scale = self.config.noise_scale
-        self.noise_scale = float(getattr(policy, "sample_noise_scale", 1.0) if scale is None else scale)
+        self.noise_scale = policy_noise_scale(policy, scale)
         self._pool: concurrent.futures.ThreadPoolExecutor | None = None
         self._episode = -1
         self.task: str | None = None

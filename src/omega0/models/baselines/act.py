@@ -35,9 +35,8 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
-from omega0.data.keys import IMAGE_EGO
 from omega0.models.baselines.common import (
-    BaselineConfig,
+    BaselineIOConfig,
     BaselinePolicy,
     ResNetBackbone,
     ResNetConfig,
@@ -49,12 +48,7 @@ from omega0.registry import lookup
 
 
 @dataclass(frozen=True)
-class ACTConfig(BaselineConfig):
-    name: str = "custom"
-    embodiment: str = "g1_dex3"
-    horizon: int = 25  # chunk length H (ω-0's)
-    view: str = IMAGE_EGO
-    image_size: int = 96
+class ACTConfig(BaselineIOConfig):
     backbone: ResNetConfig = field(default_factory=ResNetConfig)
     dim: int = 512
     heads: int = 8

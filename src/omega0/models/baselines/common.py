@@ -34,7 +34,7 @@ import torch.nn.functional as F
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from omega0.data.keys import ACTION, DEPTH_EXO, STATE, TASK, VIEW_KEYS
+from omega0.data.keys import ACTION, DEPTH_EXO, IMAGE_EGO, STATE, TASK, VIEW_KEYS
 from omega0.data.normalize import NormStats
 from omega0.embodiment import EMBODIMENTS, check_norm_stats, get_embodiment
 from omega0.fileio import atomic_write, atomic_write_json
@@ -106,6 +106,17 @@ class BaselineConfig:
 
     def replace(self, **overrides) -> Self:
         return replace_config(self, overrides)
+
+
+@dataclass(frozen=True)
+class BaselineIOConfig(BaselineConfig):
+    """The fields every baseline config starts with: what it reads and what it predicts (check_io_fields)."""
+
+    name: str = "custom"
+    embodiment: str = "g1_dex3"
+    horizon: int = 25  # chunk length H (ω-0's)
+    view: str = IMAGE_EGO
+    image_size: int = 96
 
 
 def check_io_fields(cfg) -> list[str]:
@@ -367,5 +378,6 @@ def sinusoidal(t: torch.Tensor, dim: int) -> torch.Tensor:
     return torch.cat([arg.sin(), arg.cos()], dim=-1)
 
 
-__all__ = ["BaselineConfig", "BaselinePolicy", "ResNetBackbone", "ResNetConfig", "prepare_images", "replace_config",
-           "config_from_dict", "FORMAT"]
+__all__ = [
+    "BaselineConfig", "BaselineIOConfig", "BaselinePolicy", "ResNetBackbone", "ResNetConfig", "prepare_images",
+    "replace_config", "config_from_dict", "FORMAT"]

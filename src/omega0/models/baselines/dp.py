@@ -45,9 +45,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from omega0.data.keys import IMAGE_EGO
 from omega0.models.baselines.common import (
-    BaselineConfig,
+    BaselineIOConfig,
     BaselinePolicy,
     ResNetBackbone,
     ResNetConfig,
@@ -66,12 +65,7 @@ def _dp_diffusion() -> DiffusionConfig:
 
 
 @dataclass(frozen=True)
-class DPConfig(BaselineConfig):
-    name: str = "custom"
-    embodiment: str = "g1_dex3"
-    horizon: int = 25
-    view: str = IMAGE_EGO
-    image_size: int = 96
+class DPConfig(BaselineIOConfig):
     crop_size: int | None = 84  # random crop in training, centre crop otherwise (None: no crop)
     backbone: ResNetConfig = field(default_factory=ResNetConfig)
     keypoints: int = 32  # spatial-softmax keypoints
