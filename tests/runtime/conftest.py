@@ -75,10 +75,14 @@ class ScriptedPolicy:
     """
 
     def __init__(self, horizon=25, ramp=0.01, offset=0.0, noise_scale=0.0, honor_prefix=True,
-                 delays=None, norm_stats=None):
+                 delays=None, norm_stats=None, clock=None, waited=()):
         self.horizon, self.ramp, self.offset, self.noise_scale = horizon, ramp, offset, noise_scale
         self.honor_prefix = honor_prefix
-        self.delays = dict(delays or {})  # call index -> seconds to sleep
+        self.delays = dict(delays or {})  # call index -> seconds the inference takes
+        # With a FakeClock those seconds are its time: the calls in `waited` are those the robot waits for
+        # (their time passes at once); any other runs while the robot steps, and returns once the robot's
+        # steps have moved the clock on by its seconds. Without one they are slept for real.
+        self.clock, self.waited = clock, set(waited)
         self.gates: dict[int, threading.Event] = {}  # call index -> wait for this event
         self.norm_stats = norm_stats or FakeNormStats()
         self.calls = 0
@@ -90,6 +94,7 @@ class ScriptedPolicy:
         return self.ramp * t + self.offset * call
 
     def sample_actions(self, observation, prefix=None, noise=None, steps=None):
+        start = None if self.clock is None else self.clock()
         call = self.calls
         self.calls += 1
         self.finished.clear()
@@ -111,9 +116,17 @@ class ScriptedPolicy:
         if call in self.gates:
             self.gates[call].wait(10)
         if call in self.delays:
-            time.sleep(self.delays[call])
+            self._take(self.delays[call], call, start)
         self.finished.set()
         return out
+
+    def _take(self, seconds: float, call: int, start: float | None) -> None:
+        if self.clock is None:
+            time.sleep(seconds)
+        elif call in self.waited:
+            self.clock.advance(seconds)
+        else:
+            assert self.clock.wait_until(start + seconds), f"inference {call}: the clock never moved on {seconds} s"
 
     def reset(self):
         pass

@@ -1,5 +1,4 @@
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -7,7 +6,7 @@ import pytest
 from omega0.runtime.executor import AsyncExecutor, ExecutorConfig, RecedingHorizonExecutor, check_async_timing
 
 from .conftest import ScriptedPolicy, observation
-from runtime_fixtures import ToyController
+from runtime_fixtures import FakeClock, ToyController
 
 
 def test_refuses_configs_that_break_d_le_k_le_h_minus_d():
@@ -53,10 +52,8 @@ def test_async_prefix_is_what_runs_during_inference(norm_stats):
     policy.gates[2].set()
     ex = AsyncExecutor(policy, ExecutorConfig(execute=8, prefix=None, overlap=0, expected_delay=3), seed=0)
     _drive_with_release(policy, ex, 20, release_at=11, call=1)
-    for _ in range(50):  # the update launched at step 16 finishes in the background
-        if len(policy.log) == 3:
-            break
-        time.sleep(0.01)
+    assert ex.wait_for_inference(5)  # the update launched at step 16 finishes in the background
+    assert len(policy.log) == 3
     ex.close()
     # before any measurement the prefix is expected_delay long; then the measured d = 3
     assert ex.updates[1].prefix_len == 3
@@ -67,16 +64,20 @@ def test_async_prefix_is_what_runs_during_inference(norm_stats):
 
 @pytest.mark.slow
 def test_missed_deadline_lets_the_chunk_continue(norm_stats):
-    policy = ScriptedPolicy(offset=1.0, delays={0: 0.15, 1: 0.5}, norm_stats=norm_stats)
-    ex = RecedingHorizonExecutor(policy, ExecutorConfig(execute=8, prefix=0, overlap=0, deadline_s=0.1), seed=0)
+    """On a fake clock: the first inference (0.15 s, past the 0.1 s deadline) is waited for, as nothing
+    else could run; the one launched at step 8 (0.5 s) is not: step 8 returns while it still runs."""
+    clock = FakeClock()
+    policy = ScriptedPolicy(offset=1.0, delays={0: 0.15, 1: 0.5}, norm_stats=norm_stats, clock=clock, waited={0})
+    ex = RecedingHorizonExecutor(policy, ExecutorConfig(execute=8, prefix=0, overlap=0, deadline_s=0.1), seed=0,
+                                 clock=clock)
     ex.reset("t")
     got = []
     for t in range(12):
-        start = time.perf_counter()
         got.append(ex.act(observation(t)))
         if t == 8:
-            assert time.perf_counter() - start < 0.4  # did not wait for the late inference
+            assert policy.calls == 2 and not policy.finished.is_set()  # did not wait for the late inference
     assert not ex.updates[0].dropped  # late too, but with no chunk running it is used
+    clock.advance(0.5)  # the robot's time passes: the inference of step 8 finishes, 0.5 s after it began
     assert ex.wait_for_inference(5)
     for t in range(12, 20):
         got.append(ex.act(observation(t)))
@@ -90,41 +91,42 @@ def test_missed_deadline_lets_the_chunk_continue(norm_stats):
     assert np.max(np.abs(np.diff(z[:12]))) < 0.02  # no jump while the late chunk was dropped
 
 
-@pytest.mark.slow
 def test_async_late_result_past_deadline_is_dropped(norm_stats):
-    policy = ScriptedPolicy(offset=1.0, delays={1: 0.25}, norm_stats=norm_stats)
-    ex = AsyncExecutor(policy, ExecutorConfig(execute=8, prefix=0, overlap=0, expected_delay=3, deadline_s=0.05))
+    """On a fake clock, 20 ms per control step: the inference launched at step 8 takes 0.25 s of the
+    robot's time, past the 50 ms deadline, so its chunk never runs."""
+    clock = FakeClock()
+    policy = ScriptedPolicy(offset=1.0, delays={1: 0.25}, norm_stats=norm_stats, clock=clock)
+    ex = AsyncExecutor(policy, ExecutorConfig(execute=8, prefix=0, overlap=0, expected_delay=3, deadline_s=0.05),
+                       clock=clock)
     ex.reset("t")
     got = []
     for t in range(30):
         got.append(ex.act(observation(t)))
-        time.sleep(0.02)
+        clock.sleep(0.02)
     ex.close()
     assert ex.updates[1].dropped
     z = norm_stats.normalize_action(np.stack(got))[:, 0]
     assert not np.any(np.isclose(z - 0.01 * np.arange(30), 1.0))  # chunk 1 never executed
 
 
-@pytest.mark.slow
 def test_async_robot_loop_keeps_the_control_rate(norm_stats):
-    """Inference (150 ms, ~4.5 control steps) runs while the chunk executes: steps never wait on it."""
+    """Inference (150 ms, ~4.5 control steps) runs while the chunk executes: steps never wait on it.
+    On a fake clock: the robot's time passes only in the loop's sleeps (and while it waits for the first
+    chunk), so a step that waited for a later inference would show its 150 ms."""
     from omega0.data.keys import IMAGE_EGO
     from omega0.runtime.loop import RobotLoop
 
-    class SlowPolicy(ScriptedPolicy):
-        def sample_actions(self, observation, prefix=None, noise=None, steps=None):
-            out = super().sample_actions(observation, prefix=prefix, noise=noise, steps=steps)
-            time.sleep(0.15)
-            return out
-
-    policy = SlowPolicy(norm_stats=norm_stats)
-    ex = AsyncExecutor(policy, ExecutorConfig(execute=8, prefix=None, overlap=2, expected_delay=5), seed=0)
+    clock = FakeClock()
+    policy = ScriptedPolicy(norm_stats=norm_stats, clock=clock, delays={i: 0.15 for i in range(20)}, waited={0})
+    ex = AsyncExecutor(policy, ExecutorConfig(execute=8, prefix=None, overlap=2, expected_delay=5), seed=0,
+                       clock=clock)
     loop = RobotLoop(ex, ToyController(), observe=lambda s: {IMAGE_EGO: np.zeros((8, 8, 3), np.uint8)},
-                     realtime=True)
+                     realtime=True, clock=clock, sleep=clock.sleep)
     stats = loop.run("t", max_steps=40)
     ex.close()
     assert stats.steps == 40 and stats.stopped is None
-    assert max(stats.step_s[1:]) < 0.1, stats.step_s  # only the first chunk is waited for (150 ms)
+    assert stats.step_s[0] == pytest.approx(0.15)  # the first chunk is waited for
+    assert max(stats.step_s[1:]) < 0.1, stats.step_s  # no later one is
     later = [u for u in ex.updates[1:] if u.arrival_step is not None]
     assert later and all(u.skipped >= 2 and not u.dropped for u in later), later  # >= 150 ms passed
     for i, u in enumerate(later[1:], start=1):  # auto prefix = max delay measured so far (window 10)

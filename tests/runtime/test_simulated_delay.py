@@ -1,16 +1,15 @@
 """Simulated latency: with `simulated_delay` the executor's actions do not depend on how long
 inference really takes, so a rollout is the same on an idle and on a loaded machine."""
 
-import types
 
 import numpy as np
 import pytest
 import torch
 
-from omega0.runtime import executor as executor_module
 from omega0.runtime.executor import AsyncExecutor, ExecutorConfig, RecedingHorizonExecutor
 
 from .conftest import ScriptedPolicy, observation
+from runtime_fixtures import FakeClock
 
 torch.set_num_threads(1)
 
@@ -68,23 +67,23 @@ def test_async_rollout_is_identical_on_an_idle_and_a_loaded_machine(norm_stats):
     assert idle[1][0].arrival_step == 0  # start-up: nothing runs, the robot waits for the first chunk
 
 
-def test_wall_clock_path_depends_on_load_and_the_simulated_one_does_not(norm_stats, monkeypatch):
+def test_wall_clock_path_depends_on_load_and_the_simulated_one_does_not(norm_stats):
     """Why simulation needs `simulated_delay`: with measured latency (None, the robot's path)
     the RTC prefix, and so the actions, change with machine load. A fake clock makes the
     loaded machine exact: each inference advances it by `latency` seconds."""
-    clock = types.SimpleNamespace(now=0.0)
-    monkeypatch.setattr(executor_module, "time", types.SimpleNamespace(perf_counter=lambda: clock.now))
+    clock = FakeClock(0.0)
 
     def run(simulated_delay, latency):
         policy = ScriptedPolicy(offset=0.3, noise_scale=0.1, norm_stats=norm_stats)
         sample = policy.sample_actions
 
         def slow(*args, **kwargs):
-            clock.now += latency
+            clock.advance(latency)
             return sample(*args, **kwargs)
 
         policy.sample_actions = slow
-        ex = RecedingHorizonExecutor(policy, ExecutorConfig(prefix=None, simulated_delay=simulated_delay), seed=5)
+        ex = RecedingHorizonExecutor(policy, ExecutorConfig(prefix=None, simulated_delay=simulated_delay), seed=5,
+                                     clock=clock)
         ex.reset("test task")
         actions = np.stack([ex.act(observation(t)) for t in range(33)])
         return actions, [u.prefix_len for u in ex.updates]

@@ -20,6 +20,7 @@ from omega0.runtime.safety import SafetyStop
 from omega0.runtime.sonic_safety import MotorCommand
 
 from .test_controllers import FakeRobot, make_decoder
+from runtime_fixtures import FakeClock
 
 W = 10 * 2.0 * 3.1415926535
 ARM = {"5020": 0.003609725, "7520_14": 0.010177520, "7520_22": 0.025101925, "4010": 0.00425}
@@ -29,14 +30,6 @@ MOTORS = ([("7520_22", 1), ("7520_22", 1), ("7520_14", 1), ("7520_22", 1), ("502
           + [("5020", 1)] * 5 + [("4010", 1)] * 2 + [("5020", 1)] * 5 + [("4010", 1)] * 2)
 KPS = np.array([m * ARM[a] * W * W for a, m in MOTORS])
 KDS = np.array([m * 2.0 * 2.0 * ARM[a] * W for a, m in MOTORS])
-
-
-class Clock:
-    def __init__(self):
-        self.t = 100.0
-
-    def __call__(self):
-        return self.t
 
 
 class MotorRobot(FakeRobot):
@@ -53,7 +46,7 @@ class MotorRobot(FakeRobot):
 
 
 def make(tmp_path, offset=0, **cfg):
-    robot, clock = MotorRobot(), Clock()
+    robot, clock = MotorRobot(), FakeClock()
     cfg = {"decoder_thread": True, "token_timeout_s": 0.5, "resample": "hold", **cfg}
     ctrl = SonicOnnxController(make_decoder(tmp_path / "dec.onnx", offset=offset), robot, SonicConfig(**cfg),
                                clock=clock)

@@ -56,6 +56,7 @@ import concurrent.futures
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -185,10 +186,12 @@ class RecedingHorizonExecutor:
 
     asynchronous = False
 
-    def __init__(self, policy, config: ExecutorConfig | None = None, seed: int = 0) -> None:
+    def __init__(self, policy, config: ExecutorConfig | None = None, seed: int = 0,
+                 clock: Callable[[], float] = time.perf_counter) -> None:
         self.policy = policy
         self.config = config or ExecutorConfig()
         self.seed = int(seed)
+        self.clock = clock  # seconds, for the measured latency and the deadlines (tests pass a fake one)
         self.guard = CommandGuard(self.config.safety, policy.norm_stats)
         scale = self.config.noise_scale
         self.noise_scale = policy_noise_scale(policy, scale)
@@ -299,7 +302,7 @@ class RecedingHorizonExecutor:
         noise = noise.astype(np.float32)
         record = UpdateRecord(obs_step=t, prefix_len=0 if prefix is None else len(prefix))
         self.updates.append(record)
-        pending = _Pending(obs_step=t, prefix=prefix, launched=time.perf_counter(), record=record)
+        pending = _Pending(obs_step=t, prefix=prefix, launched=self.clock(), record=record)
         obs = self._policy_observation(observation)
         if self._needs_worker():
             if self._pool is None:
@@ -322,7 +325,7 @@ class RecedingHorizonExecutor:
         if self.asynchronous and covered:
             return  # the current chunk keeps running; the result is picked up when ready
         timeout = None
-        elapsed = time.perf_counter() - p.launched
+        elapsed = self.clock() - p.launched
         if covered and self.config.deadline_s is not None:
             timeout = max(0.0, self.config.deadline_s - elapsed)
         if self.config.hang_timeout_s is not None:
@@ -396,7 +399,7 @@ class RecedingHorizonExecutor:
             p = self._pending
             reason = "no chunk covers this step (inference late)"
             if p is not None and p.future is not None and not p.future.done():
-                running = time.perf_counter() - p.launched
+                running = self.clock() - p.launched
                 reason = (f"no chunk covers this step: inference has been running {running:.1f} s "
                           f"(hang_timeout_s={self.config.hang_timeout_s})")
             return self.guard.hold(t, reason, invalid=False)
@@ -420,7 +423,7 @@ class RecedingHorizonExecutor:
             out = out[None]
         if out.shape != (1, H, ACTION_DIM):
             raise ValueError(f"policy.sample_actions returned shape {out.shape}, expected (1, {H}, {ACTION_DIM})")
-        return out[0], time.perf_counter()
+        return out[0], self.clock()
 
     def _policy_observation(self, observation: dict[str, Any]) -> dict[str, Any]:
         """The observation as the policy takes it: a batch dim of 1, the images the policy reads
@@ -471,8 +474,9 @@ class AsyncExecutor(RecedingHorizonExecutor):
 
     asynchronous = True
 
-    def __init__(self, policy, config: ExecutorConfig | None = None, seed: int = 0) -> None:
+    def __init__(self, policy, config: ExecutorConfig | None = None, seed: int = 0,
+                 clock: Callable[[], float] = time.perf_counter) -> None:
         config = config or ExecutorConfig()
         d = next(v for v in (config.simulated_delay, config.expected_delay, config.max_prefix) if v is not None)
         check_async_timing(config.horizon, config.execute, d)
-        super().__init__(policy, config, seed)
+        super().__init__(policy, config, seed, clock)

@@ -36,7 +36,8 @@ class RobotLoop:
     """
 
     def __init__(self, executor, controller, observe: Callable[[np.ndarray], dict[str, Any]],
-                 realtime: bool = True, record_actions: bool = False) -> None:
+                 realtime: bool = True, record_actions: bool = False,
+                 clock: Callable[[], float] = time.perf_counter, sleep: Callable[[float], None] = time.sleep) -> None:
         if abs(float(executor.config.fps) - float(controller.fps)) > 1e-6:
             raise ValueError(f"executor runs at {executor.config.fps} Hz but the controller at {controller.fps} Hz")
         policy_emb = getattr(getattr(executor.policy, "norm_stats", None), "embodiment", None)
@@ -46,6 +47,7 @@ class RobotLoop:
                              f"drives {controller.embodiment!r}")
         self.executor, self.controller, self.observe = executor, controller, observe
         self.realtime, self.record_actions = realtime, record_actions
+        self.clock, self.sleep = clock, sleep  # the control rate's time (tests pass a fake clock)
 
     def run(self, task: str, max_steps: int, initial_state: np.ndarray | None = None,
             should_stop: Callable[[], bool] | None = None) -> LoopStats:
@@ -53,12 +55,12 @@ class RobotLoop:
         period = 1.0 / float(self.controller.fps)
         self.executor.reset(task)
         state = self.controller.reset(initial_state)
-        next_time = time.perf_counter()
+        next_time = self.clock()
         try:
             for _ in range(max_steps):
                 if should_stop is not None and should_stop():
                     break
-                start = time.perf_counter()
+                start = self.clock()
                 obs = dict(self.observe(state))
                 obs.setdefault(STATE, state)
                 action = self.executor.act(obs)
@@ -66,15 +68,15 @@ class RobotLoop:
                 if self.record_actions:
                     stats.actions.append(action)
                 stats.steps += 1
-                stats.step_s.append(time.perf_counter() - start)
+                stats.step_s.append(self.clock() - start)
                 if self.realtime:
                     next_time += period
-                    slack = next_time - time.perf_counter()
+                    slack = next_time - self.clock()
                     if slack > 0:
-                        time.sleep(slack)
+                        self.sleep(slack)
                     else:
                         stats.overruns += 1
-                        next_time = time.perf_counter()  # do not try to catch up with a burst
+                        next_time = self.clock()  # do not try to catch up with a burst
         except SafetyStop as exc:
             logger.error("robot loop stopped: %s", exc)
             stats.stopped = str(exc)
