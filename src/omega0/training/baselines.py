@@ -25,7 +25,7 @@ import torch
 
 from omega0.models.baselines import get_baseline_config, load_baseline, make_baseline
 from omega0.models.diagnostics import sampled_action_mse
-from omega0.training.config import TrainConfig, coerce_nested, parse_overrides
+from omega0.training.config import TrainConfig, with_model_overrides
 from omega0.training.data import build_mixture, collate, merged_norm_stats
 from omega0.training.trainer import Recipe
 
@@ -35,10 +35,7 @@ log = logging.getLogger(__name__)
 def baseline_model_config(cfg: TrainConfig, base=None):
     """The baseline's config: preset `cfg.model` (or `base`) + `model.*` overrides."""
     mc = base if base is not None else get_baseline_config(cfg.policy, cfg.model)
-    user = parse_overrides(cfg.model_overrides)
-    if user:
-        mc = mc.replace(**{k: coerce_nested(mc, k, v) for k, v in user.items()})
-    return mc
+    return with_model_overrides(mc, cfg.model_overrides)
 
 
 def build_baseline(cfg: TrainConfig, norm_stats):

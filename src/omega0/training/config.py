@@ -323,6 +323,15 @@ def coerce_nested(obj, key: str, text: str):
     return _coerce(text, typing.get_type_hints(type(obj))[head], key)
 
 
+def with_model_overrides(model_config, overrides: tuple[str, ...] | list[str]):
+    """A model config (ω-0's or a baseline's) with a run's `model.*` overrides ("dit.depth=4", ...) applied,
+    each value coerced to its field's type (the one place they are)."""
+    user = parse_overrides(overrides)
+    if not user:
+        return model_config
+    return model_config.replace(**{k: coerce_nested(model_config, k, v) for k, v in user.items()})
+
+
 def split_model_overrides(overrides: dict[str, str]) -> tuple[dict[str, str], dict[str, str]]:
     """Separate `model.x=...` keys (for the model config) from the training config's keys."""
     train, model = {}, {}

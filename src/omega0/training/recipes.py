@@ -25,7 +25,7 @@ from omega0.models import Omega0Policy, get_config
 from omega0.models.diagnostics import mean_baseline, sampled_action_mse, x0_error_high_noise
 from omega0.training.baselines import baseline_recipe
 from omega0.training.cache import CacheError, FeatureCache, build_cache, policy_cache_spec
-from omega0.training.config import TrainConfig, coerce_nested, parse_overrides
+from omega0.training.config import TrainConfig, with_model_overrides
 from omega0.training.data import FINGERPRINT_TO_CACHE, CacheSet, build_mixture, collate, merged_norm_stats
 from omega0.training.stage1 import stage1_recipe
 from omega0.training.trainer import Recipe
@@ -41,11 +41,7 @@ def model_config(cfg: TrainConfig, base=None):
     if cfg.vlm_checkpoint:
         kw["encoders.vlm.source"] = "action_vlm"
         kw["encoders.vlm.path"] = str(cfg.vlm_checkpoint)
-    mc = mc.replace(**kw)
-    user = parse_overrides(cfg.model_overrides)
-    if user:
-        mc = mc.replace(**{k: coerce_nested(mc, k, v) for k, v in user.items()})
-    return mc
+    return with_model_overrides(mc.replace(**kw), cfg.model_overrides)
 
 
 def cache_command_suffix(cfg: TrainConfig) -> str:
