@@ -23,7 +23,8 @@ NOT_YET = {"data/validate.py": "changed on another branch at the moment; its laz
 MAX_MODULE_LINES = 500
 MAX_FUNCTION_LINES = 60  # from the `def` line to the last line of the body, docstring included
 LONG_MODULES_NOT_YET = {"data/validate.py": NOT_YET["data/validate.py"],
-                        "data/format.py": "changed on another branch at the moment (DatasetMeta moving out)"}
+                        "data/format.py": "next to validate.py and meta*.py, which another branch is changing "
+                                          "now: split it once that has landed, to spare a conflicting move"}
 
 
 def _lint_imports(src: Path, cwd: Path) -> subprocess.CompletedProcess:
