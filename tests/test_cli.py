@@ -22,6 +22,19 @@ def _subcommands(parser: argparse.ArgumentParser, prefix=()):
                 yield from _subcommands(sub, prefix + (name,))
 
 
+def test_static_group_imports_match_the_command_groups():
+    """cli.py's TYPE_CHECKING imports (what static import graphs see) are the modules COMMAND_GROUPS loads."""
+    import ast
+    from pathlib import Path
+
+    import omega0.cli
+
+    tree = ast.parse(Path(omega0.cli.__file__).read_text())
+    block = next(n for n in tree.body if isinstance(n, ast.If) and getattr(n.test, "id", None) == "TYPE_CHECKING")
+    static = {a.name for n in block.body if isinstance(n, ast.Import) for a in n.names}
+    assert static == {m for _, m, _ in COMMAND_GROUPS}
+
+
 def test_help_on_every_subcommand(capsys):
     commands = list(_subcommands(build_parser()))
     assert len(commands) > len(COMMAND_GROUPS)

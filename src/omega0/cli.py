@@ -18,8 +18,24 @@ import argparse
 import importlib
 import os
 import sys
+from typing import TYPE_CHECKING
 
 from omega0.cli_support import error_line, is_user_error
+
+if TYPE_CHECKING:  # what COMMAND_GROUPS loads at run time, spelled out for static import graphs (the layer
+    # contract, drawings of the package): cli sits on top of every group. tests/test_cli.py keeps the two equal.
+    import omega0.data.cli  # noqa: F401
+    import omega0.eval.bench.cli  # noqa: F401
+    import omega0.eval.cli  # noqa: F401
+    import omega0.export.cli  # noqa: F401
+    import omega0.models.cli  # noqa: F401
+    import omega0.runtime.cli  # noqa: F401
+    import omega0.runtime.deploy_cli  # noqa: F401
+    import omega0.sim.cli  # noqa: F401
+    import omega0.sim.human_cli  # noqa: F401
+    import omega0.tokenizer.cli  # noqa: F401
+    import omega0.training.cache_cli  # noqa: F401
+    import omega0.training.cli  # noqa: F401
 
 DEBUG_ENV = "OMEGA0_DEBUG"
 DESCRIPTION = ("omega0: the ω-0 world-action model for humanoid whole-body loco-manipulation. Write and check "
