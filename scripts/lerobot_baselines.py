@@ -27,9 +27,10 @@ chosen here, and why:
   its ResNet-18 backbone from scratch unless --imagenet (LeRobot's default ImageNet weights are a
   download from outside the package registries, which this workplace cannot reach);
 - Diffusion Policy: n_obs_steps 1 (the protocol's "infer" is stateless and the executor asks every
-  K = 8 steps, so a 2-frame history 1 step apart cannot be formed), horizon 16, n_action_steps 16;
+  K = 8 steps, so a 2-frame history 1 step apart cannot be formed), horizon 16, n_action_steps 16,
+  10 DDIM inference steps (LeRobot's default of 100 DDPM steps exceeded the client's reply timeout);
 - the same executor, seeds, step budget and scoring as omega0's rows (`omega0 eval rollout`,
-  seed 0, the task's time limit unless --max-steps), latency simulated as 0 control steps.
+  seeds 7000-7019, the task's time limit unless --max-steps), latency simulated as 0 control steps.
 
 Datasets: outputs/simpol/data/pick_and_place (default) or ..._jitter12 (--dataset NAME), one per run.
 """
@@ -59,8 +60,11 @@ POLICY_ARGS = {
     # machine reaches PyPI only, so the backbone trains from scratch (--imagenet restores the default)
     "act": ["--policy.type=act", "--policy.chunk_size=25", "--policy.n_action_steps=25",
             "--policy.pretrained_backbone_weights=null"],
+    # 10 DDIM steps at inference (omega0's DiT samples with 10 DDIM steps too): LeRobot's default, 100 DDPM
+    # steps, took longer than the client's 30 s reply timeout for one chunk on this CPU
     "diffusion": ["--policy.type=diffusion", "--policy.n_obs_steps=1", "--policy.horizon=16",
-                  "--policy.n_action_steps=16"],
+                  "--policy.n_action_steps=16", "--policy.noise_scheduler_type=DDIM",
+                  "--policy.num_inference_steps=10"],
 }
 ROW_NAMES = {"act": "ACT (LeRobot 0.4.4)", "diffusion": "Diffusion Policy (LeRobot 0.4.4)"}
 
@@ -316,7 +320,7 @@ def main() -> None:
         p.add_argument("--num-workers", type=int, default=0)
         p.add_argument("--seed", type=int, default=1000, help="training seed")
         p.add_argument("--trials", type=int, default=20)
-        p.add_argument("--eval-seed", type=int, default=0, help="rollout seed (the main table's)")
+        p.add_argument("--eval-seed", type=int, default=7000, help="first rollout seed (the main table's: 7000)")
         p.add_argument("--max-steps", type=int, default=None, help="rollout step cap (default the task's limit)")
 
     sub.add_parser("setup").set_defaults(func=setup)

@@ -1,0 +1,36 @@
+"""The shipped-policy recipe's mixture weights: every task the same share of the batches."""
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "train_sim_policy.py"
+
+
+@pytest.fixture(scope="module")
+def recipe():
+    spec = importlib.util.spec_from_file_location("train_sim_policy", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_balanced_weights_give_each_task_its_share(recipe):
+    tasks = ["pick_and_place", "pick_and_place", "wipe_table", "mop_floor"]
+    frames = [15_000, 30_000, 9_000, 20_000]
+    w = recipe.balanced_weights(tasks, frames, pick_and_place_share=2.0)
+    assert sum(w) == pytest.approx(1.0)
+    assert w[0] + w[1] == pytest.approx(0.5)  # 2 / (2 + 1 + 1)
+    assert w[2] == pytest.approx(0.25) and w[3] == pytest.approx(0.25)  # sizes do not matter across tasks
+    assert w[1] / w[0] == pytest.approx(2.0)  # within a task: by frames
+
+
+def test_recipe_rejects_an_extra_dataset_without_its_task(recipe, tmp_path):
+    data = tmp_path / "data"
+    for name, *_ in recipe.DATA:
+        (data / name).mkdir(parents=True)  # present, so the recipe records nothing
+    with pytest.raises(SystemExit, match="TASK=DIR"):
+        recipe.main(["--out", str(tmp_path), "--data", str(data), "--extra-dataset", f"no_such_task={data}"])
+    with pytest.raises(SystemExit, match="TASK=DIR"):  # a task, but no dataset there
+        recipe.main(["--out", str(tmp_path), "--data", str(data), "--extra-dataset", f"wipe_table={tmp_path}"])
