@@ -60,14 +60,14 @@ def load_image_column(meta: DatasetMeta, key: str) -> np.ndarray:
         table = read_parquet(path)
         if key not in table.column_names:
             raise DatasetError(f"{path}: image column {key!r} missing")
-        ep = column_to_numpy(table, "episode_index", {"dtype": "int64", "shape": [1]})
+        ep = column_to_numpy(table, "episode_index", {"dtype": "int64", "shape": [1]}, path)
         keep = ep < meta.num_episodes
         col = table.column(key).combine_chunks()
         if pa.types.is_struct(col.type):
             col = col.field("bytes")
         vals = col.to_pylist()
         blobs.extend(v for v, k in zip(vals, keep, strict=True) if k)
-        index.append(column_to_numpy(table, "index", {"dtype": "int64", "shape": [1]})[keep])
+        index.append(column_to_numpy(table, "index", {"dtype": "int64", "shape": [1]}, path)[keep])
     order = np.argsort(np.concatenate(index), kind="stable") if index else np.zeros(0, np.int64)
     out = np.empty(len(blobs), dtype=object)
     out[:] = blobs
@@ -95,7 +95,7 @@ def iter_data_files(meta: DatasetMeta, keys: list[str]) -> Iterator[tuple[Path, 
         missing = [k for k in want if k not in table.column_names]
         if missing:
             raise DatasetError(f"{path}: columns {missing} missing")
-        cols = {k: column_to_numpy(table, k, meta.features.get(k, index_ft)) for k in want}
+        cols = {k: column_to_numpy(table, k, meta.features.get(k, index_ft), path) for k in want}
         keep = cols["episode_index"] < total
         yield path, {k: v[keep] for k, v in cols.items()}
 

@@ -87,11 +87,50 @@ def atomic_write_parquet(path: Path, table: pa.Table) -> None:
 
 
 def read_parquet(path: Path) -> pa.Table:
-    """Read a parquet file; a damaged one raises DatasetError naming the file."""
+    """Read a parquet file; a damaged one raises DatasetError naming the file. Column names and
+    string columns are checked here (pyarrow decodes them lazily: a damaged byte in one was a raw
+    UnicodeDecodeError wherever the table was used first)."""
     try:
-        return pq.read_table(path)
+        table = pq.read_table(path)
+        table.column_names  # noqa: B018 (decodes every field name)
+        for col in table.columns:
+            if _holds_strings(col.type):
+                col.validate(full=True)  # UTF-8 and offsets
+        return table
     except (pa.ArrowException, OSError) as exc:
         raise DatasetError(f"{path}: unreadable parquet file ({exc})") from exc
+    except UnicodeDecodeError as exc:
+        raise DatasetError(f"{path}: unreadable parquet file (a column name is not UTF-8: {exc.reason} at byte "
+                           f"{exc.start})") from None
+
+
+def _holds_strings(typ: pa.DataType) -> bool:
+    if pa.types.is_string(typ) or pa.types.is_large_string(typ):
+        return True
+    if pa.types.is_list(typ) or pa.types.is_large_list(typ) or pa.types.is_fixed_size_list(typ):
+        return _holds_strings(typ.value_type)
+    if pa.types.is_struct(typ):
+        return any(_holds_strings(typ.field(i).type) for i in range(typ.num_fields))
+    return False
+
+
+def ranges(values, limit: int = 20) -> str:
+    """Compact list of integers: [1, 2, 3, 7] -> '1-3, 7' (frames, rows, episodes in messages)."""
+    values = np.unique(np.asarray(values, dtype=np.int64))
+    parts, start, prev = [], None, None
+    for f in values.tolist():
+        if start is None:
+            start = prev = f
+        elif f == prev + 1:
+            prev = f
+        else:
+            parts.append(f"{start}" if start == prev else f"{start}-{prev}")
+            start = prev = f
+    if start is not None:
+        parts.append(f"{start}" if start == prev else f"{start}-{prev}")
+    if len(parts) > limit:
+        parts = parts[:limit] + [f"... ({len(parts) - limit} more ranges)"]
+    return ", ".join(parts)
 
 
 class DatasetError(ValueError):
@@ -145,24 +184,56 @@ def hf_features_metadata(features: dict[str, dict]) -> bytes:
     return json.dumps({"info": {"features": out}}).encode()
 
 
-def column_to_numpy(table: pa.Table, key: str, ft: dict) -> np.ndarray:
-    """A frame-table column as a numpy array (N,) or (N, D) of the feature's dtype."""
+def column_to_numpy(table: pa.Table, key: str, ft: dict, where: str | Path | None = None) -> np.ndarray:
+    """A frame-table column as a numpy array (N,) or (N, D) of the feature's dtype. A null row, a
+    row of the wrong length or a non-numeric column is a DatasetError naming `where` (the file),
+    the column and, when the table's episode_index can say, the episodes."""
     col = table.column(key).combine_chunks()
     dtype = np.dtype(ft["dtype"])
     shape = list(ft["shape"])
+    prefix = f"{where}: " if where is not None else ""
+    if col.null_count:
+        raise DatasetError(f"{prefix}column {key!r} is null in {col.null_count} of {len(col)} rows"
+                           f"{_episodes_of_rows(table, col.is_null())}")
+    nested = pa.types.is_list(col.type) or pa.types.is_large_list(col.type) or pa.types.is_fixed_size_list(col.type)
+    base = col.type.value_type if nested else col.type
+    if not (pa.types.is_integer(base) or pa.types.is_floating(base) or pa.types.is_boolean(base)):
+        raise DatasetError(f"{prefix}column {key!r} has type {col.type}, expected {ft['dtype']}"
+                           + ("" if shape == [1] else " values in a list"))
     if shape == [1]:
-        if pa.types.is_list(col.type) or pa.types.is_fixed_size_list(col.type):
+        if nested:
             col = col.flatten()
-        return col.to_numpy(zero_copy_only=False).astype(dtype, copy=False)
-    if pa.types.is_fixed_size_list(col.type) or pa.types.is_list(col.type) or pa.types.is_large_list(col.type):
+            if len(col) != len(table):
+                raise DatasetError(f"{prefix}column {key!r}: expected one value per row, found {len(col)} in "
+                                   f"{len(table)} rows")
         if col.null_count:
-            raise DatasetError(f"column {key!r} has {col.null_count} null rows")
-        flat = col.flatten().to_numpy(zero_copy_only=False)
+            raise DatasetError(f"{prefix}column {key!r} holds {col.null_count} null values")
+        return col.to_numpy(zero_copy_only=False).astype(dtype, copy=False)
+    if nested:
+        flat = col.flatten()
+        if flat.null_count:
+            raise DatasetError(f"{prefix}column {key!r} holds {flat.null_count} null values")
+        flat = flat.to_numpy(zero_copy_only=False)
         n = len(col)
         if flat.size != n * shape[0]:
-            raise DatasetError(f"column {key!r}: expected {shape[0]} values per row, found {flat.size / max(n, 1):g}")
+            raise DatasetError(f"{prefix}column {key!r}: expected {shape[0]} values per row, found "
+                               f"{flat.size / max(n, 1):g}")
         return flat.reshape(n, shape[0]).astype(dtype, copy=False)  # (N, D)
-    raise DatasetError(f"column {key!r} has type {col.type}, expected a list of {ft['dtype']}")
+    raise DatasetError(f"{prefix}column {key!r} has type {col.type}, expected a list of {ft['dtype']}")
+
+
+def _episodes_of_rows(table: pa.Table, mask) -> str:
+    """' (episodes 0-2)' for the rows `mask` selects, when the table's episode_index column can say."""
+    if "episode_index" not in table.column_names:
+        return ""
+    ep = table.column("episode_index").combine_chunks()
+    if not pa.types.is_integer(ep.type):
+        return ""
+    mask = np.asarray(mask, dtype=bool) & ~np.asarray(ep.is_null(), dtype=bool)
+    if not mask.any():
+        return ""
+    found = np.asarray(ep.fill_null(-1).to_numpy(zero_copy_only=False))[mask]
+    return f" (episode{'s' if len(np.unique(found)) > 1 else ''} {ranges(found)})"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -191,19 +262,36 @@ def tasks_table(tasks: list[str]) -> pa.Table:
 
 
 def read_tasks(path: Path) -> list[str]:
+    """meta/tasks.parquet as a list (task_index -> task string). Null or non-integer task indices,
+    null or non-string task strings, and indices that are not 0..n-1 each once are a DatasetError
+    naming the file and column (a task silently lost here would be lost for good by the next
+    writer, which rewrites this file)."""
     table = read_parquet(path)
     names = table.column_names
     text_col = next((c for c in ("task", "__index_level_0__") if c in names), None)
     if text_col is None or "task_index" not in names:
         raise DatasetError(f"{path}: expected columns task_index and task (or a pandas index), found {names}")
-    idx = table.column("task_index").to_pylist()
-    text = table.column(text_col).to_pylist()
-    out = [""] * len(idx)
+    text_name = "task" if text_col == "task" else "task (the pandas index __index_level_0__)"
+    idx_col, text_arr = table.column("task_index"), table.column(text_col)
+    if not pa.types.is_integer(idx_col.type):
+        raise DatasetError(f"{path}: column 'task_index' has type {idx_col.type}, expected integers")
+    if not (pa.types.is_string(text_arr.type) or pa.types.is_large_string(text_arr.type)):
+        raise DatasetError(f"{path}: column {text_name} has type {text_arr.type}, expected strings")
+    for name, col in (("'task_index'", idx_col), (text_name, text_arr)):
+        if col.null_count:
+            rows = np.flatnonzero(np.asarray(col.is_null().to_numpy(zero_copy_only=False), dtype=bool))
+            raise DatasetError(f"{path}: column {name} is null in row{'s' if len(rows) > 1 else ''} {ranges(rows)} "
+                               f"(of {len(col)})")
+    idx = idx_col.to_pylist()
+    text = text_arr.to_pylist()
+    out: list[str | None] = [None] * len(idx)
     for i, t in zip(idx, text, strict=True):
         if not 0 <= i < len(idx):
-            raise DatasetError(f"{path}: task_index {i} out of range")
+            raise DatasetError(f"{path}: column 'task_index': task_index {i} out of range 0..{len(idx) - 1}")
+        if out[i] is not None:
+            raise DatasetError(f"{path}: column 'task_index': task_index {i} appears twice ({out[i]!r} and {t!r})")
         out[i] = t
-    return out
+    return out  # type: ignore[return-value]  (every slot filled: n distinct indices in 0..n-1)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -513,18 +601,140 @@ def read_episode_stats(root: str | Path, keys) -> list[dict[str, dict]]:
             for r in rows]
 
 
-def _read_episodes(root: Path, info: dict, stats: bool = False) -> list[dict]:
+# Episode-table columns every reader needs (integers), and those of each video view (LeRobot v3.0).
+EPISODE_INT_COLUMNS = ("episode_index", "length", "data/chunk_index", "data/file_index", "dataset_from_index",
+                       "dataset_to_index")
+VIDEO_LOCATION_COLUMNS = ("chunk_index", "file_index", "from_timestamp")
+
+
+def _is_list_of(typ: pa.DataType, pred) -> bool:
+    return (pa.types.is_list(typ) or pa.types.is_large_list(typ) or pa.types.is_fixed_size_list(typ)) \
+        and pred(typ.value_type)
+
+
+def _is_str(typ: pa.DataType) -> bool:
+    return pa.types.is_string(typ) or pa.types.is_large_string(typ)
+
+
+def episode_table_problems(table: pa.Table, video_keys=()) -> list[tuple[int | None, str, str]]:
+    """What is wrong with the columns of one meta/episodes parquet file, as (episode or None, column,
+    message): a required column missing, of the wrong type, or null in some rows; a non-finite video
+    timestamp. Checked before any row is read, so no reader meets a None or a string where it
+    expects a number. Optional columns (tasks, stages/*) are checked when present; a null
+    stages/names is an episode without stage marks."""
+    names = table.column_names
+    problems: list[tuple[int | None, str, str]] = []
+    ep_col = table.column("episode_index").combine_chunks() if "episode_index" in names else None
+    ep_ok = ep_col is not None and pa.types.is_integer(ep_col.type)
+
+    def episodes_of(mask: np.ndarray) -> tuple[int | None, str]:
+        """(the one episode, '') or (None, ' (episodes 0-2)' / ' (rows 3, 5)') for the rows in `mask`."""
+        rows = np.flatnonzero(mask)
+        if ep_ok:
+            null = np.asarray(ep_col.is_null().to_numpy(zero_copy_only=False), dtype=bool)
+            eps = np.asarray(ep_col.fill_null(-1).to_numpy(zero_copy_only=False))[rows[~null[rows]]]
+            if len(eps) == len(rows):
+                if len(np.unique(eps)) == 1:
+                    return int(eps[0]), ""
+                return None, f" (episodes {ranges(eps)})"
+        return None, f" (row{'s' if len(rows) > 1 else ''} {ranges(rows)} of {len(table)})"
+
+    def null_rows(key: str) -> None:
+        col = table.column(key).combine_chunks()
+        if col.null_count:
+            e, where = episodes_of(np.asarray(col.is_null().to_numpy(zero_copy_only=False), dtype=bool))
+            problems.append((e, key, f"is null{where}"))
+
+    required = list(EPISODE_INT_COLUMNS) + [f"videos/{k}/{c}" for k in video_keys for c in VIDEO_LOCATION_COLUMNS]
+    for key in required:
+        if key not in names:
+            if not key.startswith("videos/"):  # a view's missing location is named per episode where it is used
+                problems.append((None, key, "is missing"))
+            continue
+        typ = table.schema.field(key).type
+        timestamp = key.endswith("_timestamp")
+        if not (pa.types.is_integer(typ) or (timestamp and pa.types.is_floating(typ))):
+            problems.append((None, key, f"has type {typ}, expected {'a number' if timestamp else 'an integer'} "
+                                        "per episode"))
+            continue
+        null_rows(key)
+        if timestamp and pa.types.is_floating(typ):
+            vals = np.asarray(table.column(key).combine_chunks().fill_null(0.0).to_numpy(zero_copy_only=False))
+            bad = ~np.isfinite(vals)
+            if bad.any():
+                e, where = episodes_of(bad)
+                problems.append((e, key, f"is NaN/inf{where}"))
+    for key, pred in (("tasks", _is_str), ("stages/names", _is_str), ("stages/completed", pa.types.is_integer)):
+        if key not in names:
+            continue
+        typ = table.schema.field(key).type
+        if not _is_list_of(typ, pred):
+            problems.append((None, key, f"has type {typ}, expected a list of "
+                                        f"{'integers' if key == 'stages/completed' else 'strings'} per episode"))
+            continue
+        if key == "tasks":
+            null_rows(key)
+        flat = table.column(key).combine_chunks().flatten()
+        if flat.null_count:
+            problems.append((None, key, f"holds {flat.null_count} null list elements"))
+    if "stages/names" in names and not any(k == "stages/names" for _, k, _ in problems):
+        has_names = ~np.asarray(table.column("stages/names").combine_chunks().is_null().to_numpy(
+            zero_copy_only=False), dtype=bool)
+        if "stages/completed" not in names:
+            if has_names.any():
+                problems.append((None, "stages/completed", "is missing (stages/names has stage names)"))
+        elif not any(k == "stages/completed" for _, k, _ in problems):
+            done = np.asarray(table.column("stages/completed").combine_chunks().is_null().to_numpy(
+                zero_copy_only=False), dtype=bool)
+            if (has_names & done).any():
+                e, where = episodes_of(has_names & done)
+                problems.append((e, "stages/completed", f"is null where stages/names is not{where}"))
+    return problems
+
+
+def format_episode_problem(episode: int | None, column: str, message: str) -> str:
+    return (f"episode {episode}: " if episode is not None else "") + f"column {column!r} {message}"
+
+
+def _read_episodes(root: Path, info: dict, stats: bool = False,
+                   problems: list[tuple[Path, int | None, str, str]] | None = None) -> list[dict]:
+    """The episode table's rows, sorted, for the committed episodes. A damaged file (unreadable, or a
+    column missing, mistyped or null: `episode_table_problems`) is a DatasetError naming the file, the
+    episode where known and the column; given a `problems` list, every such problem of every file is
+    appended to it as (file, episode, column, message) instead, and the rows are [] if there were any
+    (validate reports them all)."""
     files = sorted((root / EPISODES_DIR).glob("chunk-*/file-*.parquet"))
+    feats = info.get("features") if isinstance(info.get("features"), dict) else {}
+    video_keys = [k for k, ft in feats.items() if isinstance(ft, dict) and ft.get("dtype") == "video"]
     rows: list[dict] = []
+    damaged = False
     for path in files:
-        table = read_parquet(path)
+        try:
+            table = read_parquet(path)
+        except DatasetError as exc:
+            if problems is None:
+                raise
+            problems.append((path, None, "", str(exc).removeprefix(f"{path}: ")))
+            damaged = True
+            continue
+        found = episode_table_problems(table, video_keys)
+        if found:
+            damaged = True
+            if problems is None:
+                more = f" (and {len(found) - 1} more problems; `omega0 data validate` lists them)" if len(found) > 1 \
+                    else ""
+                raise DatasetError(f"{path}: {format_episode_problem(*found[0])}{more}")
+            problems.extend((path, *p) for p in found)
+            continue
         keep = [c for c in table.column_names if stats or not c.startswith("stats/")]
         rows.extend(table.select(keep).to_pylist())
+    if damaged:
+        return []
     total = int(info["total_episodes"])
-    rows = [r for r in rows if int(r["episode_index"]) < total]  # rows past the commit point: partial
-    rows.sort(key=lambda r: int(r["episode_index"]))
-    if [int(r["episode_index"]) for r in rows] != list(range(total)):
-        found = [int(r["episode_index"]) for r in rows]
+    rows = [r for r in rows if r["episode_index"] < total]  # rows past the commit point: partial
+    rows.sort(key=lambda r: r["episode_index"])
+    if [r["episode_index"] for r in rows] != list(range(total)):
+        found = [r["episode_index"] for r in rows]
         raise DatasetError(f"{root / EPISODES_DIR}: info.json lists {total} episodes but the episode table has "
                            f"{found[:20]}")
     for r in rows:

@@ -9,6 +9,9 @@ Also: each stored column's type is the dtype info.json declares (a float16 or in
 float32 is an error, not a silent cast); every value is finite and within +-`MAX_ABS_VALUE` (a latent
 of 1e38 is corruption: its square overflows the statistics); timestamps are finite; and
 meta/stats.json, when present, is an object whose statistics are finite lists of the features' sizes.
+Damaged tables are reported, never raised: an unreadable parquet file (also a column name or string
+that is not UTF-8), a required episode-table column missing, mistyped or null (named by file, episode
+where known, and column), a null or duplicated task index, null rows in a frame-table column.
 Paths built from info.json's `data_path`/`video_path` must stay inside the dataset root.
 Videos are decoded in part by default: `SAMPLED_GROUPS` evenly spaced keyframe groups per file
 (a corrupt packet outside them is missed; `decode=True`, `--decode`, decodes every frame).
@@ -35,6 +38,7 @@ from omega0.data.format import (
     _read_episodes,
     _resolve_embodiment,
     info_problems,
+    ranges,
     read_json,
     read_parquet,
     read_tasks,
@@ -115,39 +119,55 @@ class ValidationReport:
         return "\n".join(lines)
 
 
-def _ranges(frames: np.ndarray, limit: int = 20) -> str:
-    """Compact frame list: [1,2,3,7] -> '1-3, 7'."""
-    frames = np.unique(np.asarray(frames, dtype=np.int64))
-    parts, start, prev = [], None, None
-    for f in frames.tolist():
-        if start is None:
-            start = prev = f
-        elif f == prev + 1:
-            prev = f
-        else:
-            parts.append(f"{start}" if start == prev else f"{start}-{prev}")
-            start = prev = f
-    if start is not None:
-        parts.append(f"{start}" if start == prev else f"{start}-{prev}")
-    if len(parts) > limit:
-        parts = parts[:limit] + [f"... ({len(parts) - limit} more ranges)"]
-    return ", ".join(parts)
+_ranges = ranges  # compact frame list: [1,2,3,7] -> '1-3, 7'
+
+
+def _rel(path: Path, root: Path) -> str:
+    try:
+        return str(path.relative_to(root))
+    except ValueError:
+        return str(path)
+
+
+def _report_nulls(null: np.ndarray, key: str, rep: ValidationReport, rel: str, ep_of_row: np.ndarray,
+                  fr_of_row: np.ndarray | None, message: str = "null") -> None:
+    """One error per episode with null rows in column `key` (its frames, where frame_index says);
+    rows whose episode_index is itself null (-1 in `ep_of_row`) are reported once without an episode."""
+    for e in np.unique(ep_of_row[null]):
+        sel = null & (ep_of_row == e)
+        frames = fr_of_row[sel] if fr_of_row is not None else np.zeros(0, np.int64)
+        frames = frames[frames >= 0]
+        rep.error(message if e >= 0 else f"{message} ({int(sel.sum())} rows of no episode)", file=rel, field=key,
+                  episode=int(e) if e >= 0 else None, frames=_ranges(frames) if len(frames) else None)
 
 
 def _vector_column(table: pa.Table, key: str, dim: int, rep: ValidationReport, rel: str, ep_of_row, fr_of_row):
-    """(N, dim) float64 array of a list column, with NaN rows where the row is malformed."""
+    """(N, dim) float64 array of a list column, with NaN rows where the row is malformed or null (and
+    then also the mask of those rows); None when the column cannot be read as vectors."""
     col = table.column(key).combine_chunks()
     n = len(col)
+    nested = pa.types.is_fixed_size_list(col.type) or pa.types.is_list(col.type) or pa.types.is_large_list(col.type)
+    if nested and not (pa.types.is_floating(col.type.value_type) or pa.types.is_integer(col.type.value_type)):
+        rep.error(f"has type {col.type}, expected a list of floats", file=rel, field=key)
+        return None
+    null = np.asarray(col.is_null().to_numpy(zero_copy_only=False), dtype=bool)
+    _report_nulls(null, key, rep, rel, ep_of_row, fr_of_row, "null (no values)")
     if pa.types.is_fixed_size_list(col.type):
         if col.type.list_size != dim:
             rep.error(f"has {col.type.list_size} values per frame, expected {dim}", file=rel, field=key)
             return None
-        flat = col.flatten().to_numpy(zero_copy_only=False).astype(np.float64)
-        return flat.reshape(n, dim)
+        if not null.any():
+            flat = col.flatten().to_numpy(zero_copy_only=False).astype(np.float64)
+            return flat.reshape(n, dim)
+        out = np.full((n, dim), np.nan)
+        ok_rows = np.flatnonzero(~null)
+        if len(ok_rows):
+            vals = col.take(pa.array(ok_rows)).flatten().to_numpy(zero_copy_only=False).astype(np.float64)
+            out[ok_rows] = vals.reshape(len(ok_rows), dim)
+        return out, null
     if pa.types.is_list(col.type) or pa.types.is_large_list(col.type):
-        # null row -> -1
-        lengths = pc.fill_null(col.value_lengths(), -1).to_numpy(zero_copy_only=False).astype(np.int64)
-        bad = lengths != dim
+        lengths = pc.fill_null(col.value_lengths(), dim).to_numpy(zero_copy_only=False).astype(np.int64)
+        bad = lengths != dim  # a null row is reported above
         if bad.any():
             for e in np.unique(ep_of_row[bad]):
                 sel = bad & (ep_of_row == e)
@@ -155,11 +175,11 @@ def _vector_column(table: pa.Table, key: str, dim: int, rep: ValidationReport, r
                 rep.error(f"has {got} values per frame, expected {dim}", file=rel, episode=int(e),
                           frames=_ranges(fr_of_row[sel]), field=key)
         out = np.full((n, dim), np.nan)
-        ok_rows = np.flatnonzero(~bad)
+        ok_rows = np.flatnonzero(~bad & ~null)
         if len(ok_rows):
             vals = col.take(pa.array(ok_rows)).flatten().to_numpy(zero_copy_only=False).astype(np.float64)
             out[ok_rows] = vals.reshape(len(ok_rows), dim)
-        return out, bad
+        return out, bad | null
     rep.error(f"has type {col.type}, expected a list of floats", file=rel, field=key)
     return None
 
@@ -199,20 +219,27 @@ def validate_dataset(
         rep.warn("no meta/stats.json (run `omega0 data stats`)", file=STATS_PATH)
     # ---- tables
     tasks: list[str] = []
+    tasks_read = False
     try:
         tasks = read_tasks(root / TASKS_PATH)
+        tasks_read = True
     except (DatasetError, FileNotFoundError) as exc:
-        rep.error(str(exc), file=TASKS_PATH)
+        rep.error(str(exc).removeprefix(f"{root / TASKS_PATH}: "), file=TASKS_PATH)
+    damaged: list[tuple[Path, int | None, str, str]] = []
     try:
-        episodes = _read_episodes(root, info)
+        episodes = _read_episodes(root, info, problems=damaged)
     except DatasetError as exc:
         rep.error(str(exc), file=EPISODES_DIR)
+        return rep
+    for path, e, column, message in damaged:
+        rep.error(message, file=_rel(path, root), episode=e, field=column or None)
+    if damaged:  # the frames cannot be matched to episodes; what was found so far is reported
         return rep
     n_tasks = int(info.get("total_tasks", len(tasks)))
     if len(tasks) > n_tasks and (root / PENDING_PATH).exists():
         rep.warn(f"{len(tasks) - n_tasks} task(s) added by the unfinished episode (ignored)", file=TASKS_PATH)
         tasks = tasks[:n_tasks]
-    elif len(tasks) != n_tasks:
+    elif tasks_read and len(tasks) != n_tasks:
         rep.error(f"info.json total_tasks is {info.get('total_tasks')} but tasks.parquet has {len(tasks)}",
                   file=TASKS_PATH)
     expect_from = 0
@@ -274,18 +301,29 @@ def _check_frames(meta: DatasetMeta, rep: ValidationReport) -> None:
         if missing:
             rep.error(f"columns {missing} missing", file=rel)
             continue
-        ep_of_row = table.column("episode_index").to_numpy(zero_copy_only=False).astype(np.int64)
-        fr_of_row = table.column("frame_index").to_numpy(zero_copy_only=False).astype(np.int64)
-        ts = table.column("timestamp").to_numpy(zero_copy_only=False).astype(np.float64)
-        idx = table.column("index").to_numpy(zero_copy_only=False).astype(np.int64)
-        task_idx = table.column("task_index").to_numpy(zero_copy_only=False).astype(np.int64)
-        committed = ep_of_row < total
-        if (~committed).any():
-            rep.warn(f"{int((~committed).sum())} rows of uncommitted episodes "
-                     f"{sorted(set(ep_of_row[~committed].tolist()))} (ignored)", file=rel)
+        scalars = {key: _scalar_column(table, key, rep, rel) for key in INDEX_COLUMNS}
+        if any(v is None for v in scalars.values()):
+            continue  # not numbers: reported, and the rows cannot be matched to episodes
+        ep_f, fr_f = scalars["episode_index"], scalars["frame_index"]
+        null = {key: np.asarray(table.column(key).combine_chunks().is_null().to_numpy(zero_copy_only=False), dtype=bool)
+                for key in INDEX_COLUMNS}
+        known = np.isfinite(ep_f) & (np.abs(ep_f) < 2**62)  # (beyond: no int64 for it)
+        ep_of_row = np.where(known, ep_f, -1).astype(np.int64)  # -1: a row no episode can claim
+        fr_of_row = np.where(np.isfinite(fr_f) & (np.abs(fr_f) < 2**62), fr_f, -1).astype(np.int64)
+        if null["episode_index"].any():
+            rows = np.flatnonzero(null["episode_index"])
+            rep.error(f"null in row{'s' if len(rows) > 1 else ''} {_ranges(rows)} of {len(table)} (rows of no "
+                      "episode)", file=rel, field="episode_index")
+        for key in ("frame_index", "timestamp", "index", "task_index"):
+            _report_nulls(null[key], key, rep, rel, ep_of_row, None if key == "frame_index" else fr_of_row)
+        ts, idx, task_idx = scalars["timestamp"], scalars["index"], scalars["task_index"]
+        committed = known & (ep_of_row < total)
+        if (known & ~committed).any():
+            rep.warn(f"{int((known & ~committed).sum())} rows of uncommitted episodes "
+                     f"{sorted(set(ep_of_row[known & ~committed].tolist()))} (ignored)", file=rel)
         for key in [*dims, "timestamp", "frame_index", "episode_index", "index", "task_index"]:
             _check_column_type(table, key, feats.get(key), rep, rel)
-        bad_ts = ~np.isfinite(ts) & committed
+        bad_ts = ~np.isfinite(ts) & committed & ~null["timestamp"]
         for e in np.unique(ep_of_row[bad_ts]):
             sel = bad_ts & (ep_of_row == e)
             rep.error("NaN/inf timestamp", file=rel, episode=int(e), frames=_ranges(fr_of_row[sel]), field="timestamp")
@@ -337,27 +375,47 @@ def _check_frames(meta: DatasetMeta, rep: ValidationReport) -> None:
                 wrong = np.flatnonzero(fr != np.arange(len(fr)))
                 rep.error(f"frame_index is not 0..{len(fr) - 1} in order", file=rel, episode=e,
                           frames=_ranges(fr[wrong]), field="frame_index")
-            if not np.array_equal(idx[order], int(ep["dataset_from_index"]) + np.arange(len(order))):
+            if not null["index"][order].any() and not np.array_equal(
+                    idx[order], int(ep["dataset_from_index"]) + np.arange(len(order))):
                 rep.error("index does not run from dataset_from_index by one", file=rel, episode=e, field="index")
-            t = ts[order]
-            dt = np.diff(t)
-            back = np.flatnonzero(dt <= 0)
-            if len(back):
-                rep.error("timestamps not increasing", file=rel, episode=e, frames=_ranges(fr[back + 1]),
-                          field="timestamp")
-            gap = np.flatnonzero(np.abs(dt - 1.0 / meta.fps) > TIMESTAMP_TOLERANCE_S)
-            gap = np.setdiff1d(gap, back)
-            if len(gap):
-                j = gap[0]
-                rep.error(f"timestamp step is not 1/fps = {1 / meta.fps:.5f} s (first: {t[j]:.5f} -> {t[j + 1]:.5f} s)",
-                          file=rel, episode=e, frames=_ranges(fr[gap + 1]), field="timestamp")
-            if abs(t[0]) > TIMESTAMP_TOLERANCE_S:
-                rep.error(f"first timestamp is {t[0]:.5f} s, expected 0", file=rel, episode=e, frames="0",
-                          field="timestamp")
+            if not null["timestamp"][order].any():  # (null timestamps are reported above)
+                _check_timestamps(ts[order], fr, meta.fps, rep, rel, e)
             bad_task = (task_idx[order] < 0) | (task_idx[order] >= max(len(meta.tasks), 1))
             if meta.tasks and bad_task.any():
                 rep.error(f"task_index outside 0..{len(meta.tasks) - 1}", file=rel, episode=e,
                           frames=_ranges(fr[bad_task]), field="task_index")
+
+
+def _check_timestamps(t: np.ndarray, fr: np.ndarray, fps: float, rep: ValidationReport, rel: str, e: int) -> None:
+    """One episode's timestamps `t` (in frame order `fr`): from 0, increasing, one step 1/fps apart."""
+    dt = np.diff(t)
+    back = np.flatnonzero(dt <= 0)
+    if len(back):
+        rep.error("timestamps not increasing", file=rel, episode=e, frames=_ranges(fr[back + 1]), field="timestamp")
+    gap = np.flatnonzero(np.abs(dt - 1.0 / fps) > TIMESTAMP_TOLERANCE_S)
+    gap = np.setdiff1d(gap, back)
+    if len(gap):
+        j = gap[0]
+        rep.error(f"timestamp step is not 1/fps = {1 / fps:.5f} s (first: {t[j]:.5f} -> {t[j + 1]:.5f} s)",
+                  file=rel, episode=e, frames=_ranges(fr[gap + 1]), field="timestamp")
+    if abs(t[0]) > TIMESTAMP_TOLERANCE_S:
+        rep.error(f"first timestamp is {t[0]:.5f} s, expected 0", file=rel, episode=e, frames="0", field="timestamp")
+
+
+INDEX_COLUMNS = ("episode_index", "frame_index", "timestamp", "index", "task_index")
+
+
+def _scalar_column(table: pa.Table, key: str, rep: ValidationReport, rel: str) -> np.ndarray | None:
+    """A frame-table index column as float64, NaN where a row is null; None (reported) when it does not
+    hold numbers (a column declared with another numeric dtype is reported by `_check_column_type`)."""
+    col = table.column(key).combine_chunks()
+    if not (pa.types.is_integer(col.type) or pa.types.is_floating(col.type)):
+        try:
+            col = pc.cast(col, pa.float64())
+        except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
+            rep.error(f"has type {col.type} whose values are not numbers", file=rel, field=key)
+            return None
+    return np.asarray(col.cast(pa.float64()).fill_null(np.nan).to_numpy(zero_copy_only=False), dtype=np.float64)
 
 
 def _check_column_type(table: pa.Table, key: str, ft: dict | None, rep: ValidationReport, rel: str) -> None:
