@@ -9,7 +9,7 @@ Every step is an `omega0` command, printed before it runs (the same commands wor
     DART noise on the executed latent (`omega0 sim collect --action-noise 0.08`): pick_and_place
     60 attempts at seeds 20000.. and 120 more at seeds 22000.. with the grasp stance jittered by
     ±12 cm (`--stance-jitter 0.12`); four other tasks 60 attempts each at seeds 30000..;
-    retrieve_from_fridge 30 at seeds 31000.. with noise 0.03 and 30 noiseless at seeds 32000..;
+    retrieve_from_fridge 24 at seeds 31000.. with noise 0.03 and 24 noiseless at seeds 32000..;
  2. pretrain the sim preset's V-JEPA encoder on their ego images (`omega0 train vision`), or,
     with --vision DIR (e.g. the shipped src/omega0/sim/assets/vision), use that encoder;
  3. build the frozen-feature caches (`omega0 cache build`: V-JEPA, T5, streamed Wan);
@@ -54,8 +54,8 @@ DATA = (("pick_and_place", "pick_and_place", 60, 20_000, 0.0, 0.08),
         ("put_apple_and_close_drawer", "put_apple_and_close_drawer", 60, 30_000, 0.0, 0.08),
         ("put_clothes_into_bucket", "put_clothes_into_bucket", 60, 30_000, 0.0, 0.08),
         ("mop_floor", "mop_floor", 60, 30_000, 0.0, 0.08),
-        ("retrieve_from_fridge", "retrieve_from_fridge", 30, 31_000, 0.0, 0.03),
-        ("retrieve_from_fridge_clean", "retrieve_from_fridge", 30, 32_000, 0.0, 0.0))
+        ("retrieve_from_fridge", "retrieve_from_fridge", 24, 31_000, 0.0, 0.03),
+        ("retrieve_from_fridge_clean", "retrieve_from_fridge", 24, 32_000, 0.0, 0.0))
 ACTION_NOISE = 0.08  # DART: noise on the executed latent, the clean corrective latent recorded (the DAgger round)
 # pick_and_place is the main table's task and its data the most varied (jittered stances, DAgger rounds);
 # the single-task recipe on it beat the first multi-task one, which gave it a third of the batches.
