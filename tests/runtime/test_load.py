@@ -15,8 +15,11 @@ CPU it spends making its traffic (masking megabytes per frame) would be another 
 2-core machine it would otherwise be measured as the server's slowness. HOSTILE_FRAMES=0,3 (indices
 into its rotation) narrows the attack when looking into a regression.
 
-That latency ratio is opt-in (OMEGA0_TIMING_TESTS=1): beside a training run on a 2-core machine it
-measured 2.2x. The property it stands for, one client cannot starve the others, is checked in CI by
+That latency ratio with the stand-in policy is opt-in (OMEGA0_TIMING_TESTS=1): beside a training run on
+a 2-core machine it measured 2.2x. The same bound runs in CI with every honest call timed by a 20 ms sleep
+(`test_a_hostile_client_does_not_double_the_p99_latency_of_sleep_timed_calls`, 5 + 5 blocks): a busy
+machine does not lengthen a sleep, so what it measures is the server's own delay of honest requests while
+it refuses the hostile frames (1.04-1.17x beside a training run). The property it stands for, one client cannot starve the others, is checked in CI by
 `test_a_pipelining_hostile_client_gets_one_turn_at_a_time`, without depending on CPU load: the
 policy's inference time is a sleep proportional to steps x batch (so a loaded machine adds only
 scheduling noise of milliseconds), the hostile client pipelines many maximal requests on one
@@ -52,7 +55,7 @@ BLOCKS = 6  # of each kind, alternating
 REQUESTS = 100  # per honest client and block
 HONEST = 2
 
-HOSTILE = r"""
+HOSTILE_SCRIPT = r"""
 import os, sys, threading
 from websockets.sync.client import connect
 
@@ -108,14 +111,14 @@ print(sent, replies, flush=True)
 """
 
 
-def _block(url: str, t0: int) -> list[float]:
-    """Latencies (ms) of REQUESTS "infer" calls from each of HONEST clients running at once."""
+def _block(url: str, t0: int, requests: int) -> list[float]:
+    """Latencies (ms) of `requests` "infer" calls from each of HONEST clients running at once."""
     out: list[list[float]] = [[] for _ in range(HONEST)]
 
     def run(k: int) -> None:
         with PolicyClient(url) as c:
             c.infer(observation(t0))  # warm
-            for i in range(REQUESTS):
+            for i in range(requests):
                 start = time.perf_counter()
                 c.infer(observation(t0 + i))
                 out[k].append(1e3 * (time.perf_counter() - start))
@@ -125,30 +128,26 @@ def _block(url: str, t0: int) -> list[float]:
         th.start()
     for th in threads:
         th.join(60)
-    assert all(len(o) == REQUESTS for o in out), "an honest client did not finish"
+    assert all(len(o) == requests for o in out), "an honest client did not finish"
     return [x for o in out for x in o]
 
 
-@pytest.mark.skipif(not os.environ.get("OMEGA0_TIMING_TESTS"),
-                    reason="a latency ratio: meaningful on an idle machine only (OMEGA0_TIMING_TESTS=1); beside "
-                           "training jobs it measured 2.2x")
-def test_a_hostile_client_does_not_double_the_honest_clients_p99_latency():
-    policy = ScriptedPolicy(norm_stats=make_real_norm_stats())
+def _p99_with_and_without_the_hostile_client(policy, blocks: int, requests: int) -> None:
     with PolicyServer(policy, ServerConfig(port=0, max_message_bytes=MAX_BYTES)) as srv:
-        hostile = subprocess.Popen([sys.executable, "-c", HOSTILE, srv.url, str(MAX_BYTES), *(
+        hostile = subprocess.Popen([sys.executable, "-c", HOSTILE_SCRIPT, srv.url, str(MAX_BYTES), *(
             [os.environ["HOSTILE_FRAMES"]] if "HOSTILE_FRAMES" in os.environ else [])],
                                    stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
                                    preexec_fn=lambda: os.nice(19))
         try:
             p99 = {"unloaded": [], "loaded": []}
             errors_before = srv.errors
-            for b in range(2 * BLOCKS):
+            for b in range(2 * blocks):
                 kind = "loaded" if b % 2 else "unloaded"
                 hostile.stdin.write("on\n" if kind == "loaded" else "off\n")
                 hostile.stdin.flush()
                 if kind == "loaded":
                     time.sleep(0.3)  # let the attack get going
-                lat = _block(srv.url, 1000 * b)
+                lat = _block(srv.url, 1000 * b, requests)
                 p99[kind].append(float(np.percentile(lat, 99)))
             hostile.stdin.write("quit\n")
             hostile.stdin.flush()
@@ -165,9 +164,35 @@ def test_a_hostile_client_does_not_double_the_honest_clients_p99_latency():
           f"{[round(x, 2) for x in p99['loaded']]}; medians {unloaded:.2f} / {loaded:.2f} ms "
           f"({loaded / unloaded:.2f}x); hostile sent {sent} frames, {replies} answered, "
           f"server errors +{srv.errors - errors_before}")
-    assert sent >= 2 * BLOCKS, "the hostile client barely ran; the test measured nothing"
-    assert srv.errors - errors_before >= BLOCKS, "the hostile frames were not refused"
+    assert sent >= 2 * blocks, "the hostile client barely ran; the test measured nothing"
+    assert srv.errors - errors_before >= blocks, "the hostile frames were not refused"
     assert loaded <= 2 * unloaded, (p99, sent)
+
+
+@pytest.mark.skipif(not os.environ.get("OMEGA0_TIMING_TESTS"),
+                    reason="a latency ratio: meaningful on an idle machine only (OMEGA0_TIMING_TESTS=1); beside "
+                           "training jobs it measured 2.2x")
+def test_a_hostile_client_does_not_double_the_honest_clients_p99_latency():
+    _p99_with_and_without_the_hostile_client(ScriptedPolicy(norm_stats=make_real_norm_stats()), BLOCKS, REQUESTS)
+
+
+class FixedSleepPolicy(ScriptedPolicy):
+    """The stand-in policy, each call also sleeping CALL_S: an honest call's latency is then mostly a
+    sleep, which a busy machine does not lengthen, and what is left to measure is the server's own
+    delay of honest requests while it refuses the hostile frames."""
+
+    CALL_S = 0.02
+
+    def sample_actions(self, *args, **kwargs):
+        time.sleep(self.CALL_S)
+        return super().sample_actions(*args, **kwargs)
+
+
+@pytest.mark.slow
+def test_a_hostile_client_does_not_double_the_p99_latency_of_sleep_timed_calls():
+    """The issue's bound (p99 with the hostile client within 2x of the p99 without), in CI: the same
+    hostile process and honest clients, fewer blocks, the calls timed by a sleep."""
+    _p99_with_and_without_the_hostile_client(FixedSleepPolicy(norm_stats=make_real_norm_stats()), 5, 25)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -175,7 +200,7 @@ def test_a_hostile_client_does_not_double_the_honest_clients_p99_latency():
 
 STEP_S = 0.012  # inference time per denoising step and observation (a sleep)
 MAX_STEPS, MAX_BATCH, MAX_REQUEST_STEPS = 16, 4, 32
-HOSTILE = (MAX_REQUEST_STEPS // MAX_BATCH, MAX_BATCH)  # (steps, batch) of a maximal hostile request: 8 x 4
+HOSTILE_REQUEST = (MAX_REQUEST_STEPS // MAX_BATCH, MAX_BATCH)  # (steps, batch) of a maximal hostile request: 8 x 4
 OVER_CAPS = [(MAX_STEPS, MAX_BATCH), (MAX_STEPS + 1, 1)]  # steps x batch over the request cap; steps over its cap
 HOSTILE_S = STEP_S * MAX_REQUEST_STEPS  # one capped hostile call: 0.384 s (a stall of the honest request's
 # decoding longer than this could let a second hostile call in first: on a loaded machine they are milliseconds)
@@ -225,7 +250,7 @@ def _pipelining_hostile(url: str, stop: threading.Event, replies: dict) -> None:
 
         def send() -> None:
             i = next(ids)
-            ws.send(_hostile_infer(i, *(OVER_CAPS[i // 4 % 2] if i % 4 == 1 else HOSTILE)))  # 1, 5: over caps
+            ws.send(_hostile_infer(i, *(OVER_CAPS[i // 4 % 2] if i % 4 == 1 else HOSTILE_REQUEST)))  # 1, 5: over caps
 
         for _ in range(PIPELINE):
             send()
