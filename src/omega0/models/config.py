@@ -18,7 +18,6 @@ Top-level fields are the ablation switches and the ones the trainer overrides
 from __future__ import annotations
 
 import dataclasses
-import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -31,6 +30,7 @@ from omega0.models.image_encoders import VJEPAConfig, WanConfig
 from omega0.models.predictor import PredictorConfig
 from omega0.models.prefix_adapter import VLMPrefixConfig
 from omega0.models.text_encoder import T5Config
+from omega0.overrides import from_dict
 from omega0.registry import lookup
 
 VIEW_MODES = ("ego", "omni")
@@ -122,7 +122,7 @@ class Omega0Config:
 
     @classmethod
     def from_dict(cls, data: dict) -> Omega0Config:
-        return _from_dict(cls, data, "Omega0Config")
+        return from_dict(cls, data, "Omega0Config")
 
     def replace(self, **overrides) -> Omega0Config:
         """dataclasses.replace that also accepts dotted nested keys ('dit.depth': 2)."""
@@ -150,31 +150,6 @@ def split_dotted(overrides: Mapping[str, object]) -> tuple[dict, dict[str, dict]
             head, rest = k.split(".", 1)
             nested.setdefault(head, {})[rest] = v
     return flat, nested
-
-
-def _from_dict(tp, data, where: str):
-    if not isinstance(data, dict):
-        raise ValueError(f"{where}: expected an object, got {type(data).__name__}")
-    hints = typing.get_type_hints(tp)
-    names = {f.name for f in dataclasses.fields(tp)}
-    unknown = set(data) - names
-    if unknown:
-        raise ValueError(f"{where}: unknown fields {sorted(unknown)}")
-    kw = {}
-    for name, value in data.items():
-        kw[name] = _coerce(hints[name], value, f"{where}.{name}")
-    return tp(**kw)
-
-
-def _coerce(tp, value, where: str):
-    if dataclasses.is_dataclass(tp):
-        return _from_dict(tp, value, where)
-    origin = typing.get_origin(tp)
-    if origin is tuple:
-        args = typing.get_args(tp)
-        inner = args[0] if args else typing.Any
-        return tuple(_coerce(inner, v, where) for v in value)
-    return value
 
 
 def _tiny() -> Omega0Config:

@@ -39,7 +39,8 @@ from omega0.data.normalize import NormStats
 from omega0.embodiment import EMBODIMENTS, check_norm_stats, get_embodiment
 from omega0.fileio import atomic_write, atomic_write_json
 from omega0.models.checkpoint_dir import CONFIG, NORM_STATS, WEIGHTS, CheckpointError, read_checkpoint_config
-from omega0.models.config import _from_dict, split_dotted
+from omega0.models.config import split_dotted
+from omega0.overrides import from_dict
 
 FORMAT = "omega0-baseline"
 FORMAT_VERSION = 1
@@ -81,7 +82,7 @@ def _down(n: int, k: int, s: int, p: int) -> int:
 
 def config_from_dict(tp, data: dict, where: str):
     """A frozen config dataclass from its to_dict() form (nested dataclasses and tuples)."""
-    return _from_dict(tp, data, where)
+    return from_dict(tp, data, where)
 
 
 def replace_config(cfg, overrides: Mapping[str, object]):
