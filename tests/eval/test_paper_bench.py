@@ -163,7 +163,7 @@ def test_full_scale_omega0_rows_sample_at_temperature_zero():
     bench = Bench("main", ("pick_and_place",), "unused", SCALES["full"])
     ego, act = (row_config(bench, r, ["/data"]) for r in (TABLES["main"][2], TABLES["main"][0]))
     assert model_config(ego).diffusion.sample_noise_scale == 0.0 and ego.steps == 20_000 and act.lr == 1e-3
-    assert not any("sample_noise_scale" in kv for kv in act.model_overrides)
+    assert not any("sample_noise_scale" in key for key, _ in act.model_overrides)
 
 
 def test_wilson_interval():

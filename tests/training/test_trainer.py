@@ -94,7 +94,7 @@ def test_configs_and_overrides():
                                             "observation.images.exo", "init_from=none", "model.horizon=16"])
     assert cfg.lr == 3e-4 and cfg.steps == 7 and cfg.ema is False and cfg.init_from is None
     assert cfg.views == ("observation.images.ego", "observation.images.exo")
-    assert cfg.model_overrides == ("horizon=16",)
+    assert cfg.model_overrides == (("horizon", 16),)
     with pytest.raises(ValueError, match="did you mean 'batch_size'"):
         resolve_config("tiny", "stage2", ["batchsize=3"])
     with pytest.raises(KeyError, match="did you mean 'tiny'"):

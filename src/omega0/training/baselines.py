@@ -25,7 +25,7 @@ import torch
 
 from omega0.models.baselines import get_baseline_config, load_baseline, make_baseline
 from omega0.models.diagnostics import sampled_action_mse
-from omega0.training.config import TrainConfig, with_model_overrides
+from omega0.training.config import TrainConfig
 from omega0.training.data import build_mixture, collate, merged_norm_stats
 from omega0.training.trainer import Recipe
 
@@ -35,7 +35,7 @@ log = logging.getLogger(__name__)
 def baseline_model_config(cfg: TrainConfig, base=None):
     """The baseline's config: preset `cfg.model` (or `base`) + `model.*` overrides."""
     mc = base if base is not None else get_baseline_config(cfg.policy, cfg.model)
-    return with_model_overrides(mc, cfg.model_overrides)
+    return mc.replace(**dict(cfg.model_overrides)) if cfg.model_overrides else mc
 
 
 def build_baseline(cfg: TrainConfig, norm_stats):

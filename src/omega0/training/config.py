@@ -2,7 +2,9 @@
 
 A preset ("tiny", "sim", "full") is looked up by name for a stage ("stage1", "stage2",
 "stage3"); any field can then be overridden with `key=value` strings (from the command line).
-Keys prefixed `model.` override fields of the model's own config (`omega0.models.get_config`).
+Keys prefixed `model.` override fields of the model's own config (`omega0.models.get_config`, a
+baseline's or Stage 1's action VLM's): each value is typed against its field once, by
+`omega0.overrides.parse_overrides`, and kept typed in `model_overrides` up to the model.
 
 What each stage trains and keeps frozen is declared once, in `STAGES`, as the paper says:
 
@@ -18,11 +20,18 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
-import types
+import logging
 import typing
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 from omega0.data.keys import VIEW_KEYS
+from omega0.models.baselines import ACTConfig, DPConfig
+from omega0.models.config import Omega0Config
+from omega0.models.vlm_config import ActionVLMConfig
+from omega0.overrides import OverrideError, parse_overrides, split_override
+
+log = logging.getLogger(__name__)
 
 STAGE_NAMES = ("stage1", "stage2", "stage3")
 # What stages 2-3 train: the ω-0 policy, or a baseline (omega0.models.baselines) from scratch.
@@ -132,7 +141,9 @@ class TrainConfig:
     # at batch 32: pays from a few hundred steps. Off by default (benchmarks/training.py --compile).
     compile: bool = False
     tensorboard: bool = True
-    model_overrides: tuple[str, ...] = ()  # "key=value" for the model's config (from model.key=value)
+    # The model config's fields set by model.KEY=VALUE: ((key, typed value), ...), e.g. (("dit.depth", 4),);
+    # built from KEY=VALUE strings or a {key: value} mapping too (typed_model_overrides).
+    model_overrides: tuple[tuple[str, typing.Any], ...] = ()
 
     def __post_init__(self) -> None:
         errors = []
@@ -162,6 +173,8 @@ class TrainConfig:
             errors.append("grad_clip, lambda_video and weight_decay must be >= 0")
         if errors:
             raise ValueError("invalid TrainConfig: " + "; ".join(errors))
+        typed = typed_model_overrides(self.model_overrides, self.stage, self.policy)
+        object.__setattr__(self, "model_overrides", typed)
 
     def _data_errors(self) -> list[str]:
         """What is wrong with the dataset weights (one per dataset, >= 0, a positive sum)."""
@@ -181,16 +194,19 @@ class TrainConfig:
         return STAGES[self.stage]
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        """JSON-ready; `model_overrides` as a {key: value} object (TrainConfig.from_dict reads it back)."""
+        return {**dataclasses.asdict(self), "model_overrides": dict(self.model_overrides)}
 
     @classmethod
     def from_dict(cls, d: dict) -> TrainConfig:
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"unknown TrainConfig fields {unknown}")
-        kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
-        return cls(**kw)
+        """A stored train_config: every field coerced to its type (omega0.overrides). `model_overrides`
+        is the {key: value} object stored now or the ["key=value", ...] list stored before."""
+        d = dict(d)
+        given = d.pop("model_overrides", ())
+        if d.get("stage") == "stage1" and given and not isinstance(given, Mapping):
+            log.warning("stage1 train_config: model_overrides %s were not applied when it trained; dropped", given)
+            given = ()
+        return cls(**parse_overrides(d, cls), model_overrides=given)
 
 
 # --------------------------------------------------------------------------- presets
@@ -225,13 +241,16 @@ CONFIG_NAMES = tuple(_BASE)
 
 def get_train_config(name: str, stage: str = "stage3") -> TrainConfig:
     """The preset `name` for `stage`; unknown names raise with the closest match."""
+    return TrainConfig(**_preset(name, stage))
+
+
+def _preset(name: str, stage: str) -> dict:
     if name not in _BASE:
         raise KeyError(f"unknown training config {name!r}{_did_you_mean(name, CONFIG_NAMES)}; "
                        f"known: {', '.join(CONFIG_NAMES)}")
     if stage not in STAGE_NAMES:
         raise KeyError(f"unknown stage {stage!r}{_did_you_mean(stage, STAGE_NAMES)}")
-    kw = {**_BASE[name], **_STAGE[name][stage]}
-    return TrainConfig(name=name, stage=stage, **kw)
+    return {"name": name, "stage": stage, **_BASE[name], **_STAGE[name][stage]}
 
 
 # --------------------------------------------------------------------------- overrides
@@ -242,113 +261,53 @@ def _did_you_mean(word: str, options) -> str:
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 
-def _coerce(text: str, tp, key: str):
-    """Parse `text` as a value of the annotated type `tp` (bool, int, float, str, optional, tuple)."""
-    origin = typing.get_origin(tp)
-    args = typing.get_args(tp)
-    if origin in (typing.Union, types.UnionType):
-        if text.lower() in ("none", "null", ""):
-            if type(None) in args:
-                return None
-        inner = [a for a in args if a is not type(None)]
-        return _coerce(text, inner[0], key)
-    if origin is tuple:
-        inner = args[0] if args else str
-        parts = [p.strip() for p in text.split(",") if p.strip()]
-        return tuple(_coerce(p, inner, key) for p in parts)
-    if tp is bool:
-        low = text.lower()
-        if low in ("1", "true", "yes", "on"):
-            return True
-        if low in ("0", "false", "no", "off"):
-            return False
-        raise ValueError(f"{key}: expected a boolean (true/false), got {text!r}")
-    if tp in (int, float):
-        try:
-            return tp(text)
-        except ValueError:
-            if tp is int:
-                try:
-                    f = float(text)  # accept 1e3
-                except ValueError:
-                    f = None
-                if f is not None and f == int(f):
-                    return int(f)
-            raise ValueError(f"{key}: expected {tp.__name__}, got {text!r}") from None
-    return text
+MODEL_PREFIX = "model."
 
 
-def parse_overrides(items: list[str] | tuple[str, ...]) -> dict[str, str]:
-    """`["lr=1e-4", "model.horizon=16"]` -> {"lr": "1e-4", "model.horizon": "16"}."""
-    out: dict[str, str] = {}
-    for item in items:
-        if "=" not in item:
-            raise ValueError(f"override {item!r} is not of the form key=value")
-        k, v = item.split("=", 1)
-        k = k.strip().lstrip("-")
-        if not k:
-            raise ValueError(f"override {item!r} has an empty key")
-        out[k] = v
-    return out
+def model_schema(stage: str, policy: str) -> type | None:
+    """The config class a run's `model.*` overrides are typed against: Stage 1's action VLM, a
+    baseline's, or the ω-0 policy's (None for an unknown policy, which TrainConfig refuses)."""
+    if stage == "stage1":
+        return ActionVLMConfig
+    return {"omega0": Omega0Config, "act": ACTConfig, "dp": DPConfig}.get(policy)
 
 
-def apply_overrides(obj, overrides: dict[str, str], *, what: str = "TrainConfig"):
-    """dataclasses.replace(obj, ...) with string values coerced to each field's type.
+def typed_model_overrides(given, stage: str, policy: str) -> tuple[tuple[str, typing.Any], ...]:
+    """`model_overrides` as ((key, typed value), ...) for the run's model config (`model_schema`).
 
-    Unknown keys raise a ValueError with a did-you-mean suggestion.
+    `given` is what a TrainConfig is built with: `KEY=VALUE` strings (the command line, and the
+    list that train_config.json files stored until now), a {key: value} mapping (what it stores
+    now), or the typed pairs themselves. Every value goes through `omega0.overrides` once.
     """
-    if not overrides:
-        return obj
-    hints = typing.get_type_hints(type(obj))
-    names = [f.name for f in dataclasses.fields(obj)]
-    kw = {}
-    for key, text in overrides.items():
-        if key not in names:
-            raise ValueError(f"unknown {what} field {key!r}{_did_you_mean(key, names)}")
-        kw[key] = _coerce(text, hints[key], key)
-    return dataclasses.replace(obj, **kw)
+    if not given:
+        return ()
+    schema = model_schema(stage, policy)
+    if schema is None:
+        return tuple(dict(given).items()) if isinstance(given, Mapping) else tuple(given)
+    if not isinstance(given, Mapping):
+        given = [g if isinstance(g, str) else tuple(g) for g in given]
+        if not all(isinstance(g, str) for g in given):
+            given = dict(given)  # typed pairs
+    return tuple(parse_overrides(given, schema, prefix=MODEL_PREFIX).items())
 
 
-def coerce_nested(obj, key: str, text: str):
-    """Coerce `text` for the (possibly dotted, e.g. 'dit.depth') field `key` of dataclass `obj`."""
-    head, _, rest = key.partition(".")
-    names = [f.name for f in dataclasses.fields(obj)]
-    if head not in names:
-        raise ValueError(f"unknown {type(obj).__name__} field {head!r}{_did_you_mean(head, names)}")
-    if rest:
-        sub = getattr(obj, head)
-        if not dataclasses.is_dataclass(sub):
-            raise ValueError(f"{type(obj).__name__}.{head} has no sub-fields (got {key!r})")
-        return coerce_nested(sub, rest, text)
-    return _coerce(text, typing.get_type_hints(type(obj))[head], key)
-
-
-def with_model_overrides(model_config, overrides: tuple[str, ...] | list[str]):
-    """A model config (ω-0's or a baseline's) with a run's `model.*` overrides ("dit.depth=4", ...) applied,
-    each value coerced to its field's type (the one place they are)."""
-    user = parse_overrides(overrides)
-    if not user:
-        return model_config
-    return model_config.replace(**{k: coerce_nested(model_config, k, v) for k, v in user.items()})
-
-
-def split_model_overrides(overrides: dict[str, str]) -> tuple[dict[str, str], dict[str, str]]:
-    """Separate `model.x=...` keys (for the model config) from the training config's keys."""
-    train, model = {}, {}
-    for k, v in overrides.items():
-        if k.startswith("model."):
-            model[k[len("model."):]] = v
+def split_model_items(items) -> tuple[list[str], list[str]]:
+    """`KEY=VALUE` strings -> (the training config's, the model config's with `model.` dropped)."""
+    train, model = [], []
+    for item in items:
+        key, text = split_override(item)
+        if key.startswith(MODEL_PREFIX):
+            model.append(f"{key[len(MODEL_PREFIX):]}={text}")
+        elif key == "model_overrides":
+            raise OverrideError("model_overrides: set the model's fields as model.KEY=VALUE")
         else:
-            train[k] = v
+            train.append(f"{key}={text}")
     return train, model
 
 
 def resolve_config(name: str, stage: str, overrides: list[str] | tuple[str, ...] = ()) -> TrainConfig:
-    """Preset + `key=value` overrides; `model.key=value` ones are kept in `model_overrides`."""
-    train_kv, model_kv = split_model_overrides(parse_overrides(overrides))
-    cfg = apply_overrides(get_train_config(name, stage), train_kv)
-    if model_kv:
-        merged = dict(parse_overrides(cfg.model_overrides))
-        merged.update(model_kv)
-        cfg = dataclasses.replace(cfg, model_overrides=tuple(f"{k}={v}" for k, v in merged.items()))
-    return cfg
+    """Preset + `KEY=VALUE` overrides, each typed against its field (`model.KEY=VALUE` against the model's
+    config, kept typed in `model_overrides`); the TrainConfig is built, and so validated, once."""
+    train_items, model_items = split_model_items(overrides)
+    kw = {**_preset(name, stage), **parse_overrides(train_items, TrainConfig)}
+    return TrainConfig(**kw, model_overrides=tuple(model_items))

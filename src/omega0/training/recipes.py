@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import shlex
 from pathlib import Path
 
 import torch
@@ -23,9 +24,10 @@ from omega0.data.format import DatasetMeta
 from omega0.data.keys import IMAGE_EGO
 from omega0.models import Omega0Policy, get_config
 from omega0.models.diagnostics import mean_baseline, sampled_action_mse, x0_error_high_noise
+from omega0.overrides import format_value
 from omega0.training.baselines import baseline_recipe
 from omega0.training.cache import CacheError, FeatureCache, build_cache, policy_cache_spec
-from omega0.training.config import TrainConfig, with_model_overrides
+from omega0.training.config import TrainConfig
 from omega0.training.data import FINGERPRINT_TO_CACHE, CacheSet, build_mixture, collate, merged_norm_stats
 from omega0.training.stage1 import stage1_recipe
 from omega0.training.trainer import Recipe
@@ -35,13 +37,14 @@ log = logging.getLogger(__name__)
 
 
 def model_config(cfg: TrainConfig, base=None):
-    """The policy's Omega0Config for this run: preset (or `base`) + stage settings + model.* overrides."""
+    """The policy's Omega0Config for this run: preset (or `base`) + stage settings + model.* overrides
+    (typed already; one replace, so each field is validated once)."""
     mc = base if base is not None else get_config(cfg.model)
     kw = {"lambda_video": cfg.lambda_video, "use_rtc": cfg.stage == "stage3" and cfg.rtc}
     if cfg.vlm_checkpoint:
         kw["encoders.vlm.source"] = "action_vlm"
         kw["encoders.vlm.path"] = str(cfg.vlm_checkpoint)
-    return with_model_overrides(mc.replace(**kw), cfg.model_overrides)
+    return mc.replace(**{**kw, **dict(cfg.model_overrides)})
 
 
 def cache_command_suffix(cfg: TrainConfig) -> str:
@@ -55,8 +58,8 @@ def cache_command_suffix(cfg: TrainConfig) -> str:
         s += f" vision_init={cfg.vision_init}"
     if cfg.init_seed:
         s += f" init_seed={cfg.init_seed}"
-    for kv in cfg.model_overrides:
-        s += f" model.{kv}"
+    for key, value in cfg.model_overrides:
+        s += " " + shlex.quote(f"model.{key}={format_value(value)}")
     return s
 
 

@@ -3,7 +3,9 @@
 The FAST tokenizer is the one given (`fast_tokenizer=DIR`, fitted by `omega0 tokenizer fit`,
 its NormStats beside it) or, without one, fitted here on the run's datasets. Images are the
 raw views (the VLM is what Stage 1 trains, so nothing is cached); each (frame, view) pair of
-`views` (default: the dataset's RGB views) is one example. LoRA (`lora=true`) trains only the
+`views` (default: the dataset's RGB views) is one example. The VLM is the preset `cfg.model` of
+omega0.models.vlm_config with the run's `model.*` overrides (fields of ActionVLMConfig, e.g.
+model.image_size=96, typed when the config was resolved). LoRA (`lora=true`) trains only the
 adapters and the new token rows (peft freezes the rest). Under torchrun the VLM is sharded
 with FSDP2 (`fully_shard` on every decoder/vision block, then the root).
 
@@ -50,7 +52,7 @@ def stage1_recipe(cfg: TrainConfig) -> Recipe:
     overrides = {"lora_rank": cfg.lora_rank if cfg.lora else 0}
     if cfg.vlm_backbone:
         overrides["backbone_dir"] = str(cfg.vlm_backbone)
-    vcfg = get_vlm_config(cfg.model, **overrides)
+    vcfg = get_vlm_config(cfg.model, **{**overrides, **dict(cfg.model_overrides)})  # model.* (typed) win
 
     def build():
         torch.manual_seed(cfg.init_seed)
