@@ -17,9 +17,12 @@ STAGE_HELP = {
     "stage3": "Stage 3: fine-tune from a Stage-2 checkpoint on robot data with training-time RTC",
 }
 
-EPILOG = """overrides: any training-config field as key=value (or --set key=value), e.g. lr=3e-4
-batch_size=64 views=observation.images.ego,observation.images.exo; model.FIELD=value sets a field
-of the model's config (model.use_state=false, model.dit.depth=6). --print-config shows them all.
+EPILOG = """overrides: any training-config field as KEY=VALUE, e.g. lr=3e-4 batch_size=64
+views=observation.images.ego,observation.images.exo; model.FIELD=VALUE sets a field of the model's
+config (model.use_state=false, model.dit.depth=6; in stage1, of the action VLM's: model.image_size=96).
+`--set KEY=VALUE` is the same as a positional KEY=VALUE (one parser; a later key wins). Each value is
+typed against its field (true/false, none, comma-separated tuples); a bad key or value is refused
+with the key and the type it expects. --print-config shows them all.
 Distributed: torchrun --nproc_per_node=8 -m omega0.cli train stage2 --config full --dataset DIR"""
 
 
@@ -41,9 +44,11 @@ def register(subparsers, name: str, help_text: str) -> None:
                            help="what to train: the ω-0 policy (default) or the ACT / Diffusion Policy "
                                 "baseline, from scratch on the same data with the same recipe")
         p.add_argument("--device", choices=("cpu", "cuda"), help="default: cuda when available")
-        p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a config override")
+        p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                       help="a config override, the same as a positional KEY=VALUE (repeatable)")
         p.add_argument("--print-config", action="store_true", help="print the resolved config as JSON and exit")
-        p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides")
+        p.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
+                       help="config overrides (model.FIELD=VALUE for the model's config); the same as --set KEY=VALUE")
         p.set_defaults(func=_train, stage=stage)
     v = sub.add_parser("vision", help="pretrain the sim preset's V-JEPA encoder on a dataset's images (masked patches)",
                        description="Self-supervised pretraining (masked-patch pixel prediction) of the sim "
@@ -105,7 +110,8 @@ def _train(args) -> int:
 
 
 def _overrides(args) -> list[str]:
-    """KEY=VALUE overrides (positional and --set), then those the options stand for."""
+    """KEY=VALUE overrides (positional, then --set: the same strings for the same parser,
+    omega0.overrides.parse_overrides, in resolve_config), then those the options stand for."""
     overrides = list(args.overrides) + list(args.set)
     if args.dataset:
         overrides.append("datasets=" + ",".join(args.dataset))
