@@ -19,7 +19,8 @@ That latency ratio with the stand-in policy is opt-in (OMEGA0_TIMING_TESTS=1): b
 a 2-core machine it measured 2.2x. The same bound runs in CI with every honest call timed by a 20 ms sleep
 (`test_a_hostile_client_does_not_double_the_p99_latency_of_sleep_timed_calls`, 5 + 5 blocks): a busy
 machine does not lengthen a sleep, so what it measures is the server's own delay of honest requests while
-it refuses the hostile frames (1.04-1.17x beside a training run). The property it stands for, one client cannot starve the others, is checked in CI by
+it refuses the hostile frames (1.04-1.17x beside a training run). The property it stands for, one
+client cannot starve the others, is also checked in CI by
 `test_a_pipelining_hostile_client_gets_one_turn_at_a_time`, without depending on CPU load: the
 policy's inference time is a sleep proportional to steps x batch (so a loaded machine adds only
 scheduling noise of milliseconds), the hostile client pipelines many maximal requests on one
