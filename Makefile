@@ -63,7 +63,8 @@ docs-check: setup
 demo: setup
 	$(PY) -m omega0.demo
 
-# Retrain the shipped ω-0_Ego sim policy from nothing (collection included) and install it.
+# Train the six-task ω-0_Ego sim policy from nothing (collection included) and install it as the shipped one
+# (docs/training.md, "The benchmark's recipe").
 sim-policy: setup
 	$(PY) scripts/train_sim_policy.py --vision src/omega0/sim/assets/vision --install
 

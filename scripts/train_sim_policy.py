@@ -1,7 +1,7 @@
 """Train the ω-0_Ego `sim` policy that omega0 ships, from nothing: `make sim-policy`.
 
-    .venv/bin/python scripts/train_sim_policy.py [--out outputs/sim_policy] [--steps 12000]
-        [--dagger-steps 4000] [--vision DIR] [--data DIR] [--extra-dataset TASK=DIR ...] [--install]
+    .venv/bin/python scripts/train_sim_policy.py [--out outputs/sim_policy] [--steps 30000]
+        [--dagger-steps 6000] [--vision DIR] [--data DIR] [--extra-dataset TASK=DIR ...] [--install]
 
 Every step is an `omega0` command, printed before it runs (the same commands work by hand):
 
@@ -25,8 +25,13 @@ Every step is an `omega0` command, printed before it runs (the same commands wor
     src/omega0/sim/assets/{policy,vision}, where `omega0 eval rollout --policy checkpoint`
     finds them by default.
 
-Evaluation seeds (README) start at 7000 and never overlap the training seeds. How the shipped
-policy was made with this recipe and what it reached: README, "Results".
+The defaults (36,000 steps, about 2 h on one thread at 5 steps/s) are the measured budget's next step:
+the recipe was run on 2026-12-24 with --steps 12000 --dagger-steps 4000 (52 min of training) and reached
+too little to replace the shipped policy (docs/learning-log.md, "one six-task policy"), whose budget per
+task was larger. The shipped policy was made by this script as of commit 599d097 (a four-task base of
+20,000 steps, then a 4,000-step fine-tune): `git show 599d097:scripts/train_sim_policy.py`.
+
+Evaluation seeds (README) start at 7000 and never overlap the training seeds.
 """
 
 from __future__ import annotations
@@ -94,8 +99,9 @@ def balanced_weights(tasks: list[str], frames: list[int],
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="outputs/sim_policy")
-    ap.add_argument("--steps", type=int, default=12_000, help="step 4's steps")
-    ap.add_argument("--dagger-steps", type=int, default=4_000, help="step 6's steps (0: no DAgger round)")
+    ap.add_argument("--steps", type=int, default=30_000, help="step 4's steps (measured so far: 12,000)")
+    ap.add_argument("--dagger-steps", type=int, default=6_000,
+                    help="step 6's steps (0: no DAgger round; measured so far: 4,000)")
     ap.add_argument("--dagger-episodes", type=int, default=DAGGER_EPISODES, help="step 5's episodes")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--vision", default=None, help="a pretrained sim V-JEPA encoder to use instead of training one")
