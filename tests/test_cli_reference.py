@@ -5,21 +5,13 @@ comparison does catch such a change and names the command.
 """
 
 import argparse
-import importlib.util
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-SCRIPT = ROOT / "scripts" / "gen_cli_reference.py"
-
 
 @pytest.fixture(scope="module")
-def gen():
-    spec = importlib.util.spec_from_file_location("gen_cli_reference", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+def gen(load_script):
+    return load_script("gen_cli_reference")
 
 
 def _find(parser: argparse.ArgumentParser, *words: str) -> argparse.ArgumentParser:

@@ -1,19 +1,11 @@
 """The shipped-policy recipe's mixture weights: every task the same share of the batches."""
 
-import importlib.util
-from pathlib import Path
-
 import pytest
-
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "train_sim_policy.py"
 
 
 @pytest.fixture(scope="module")
-def recipe():
-    spec = importlib.util.spec_from_file_location("train_sim_policy", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+def recipe(load_script):
+    return load_script("train_sim_policy")
 
 
 def test_balanced_weights_give_each_task_its_share(recipe):
