@@ -96,6 +96,86 @@ def balanced_weights(tasks: list[str], frames: list[int],
     return [share[t] / z * frames / totals[t] for t, frames in task_frames]
 
 
+def record_datasets(data: Path, workers: int) -> tuple[list[str], list[str]]:
+    """Step 1: (dataset roots, their tasks), recording a missing dataset with the expert."""
+    roots, tasks = [], []
+    for name, task, episodes, seed, jitter, noise in DATA:
+        root = data / name
+        if not root.exists():
+            run("sim", "collect", "--task", task, "--episodes", str(episodes), "--seed", str(seed), "--out", str(root),
+                "--workers", str(workers), "--no-replay-check",
+                *(["--action-noise", str(noise)] if noise else []),
+                *(["--stance-jitter", str(jitter)] if jitter else []))
+        roots.append(str(root))
+        tasks.append(task)
+    return roots, tasks
+
+
+def parse_extra(extra: str) -> tuple[str, str]:
+    """--extra-dataset TASK=DIR -> (DIR, TASK), refused unless TASK is the recipe's and DIR a dataset."""
+    task, _, root = extra.partition("=")
+    if task not in {t for _, t, *_ in DATA} or not Path(root, "meta", "info.json").exists():
+        raise SystemExit(f"train_sim_policy: --extra-dataset {extra!r}: expected TASK=DIR with TASK one of the "
+                         "recipe's tasks and DIR an ω-HOME dataset (with meta/info.json)")
+    return root, task
+
+
+def prepare_vision(vision: Path, roots: list[str]) -> str:
+    """Step 2 (unless given) and 3: the encoder and every dataset's caches; returns the vision_init override."""
+    if not vision.exists():
+        run("train", "vision", *[a for r in roots for a in ("--dataset", r)], "--out", str(vision),
+            "--steps", "3000", "--frame-stride", "3")
+    if not any(vision.glob("*.safetensors")):
+        raise SystemExit(f"train_sim_policy: {vision} holds no vision encoder weights")
+    init = f"vision_init={vision.resolve()}"
+    for r in roots:
+        build_cache(r, init)
+    return init
+
+
+def build_cache(root: str, init: str) -> None:
+    run("cache", "build", "--dataset", root, "--encoder", "all", "--config", "sim", "--views", EGO, init)
+
+
+def stage3(run_dir: Path, roots: list[str], tasks: list[str], steps: int, init: str, init_from: Path | None) -> Path:
+    """Steps 4 and 6: balanced Stage-3 training (resumed where the run has a checkpoint); its last checkpoint."""
+    from omega0.training.checkpoint import latest_checkpoint, list_checkpoints
+
+    weights = balanced_weights(tasks, [dataset_frames(r) for r in roots])
+    print("mixture weights: " + json.dumps({r: round(w, 4) for r, w in zip(roots, weights, strict=True)}))
+    resume = run_dir.is_dir() and bool(list_checkpoints(run_dir))
+    run("train", "stage3", "--config", "sim", *[a for r in roots for a in ("--dataset", r)],
+        "--out", str(run_dir), "--steps", str(steps), init, *TRAIN,
+        "dataset_weights=" + ",".join(f"{w:.6f}" for w in weights),
+        *(["--resume", str(run_dir)] if resume else ["--init-from", str(init_from)] if init_from else []))
+    return latest_checkpoint(run_dir)
+
+
+def dagger_round(round_dir: Path, ckpt: Path, episodes: int, workers: int) -> None:
+    """Step 5: the policy drives pick_and_place, the expert takes over and labels (kept with the run)."""
+    if not round_dir.exists():
+        run("sim", "collect", "--task", "pick_and_place", "--dagger", str(ckpt), "--episodes", str(episodes),
+            "--seed", str(DAGGER_SEED), "--action-noise", str(ACTION_NOISE), "--workers", str(workers),
+            "--out", str(round_dir), "--json")
+
+
+def install(ckpt: Path, vision: Path) -> None:
+    """Step 7: the policy (without its training state) and the encoder into src/omega0/sim/assets."""
+    from omega0.fileio import replace_dir
+
+    assets = ROOT / "src" / "omega0" / "sim" / "assets"
+    for src, name in ((ckpt, "policy"), (vision, "vision")):
+        dst = assets / name
+        if dst.resolve() == Path(src).resolve():
+            continue
+        tmp = assets / f".{name}.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.copytree(src, tmp, ignore=shutil.ignore_patterns("optimizer*", "ema*", "rng*", "trainer_state*",
+                                                                 "scheduler*", "train_model*"))
+        replace_dir(tmp, dst, assets / f".{name}.old")
+        print(f"installed {src} -> {dst}")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="outputs/sim_policy")
@@ -113,71 +193,22 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     os.environ.setdefault("MUJOCO_GL", "egl")
     out = Path(args.out)
-    data = Path(args.data) if args.data else out / "data"
-    roots, tasks = [], []
-    for name, task, episodes, seed, jitter, noise in DATA:
-        root = data / name
-        if not root.exists():
-            run("sim", "collect", "--task", task, "--episodes", str(episodes), "--seed", str(seed), "--out", str(root),
-                "--workers", str(args.workers), "--no-replay-check",
-                *(["--action-noise", str(noise)] if noise else []),
-                *(["--stance-jitter", str(jitter)] if jitter else []))
-        roots.append(str(root))
-        tasks.append(task)
-    for extra in args.extra_dataset:
-        task, _, root = extra.partition("=")
-        if task not in {t for _, t, *_ in DATA} or not Path(root, "meta", "info.json").exists():
-            raise SystemExit(f"train_sim_policy: --extra-dataset {extra!r}: expected TASK=DIR with TASK one of the "
-                             "recipe's tasks and DIR an ω-HOME dataset (with meta/info.json)")
+    roots, tasks = record_datasets(Path(args.data) if args.data else out / "data", args.workers)
+    for root, task in map(parse_extra, args.extra_dataset):
         roots.append(root)
         tasks.append(task)
     vision = Path(args.vision) if args.vision else out / "vision"
-    if not vision.exists():
-        run("train", "vision", *[a for r in roots for a in ("--dataset", r)], "--out", str(vision),
-            "--steps", "3000", "--frame-stride", "3")
-    if not any(vision.glob("*.safetensors")):
-        raise SystemExit(f"train_sim_policy: {vision} holds no vision encoder weights")
-    init = f"vision_init={vision.resolve()}"
-    for r in roots:
-        run("cache", "build", "--dataset", r, "--encoder", "all", "--config", "sim", "--views", EGO, init)
-
-    from omega0.training.checkpoint import latest_checkpoint, list_checkpoints
-
-    def stage3(run_dir: Path, steps: int, init_from: Path | None) -> Path:
-        weights = balanced_weights(tasks, [dataset_frames(r) for r in roots])
-        print("mixture weights: " + json.dumps({r: round(w, 4) for r, w in zip(roots, weights, strict=True)}))
-        resume = run_dir.is_dir() and bool(list_checkpoints(run_dir))
-        run("train", "stage3", "--config", "sim", *[a for r in roots for a in ("--dataset", r)],
-            "--out", str(run_dir), "--steps", str(steps), init, *TRAIN,
-            "dataset_weights=" + ",".join(f"{w:.6f}" for w in weights),
-            *(["--resume", str(run_dir)] if resume else ["--init-from", str(init_from)] if init_from else []))
-        return latest_checkpoint(run_dir)
-
-    ckpt = stage3(out / "stage3", args.steps, None)
+    init = prepare_vision(vision, roots)
+    ckpt = stage3(out / "stage3", roots, tasks, args.steps, init, None)
     if args.dagger_steps:
         round_dir = out / "dagger" / "pick_and_place_round1"  # depends on the policy: kept with the run
-        if not round_dir.exists():
-            run("sim", "collect", "--task", "pick_and_place", "--dagger", str(ckpt), "--episodes",
-                str(args.dagger_episodes), "--seed", str(DAGGER_SEED), "--action-noise", str(ACTION_NOISE),
-                "--workers", str(args.workers), "--out", str(round_dir), "--json")
+        dagger_round(round_dir, ckpt, args.dagger_episodes, args.workers)
         roots.append(str(round_dir))
         tasks.append("pick_and_place")
-        run("cache", "build", "--dataset", str(round_dir), "--encoder", "all", "--config", "sim", "--views", EGO, init)
-        ckpt = stage3(out / "stage3_dagger1", args.dagger_steps, ckpt)
-
+        build_cache(str(round_dir), init)
+        ckpt = stage3(out / "stage3_dagger1", roots, tasks, args.dagger_steps, init, ckpt)
     if args.install:
-        assets = ROOT / "src" / "omega0" / "sim" / "assets"
-        for src, name in ((ckpt, "policy"), (vision, "vision")):
-            dst = assets / name
-            if dst.resolve() == Path(src).resolve():
-                continue
-            tmp = assets / f".{name}.tmp"
-            shutil.rmtree(tmp, ignore_errors=True)
-            shutil.copytree(src, tmp, ignore=shutil.ignore_patterns("optimizer*", "ema*", "rng*", "trainer_state*",
-                                                                     "scheduler*", "train_model*"))
-            shutil.rmtree(dst, ignore_errors=True)
-            os.replace(tmp, dst)
-            print(f"installed {src} -> {dst}")
+        install(ckpt, vision)
     return 0
 
 

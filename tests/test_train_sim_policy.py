@@ -26,3 +26,20 @@ def test_recipe_rejects_an_extra_dataset_without_its_task(recipe, tmp_path):
         recipe.main(["--out", str(tmp_path), "--data", str(data), "--extra-dataset", f"no_such_task={data}"])
     with pytest.raises(SystemExit, match="TASK=DIR"):  # a task, but no dataset there
         recipe.main(["--out", str(tmp_path), "--data", str(data), "--extra-dataset", f"wipe_table={tmp_path}"])
+
+
+def test_install_replaces_the_shipped_policy_without_its_training_state(recipe, tmp_path, monkeypatch):
+    monkeypatch.setattr(recipe, "ROOT", tmp_path)
+    assets = tmp_path / "src" / "omega0" / "sim" / "assets"
+    (assets / "policy").mkdir(parents=True)
+    (assets / "policy" / "stale.json").write_text("{}")
+    ckpt, vision = tmp_path / "run" / "step-00000010", tmp_path / "vision"
+    for d, files in ((ckpt, ("config.json", "model.safetensors", "optimizer.safetensors", "trainer_state.json")),
+                     (vision, ("config.json", "model.safetensors"))):
+        d.mkdir(parents=True)
+        for f in files:
+            (d / f).write_text(f)
+    recipe.install(ckpt, vision)
+    assert sorted(p.name for p in (assets / "policy").iterdir()) == ["config.json", "model.safetensors"]
+    assert sorted(p.name for p in (assets / "vision").iterdir()) == ["config.json", "model.safetensors"]
+    assert sorted(p.name for p in assets.iterdir()) == ["policy", "vision"]  # no temporary or old copy left
